@@ -1,0 +1,326 @@
+"""External disturbances: the paper's profile, a fan, constant wind, Dryden turbulence.
+
+Two kinds, composed by :class:`DisturbanceSet`:
+
+* *direct* disturbances give an acceleration as a function of time. The paper's
+  profile (Eqs. 13–14) is one: m/s² on x, y, z and rad/s² on φ, θ, ψ, turned into a
+  world force ``m·D`` and a body torque ``I∘D``.
+* *air* disturbances give the velocity of the air (world frame, m/s). Their sum
+  ``w`` acts through the vehicle's bluff-body drag (:class:`sim.vehicle.Aero`):
+  ``F = ½ ρ Cd A |w − v| (w − v)``, applied at the centre of pressure, so a fan
+  off-centre also gives a torque ``r_cp × Rᵀ F``. Drag is quadratic, so air
+  velocities are summed before the drag is taken, not the drags.
+
+Everything random is seeded and advanced only by :meth:`DisturbanceSet.advance`,
+once per plant step, so that a step's Runge–Kutta stages see one consistent air
+field and the same seed gives the same flight.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg
+
+from sim.config import ConfigError, Section
+from sim.vehicle import Vehicle
+
+
+def paper_profile(t: float) -> float:
+    """The paper's disturbance D(t) (Eqs. 13–14), the same on every axis."""
+    if t < 10.0:
+        return math.sin(t)
+    if t < 20.0:
+        return 2.0 * math.sin(10.0 * t)
+    return 2.0 * math.sin(12.0 * t)
+
+
+@dataclass
+class PaperDisturbance:
+    """Eqs. 13–14 on the axes selected by ``axes`` (x y z roll pitch yaw), times ``scale``."""
+
+    scale: float = 1.0
+    axes: tuple[bool, bool, bool, bool, bool, bool] = (True,) * 6
+
+    def acceleration(self, t: float) -> tuple[float, ...]:
+        d = self.scale * paper_profile(t)
+        return tuple(d if on else 0.0 for on in self.axes)
+
+
+PROFILE_SHAPES = ("step", "ramp", "gust", "sinusoid")
+
+
+@dataclass
+class AirProfile:
+    """Air velocity ``speed(t) · direction`` (world frame, m/s): a fan or a gust.
+
+    Shapes, with ``t0 = start_s``:
+
+    * ``step``: ``speed_m_s`` from t0 for ``duration_s`` (forever when 0);
+    * ``ramp``: 0 at t0 rising linearly to ``speed_m_s`` over ``rise_s``, held for ``duration_s``;
+    * ``gust``: the 1 − cos pulse ``speed_m_s · (1 − cos(2π (t − t0)/duration_s))/2``;
+    * ``sinusoid``: ``speed_m_s + amplitude_m_s · sin(2π frequency_hz (t − t0))`` from t0
+      for ``duration_s`` (forever when 0).
+    """
+
+    shape: str
+    direction: tuple[float, float, float]
+    speed_m_s: float
+    start_s: float = 0.0
+    duration_s: float = 0.0
+    rise_s: float = 1.0
+    amplitude_m_s: float = 0.0
+    frequency_hz: float = 0.0
+
+    def speed(self, t: float) -> float:
+        tau = t - self.start_s
+        if tau < 0.0:
+            return 0.0
+        if self.duration_s > 0.0 and tau > self.duration_s + (self.rise_s if self.shape == "ramp" else 0.0):
+            return 0.0
+        if self.shape == "step":
+            return self.speed_m_s
+        if self.shape == "ramp":
+            return self.speed_m_s * min(tau / self.rise_s, 1.0)
+        if self.shape == "gust":
+            return 0.5 * self.speed_m_s * (1.0 - math.cos(2.0 * math.pi * tau / self.duration_s))
+        return self.speed_m_s + self.amplitude_m_s * math.sin(2.0 * math.pi * self.frequency_hz * tau)
+
+    def air_velocity(self, t: float) -> tuple[float, float, float]:
+        s = self.speed(t)
+        d = self.direction
+        return (s * d[0], s * d[1], s * d[2])
+
+
+class DrydenTurbulence:
+    """Dryden gust velocities (MIL-HDBK-1797, low altitude) on the three world axes.
+
+    Shaping filters, driven by unit white noise, with airspeed ``V`` and scale
+    lengths ``L``::
+
+        H_u(s) = σ_u √(2 L_u / (π V)) / (1 + s L_u/V)
+        H_v(s) = σ_v √(L_v / (π V)) (1 + √3 s L_v/V) / (1 + s L_v/V)²      (and w alike)
+
+    Each filter is discretised exactly for the update period (zero-order hold on the
+    states, Van Loan for the noise covariance) and its output scaled so that the
+    stationary standard deviation equals σ exactly. Low-altitude values
+    (h in ft, W20 the wind at 20 ft): ``L_w = h``, ``L_u = L_v = h/(0.177 + 0.000823 h)^1.2``,
+    ``σ_w = 0.1 W20``, ``σ_u = σ_v = σ_w/(0.177 + 0.000823 h)^0.4``. The u axis is
+    along the mean wind ``direction``, w vertical, v completing the triad.
+    """
+
+    FT = 0.3048
+
+    def __init__(
+        self,
+        wind_speed_20ft_m_s: float,
+        altitude_m: float,
+        airspeed_m_s: float,
+        direction: tuple[float, float, float],
+        update_hz: float,
+        seed: int,
+    ) -> None:
+        h_ft = max(altitude_m / self.FT, 10.0)
+        scale = 0.177 + 0.000823 * h_ft
+        self.length_m = (h_ft / scale**1.2 * self.FT, h_ft / scale**1.2 * self.FT, h_ft * self.FT)
+        sigma_w = 0.1 * wind_speed_20ft_m_s
+        self.sigma_m_s = (sigma_w / scale**0.4, sigma_w / scale**0.4, sigma_w)
+        self.airspeed_m_s = max(airspeed_m_s, 0.1)
+        self.period_s = 1.0 / update_hz
+        self._rng = np.random.default_rng(seed)
+        self._filters = [
+            self._discretise(self.length_m[0], self.sigma_m_s[0], second_order=False),
+            self._discretise(self.length_m[1], self.sigma_m_s[1], second_order=True),
+            self._discretise(self.length_m[2], self.sigma_m_s[2], second_order=True),
+        ]
+        self._states = [np.zeros(a.shape[0]) for a, _, _ in self._filters]
+        u = np.asarray(direction, dtype=float)
+        u[2] = 0.0
+        u = u / np.linalg.norm(u) if np.linalg.norm(u) > 0 else np.array([1.0, 0.0, 0.0])
+        w = np.array([0.0, 0.0, 1.0])
+        self._axes = np.column_stack([u, np.cross(w, u), w])
+        self._next_update_s = 0.0
+        self.velocity = (0.0, 0.0, 0.0)
+
+    def _discretise(self, length_m: float, sigma: float, *, second_order: bool):
+        tc = length_m / self.airspeed_m_s
+        if second_order:
+            # (1 + √3 tc s)/(1 + tc s)² in controllable form: x'' = (n − 2 tc x' − x)/tc².
+            a = np.array([[0.0, 1.0], [-1.0 / tc**2, -2.0 / tc]])
+            b = np.array([0.0, 1.0 / tc**2])
+            c = np.array([1.0, math.sqrt(3.0) * tc])
+        else:
+            a = np.array([[-1.0 / tc]])
+            b = np.array([1.0 / tc])
+            c = np.array([1.0])
+        n = a.shape[0]
+        dt = self.period_s
+        # Van Loan: the discrete covariance of unit-intensity white noise through (a, b).
+        block = np.zeros((2 * n, 2 * n))
+        block[:n, :n] = -a
+        block[:n, n:] = np.outer(b, b)
+        block[n:, n:] = a.T
+        e = linalg.expm(block * dt)
+        ad = e[n:, n:].T
+        qd = ad @ e[:n, n:]
+        qd = 0.5 * (qd + qd.T)
+        p = linalg.solve_discrete_lyapunov(ad, qd)
+        c = c * (sigma / math.sqrt(float(c @ p @ c))) if sigma > 0 else c * 0.0
+        chol = np.linalg.cholesky(qd + 1e-300 * np.eye(n))
+        return ad, chol, c
+
+    def advance(self, t: float) -> None:
+        while t >= self._next_update_s:
+            out = []
+            for k, (ad, chol, c) in enumerate(self._filters):
+                x = ad @ self._states[k] + chol @ self._rng.standard_normal(ad.shape[0])
+                self._states[k] = x
+                out.append(float(c @ x))
+            v = self._axes @ np.asarray(out)
+            self.velocity = (float(v[0]), float(v[1]), float(v[2]))
+            self._next_update_s += self.period_s
+
+    def air_velocity(self, t: float) -> tuple[float, float, float]:
+        return self.velocity
+
+
+class DisturbanceSet:
+    """All disturbances acting on one vehicle, as the plant's external wrench.
+
+    ``wrench(t, vx, vy, vz, r)`` has the signature :mod:`sim.dynamics` expects.
+    ``last_air_velocity`` and ``last_wrench`` record what the last call applied (for
+    telemetry and tests).
+    """
+
+    def __init__(self, vehicle: Vehicle, direct=(), air=(), turbulence=()) -> None:
+        self.vehicle = vehicle
+        self.direct = list(direct)
+        self.air = list(air)
+        self.turbulence = list(turbulence)
+        aero = vehicle.aero
+        self._k_drag = 0.5 * aero.air_density_kg_m3 * aero.drag_coefficient * aero.frontal_area_m2
+        self._cop = aero.center_of_pressure_m
+        self.last_air_velocity = (0.0, 0.0, 0.0)
+        self.last_wrench = (0.0,) * 6
+
+    @property
+    def empty(self) -> bool:
+        return not (self.direct or self.air or self.turbulence)
+
+    def advance(self, t: float) -> None:
+        """Advance the random processes to time ``t`` (once per plant step)."""
+        for turb in self.turbulence:
+            turb.advance(t)
+
+    def air_velocity(self, t: float) -> tuple[float, float, float]:
+        wx = wy = wz = 0.0
+        for src in self.air:
+            a = src.air_velocity(t)
+            wx += a[0]
+            wy += a[1]
+            wz += a[2]
+        for src in self.turbulence:
+            a = src.velocity
+            wx += a[0]
+            wy += a[1]
+            wz += a[2]
+        return wx, wy, wz
+
+    def wrench(self, t, vx, vy, vz, r):
+        m = self.vehicle.mass_kg
+        ix, iy, iz = self.vehicle.inertia_kg_m2
+        fx = fy = fz = tx = ty = tz = 0.0
+        for d in self.direct:
+            ax, ay, az, aph, ath, aps = d.acceleration(t)
+            fx += m * ax
+            fy += m * ay
+            fz += m * az
+            tx += ix * aph
+            ty += iy * ath
+            tz += iz * aps
+        if self.air or self.turbulence:
+            wx, wy, wz = self.air_velocity(t)
+            ux, uy, uz = wx - vx, wy - vy, wz - vz
+            k = self._k_drag * math.sqrt(ux * ux + uy * uy + uz * uz)
+            dfx, dfy, dfz = k * ux, k * uy, k * uz
+            fx += dfx
+            fy += dfy
+            fz += dfz
+            # Torque of the drag at the centre of pressure, in body axes: r_cp × (Rᵀ F).
+            bx = r[0] * dfx + r[3] * dfy + r[6] * dfz
+            by = r[1] * dfx + r[4] * dfy + r[7] * dfz
+            bz = r[2] * dfx + r[5] * dfy + r[8] * dfz
+            cx, cy, cz = self._cop
+            tx += cy * bz - cz * by
+            ty += cz * bx - cx * bz
+            tz += cx * by - cy * bx
+            self.last_air_velocity = (wx, wy, wz)
+        self.last_wrench = (fx, fy, fz, tx, ty, tz)
+        return self.last_wrench
+
+
+def parse_disturbances(section: Section, vehicle: Vehicle, seed: int) -> DisturbanceSet:
+    """Build the disturbance set from a scenario's ``[disturbances]`` table.
+
+    ``paper = true`` (or a table with ``scale`` and ``axes``), ``[[disturbances.fan]]``
+    entries (an :class:`AirProfile` each), ``[disturbances.wind]`` (constant air
+    velocity, ``velocity_m_s = [x, y, z]``) and ``[disturbances.dryden]``.
+    """
+    direct: list = []
+    air: list = []
+    turbulence: list = []
+    if section.has("paper"):
+        value = section.data["paper"]
+        if isinstance(value, bool):
+            if value:
+                direct.append(PaperDisturbance())
+        else:
+            ps = section.table("paper")
+            axes = ps.data.get("axes", [True] * 6)
+            if not (isinstance(axes, list) and len(axes) == 6 and all(isinstance(a, bool) for a in axes)):
+                raise ConfigError(f"{ps.path}.axes: must be six booleans (x y z roll pitch yaw)")
+            direct.append(PaperDisturbance(scale=ps.number("scale", 1.0), axes=tuple(axes)))
+    for fs in section.tables("fan"):
+        air.append(parse_air_profile(fs))
+    if section.has("wind"):
+        ws = section.table("wind")
+        vel = ws.vector("velocity_m_s", 3)
+        speed = math.sqrt(sum(c * c for c in vel))
+        if speed > 0:
+            air.append(AirProfile("step", tuple(c / speed for c in vel), speed))
+    if section.has("dryden"):
+        ds = section.table("dryden")
+        turbulence.append(
+            DrydenTurbulence(
+                wind_speed_20ft_m_s=ds.number("wind_speed_20ft_m_s", ge=0.0),
+                altitude_m=ds.number("altitude_m", 10.0, gt=0.0),
+                airspeed_m_s=ds.number("airspeed_m_s", 5.0, gt=0.0),
+                direction=ds.vector("direction", 3, default=[1.0, 0.0, 0.0]),
+                update_hz=ds.number("update_hz", 100.0, gt=0.0),
+                seed=seed,
+            )
+        )
+    return DisturbanceSet(vehicle, direct, air, turbulence)
+
+
+def parse_air_profile(section: Section) -> AirProfile:
+    shape = section.string("shape", choices=PROFILE_SHAPES)
+    direction = section.vector("direction", 3)
+    norm = math.sqrt(sum(c * c for c in direction))
+    if norm == 0.0:
+        raise ConfigError(f"{section.path}.direction: must not be the zero vector")
+    duration = section.number("duration_s", 0.0, ge=0.0)
+    if shape == "gust" and duration <= 0.0:
+        raise ConfigError(f"{section.path}.duration_s: a gust needs a duration > 0")
+    return AirProfile(
+        shape=shape,
+        direction=tuple(c / norm for c in direction),
+        speed_m_s=section.number("speed_m_s", ge=0.0),
+        start_s=section.number("start_s", 0.0, ge=0.0),
+        duration_s=duration,
+        rise_s=section.number("rise_s", 1.0, gt=0.0),
+        amplitude_m_s=section.number("amplitude_m_s", 0.0, ge=0.0),
+        frequency_hz=section.number("frequency_hz", 0.0, ge=0.0),
+    )

@@ -1,0 +1,266 @@
+"""The plant: a vehicle, a dynamics model, a fixed-step integrator, disturbances, ground.
+
+A Drake-like system with explicit input, state and output:
+
+* input — four rotor commands in the actuator's unit (rad/s for a quadratic
+  actuator, 0..1 for a linear one), held for one step. A NaN or infinite command is
+  rejected (the previous valid command is held) and an out-of-range one clamped;
+  both are counted in :attr:`Plant.counters` and never reach the state.
+* state — the model's state vector (:mod:`sim.dynamics`), advanced by ``step``.
+* output — :meth:`Plant.truth`, the true state in the paper's frame (world NWU z-up,
+  body FLU) for sensors, evaluation and telemetry.
+
+Ground: the vehicle starts at rest on the ground (z = 0) unless told otherwise and
+never sinks below it. After each step a position below ground is projected back to
+z = 0 with the downward velocity removed, and while the thrust cannot carry the
+weight the vehicle rests on its legs (velocity and body rates zero, attitude held).
+Lift-off is smooth: once the thrust exceeds the weight the vehicle accelerates
+upward from rest at ``(T − m g)/m``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from sim.config import ConfigError
+from sim.disturbances import DisturbanceSet
+from sim.dynamics import INTEGRATORS, LEVELS_START, MODEL_NAMES, STATE_SIZE, RotorModel, make_derivative
+from sim.vehicle import Vehicle
+
+
+@dataclass(frozen=True)
+class TruthState:
+    """The true vehicle state at ``time_s``, in the paper's frame (SI units)."""
+
+    time_s: float
+    position_m: tuple[float, float, float]  # world NWU, z up
+    velocity_m_s: tuple[float, float, float]  # world
+    accel_m_s2: tuple[float, float, float]  # world, mean over the last step
+    quaternion_wxyz: tuple[float, float, float, float]  # body FLU -> world
+    euler_rad: tuple[float, float, float]  # roll φ, pitch θ, yaw ψ (ZYX)
+    body_rate_rad_s: tuple[float, float, float]  # body FLU (p, q, r)
+    actuator_levels: tuple[float, float, float, float]
+    thrust_n: float  # Γ1
+    moments_nm: tuple[float, float, float]  # Γ2, Γ3, Γ4 body
+    on_ground: bool
+
+
+@dataclass
+class CommandCounters:
+    """What the plant did with the commands it was given."""
+
+    accepted: int = 0
+    rejected_non_finite: int = 0
+    clamped: int = 0
+
+
+@dataclass
+class InitialState:
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    body_rate_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    actuator_levels: tuple[float, float, float, float] | None = None  # None: motors stopped
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of the ZYX rotation R = Rz(ψ) Ry(θ) Rx(φ)."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def euler_from_quaternion(q) -> tuple[float, float, float]:
+    """ZYX Euler angles (roll, pitch, yaw) of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def body_rates_from_euler_rates(euler, euler_rates) -> tuple[float, float, float]:
+    """Body rates (p, q, r) from ZYX Euler angles and their rates."""
+    ph, th, _ = euler
+    dph, dth, dps = euler_rates
+    cph, sph, cth, sth = math.cos(ph), math.sin(ph), math.cos(th), math.sin(th)
+    return (dph - sth * dps, cph * dth + sph * cth * dps, -sph * dth + cph * cth * dps)
+
+
+def euler_rates_from_body_rates(euler, rates) -> tuple[float, float, float]:
+    """ZYX Euler-angle rates from body rates (singular at θ = ±90°)."""
+    ph, th, _ = euler
+    p, q, r = rates
+    cph, sph, cth, tth = math.cos(ph), math.sin(ph), math.cos(th), math.tan(th)
+    return (p + sph * tth * q + cph * tth * r, cph * q - sph * r, (sph * q + cph * r) / cth)
+
+
+@dataclass
+class Plant:
+    """The vehicle in flight. ``step(command)`` advances it by ``1/rate_hz`` seconds."""
+
+    vehicle: Vehicle
+    model: str = "rigid-body"
+    rate_hz: float = 1000.0
+    integrator: str = "rk4"
+    disturbances: DisturbanceSet | None = None
+    initial: InitialState = field(default_factory=InitialState)
+    ground: bool = True
+
+    def __post_init__(self) -> None:
+        if self.model not in MODEL_NAMES:
+            raise ConfigError(f"model: unknown dynamics model {self.model!r}; expected one of {', '.join(MODEL_NAMES)}")
+        if self.integrator not in INTEGRATORS:
+            known = ", ".join(INTEGRATORS)
+            raise ConfigError(f"integrator: unknown integrator {self.integrator!r}; expected one of {known}")
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ConfigError(f"rate_hz: must be a positive number, got {self.rate_hz}")
+        self.dt_s = 1.0 / self.rate_hz
+        tau = self.vehicle.actuator.time_constant_s
+        if 0.0 < tau < 2.0 * self.dt_s:
+            raise ConfigError(
+                f"vehicle.actuator.time_constant_s: {tau} s is shorter than two plant steps "
+                f"({2 * self.dt_s} s): explicit integration would be unstable; use 0 (ideal) or a higher rate"
+            )
+        self._f = make_derivative(self.model, self.vehicle)
+        self.rotors = RotorModel(self.vehicle)
+        self._step = INTEGRATORS[self.integrator]
+        self._levels = LEVELS_START[self.model]
+        self._ideal_actuator = tau == 0.0
+        act = self.vehicle.actuator
+        self._cmd_min, self._cmd_max = act.command_min, act.command_max
+        self.counters = CommandCounters()
+        if self.disturbances is None:
+            self.disturbances = DisturbanceSet(self.vehicle)
+        self._ext = None if self.disturbances.empty else self.disturbances.wrench
+        self._quaternion = self.model == "rigid-body"
+        self.reset(self.initial)
+
+    # -- state -------------------------------------------------------------------------
+    def reset(self, initial: InitialState | None = None) -> None:
+        init = initial or self.initial
+        levels = init.actuator_levels or (self._cmd_min,) * 4
+        if self.model == "paper":
+            rates = euler_rates_from_body_rates(init.euler_rad, init.body_rate_rad_s)
+            s = [*init.position_m, *init.velocity_m_s, *init.euler_rad, *rates, *levels]
+        else:
+            q = quaternion_from_euler(*init.euler_rad)
+            s = [*init.position_m, *init.velocity_m_s, *q, *init.body_rate_rad_s, *levels]
+        assert len(s) == STATE_SIZE[self.model]
+        self.state = [float(v) for v in s]
+        self.steps = 0
+        self.command = tuple(float(v) for v in levels)
+        self._accel = (0.0, 0.0, 0.0)
+        self._on_ground = self.ground and self.state[2] <= 0.0
+
+    @property
+    def time_s(self) -> float:
+        return self.steps * self.dt_s
+
+    # -- input -------------------------------------------------------------------------
+    def set_command(self, command) -> tuple[float, float, float, float]:
+        """Validate a rotor command: non-finite → rejected, out of range → clamped."""
+        if len(command) != 4:
+            raise ValueError(f"rotor command: expected 4 values, got {len(command)}")
+        c0, c1, c2, c3 = command
+        lo, hi = self._cmd_min, self._cmd_max
+        # NaN fails every comparison, so only finite in-range commands take the fast path.
+        if lo <= c0 <= hi and lo <= c1 <= hi and lo <= c2 <= hi and lo <= c3 <= hi:
+            self.counters.accepted += 1
+            self.command = (float(c0), float(c1), float(c2), float(c3))
+            return self.command
+        c = [float(v) for v in command]
+        if not all(math.isfinite(v) for v in c):
+            self.counters.rejected_non_finite += 1
+            return self.command
+        self.counters.clamped += 1
+        self.counters.accepted += 1
+        self.command = tuple(min(max(v, lo), hi) for v in c)  # type: ignore[assignment]
+        return self.command
+
+    # -- dynamics ----------------------------------------------------------------------
+    def step(self, command=None) -> None:
+        """Advance one step with ``command`` (or the last accepted one) held."""
+        if command is not None:
+            self.set_command(command)
+        t = self.steps * self.dt_s
+        ext = self._ext
+        if ext is not None:
+            self.disturbances.advance(t)
+        s = self.state
+        cmd = self.command
+        if self._ideal_actuator:
+            lv = self._levels
+            s[lv], s[lv + 1], s[lv + 2], s[lv + 3] = cmd
+        v0x, v0y, v0z = s[3], s[4], s[5]
+        s = self._step(self._f, t, s, cmd, ext, self.dt_s)
+        if self._quaternion:
+            qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+            n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            s[6], s[7], s[8], s[9] = qw * n, qx * n, qy * n, qz * n
+        if self.ground and (s[2] <= 0.0 or self._on_ground):
+            self._apply_ground(s)
+        self.state = s
+        self.steps += 1
+        inv = self.rate_hz
+        self._accel = ((s[3] - v0x) * inv, (s[4] - v0y) * inv, (s[5] - v0z) * inv)
+
+    def _apply_ground(self, s: list) -> None:
+        if s[2] > 0.0:
+            self._on_ground = False
+            return
+        s[2] = 0.0
+        if s[5] < 0.0:
+            s[5] = 0.0
+        lv = self._levels
+        g1 = self.rotors.outputs(s[lv : lv + 4])[0]
+        up = self._body_z_up(s)
+        fz_ext = self.disturbances.last_wrench[2] if not self.disturbances.empty else 0.0
+        if g1 * up + fz_ext <= self.vehicle.weight_n:
+            # Resting on the legs: the ground carries what the rotors do not.
+            self._on_ground = True
+            s[3] = s[4] = s[5] = 0.0
+            rates = slice(9, 12) if self.model == "paper" else slice(10, 13)
+            s[rates] = [0.0, 0.0, 0.0]
+        else:
+            self._on_ground = False
+
+    def _body_z_up(self, s) -> float:
+        if self.model == "paper":
+            return math.cos(s[6]) * math.cos(s[7])
+        return 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])
+
+    # -- output ------------------------------------------------------------------------
+    def truth(self) -> TruthState:
+        s = self.state
+        lv = self._levels
+        levels = tuple(s[lv : lv + 4])
+        g1, g2, g3, g4, _ = self.rotors.outputs(levels)
+        if self.model == "paper":
+            euler = (s[6], s[7], s[8])
+            quat = quaternion_from_euler(*euler)
+            rates = body_rates_from_euler_rates(euler, (s[9], s[10], s[11]))
+        else:
+            quat = (s[6], s[7], s[8], s[9])
+            euler = euler_from_quaternion(quat)
+            rates = (s[10], s[11], s[12])
+        return TruthState(
+            time_s=self.time_s,
+            position_m=(s[0], s[1], s[2]),
+            velocity_m_s=(s[3], s[4], s[5]),
+            accel_m_s2=self._accel,
+            quaternion_wxyz=quat,
+            euler_rad=euler,
+            body_rate_rad_s=rates,
+            actuator_levels=levels,  # type: ignore[arg-type]
+            thrust_n=g1,
+            moments_nm=(g2, g3, g4),
+            on_ground=self._on_ground,
+        )

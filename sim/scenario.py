@@ -1,0 +1,124 @@
+"""The plant's part of a scenario file: model, vehicle, rate, sensors, home, disturbances.
+
+A scenario TOML file (the rest of it, references and controller, is read by ``hil``)::
+
+    name = "paper-2"
+    duration_s = 60.0
+    seed = 1
+
+    [plant]
+    model = "paper"          # or "rigid-body"
+    vehicle = "paper"        # a bundled name, a path, or an inline [plant.vehicle] table
+    rate_hz = 1000.0
+    integrator = "rk4"
+
+    [sensors]
+    profile = "rtk"          # or "standard", or a path
+    noise = true
+
+    [home]
+    lat_deg = 47.397742
+    lon_deg = 8.545594
+    alt_m = 488.0
+
+    [disturbances]
+    paper = true             # Eqs. 13-14
+    [[disturbances.fan]]     # any number of air profiles
+    shape = "step"
+    direction = [0.0, 1.0, 0.0]
+    speed_m_s = 3.0
+    start_s = 15.0
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from sim.config import Section, load_toml
+from sim.disturbances import DisturbanceSet, parse_disturbances
+from sim.dynamics import INTEGRATORS, MODEL_NAMES
+from sim.plant import InitialState, Plant
+from sim.sensors import Home, SensorProfile, SensorSuite, load_sensor_profile
+from sim.vehicle import Vehicle, load_vehicle, parse_vehicle
+
+
+@dataclass
+class PlantScenario:
+    name: str
+    duration_s: float
+    seed: int
+    model: str
+    vehicle: Vehicle
+    rate_hz: float
+    integrator: str
+    sensors: SensorProfile
+    home: Home
+    disturbances: Section  # kept as data: a DisturbanceSet is built fresh per flight
+    initial: InitialState
+
+    def build_disturbances(self) -> DisturbanceSet:
+        return parse_disturbances(self.disturbances, self.vehicle, self.seed)
+
+    def build_plant(self) -> Plant:
+        return Plant(
+            self.vehicle,
+            model=self.model,
+            rate_hz=self.rate_hz,
+            integrator=self.integrator,
+            disturbances=self.build_disturbances(),
+            initial=self.initial,
+        )
+
+    def build_sensors(self) -> SensorSuite:
+        return SensorSuite(self.sensors, self.vehicle.gravity_m_s2, self.home, self.seed)
+
+
+def parse_plant_scenario(root: Section, base_dir: Path | None = None) -> PlantScenario:
+    plant = root.table("plant")
+    model = plant.string("model", "rigid-body", choices=MODEL_NAMES)
+    vehicle_value = plant.data.get("vehicle", "paper")
+    if isinstance(vehicle_value, dict):
+        vehicle = parse_vehicle(plant.table("vehicle"))
+    else:
+        name = plant.string("vehicle")
+        candidate = (base_dir / name) if base_dir and name.endswith(".toml") else name
+        vehicle = load_vehicle(candidate)
+    sensors_s = root.table("sensors", default=None)
+    noise = sensors_s.boolean("noise") if sensors_s.has("noise") else None
+    profile_name = sensors_s.string("profile", "rtk")
+    if base_dir and profile_name.endswith(".toml"):
+        profile_name = str(base_dir / profile_name)
+    home_s = root.table("home", default=None)
+    defaults = Home()
+    home = Home(
+        lat_deg=home_s.number("lat_deg", defaults.lat_deg, ge=-90.0, le=90.0),
+        lon_deg=home_s.number("lon_deg", defaults.lon_deg, ge=-180.0, le=180.0),
+        alt_m=home_s.number("alt_m", defaults.alt_m),
+        mag_field_ned_gauss=home_s.vector("mag_field_ned_gauss", 3, default=list(defaults.mag_field_ned_gauss)),
+    )
+    init_s = root.table("initial", default=None)
+    initial = InitialState(
+        position_m=init_s.vector("position_m", 3, default=[0.0, 0.0, 0.0]),
+        euler_rad=init_s.vector("euler_rad", 3, default=[0.0, 0.0, 0.0]),
+    )
+    scenario = PlantScenario(
+        name=root.string("name"),
+        duration_s=root.number("duration_s", gt=0.0),
+        seed=root.integer("seed", 0, ge=0),
+        model=model,
+        vehicle=vehicle,
+        rate_hz=plant.number("rate_hz", 1000.0, gt=0.0),
+        integrator=plant.string("integrator", "rk4", choices=tuple(INTEGRATORS)),
+        sensors=load_sensor_profile(profile_name, noise=noise),
+        home=home,
+        disturbances=root.table("disturbances", default=None),
+        initial=initial,
+    )
+    scenario.build_disturbances()  # validate now, not at take-off
+    return scenario
+
+
+def load_plant_scenario(path: str | Path) -> PlantScenario:
+    path = Path(path)
+    return parse_plant_scenario(Section(load_toml(path), "scenario"), base_dir=path.parent)

@@ -1,0 +1,373 @@
+"""Sensor models: IMU (accelerometer, gyroscope, magnetometer), barometer, GPS.
+
+The sensors measure the plant's truth (paper frame: world NWU z-up, body FLU) and
+report what a flight board would: body **FRD** and world **NED**, MAVLink's
+conventions. This is the plant's one frame conversion; the companion converts
+back once at its link boundary.
+
+Noise model, per axis and per sample at rate f (period dt = 1/f):
+
+* white noise of density N (unit/√Hz) → standard deviation ``σ = N √f``;
+* bias random walk of density B (unit/s/√Hz): ``b ← b + B √dt · n``, so the bias
+  spread grows as ``B √t``; plus a constant initial bias;
+* GPS position errors optionally first-order Gauss–Markov with correlation time τ
+  (stationary σ unchanged), white when τ = 0.
+
+Every model draws from its own seeded generator, in blocks for speed. With
+``noise = false`` every noise and bias is zero and the readings are the truth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from sim.config import ConfigError, Section, load_toml
+from sim.plant import TruthState
+
+PROFILE_DIR = Path(__file__).parent / "sensor_profiles"
+
+WGS84_A_M = 6378137.0
+WGS84_E2 = 6.69437999014e-3
+ISA_P0_PA = 101325.0
+ISA_T0_K = 288.15
+ISA_LAPSE_K_M = 0.0065
+ISA_EXPONENT = 5.25588  # g M / (R L)
+
+
+# -- samples: what the board reports --------------------------------------------------
+@dataclass(frozen=True)
+class ImuSample:
+    time_s: float
+    accel_frd_m_s2: tuple[float, float, float]  # specific force; level at rest ≈ (0, 0, −g)
+    gyro_frd_rad_s: tuple[float, float, float]
+    mag_frd_gauss: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class BaroSample:
+    time_s: float
+    pressure_pa: float
+    temperature_c: float
+    pressure_altitude_m: float  # ISA altitude of the measured pressure (AMSL)
+
+
+@dataclass(frozen=True)
+class GpsSample:
+    time_s: float  # time of validity; the sample becomes available delay_s later
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # AMSL
+    vel_ned_m_s: tuple[float, float, float]
+    fix_type: int  # GPS_FIX_TYPE: 3 = 3D, 6 = RTK fixed
+    satellites: int
+    eph_m: float
+    epv_m: float
+
+
+# -- configuration --------------------------------------------------------------------
+@dataclass(frozen=True)
+class ImuConfig:
+    rate_hz: float
+    accel_noise_density: float  # m/s^2/sqrt(Hz)
+    accel_bias_random_walk: float  # m/s^3/sqrt(Hz)
+    accel_bias_initial: tuple[float, float, float]  # m/s^2, FRD
+    gyro_noise_density: float  # rad/s/sqrt(Hz)
+    gyro_bias_random_walk: float  # rad/s^2/sqrt(Hz)
+    gyro_bias_initial: tuple[float, float, float]  # rad/s, FRD
+    mag_noise_gauss: float  # standard deviation per sample
+
+    @property
+    def accel_noise_std(self) -> float:
+        return self.accel_noise_density * math.sqrt(self.rate_hz)
+
+    @property
+    def gyro_noise_std(self) -> float:
+        return self.gyro_noise_density * math.sqrt(self.rate_hz)
+
+
+@dataclass(frozen=True)
+class BaroConfig:
+    rate_hz: float
+    noise_pa: float
+
+
+@dataclass(frozen=True)
+class GpsConfig:
+    rate_hz: float
+    delay_s: float
+    horizontal_noise_m: float
+    vertical_noise_m: float
+    velocity_noise_m_s: float
+    correlation_time_s: float
+    fix_type: int
+    satellites: int
+
+
+@dataclass(frozen=True)
+class SensorProfile:
+    name: str
+    noise: bool
+    imu: ImuConfig
+    baro: BaroConfig
+    gps: GpsConfig
+
+
+@dataclass(frozen=True)
+class Home:
+    """Where the local frame's origin is on Earth, and the field there."""
+
+    lat_deg: float = 47.397742
+    lon_deg: float = 8.545594
+    alt_m: float = 488.0
+    mag_field_ned_gauss: tuple[float, float, float] = (0.21, 0.015, 0.42)
+
+
+def parse_sensor_profile(section: Section) -> SensorProfile:
+    imu = section.table("imu")
+    baro = section.table("baro")
+    gps = section.table("gps")
+    gps_rate = gps.number("rate_hz", gt=0.0)
+    if not 5.0 <= gps_rate <= 20.0:
+        raise ConfigError(f"{gps.path}.rate_hz: a GPS reports at 5-20 Hz, got {gps_rate}")
+    return SensorProfile(
+        name=section.string("name"),
+        noise=section.boolean("noise", True),
+        imu=ImuConfig(
+            rate_hz=imu.number("rate_hz", gt=0.0),
+            accel_noise_density=imu.number("accel_noise_density", ge=0.0),
+            accel_bias_random_walk=imu.number("accel_bias_random_walk", ge=0.0),
+            accel_bias_initial=imu.vector("accel_bias_initial", 3, default=[0.0, 0.0, 0.0]),
+            gyro_noise_density=imu.number("gyro_noise_density", ge=0.0),
+            gyro_bias_random_walk=imu.number("gyro_bias_random_walk", ge=0.0),
+            gyro_bias_initial=imu.vector("gyro_bias_initial", 3, default=[0.0, 0.0, 0.0]),
+            mag_noise_gauss=imu.number("mag_noise_gauss", ge=0.0),
+        ),
+        baro=BaroConfig(rate_hz=baro.number("rate_hz", gt=0.0), noise_pa=baro.number("noise_pa", ge=0.0)),
+        gps=GpsConfig(
+            rate_hz=gps_rate,
+            delay_s=gps.number("delay_s", ge=0.0),
+            horizontal_noise_m=gps.number("horizontal_noise_m", ge=0.0),
+            vertical_noise_m=gps.number("vertical_noise_m", ge=0.0),
+            velocity_noise_m_s=gps.number("velocity_noise_m_s", ge=0.0),
+            correlation_time_s=gps.number("correlation_time_s", 0.0, ge=0.0),
+            fix_type=gps.integer("fix_type", 3, ge=0),
+            satellites=gps.integer("satellites", 12, ge=0),
+        ),
+    )
+
+
+def load_sensor_profile(name_or_path: str | Path, *, noise: bool | None = None) -> SensorProfile:
+    """Load a bundled profile (``rtk``, ``standard``) or a TOML file; ``noise`` overrides the switch."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = PROFILE_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            known = ", ".join(sorted(p.stem for p in PROFILE_DIR.glob("*.toml")))
+            raise ConfigError(f"sensors: unknown sensor profile {str(name_or_path)!r}; bundled: {known}")
+    profile = parse_sensor_profile(Section(load_toml(path), "sensors"))
+    return profile if noise is None else replace(profile, noise=noise)
+
+
+# -- noise ----------------------------------------------------------------------------
+class NormalBlocks:
+    """Seeded standard-normal vectors of a fixed width, drawn in blocks (cheap per call)."""
+
+    BLOCK = 4096
+
+    def __init__(self, seed: int, stream: int, width: int) -> None:
+        self._rng = np.random.default_rng([seed, stream])
+        self._width = width
+        self._rows: list = []
+        self._i = 0
+
+    def next(self) -> list:
+        if self._i >= len(self._rows):
+            self._rows = self._rng.standard_normal((self.BLOCK, self._width)).tolist()
+            self._i = 0
+        row = self._rows[self._i]
+        self._i += 1
+        return row
+
+
+class _Schedule:
+    """Sample times ``k / rate`` on the plant's clock, without accumulated rounding."""
+
+    def __init__(self, rate_hz: float) -> None:
+        self.rate_hz = rate_hz
+        self.count: int | None = None
+
+    def due(self, t: float) -> bool:
+        if self.count is None:  # the first grid point at or after the first look
+            self.count = math.ceil(t * self.rate_hz - 1e-6)
+        if t + 1e-9 >= self.count / self.rate_hz:
+            self.count += 1
+            return True
+        return False
+
+
+# -- models ---------------------------------------------------------------------------
+class Imu:
+    """Accelerometer, gyroscope and magnetometer, sampled together at ``rate_hz``."""
+
+    def __init__(self, cfg: ImuConfig, home: Home, gravity_m_s2: float, noise: bool, seed: int) -> None:
+        self.cfg = cfg
+        self.noise = noise
+        self.gravity = gravity_m_s2
+        n, e, d = home.mag_field_ned_gauss
+        self._mag_world = (n, -e, -d)  # NED → NWU
+        self._schedule = _Schedule(cfg.rate_hz)
+        self._normals = NormalBlocks(seed, 1, 15)
+        dt = 1.0 / cfg.rate_hz
+        if noise:
+            self._sa, self._sg, self._sm = cfg.accel_noise_std, cfg.gyro_noise_std, cfg.mag_noise_gauss
+            self._wa = cfg.accel_bias_random_walk * math.sqrt(dt)
+            self._wg = cfg.gyro_bias_random_walk * math.sqrt(dt)
+            self.accel_bias = list(cfg.accel_bias_initial)
+            self.gyro_bias = list(cfg.gyro_bias_initial)
+        else:
+            self._sa = self._sg = self._sm = self._wa = self._wg = 0.0
+            self.accel_bias = [0.0, 0.0, 0.0]
+            self.gyro_bias = [0.0, 0.0, 0.0]
+
+    def sample(self, truth: TruthState) -> ImuSample | None:
+        if not self._schedule.due(truth.time_s):
+            return None
+        w, x, y, z = truth.quaternion_wxyz
+        # Rows of Rᵀ (world → body FLU); then FLU → FRD negates y and z.
+        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)
+        r10, r11, r12 = 2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)
+        r20, r21, r22 = 2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)
+        ax, ay, az = truth.accel_m_s2
+        az += self.gravity
+        mx, my, mz = self._mag_world
+        p, qr, r = truth.body_rate_rad_s
+        accel = [r00 * ax + r01 * ay + r02 * az, -(r10 * ax + r11 * ay + r12 * az), -(r20 * ax + r21 * ay + r22 * az)]
+        gyro = [p, -qr, -r]
+        mag = [r00 * mx + r01 * my + r02 * mz, -(r10 * mx + r11 * my + r12 * mz), -(r20 * mx + r21 * my + r22 * mz)]
+        if self.noise:
+            n = self._normals.next()
+            ab, gb = self.accel_bias, self.gyro_bias
+            sa, sg, sm, wa, wg = self._sa, self._sg, self._sm, self._wa, self._wg
+            for i in (0, 1, 2):
+                ab[i] += wa * n[9 + i]
+                gb[i] += wg * n[12 + i]
+                accel[i] += ab[i] + sa * n[i]
+                gyro[i] += gb[i] + sg * n[3 + i]
+                mag[i] += sm * n[6 + i]
+        return ImuSample(truth.time_s, tuple(accel), tuple(gyro), tuple(mag))  # type: ignore[arg-type]
+
+
+def isa_pressure_pa(altitude_m: float) -> float:
+    """ISA static pressure (Pa) at a geopotential altitude (m AMSL), troposphere."""
+    return ISA_P0_PA * (1.0 - ISA_LAPSE_K_M * altitude_m / ISA_T0_K) ** ISA_EXPONENT
+
+
+def isa_altitude_m(pressure_pa: float) -> float:
+    """Inverse of :func:`isa_pressure_pa`."""
+    return ISA_T0_K / ISA_LAPSE_K_M * (1.0 - (pressure_pa / ISA_P0_PA) ** (1.0 / ISA_EXPONENT))
+
+
+class Barometer:
+    def __init__(self, cfg: BaroConfig, home: Home, noise: bool, seed: int) -> None:
+        self.cfg = cfg
+        self.home = home
+        self._sigma = cfg.noise_pa if noise else 0.0
+        self._schedule = _Schedule(cfg.rate_hz)
+        self._normals = NormalBlocks(seed, 2, 1)
+
+    def sample(self, truth: TruthState) -> BaroSample | None:
+        if not self._schedule.due(truth.time_s):
+            return None
+        alt = self.home.alt_m + truth.position_m[2]
+        pressure = isa_pressure_pa(alt)
+        if self._sigma:
+            pressure += self._sigma * self._normals.next()[0]
+        temperature_c = ISA_T0_K - ISA_LAPSE_K_M * alt - 273.15
+        return BaroSample(truth.time_s, pressure, temperature_c, isa_altitude_m(pressure))
+
+
+class Gps:
+    """Position (lat/lon/alt around ``home``) and NED velocity, reported ``delay_s`` late."""
+
+    def __init__(self, cfg: GpsConfig, home: Home, noise: bool, seed: int) -> None:
+        self.cfg = cfg
+        self.home = home
+        self.noise = noise
+        lat0 = math.radians(home.lat_deg)
+        k = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
+        self.meridian_radius_m = WGS84_A_M * (1.0 - WGS84_E2) / k**1.5
+        self.normal_radius_m = WGS84_A_M / math.sqrt(k)
+        self._cos_lat0 = math.cos(lat0)
+        self._schedule = _Schedule(cfg.rate_hz)
+        self._normals = NormalBlocks(seed, 3, 6)
+        self._pending: list[GpsSample] = []
+        dt = 1.0 / cfg.rate_hz
+        tau = cfg.correlation_time_s
+        self._phi = math.exp(-dt / tau) if tau > 0 else 0.0
+        self._err = [0.0, 0.0, 0.0]
+
+    def measure(self, truth: TruthState) -> GpsSample:
+        """The fix for the truth now (without the reporting delay)."""
+        north, west, up = truth.position_m
+        vx, vy, vz = truth.velocity_m_s
+        vel = [vx, -vy, -vz]
+        err = self._err
+        cfg = self.cfg
+        if self.noise:
+            n = self._normals.next()
+            phi = self._phi
+            c = math.sqrt(1.0 - phi * phi)
+            sig = (cfg.horizontal_noise_m, cfg.horizontal_noise_m, cfg.vertical_noise_m)
+            for i in range(3):
+                err[i] = phi * err[i] + c * sig[i] * n[i]
+                vel[i] += cfg.velocity_noise_m_s * n[3 + i]
+        lat = self.home.lat_deg + math.degrees((north + err[0]) / self.meridian_radius_m)
+        lon = self.home.lon_deg + math.degrees((-west + err[1]) / (self.normal_radius_m * self._cos_lat0))
+        return GpsSample(
+            time_s=truth.time_s,
+            lat_deg=lat,
+            lon_deg=lon,
+            alt_m=self.home.alt_m + up + err[2],
+            vel_ned_m_s=tuple(vel),  # type: ignore[arg-type]
+            fix_type=cfg.fix_type,
+            satellites=cfg.satellites,
+            eph_m=max(cfg.horizontal_noise_m, 0.01),
+            epv_m=max(cfg.vertical_noise_m, 0.01),
+        )
+
+    def sample(self, truth: TruthState) -> GpsSample | None:
+        """The fix that becomes available now, if any (measured ``delay_s`` ago)."""
+        if self._schedule.due(truth.time_s):
+            self._pending.append(self.measure(truth))
+        if self._pending and truth.time_s + 1e-9 >= self._pending[0].time_s + self.cfg.delay_s:
+            return self._pending.pop(0)
+        return None
+
+    def local_from_fix(self, sample: GpsSample) -> tuple[float, float, float]:
+        """(north, east, down) metres of a fix relative to home: the inverse of ``measure``."""
+        north = math.radians(sample.lat_deg - self.home.lat_deg) * self.meridian_radius_m
+        east = math.radians(sample.lon_deg - self.home.lon_deg) * self.normal_radius_m * self._cos_lat0
+        return north, east, -(sample.alt_m - self.home.alt_m)
+
+
+class SensorSuite:
+    """The board's sensors. ``update(truth)`` returns the samples that are ready now."""
+
+    def __init__(self, profile: SensorProfile, gravity_m_s2: float, home: Home | None = None, seed: int = 0) -> None:
+        self.profile = profile
+        self.home = home or Home()
+        self.imu = Imu(profile.imu, self.home, gravity_m_s2, profile.noise, seed)
+        self.baro = Barometer(profile.baro, self.home, profile.noise, seed)
+        self.gps = Gps(profile.gps, self.home, profile.noise, seed)
+
+    def update(self, truth: TruthState) -> list:
+        out = []
+        for sensor in (self.imu, self.baro, self.gps):
+            s = sensor.sample(truth)
+            if s is not None:
+                out.append(s)
+        return out

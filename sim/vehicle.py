@@ -1,0 +1,197 @@
+"""Vehicle parameters: mass, inertia, geometry, drag and the actuator model.
+
+Frames (MATH.md §1): the world frame is the paper's, z up; we fix it as
+NWU (x north, y west, z up) so that NED is one rotation of π about x away.
+The body frame is FLU (x forward, y left, z up); FRD is again π about x.
+
+Rotors are numbered in the PX4 quad-X order: 1 front-right, 2 rear-left,
+3 front-left, 4 rear-right, each at ``arm_length_m`` from the centre on the
+diagonals. ``rotor_spin`` gives each rotor's spin sense seen from above:
++1 counter-clockwise (angular velocity along body +z), −1 clockwise. PX4's
+quad-X is (+1, +1, −1, −1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from sim.config import ConfigError, Section, load_toml
+
+VEHICLE_DIR = Path(__file__).parent / "vehicles"
+
+#: Unit direction of each rotor's position in the body FLU xy plane (PX4 quad-X order).
+ROTOR_DIRECTIONS_FLU = (
+    (math.sqrt(0.5), -math.sqrt(0.5)),  # 1 front-right
+    (-math.sqrt(0.5), math.sqrt(0.5)),  # 2 rear-left
+    (math.sqrt(0.5), math.sqrt(0.5)),  # 3 front-left
+    (-math.sqrt(0.5), -math.sqrt(0.5)),  # 4 rear-right
+)
+
+
+@dataclass(frozen=True)
+class QuadraticActuator:
+    """Rotor commanded in speed (rad/s): thrust ``kf ω²`` N, drag moment ``km ω²`` N·m."""
+
+    thrust_coefficient: float  # kf, N/(rad/s)^2
+    moment_coefficient: float  # km, N·m/(rad/s)^2
+    speed_min_rad_s: float
+    speed_max_rad_s: float
+    time_constant_s: float  # first-order lag of the rotor speed; 0 = ideal
+
+    kind = "quadratic"
+
+    @property
+    def command_min(self) -> float:
+        return self.speed_min_rad_s
+
+    @property
+    def command_max(self) -> float:
+        return self.speed_max_rad_s
+
+    def thrust_n(self, level: float) -> float:
+        return self.thrust_coefficient * level * level
+
+    def max_thrust_n(self) -> float:
+        return self.thrust_n(self.speed_max_rad_s)
+
+    def level_for_thrust(self, thrust_n: float) -> float:
+        """Rotor speed (rad/s) that gives ``thrust_n``."""
+        return math.sqrt(max(thrust_n, 0.0) / self.thrust_coefficient)
+
+
+@dataclass(frozen=True)
+class LinearActuator:
+    """Rotor commanded by a normalised level u in 0..1: thrust ``u · max_thrust_n``.
+
+    The drag moment is ``yaw_moment_per_thrust_m`` times the thrust, and the rotor
+    spin used for the gyroscopic torque is ``speed_max_rad_s · sqrt(u)`` (thrust
+    grows with the square of the speed).
+    """
+
+    max_thrust_per_rotor_n: float
+    yaw_moment_per_thrust_m: float
+    speed_max_rad_s: float
+    time_constant_s: float  # first-order lag of the level u; 0 = ideal
+
+    kind = "linear"
+    command_min = 0.0
+    command_max = 1.0
+
+    def thrust_n(self, level: float) -> float:
+        return self.max_thrust_per_rotor_n * level
+
+    def max_thrust_n(self) -> float:
+        return self.max_thrust_per_rotor_n
+
+    def level_for_thrust(self, thrust_n: float) -> float:
+        """Normalised command (0..1) that gives ``thrust_n``."""
+        return max(thrust_n, 0.0) / self.max_thrust_per_rotor_n
+
+
+@dataclass(frozen=True)
+class Aero:
+    """Bluff-body drag used by the air-driven disturbances (fan, wind, turbulence).
+
+    Force ``½ ρ Cd A |w − v| (w − v)`` with w the air velocity and v the vehicle's,
+    applied at ``center_of_pressure_m`` (body FLU, from the centre of mass) so an
+    offset centre of pressure also gives a torque.
+    """
+
+    frontal_area_m2: float
+    drag_coefficient: float
+    air_density_kg_m3: float
+    center_of_pressure_m: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    name: str
+    mass_kg: float
+    gravity_m_s2: float
+    arm_length_m: float
+    inertia_kg_m2: tuple[float, float, float]  # diag(Ix, Iy, Iz), body axes
+    rotor_inertia_kg_m2: float  # Jr
+    rotational_drag_nms_rad: tuple[float, float, float]  # Kax, Kay, Kaz
+    translational_drag_ns_m: tuple[float, float, float]  # kx, ky, kz (world axes)
+    rotor_spin: tuple[int, int, int, int]
+    actuator: QuadraticActuator | LinearActuator
+    aero: Aero
+
+    @property
+    def weight_n(self) -> float:
+        return self.mass_kg * self.gravity_m_s2
+
+    def hover_level(self) -> float:
+        """Actuator level (rad/s or 0..1) at which four rotors carry the weight."""
+        return self.actuator.level_for_thrust(self.weight_n / 4.0)
+
+    def yaw_moment_per_thrust_m(self) -> float:
+        act = self.actuator
+        if isinstance(act, QuadraticActuator):
+            return act.moment_coefficient / act.thrust_coefficient
+        return act.yaw_moment_per_thrust_m
+
+
+def parse_vehicle(section: Section) -> Vehicle:
+    """Build a :class:`Vehicle` from a TOML table, naming the field on any error."""
+    spin = section.vector("rotor_spin", 4, default=[1, 1, -1, -1])
+    if any(s not in (1.0, -1.0) for s in spin) or sum(spin) != 0:
+        raise ConfigError(f"{section.path}.rotor_spin: must be four of +1/-1 summing to 0, got {list(spin)}")
+    act_s = section.table("actuator")
+    kind = act_s.string("kind", choices=("quadratic", "linear"))
+    if kind == "quadratic":
+        speed_min = act_s.number("speed_min_rad_s", 0.0, ge=0.0)
+        actuator: QuadraticActuator | LinearActuator = QuadraticActuator(
+            thrust_coefficient=act_s.number("thrust_coefficient_n_per_rad2_s2", gt=0.0),
+            moment_coefficient=act_s.number("moment_coefficient_nm_per_rad2_s2", ge=0.0),
+            speed_min_rad_s=speed_min,
+            speed_max_rad_s=act_s.number("speed_max_rad_s", gt=speed_min),
+            time_constant_s=act_s.number("time_constant_s", 0.0, ge=0.0),
+        )
+    else:
+        actuator = LinearActuator(
+            max_thrust_per_rotor_n=act_s.number("max_thrust_per_rotor_n", gt=0.0),
+            yaw_moment_per_thrust_m=act_s.number("yaw_moment_per_thrust_m", ge=0.0),
+            speed_max_rad_s=act_s.number("speed_max_rad_s", gt=0.0),
+            time_constant_s=act_s.number("time_constant_s", 0.0, ge=0.0),
+        )
+    aero_s = section.table("aero", default=None)
+    aero = Aero(
+        frontal_area_m2=aero_s.number("frontal_area_m2", 0.0, ge=0.0),
+        drag_coefficient=aero_s.number("drag_coefficient", 1.0, ge=0.0),
+        air_density_kg_m3=aero_s.number("air_density_kg_m3", 1.225, gt=0.0),
+        center_of_pressure_m=aero_s.vector("center_of_pressure_m", 3, default=[0.0, 0.0, 0.0]),
+    )
+    vehicle = Vehicle(
+        name=section.string("name"),
+        mass_kg=section.number("mass_kg", gt=0.0),
+        gravity_m_s2=section.number("gravity_m_s2", gt=0.0),
+        arm_length_m=section.number("arm_length_m", gt=0.0),
+        inertia_kg_m2=section.vector("inertia_kg_m2", 3, gt=0.0),
+        rotor_inertia_kg_m2=section.number("rotor_inertia_kg_m2", ge=0.0),
+        rotational_drag_nms_rad=section.vector("rotational_drag_nms_rad", 3, ge=0.0),
+        translational_drag_ns_m=section.vector("translational_drag_ns_m", 3, ge=0.0),
+        rotor_spin=tuple(int(s) for s in spin),  # type: ignore[arg-type]
+        actuator=actuator,
+        aero=aero,
+    )
+    if 4.0 * actuator.max_thrust_n() <= vehicle.weight_n:
+        raise ConfigError(
+            f"{section.path}.actuator: four rotors give at most {4 * actuator.max_thrust_n():.3f} N, "
+            f"which cannot lift the weight {vehicle.weight_n:.3f} N"
+        )
+    return vehicle
+
+
+def load_vehicle(name_or_path: str | Path) -> Vehicle:
+    """Load a vehicle by bundled name (``paper``, ``compact``) or by TOML path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = VEHICLE_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            known = ", ".join(sorted(p.stem for p in VEHICLE_DIR.glob("*.toml")))
+            raise ConfigError(f"vehicle: unknown vehicle {str(name_or_path)!r}; bundled: {known}")
+    data = load_toml(path)
+    return parse_vehicle(Section(data, "vehicle"))

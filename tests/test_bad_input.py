@@ -1,0 +1,130 @@
+"""Bad vehicle and scenario files fail naming the field; bad rotor commands never reach the state."""
+
+import math
+import textwrap
+
+import pytest
+
+from sim.config import ConfigError
+from sim.plant import InitialState, Plant
+from sim.scenario import load_plant_scenario
+from sim.vehicle import VEHICLE_DIR, load_vehicle
+
+
+def _write(tmp_path, name, text):
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def _paper_vehicle_text(**replace):
+    text = (VEHICLE_DIR / "paper.toml").read_text()
+    for old, new in replace.items():
+        assert old in text
+        text = text.replace(old, new)
+    return text
+
+
+@pytest.mark.parametrize(
+    "old,new,field",
+    [
+        ("mass_kg = 0.74", "mass_kg = -0.74", "vehicle.mass_kg: must be > 0"),
+        ("mass_kg = 0.74", "mass_kg = nan", "vehicle.mass_kg: must be finite"),
+        ("mass_kg = 0.74", "", "vehicle.mass_kg: missing field"),
+        ("inertia_kg_m2 = [2.24e-3, 2.98e-3, 4.80e-3]", "inertia_kg_m2 = [2.24e-3, -2.98e-3, 4.80e-3]",
+         "vehicle.inertia_kg_m2[1]: must be > 0"),
+        ("inertia_kg_m2 = [2.24e-3, 2.98e-3, 4.80e-3]", "inertia_kg_m2 = [2.24e-3, 2.98e-3]",
+         "vehicle.inertia_kg_m2: must be a list of 3"),
+        ('kind = "quadratic"', 'kind = "turbine"', "vehicle.actuator.kind: unknown value 'turbine'"),
+        ("thrust_coefficient_n_per_rad2_s2 = 8.05e-6", "thrust_coefficient_n_per_rad2_s2 = inf",
+         "vehicle.actuator.thrust_coefficient_n_per_rad2_s2: must be finite"),
+        ("speed_max_rad_s = 1000.0", "speed_max_rad_s = 400.0", "cannot lift the weight"),
+        ("rotor_spin = [1, 1, -1, -1]", "rotor_spin = [1, 1, 1, -1]", "vehicle.rotor_spin"),
+    ],
+)
+def test_bad_vehicle_file_names_the_field(tmp_path, old, new, field):
+    path = _write(tmp_path, "v.toml", _paper_vehicle_text(**{old: new}))
+    with pytest.raises(ConfigError, match=field.replace("[", r"\[").replace("]", r"\]")):
+        load_vehicle(path)
+
+
+SCENARIO = """\
+name = "s"
+duration_s = 10.0
+seed = 3
+[plant]
+model = "paper"
+vehicle = "paper"
+rate_hz = 1000.0
+[sensors]
+profile = "rtk"
+[disturbances]
+paper = true
+"""
+
+
+@pytest.mark.parametrize(
+    "old,new,field",
+    [
+        ('model = "paper"', 'model = "quadcopter"', "scenario.plant.model: unknown value 'quadcopter'"),
+        ("rate_hz = 1000.0", "rate_hz = nan", "scenario.plant.rate_hz: must be finite"),
+        ("duration_s = 10.0", "duration_s = -1.0", "scenario.duration_s: must be > 0"),
+        ('name = "s"', "", "scenario.name: missing field"),
+        ('vehicle = "paper"', 'vehicle = "blimp"', "unknown vehicle 'blimp'"),
+        ('profile = "rtk"', 'profile = "survey"', "unknown sensor profile 'survey'"),
+        ("paper = true", '[[disturbances.fan]]\nshape = "step"\ndirection = [0, 0, 0]\nspeed_m_s = 2.0',
+         r"scenario.disturbances.fan\[0\].direction: must not be the zero vector"),
+        ("paper = true", '[[disturbances.fan]]\nshape = "puff"\ndirection = [1, 0, 0]\nspeed_m_s = 2.0',
+         r"scenario.disturbances.fan\[0\].shape: unknown value 'puff'"),
+    ],
+)
+def test_bad_scenario_file_names_the_field(tmp_path, old, new, field):
+    assert old in SCENARIO
+    path = _write(tmp_path, "s.toml", SCENARIO.replace(old, new))
+    with pytest.raises(ConfigError, match=field):
+        load_plant_scenario(path)
+
+
+def test_good_scenario_loads(tmp_path):
+    scenario = load_plant_scenario(_write(tmp_path, "s.toml", SCENARIO))
+    plant = scenario.build_plant()
+    assert plant.model == "paper" and plant.dt_s == 1e-3 and len(plant.disturbances.direct) == 1
+
+
+def test_inline_vehicle_with_a_negative_mass_names_the_field(tmp_path):
+    text = SCENARIO.replace('vehicle = "paper"\n', "") + "\n[plant.vehicle]\n" + _paper_vehicle_text(
+        **{"mass_kg = 0.74": "mass_kg = -1.0"}
+    ).replace("[actuator]", "[plant.vehicle.actuator]").replace("[aero]", "[plant.vehicle.aero]")
+    with pytest.raises(ConfigError, match="plant.vehicle.mass_kg: must be > 0"):
+        load_plant_scenario(_write(tmp_path, "s.toml", text))
+
+
+def test_nan_and_out_of_range_rotor_commands_are_counted_and_never_reach_the_state():
+    vehicle = load_vehicle("paper")
+    h = vehicle.hover_level()
+    init = InitialState(position_m=(0, 0, 5), actuator_levels=(h,) * 4)
+    reference = Plant(vehicle, model="rigid-body", initial=init)
+    plant = Plant(vehicle, model="rigid-body", initial=init)
+    for k in range(200):
+        reference.step((h,) * 4)
+        bad = (h, math.nan, h, h) if k % 3 == 0 else (h, h, math.inf, h) if k % 3 == 1 else (h, h, h, -math.inf)
+        plant.step((h,) * 4)
+        plant.step(bad)  # rejected: the previous command is held
+        reference.step((h,) * 4)
+    assert plant.state == reference.state
+    assert all(math.isfinite(v) for v in plant.state)
+    assert plant.counters.rejected_non_finite == 200
+    assert plant.counters.accepted == 200
+
+    plant.step((2000.0, -5.0, h, h))
+    assert plant.command == (1000.0, 0.0, h, h)
+    assert plant.counters.clamped == 1
+    with pytest.raises(ValueError, match="rotor command: expected 4 values"):
+        plant.step((h, h, h))
+
+
+def test_unknown_model_and_unstable_lag_are_refused():
+    with pytest.raises(ConfigError, match="model: unknown dynamics model 'euler-angles'"):
+        Plant(load_vehicle("paper"), model="euler-angles")
+    with pytest.raises(ConfigError, match="vehicle.actuator.time_constant_s"):
+        Plant(load_vehicle("compact"), rate_hz=250.0)  # 5 ms lag at a 4 ms step
