@@ -199,6 +199,7 @@ class Plant:
         if self._ideal_actuator:
             lv = self._levels
             s[lv], s[lv + 1], s[lv + 2], s[lv + 3] = cmd
+        prev = s
         v0x, v0y, v0z = s[3], s[4], s[5]
         s = self._step(self._f, t, s, cmd, ext, self.dt_s)
         if self._quaternion:
@@ -206,13 +207,13 @@ class Plant:
             n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             s[6], s[7], s[8], s[9] = qw * n, qx * n, qy * n, qz * n
         if self.ground and (s[2] <= 0.0 or self._on_ground):
-            self._apply_ground(s)
+            self._apply_ground(s, prev)
         self.state = s
         self.steps += 1
         inv = self.rate_hz
         self._accel = ((s[3] - v0x) * inv, (s[4] - v0y) * inv, (s[5] - v0z) * inv)
 
-    def _apply_ground(self, s: list) -> None:
+    def _apply_ground(self, s: list, prev: list) -> None:
         if s[2] > 0.0:
             self._on_ground = False
             return
@@ -224,11 +225,17 @@ class Plant:
         up = self._body_z_up(s)
         fz_ext = self.disturbances.last_wrench[2] if not self.disturbances.empty else 0.0
         if g1 * up + fz_ext <= self.vehicle.weight_n:
-            # Resting on the legs: the ground carries what the rotors do not.
+            # Resting on the legs: the ground carries what the rotors do not, and the
+            # legs and friction hold the pose (position and attitude of the step's start).
             self._on_ground = True
+            s[0], s[1] = prev[0], prev[1]
             s[3] = s[4] = s[5] = 0.0
-            rates = slice(9, 12) if self.model == "paper" else slice(10, 13)
-            s[rates] = [0.0, 0.0, 0.0]
+            if self.model == "paper":
+                s[6:9] = prev[6:9]
+                s[9:12] = [0.0, 0.0, 0.0]
+            else:
+                s[6:10] = prev[6:10]
+                s[10:13] = [0.0, 0.0, 0.0]
         else:
             self._on_ground = False
 

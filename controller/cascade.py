@@ -1,0 +1,255 @@
+"""The cascade of Figure 2: position loop → (Γ1, φd, θd) → attitude loop → (Γ2, Γ3, Γ4) → mixer.
+
+Pure: ``step(state, reference)`` once per control period, no clock, no I/O.
+
+* Outer loop: x, y, z with ``b = 1``, ``F = j9 ẋ, j10 ẏ, j11 ż`` → Γx, Γy, Γz, limited to
+  ``±g·tan(max_tilt)`` horizontally and ``[−0.8 g, +g]`` vertically.
+* Eq. 3 turns them into Γ1, θd, φd (with ψd from the reference). The tilt is limited
+  to ``max_tilt_rad`` with vertical priority: (Γx, Γy) is scaled down to fit, and the
+  position law is told (its switching integrals stop growing into the limit).
+* φd and θd have no closed-form rates: a critically damped second-order filter
+  (natural frequency ``attitude_filter_hz``, default 20 Hz) gives the filtered
+  reference and its first two derivatives, which are what the attitude loop tracks.
+* Inner loop: φ, θ, ψ with ``b = 1/I`` and ``F`` from Eq. 1 (Euler rates from the
+  body rates; Ω_r from the last rotor command). Moments are limited to what one axis
+  can have at the hover collective.
+* Mixer: attitude first (:mod:`controller.mixer`).
+
+Landing: when the reference is on the ground (``z_ref ≤ land_height_m`` and at rest)
+and the vehicle is there too (``z ≤ land_height_m``, ``|ż| < 0.3 m/s``), the vehicle
+is landed: the rotors go to their minimum command and the laws are reset, so no
+integrator winds up against the ground (a real stack's land detector does the same).
+
+Bad input: a non-finite state or reference reaches no output. The step is refused,
+counted in :attr:`CascadeController.faults`, the fractional memories are not fed, and
+the documented safe output is returned: the last good collective thrust with zero
+moments (a level, thrust-holding command that a board's failsafe then takes over).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from controller.laws import LAWS, BsmcGains, FosmcGains, FtfosmcGains
+from controller.mixer import Mixer
+from controller.model import VehicleModel
+from controller.reference import ReferenceSample
+
+
+@dataclass(frozen=True)
+class StateEstimate:
+    """The state the controller needs, in the paper's frame (world z up, body FLU)."""
+
+    position_m: tuple[float, float, float]
+    velocity_m_s: tuple[float, float, float]
+    euler_rad: tuple[float, float, float]
+    body_rate_rad_s: tuple[float, float, float]
+
+
+@dataclass
+class ControlOutput:
+    thrust_n: float  # Γ1 demanded
+    moments_nm: np.ndarray  # Γ2, Γ3, Γ4 demanded
+    levels: np.ndarray  # rotor commands after the mixer
+    achieved: np.ndarray  # Γ1..Γ4 the rotor commands produce
+    attitude_ref_rad: np.ndarray  # φr, θr, ψr (filtered)
+    attitude_rate_ref_rad_s: np.ndarray
+    sliding: np.ndarray  # six sliding variables: x y z φ θ ψ
+    errors: np.ndarray  # six tracking errors
+    virtual_accel: np.ndarray  # Γx, Γy, Γz
+    valid: bool
+
+
+def euler_rates(euler, rates) -> np.ndarray:
+    ph, th, _ = euler
+    p, q, r = rates
+    cph, sph, cth, tth = math.cos(ph), math.sin(ph), math.cos(th), math.tan(th)
+    return np.array([p + sph * tth * q + cph * tth * r, cph * q - sph * r, (sph * q + cph * r) / cth])
+
+
+def wrap_pi(a):
+    return (a + np.pi) % (2 * np.pi) - np.pi
+
+
+class SecondOrderFilter:
+    """Critically damped ``ẍ = ω²(u − x) − 2ω ẋ``, discretised exactly per step (ZOH)."""
+
+    def __init__(self, channels: int, natural_hz: float, dt_s: float) -> None:
+        w = 2 * math.pi * natural_hz
+        a = np.array([[0.0, 1.0], [-w * w, -2 * w]])
+        b = np.array([0.0, w * w])
+        from scipy.linalg import expm
+
+        m = np.zeros((3, 3))
+        m[:2, :2] = a * dt_s
+        m[:2, 2] = b * dt_s
+        e = expm(m)
+        self._ad, self._bd = e[:2, :2], e[:2, 2]
+        self._a, self._b = a, b
+        self.state = None
+        self.channels = channels
+
+    def step(self, u):
+        u = np.asarray(u, dtype=float)
+        if self.state is None:
+            self.state = np.stack([u, np.zeros_like(u)])  # start at rest on the input
+        self.state = self._ad @ self.state + np.outer(self._bd, u)
+        x, dx = self.state
+        ddx = self._a[1, 0] * x + self._a[1, 1] * dx + self._b[1] * u
+        return x.copy(), dx.copy(), ddx
+
+    def reset(self) -> None:
+        self.state = None
+
+
+def make_law(name: str, axes: int, dt_s: float, gains=None):
+    if name not in LAWS:
+        raise ValueError(f"controller: unknown law {name!r}; expected one of {', '.join(LAWS)}")
+    return LAWS[name](axes, dt_s, gains)
+
+
+DEFAULT_GAINS = {"ftfosmc": FtfosmcGains, "fosmc": FosmcGains, "bsmc": BsmcGains}
+
+
+class CascadeController:
+    def __init__(
+        self,
+        model: VehicleModel,
+        law: str = "ftfosmc",
+        dt_s: float = 1e-3,
+        position_gains=None,
+        attitude_gains=None,
+        max_tilt_rad: float = math.radians(35.0),
+        attitude_filter_hz: float = 20.0,
+        land_height_m: float = 0.03,
+    ) -> None:
+        self.land_height_m = land_height_m
+        self.landed = False
+        self.model = model
+        self.law_name = law
+        self.dt_s = dt_s
+        self.position_law = make_law(law, 3, dt_s, position_gains)
+        self.attitude_law = make_law(law, 3, dt_s, attitude_gains)
+        self.mixer = Mixer(model)
+        self.max_tilt_rad = max_tilt_rad
+        self.filter = SecondOrderFilter(2, attitude_filter_hz, dt_s)
+        self._j = model.j_coefficients()
+        g = model.gravity_m_s2
+        a_xy = g * math.tan(max_tilt_rad)
+        self._pos_lo = np.array([-a_xy, -a_xy, -0.8 * g])
+        self._pos_hi = np.array([a_xy, a_xy, g])
+        lim = self.mixer.moment_limits()
+        self._mom_lo, self._mom_hi = -lim, lim
+        self._b_att = 1.0 / np.asarray(model.inertia_kg_m2)
+        self._b_pos = np.ones(3)
+        self.faults = 0
+        self.reset()
+
+    @property
+    def fractional_channels(self) -> int:
+        return self.position_law.fractional_channels + self.attitude_law.fractional_channels
+
+    def reset(self) -> None:
+        self.position_law.reset()
+        self.attitude_law.reset()
+        self.filter.reset()
+        self._levels = self.mixer.hover_levels()
+        self._last_thrust = self.model.weight_n
+
+    def _safe_output(self) -> ControlOutput:
+        mix = self.mixer.mix(self._last_thrust, (0.0, 0.0, 0.0))
+        z = np.zeros(3)
+        nan6 = np.full(6, np.nan)
+        return ControlOutput(self._last_thrust, z, mix.levels, mix.achieved, z, z, nan6, nan6, z, False)
+
+    def step(self, state: StateEstimate, ref: ReferenceSample) -> ControlOutput:
+        pos = np.asarray(state.position_m, dtype=float)
+        vel = np.asarray(state.velocity_m_s, dtype=float)
+        eul = np.asarray(state.euler_rad, dtype=float)
+        rates = np.asarray(state.body_rate_rad_s, dtype=float)
+        pd = np.asarray(ref.position_m, dtype=float)
+        vd = np.asarray(ref.velocity_m_s, dtype=float)
+        ad = np.asarray(ref.accel_m_s2, dtype=float)
+        if not (np.isfinite(pos).all() and np.isfinite(vel).all() and np.isfinite(eul).all()
+                and np.isfinite(rates).all() and np.isfinite(pd).all() and np.isfinite(vd).all()
+                and np.isfinite(ad).all() and math.isfinite(ref.yaw_rad) and math.isfinite(ref.yaw_rate_rad_s)
+                and math.isfinite(ref.yaw_accel_rad_s2) and abs(eul[1]) < 0.5 * math.pi - 1e-6):  # fmt: skip
+            self.faults += 1
+            return self._safe_output()
+        m = self.model
+        j = self._j
+        g = m.gravity_m_s2
+        h = self.land_height_m
+        if pd[2] <= h and abs(vd[2]) < 1e-9 and pos[2] <= h and abs(vel[2]) < 0.3:
+            if not self.landed:
+                self.position_law.reset()
+                self.attitude_law.reset()
+                self.filter.reset()
+                self.landed = True
+            idle = np.full(4, m.command_min)
+            z3, z6 = np.zeros(3), np.zeros(6)
+            self._levels = idle
+            return ControlOutput(0.0, z3, idle, np.zeros(4), np.array([0.0, 0.0, ref.yaw_rad]), z3, z6, z6, z3, True)
+        self.landed = False
+
+        # Outer loop → virtual accelerations.
+        e_pos = pos - pd
+        de_pos = vel - vd
+        f_pos = np.array([j[8], j[9], j[10]]) * vel
+        outer = self.position_law.step(e_pos, de_pos, ad, f_pos, self._b_pos, self._pos_lo, self._pos_hi)
+        gx, gy, gz = outer.u
+
+        # Tilt limit with vertical priority: scale Γx, Γy so that Eq. 3 stays within max tilt.
+        gz_g = max(gz + g, 0.2 * g)
+        horizontal = math.hypot(gx, gy)
+        room = math.tan(self.max_tilt_rad) * gz_g
+        if horizontal > room:
+            scale = room / horizontal
+            self.position_law.mark_saturated([gx > 0, gy > 0, False], [gx < 0, gy < 0, False])
+            gx, gy = gx * scale, gy * scale
+
+        # Eq. 3.
+        psi_d = ref.yaw_rad
+        cpsi, spsi = math.cos(psi_d), math.sin(psi_d)
+        thrust = m.mass_kg * math.sqrt(gx * gx + gy * gy + gz_g * gz_g)
+        theta_d = math.atan((gx * cpsi + gy * spsi) / gz_g)
+        phi_d = math.atan(math.cos(theta_d) * (gx * spsi - gy * cpsi) / gz_g)
+        thrust = min(max(thrust, 0.0), 4.0 * self.mixer.t_max)
+        self._last_thrust = thrust
+
+        # Filtered attitude reference with its rates.
+        (phi_r, theta_r), (dphi_r, dtheta_r), (ddphi_r, ddtheta_r) = self.filter.step((phi_d, theta_d))
+        att_ref = np.array([phi_r, theta_r, psi_d])
+        datt_ref = np.array([dphi_r, dtheta_r, ref.yaw_rate_rad_s])
+        ddatt_ref = np.array([ddphi_r, ddtheta_r, ref.yaw_accel_rad_s2])
+
+        # Inner loop → moments.
+        de = euler_rates(eul, rates)
+        dph, dth, dps = de
+        om = m.net_rotor_spin(self._levels)
+        f_att = np.array([
+            j[0] * dth * dps + j[1] * om * dth + j[2] * dph,
+            j[3] * dph * dps + j[4] * om * dph + j[5] * dth,
+            j[6] * dph * dth + j[7] * dps,
+        ])  # fmt: skip
+        e_att = eul - att_ref
+        e_att[2] = wrap_pi(e_att[2])
+        inner = self.attitude_law.step(e_att, de - datt_ref, ddatt_ref, f_att, self._b_att, self._mom_lo, self._mom_hi)
+
+        mix = self.mixer.mix(thrust, inner.u)
+        self._levels = mix.levels
+        return ControlOutput(
+            thrust_n=thrust,
+            moments_nm=inner.u,
+            levels=mix.levels,
+            achieved=mix.achieved,
+            attitude_ref_rad=att_ref,
+            attitude_rate_ref_rad_s=datt_ref,
+            sliding=np.concatenate([outer.sliding, inner.sliding]),
+            errors=np.concatenate([e_pos, e_att]),
+            virtual_accel=np.array([gx, gy, gz]),
+            valid=True,
+        )

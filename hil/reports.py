@@ -1,0 +1,151 @@
+"""Tables and figures of flights: the paper's Figures 3-9, one line per controller."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from hil.metrics import AXES, INPUTS
+
+
+def hover_thrust_legs(result, mass_kg: float, gravity: float, legs) -> list[dict]:
+    """Mean Γ1 over the second half of each leg whose altitude reference is held above ground.
+
+    Beside m g it gives the mean thrust the disturbance *requires* of any controller,
+    ``|m g e_z − F_dist|`` (F_dist the recorded external force): rejecting an oscillating
+    force takes a thrust vector that swings with it, whose mean magnitude exceeds m g
+    (by 2 % for the paper's 2 sin(10 t) on three axes).
+    """
+    rec = result.record
+    bounds = sorted(set(legs)) + [result.duration_s]
+    weight = mass_kg * gravity
+    out = []
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        sel = (rec.t >= 0.5 * (a + b)) & (rec.t < b)
+        if not sel.any() or rec.position_ref[sel, 2].min() <= 0.05:
+            continue
+        mean = float(np.mean(rec.inputs[sel, 0]))
+        f = rec.disturbance[sel, :3]
+        required = float(np.mean(np.linalg.norm(np.array([0.0, 0.0, weight]) - f, axis=1)))
+        out.append({"leg_start_s": a, "mean_thrust_n": mean, "relative_error": mean / weight - 1.0,
+                    "required_thrust_n": required, "relative_to_required": mean / required - 1.0})  # fmt: skip
+    return out
+
+
+def format_table(metrics_list: list[dict]) -> str:
+    head = "| controller | model | axis | RMSE | IAE | max abs err | settling (s) per leg | overshoot per leg |"
+    lines = [head, "|" + "---|" * 8]
+    for m in metrics_list:
+        for axis in AXES:
+            a = m["axes"][axis]
+            settle = ", ".join("-" if s is None else f"{s:.2f}" for s in a["settling_time_s"]) or "-"
+            over = ", ".join("-" if o is None else f"{100 * o:.1f}%" for o in a["overshoot"]) or "-"
+            lines.append(f"| {m['controller']} | {m['model']} | {axis} | {a['rmse']:.4f} | {a['iae']:.4f} | "
+                         f"{a['max_abs_error']:.4f} | {settle} | {over} |")  # fmt: skip
+    lines += ["", "| controller | model | " + " | ".join(f"∫{u}² " for u in INPUTS) + " | "
+              + " | ".join(f"TV {u}" for u in INPUTS) + " | Γ1 final (N) | wall (s) | × real time |",
+              "|" + "---|" * 13]  # fmt: skip
+    for m in metrics_list:
+        eff = " | ".join(f"{m['control_effort'][u]:.4g}" for u in INPUTS)
+        tv = " | ".join(f"{m['control_tv'][u]:.4g}" for u in INPUTS)
+        lines.append(f"| {m['controller']} | {m['model']} | {eff} | {tv} | {m['thrust_final_n']:.3f} | "
+                     f"{m['wall_s']:.1f} | {m['realtime_factor']:.1f} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def print_table(m: dict) -> str:
+    lines = [f"{m['scenario']} · {m['controller']} · model {m['model']} · "
+             f"{m['duration_s']:.0f} s at {m['rate_hz']:.0f} Hz"]
+    lines.append(f"{'axis':<6} {'rmse':>9} {'iae':>9} {'max|e|':>9}  settling (s) per leg")
+    for axis in AXES:
+        a = m["axes"][axis]
+        settle = " ".join("-" if s is None else f"{s:.2f}" for s in a["settling_time_s"])
+        lines.append(f"{axis:<6} {a['rmse']:>9.4f} {a['iae']:>9.4f} {a['max_abs_error']:>9.4f}  {settle}")
+    lines.append("effort ∫u²: " + ", ".join(f"{u} {m['control_effort'][u]:.4g}" for u in INPUTS))
+    lines.append("chattering Σ|Δu|: " + ", ".join(f"{u} {m['control_tv'][u]:.4g}" for u in INPUTS))
+    for leg in m.get("hover_thrust", []):
+        lines.append(f"hover leg at {leg['leg_start_s']:.0f} s: Γ1 = {leg['mean_thrust_n']:.4f} N "
+                     f"({100 * leg['relative_error']:+.2f} % of m g, "
+                     f"{100 * leg['relative_to_required']:+.2f} % of the {leg['required_thrust_n']:.4f} N "
+                     "the disturbance requires)")  # fmt: skip
+    lines.append(f"wall {m['wall_s']:.2f} s, {m['realtime_factor']:.1f}x real time, finite: {m['finite']}")
+    return "\n".join(lines)
+
+
+def write_json(path: Path, obj) -> None:
+    def clean(o):
+        if isinstance(o, float) and not math.isfinite(o):
+            return None
+        if isinstance(o, dict):
+            return {k: clean(v) for k, v in o.items()}
+        if isinstance(o, (list, tuple)):
+            return [clean(v) for v in o]
+        return o
+
+    Path(path).write_text(json.dumps(clean(obj), indent=2) + "\n")
+
+
+def write_figures(results, out_dir: Path, scenario: str) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    paths = []
+    ref = results[0].record
+
+    def save(fig, name):
+        p = out_dir / f"{scenario}-{name}.png"
+        fig.tight_layout()
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths.append(p)
+
+    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for k, lab in enumerate("xyz"):
+        axs[k].plot(ref.t, ref.position_ref[:, k], "k--", lw=1, label="reference")
+        for r in results:
+            axs[k].plot(r.record.t, r.record.position[:, k], lw=1, label=r.controller)
+        axs[k].set_ylabel(f"{lab} (m)")
+    axs[0].legend(loc="upper right", fontsize=8)
+    axs[-1].set_xlabel("time (s)")
+    axs[0].set_title(f"{scenario}: positions (paper Figs. 3/6)")
+    save(fig, "positions")
+
+    fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    for k, lab in enumerate(("roll φ", "pitch θ", "yaw ψ")):
+        for r in results:
+            axs[k].plot(r.record.t, r.record.euler[:, k], lw=1, label=r.controller)
+        axs[k].plot(ref.t, ref.attitude_ref[:, k], "k--", lw=0.8, label=f"reference ({results[0].controller})")
+        axs[k].set_ylabel(f"{lab} (rad)")
+    axs[0].legend(loc="upper right", fontsize=8)
+    axs[-1].set_xlabel("time (s)")
+    axs[0].set_title(f"{scenario}: attitudes (paper Figs. 4/7)")
+    save(fig, "attitudes")
+
+    fig, axs = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    for k, lab in enumerate(("Γ1 (N)", "Γ2 (N·m)", "Γ3 (N·m)", "Γ4 (N·m)")):
+        for r in results:
+            axs[k].plot(r.record.t, r.record.inputs[:, k], lw=0.7, label=r.controller)
+        axs[k].set_ylabel(lab)
+    axs[0].legend(loc="upper right", fontsize=8)
+    axs[-1].set_xlabel("time (s)")
+    axs[0].set_title(f"{scenario}: control inputs (paper Figs. 5/8)")
+    save(fig, "inputs")
+
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    ax.plot(*ref.position_ref.T, "k--", lw=1, label="reference")
+    for r in results:
+        ax.plot(*r.record.position.T, lw=1, label=r.controller)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_zlabel("z (m)")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{scenario}: 3D path (paper Fig. 9)")
+    save(fig, "path3d")
+    return paths

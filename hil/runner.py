@@ -1,0 +1,162 @@
+"""The in-process closed loop: plant + controller + reference + disturbances, lockstep.
+
+One plant step and one controller step per period (1 kHz by default). The controller
+is fed the true state here (``estimator = "truth"``); it sees it through
+:class:`controller.cascade.StateEstimate`, the same type an estimator fills.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from controller.cascade import CascadeController, StateEstimate
+from controller.laws import FtfosmcGains
+from controller.model import vehicle_model_from_sim
+from controller.reference import REFERENCES, ScheduleReference
+from hil.metrics import flight_metrics
+from sim.config import ConfigError, Section, load_toml
+from sim.scenario import PlantScenario, parse_plant_scenario
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+
+
+@dataclass
+class FlightScenario:
+    plant: PlantScenario
+    reference_kind: str
+    reference_args: dict = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.plant.name
+
+    @property
+    def duration_s(self) -> float:
+        return self.plant.duration_s
+
+    def build_reference(self):
+        return REFERENCES[self.reference_kind](**self.reference_args)
+
+
+def load_scenario(name_or_path: str | Path, *, model: str | None = None, duration_s: float | None = None):
+    """A bundled scenario (``paper-1``, ``paper-2``, ``hover``, ``circle``) or a TOML path."""
+    path = Path(name_or_path)
+    if not path.suffix:
+        path = SCENARIO_DIR / f"{name_or_path}.toml"
+        if not path.exists():
+            known = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
+            raise ConfigError(f"scenario: unknown scenario {str(name_or_path)!r}; bundled: {known}")
+    data = load_toml(path)
+    if model is not None:
+        data.setdefault("plant", {})["model"] = model
+    if duration_s is not None:
+        data["duration_s"] = duration_s
+    root = Section(data, "scenario")
+    plant = parse_plant_scenario(root, base_dir=path.parent)
+    ref = root.table("reference")
+    kind = ref.string("kind", choices=tuple(REFERENCES))
+    args = {k: v for k, v in ref.data.items() if k != "kind"}
+    scenario = FlightScenario(plant, kind, args)
+    try:
+        scenario.build_reference()
+    except TypeError as exc:
+        raise ConfigError(f"scenario.reference: bad arguments for {kind!r}: {exc}") from exc
+    return scenario
+
+
+@dataclass
+class FlightRecord:
+    t: np.ndarray
+    position: np.ndarray
+    position_ref: np.ndarray
+    euler: np.ndarray
+    attitude_ref: np.ndarray
+    inputs: np.ndarray  # Γ1 demanded, Γ2, Γ3, Γ4 demanded
+    levels: np.ndarray
+    sliding: np.ndarray
+    disturbance: np.ndarray  # external force (N, world) and torque (N·m, body)
+
+
+@dataclass
+class FlightResult:
+    scenario: str
+    controller: str
+    model: str
+    rate_hz: float
+    duration_s: float
+    record: FlightRecord
+    wall_s: float
+    legs: list
+    controller_faults: int
+    plant_commands: dict
+
+    def metrics(self) -> dict:
+        m = flight_metrics(self.record, self.legs, self.duration_s)
+        return {
+            "scenario": self.scenario,
+            "controller": self.controller,
+            "model": self.model,
+            "estimator": "truth",
+            "duration_s": self.duration_s,
+            "rate_hz": self.rate_hz,
+            **m,
+            "wall_s": self.wall_s,
+            "realtime_factor": self.duration_s / self.wall_s if self.wall_s > 0 else None,
+            "controller_faults": self.controller_faults,
+            "plant_commands": self.plant_commands,
+        }
+
+
+def make_controller(scenario: FlightScenario, law: str, r: float | None = None) -> CascadeController:
+    model = vehicle_model_from_sim(scenario.plant.vehicle)
+    gains = None
+    if law == "ftfosmc" and r is not None:
+        gains = FtfosmcGains(r=r)
+    return CascadeController(model, law, 1.0 / scenario.plant.rate_hz, position_gains=gains, attitude_gains=gains)
+
+
+def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None) -> FlightResult:
+    plant = scenario.plant.build_plant()
+    controller = make_controller(scenario, law, r)
+    reference = scenario.build_reference()
+    rate = scenario.plant.rate_hz
+    n = int(round(scenario.duration_s * rate))
+    rec = FlightRecord(*(np.empty((n, k)) if k else np.empty(n) for k in (0, 3, 3, 3, 3, 4, 4, 6, 6)))
+    dist = plant.disturbances
+    start = time.perf_counter()
+    for k in range(n):
+        t = plant.time_s
+        truth = plant.truth()
+        est = StateEstimate(truth.position_m, truth.velocity_m_s, truth.euler_rad, truth.body_rate_rad_s)
+        ref = reference.sample(t)
+        out = controller.step(est, ref)
+        rec.t[k] = t
+        rec.position[k] = truth.position_m
+        rec.position_ref[k] = ref.position_m
+        rec.euler[k] = truth.euler_rad
+        rec.attitude_ref[k] = out.attitude_ref_rad
+        rec.inputs[k, 0] = out.thrust_n
+        rec.inputs[k, 1:] = out.moments_nm
+        rec.levels[k] = out.levels
+        rec.sliding[k] = out.sliding
+        plant.step(out.levels.tolist())
+        rec.disturbance[k] = dist.last_wrench
+    wall = time.perf_counter() - start
+    legs = reference.step_times() if isinstance(reference, ScheduleReference) else reference.step_times()
+    c = plant.counters
+    return FlightResult(
+        scenario=scenario.name,
+        controller=law if r is None else f"{law}(r={r})",
+        model=scenario.plant.model,
+        rate_hz=rate,
+        duration_s=scenario.duration_s,
+        record=rec,
+        wall_s=wall,
+        legs=legs,
+        controller_faults=controller.faults,
+        plant_commands={"accepted": c.accepted, "rejected_non_finite": c.rejected_non_finite, "clamped": c.clamped},
+    )

@@ -1,0 +1,141 @@
+"""The control laws, mixer, references and the cascade flying the paper's scenarios."""
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.cascade import CascadeController, StateEstimate
+from controller.laws import FtfosmcGains, FtfosmcLaw, sig
+from controller.mixer import Mixer
+from controller.model import vehicle_model_from_sim
+from controller.reference import Circle, ReferenceSample, min_jerk, paper_square
+from hil.fixed_time import settling_time
+from hil.reports import hover_thrust_legs
+from hil.runner import load_scenario, run_flight
+from sim.vehicle import load_vehicle
+
+
+def test_sig_is_defined_at_zero_and_odd():
+    x = np.array([-2.0, -0.5, 0.0, 0.5, 2.0])
+    np.testing.assert_allclose(sig(x, 0.69), np.sign(x) * np.abs(x) ** 0.69)
+    assert sig(np.array([0.0]), 0.69)[0] == 0.0 and sig(np.array([0.0]), 4.52)[0] == 0.0
+
+
+def test_table_2_settling_bounds():
+    t1, t2 = FtfosmcGains().settling_bound_s()
+    assert t1 == pytest.approx(21.68, abs=0.01) and t2 == pytest.approx(2.61, abs=0.01)
+
+
+def test_ftfosmc_settles_under_the_fixed_time_bound_and_levels_off():
+    bound = sum(FtfosmcGains().settling_bound_s())
+    times = [settling_time("ftfosmc", e0, duration_s=12.0) for e0 in (0.01, 1.0, 10.0)]
+    assert max(times) < bound
+    assert max(times) < 3.0  # far under the (conservative) bound, and not growing with e0
+    assert times[2] < 2 * times[1]
+
+
+def test_switching_integral_stops_growing_into_saturation():
+    law = FtfosmcLaw(1, 1e-3)
+    args = (np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1), np.array([-0.1]), np.array([0.1]))
+    outs = [law.step(np.array([1.0]), np.zeros(1), *args[1:]) for _ in range(3000)]
+    assert all(o.saturated[0] for o in outs[5:])
+    # While saturated low, the I^(1-r) input is clipped at 0 from below: its state stays bounded.
+    assert np.max(np.abs(law.bank._y[3])) < 10.0
+
+
+def test_mixer_round_trip_and_attitude_first():
+    model = vehicle_model_from_sim(load_vehicle("paper"))
+    mixer = Mixer(model)
+    want = np.array([7.5, 0.05, -0.03, 0.002])
+    out = mixer.mix(want[0], want[1:])
+    np.testing.assert_allclose(out.achieved, want, rtol=1e-9)
+    assert not out.saturated
+    # Ask for far more roll than a hovering vehicle can have: the tilt direction is kept, yaw goes first.
+    out = mixer.mix(model.weight_n, (20.0, 10.0, 0.5))
+    assert out.saturated
+    ach = out.achieved
+    assert ach[1] / ach[2] == pytest.approx(2.0, rel=1e-6)
+    assert abs(ach[3]) < 1e-9
+    assert (out.thrusts_n >= model.thrust_min_n - 1e-12).all() and (out.thrusts_n <= model.thrust_max_n + 1e-9).all()
+
+
+def test_linear_actuator_mixer_gives_normalised_commands():
+    model = vehicle_model_from_sim(load_vehicle("compact"))
+    out = Mixer(model).mix(model.weight_n, (0.0, 0.0, 0.0))
+    np.testing.assert_allclose(out.levels, model.weight_n / 4 / 4.0)
+
+
+def test_references_have_consistent_rates():
+    ref = paper_square()
+    for t in (0.7, 10.9, 21.3, 50.5):
+        for k in range(3):
+            d = 1e-5
+            p0, p1 = ref.sample(t - d).position_m[k], ref.sample(t + d).position_m[k]
+            assert ref.sample(t).velocity_m_s[k] == pytest.approx((p1 - p0) / (2 * d), abs=1e-6)
+    assert ref.sample(15.0).position_m == (0.3, 0.6, 0.6) and ref.sample(45.0).position_m == (0.6, 0.6, 0.6)
+    assert ref.sample(25.0).yaw_rad == 0.5
+    circ = Circle()
+    for t in (1.0, 4.0, 8.0):
+        d = 1e-5
+        a0, a1 = circ.sample(t - d).velocity_m_s, circ.sample(t + d).velocity_m_s
+        np.testing.assert_allclose(circ.sample(t).accel_m_s2, np.subtract(a1, a0) / (2 * d), atol=1e-5)
+    assert min_jerk(0.5, 0.0, 1.0, 0.0, 1.0)[0] == pytest.approx(0.5)
+
+
+def test_nan_state_reaches_no_output_and_is_counted():
+    model = vehicle_model_from_sim(load_vehicle("paper"))
+    good, bad = CascadeController(model), CascadeController(model)
+    ref = ReferenceSample((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    state = StateEstimate((0.0, 0.0, 0.9), (0.0, 0.0, 0.0), (0.01, -0.02, 0.0), (0.0, 0.0, 0.0))
+    for _ in range(50):
+        good.step(state, ref)
+        bad.step(state, ref)
+    nan_state = StateEstimate((0.0, math.nan, 0.9), (0.0, 0.0, 0.0), (0.01, -0.02, 0.0), (0.0, 0.0, 0.0))
+    inf_ref = ReferenceSample((0.0, 0.0, math.inf), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    for s, r in ((nan_state, ref), (state, inf_ref)):
+        out = bad.step(s, r)
+        assert not out.valid
+        assert np.isfinite(out.levels).all() and np.isfinite(out.moments_nm).all()
+        np.testing.assert_array_equal(out.moments_nm, 0.0)
+    assert bad.faults == 2
+    # The refused steps fed no memory: both controllers continue identically.
+    for _ in range(20):
+        np.testing.assert_array_equal(good.step(state, ref).levels, bad.step(state, ref).levels)
+
+
+@pytest.fixture(scope="module")
+def paper2_ftfosmc():
+    scenario = load_scenario("paper-2", model="paper")
+    return scenario, run_flight(scenario, "ftfosmc")
+
+
+def test_scenario_2_ftfosmc_settles_in_every_leg(paper2_ftfosmc):
+    scenario, result = paper2_ftfosmc
+    m = result.metrics()
+    assert m["finite"] and result.controller_faults == 0
+    for axis, legs in (("x", 3), ("y", 3), ("z", 2)):
+        settling = m["axes"][axis]["settling_time_s"]
+        assert len(settling) == legs and all(s is not None and s < 10.0 for s in settling), (axis, settling)
+        assert m["axes"][axis]["rmse"] < 0.01
+
+
+def test_scenario_2_hover_thrust_is_what_the_disturbance_requires(paper2_ftfosmc):
+    scenario, result = paper2_ftfosmc
+    v = scenario.plant.vehicle
+    legs = hover_thrust_legs(result, v.mass_kg, v.gravity_m_s2, result.legs)
+    assert len(legs) == 5
+    for leg in legs:
+        assert abs(leg["relative_to_required"]) < 0.025, leg
+    # Without an oscillating disturbance the requirement is m g itself (first leg: sin t is slow).
+    assert abs(legs[0]["relative_error"] - (legs[0]["required_thrust_n"] / (v.mass_kg * v.gravity_m_s2) - 1)) < 0.01
+
+
+def test_scenario_1_hover_thrust_settles_at_m_g_within_1_percent():
+    scenario = load_scenario("paper-1", model="paper", duration_s=50.0)
+    result = run_flight(scenario, "ftfosmc")
+    v = scenario.plant.vehicle
+    legs = hover_thrust_legs(result, v.mass_kg, v.gravity_m_s2, result.legs)
+    assert len(legs) == 5
+    for leg in legs:
+        assert leg["mean_thrust_n"] == pytest.approx(7.2594, rel=0.01), leg
