@@ -62,6 +62,36 @@ class FtfosmcGains:
     gamma: float | np.ndarray = 12.0
     lam: float | np.ndarray = 0.82
     r: float = 0.68  # [choice] κ = 0.68 of Table 2; 0.34 is the documented alternative
+    # [choice] Discrete-time guard: σ is clipped to ±sigma_clip inside the δ3 sig^p3 term only.
+    # None = the crossover (δ4/δ3)^(1/(p3−p4)) where that term starts to dominate (4.2 with
+    # Table 2). Without it a momentary σ spike (σ = 42 when the paper's profile jumps at
+    # t = 20 s) makes δ3 σ^4.52 ~ 1e6 and the 1 kHz loop diverges; below the crossover the
+    # law is the paper's exactly. inf switches the guard off.
+    sigma_clip: float | None = None
+
+    def p3_clip(self) -> np.ndarray:
+        if self.sigma_clip is not None:
+            return np.asarray(self.sigma_clip, dtype=float)
+        return (np.asarray(self.delta4) / np.asarray(self.delta3)) ** (1.0 / (np.asarray(self.p3) - self.p4))
+
+    def time_scaled(self, k: float) -> FtfosmcGains:
+        """The gains whose ideal closed loop is this one run ``k`` times faster.
+
+        Under ``t → t/k`` with u scaling as k², σ scales as ``k^(2−r)`` and ``I^(1−r)`` as
+        ``k^(r−1)``, so ``γ·k``, ``δ1,2·k²``, ``δ3,4·k^(3−r−(2−r)p3,4)`` and ``λ·k^(3−r)``
+        (δ3 *falls* with k for p3 > (3−r)/(2−r)). T1 of Theorem 1 scales as 1/k; the paper's
+        T2 is written for an integer-order reaching law and does not follow this scaling.
+        """
+        r = self.r
+        e3 = 3.0 - r - (2.0 - r) * np.asarray(self.p3)
+        e4 = 3.0 - r - (2.0 - r) * np.asarray(self.p4)
+        return FtfosmcGains(
+            delta1=self.delta1 * k * k, delta2=self.delta2 * k * k,
+            delta3=self.delta3 * k**e3, delta4=self.delta4 * k**e4,
+            p1=self.p1, p2=self.p2, p3=self.p3, p4=self.p4,
+            gamma=self.gamma * k, lam=self.lam * k ** (3.0 - r), r=r,
+            sigma_clip=None if self.sigma_clip is None else self.sigma_clip * k ** (2.0 - r),
+        )  # fmt: skip
 
     def settling_bound_s(self) -> tuple[float, float]:
         """Theorem 1 and 2 bounds (T1 on the manifold, T2 to reach it), per MATH.md §3."""
@@ -110,6 +140,7 @@ class FtfosmcLaw:
         orders = np.concatenate([np.full(3 * axes, g.r), np.full(axes, 1.0 - g.r)])
         self.bank = FractionalIntegralBank(orders, dt_s, horizon_s)
         self._local_now = self.bank.local_now
+        self._p3_clip = self.gains.p3_clip()
         self.reset()
 
     @property
@@ -143,7 +174,8 @@ class FtfosmcLaw:
         d_e = base[n : 2 * n] + ln[n : 2 * n] * de
         d_de = base[2 * n : 3 * n] + ln[2 * n : 3 * n] * dde
         sigma = i_shape + g.gamma * d_e + d_de
-        switch_in = g.delta3 * sig(sigma, g.p3) + g.delta4 * sig(sigma, g.p4) + g.lam * np.sign(sigma)
+        s3 = np.clip(sigma, -self._p3_clip, self._p3_clip)
+        switch_in = g.delta3 * sig(s3, g.p3) + g.delta4 * sig(sigma, g.p4) + g.lam * np.sign(sigma)
         # Conditional integration: no growth into a saturation held at the last step.
         switch_in = np.where(self._sat_hi, np.maximum(switch_in, 0.0), switch_in)
         switch_in = np.where(self._sat_lo, np.minimum(switch_in, 0.0), switch_in)

@@ -37,7 +37,10 @@ def settling_and_overshoot(t, q, q_ref_final, q_start, leg_start, leg_end, band=
 
 
 def flight_metrics(rec, legs: list[float], duration_s: float) -> dict:
-    """Metrics per axis and per input from a :class:`hil.runner.FlightRecord`."""
+    """Metrics per axis and per input from a :class:`hil.runner.FlightRecord`.
+
+    Attitude errors count only while airborne; position errors always.
+    """
     t = rec.t
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
     states = np.hstack([rec.position, rec.euler])
@@ -46,8 +49,12 @@ def flight_metrics(rec, legs: list[float], duration_s: float) -> dict:
     errors[:, 5] = (errors[:, 5] + np.pi) % (2 * np.pi) - np.pi
     bounds = sorted(set(legs)) + [duration_s]
     axes = {}
+    airborne = getattr(rec, "airborne", None)
     for k, name in enumerate(AXES):
         e = errors[:, k]
+        if k >= 3 and airborne is not None and airborne.any():
+            # A vehicle resting on its legs holds its touchdown attitude: not a tracking error.
+            e = np.where(airborne, e, 0.0)
         settle, over = [], []
         # Roll and pitch follow the outer loop's filtered demand, not a step schedule.
         stepped = name not in ("roll", "pitch")

@@ -79,6 +79,7 @@ class FlightRecord:
     levels: np.ndarray
     sliding: np.ndarray
     disturbance: np.ndarray  # external force (N, world) and torque (N·m, body)
+    airborne: np.ndarray  # False while resting on the ground
 
 
 @dataclass
@@ -125,7 +126,8 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
     reference = scenario.build_reference()
     rate = scenario.plant.rate_hz
     n = int(round(scenario.duration_s * rate))
-    rec = FlightRecord(*(np.empty((n, k)) if k else np.empty(n) for k in (0, 3, 3, 3, 3, 4, 4, 6, 6)))
+    rec = FlightRecord(*(np.empty((n, k)) if k else np.empty(n) for k in (0, 3, 3, 3, 3, 4, 4, 6, 6)),
+                       airborne=np.empty(n, dtype=bool))  # fmt: skip
     dist = plant.disturbances
     start = time.perf_counter()
     for k in range(n):
@@ -145,6 +147,7 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         rec.sliding[k] = out.sliding
         plant.step(out.levels.tolist())
         rec.disturbance[k] = dist.last_wrench
+        rec.airborne[k] = not truth.on_ground
     wall = time.perf_counter() - start
     legs = reference.step_times() if isinstance(reference, ScheduleReference) else reference.step_times()
     c = plant.counters

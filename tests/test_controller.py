@@ -35,6 +35,36 @@ def test_ftfosmc_settles_under_the_fixed_time_bound_and_levels_off():
     assert times[2] < 2 * times[1]
 
 
+def test_time_scaled_gains_settle_k_times_faster():
+    base = settling_time("ftfosmc", 1.0, duration_s=8.0)
+    g = FtfosmcGains().time_scaled(2.0)
+    law = FtfosmcLaw(1, 1e-3, g)
+    q, v, t_out = 1.0, 0.0, 0.0
+    for k in range(4000):
+        u = float(law.step(np.array([q]), np.array([v]), np.zeros(1), np.zeros(1), np.ones(1), -np.inf, np.inf).u[0])
+        q, v = q + 1e-3 * v + 0.5e-6 * u, v + 1e-3 * u
+        if abs(q) > 0.02:
+            t_out = (k + 1) * 1e-3
+    assert t_out == pytest.approx(base / 2, rel=0.03)  # exact in continuous time; O(h) at 1 kHz
+    # T1 (on the manifold) scales as 1/k; the paper's T2 is written for an integer-order reaching
+    # law and does not follow the fractional time scaling.
+    assert g.settling_bound_s()[0] == pytest.approx(FtfosmcGains().settling_bound_s()[0] / 2)
+
+
+def test_sigma_spike_guard_keeps_the_discrete_loop_bounded():
+    """A σ of 40 (what the paper's profile jump at 20 s produces) must not blow up the output."""
+    guarded = FtfosmcLaw(1, 1e-3)
+    unguarded = FtfosmcLaw(1, 1e-3, FtfosmcGains(sigma_clip=math.inf))
+    assert FtfosmcGains().p3_clip() == pytest.approx(4.2, abs=0.01)
+    args = (np.zeros(1), np.zeros(1), np.ones(1), -np.inf, np.inf)
+    outs = []
+    for law in (guarded, unguarded):
+        u = [law.step(np.array([0.0]), np.array([0.0]), *args).u[0] for _ in range(5)]
+        u.append(law.step(np.array([0.0]), np.array([400.0]), *args).u[0])  # a rate-error spike
+        outs.append(abs(u[-1]))
+    assert outs[0] < 1e4 < outs[1]
+
+
 def test_switching_integral_stops_growing_into_saturation():
     law = FtfosmcLaw(1, 1e-3)
     args = (np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1), np.array([-0.1]), np.array([0.1]))
@@ -129,6 +159,18 @@ def test_scenario_2_hover_thrust_is_what_the_disturbance_requires(paper2_ftfosmc
         assert abs(leg["relative_to_required"]) < 0.025, leg
     # Without an oscillating disturbance the requirement is m g itself (first leg: sin t is slow).
     assert abs(legs[0]["relative_error"] - (legs[0]["required_thrust_n"] / (v.mass_kg * v.gravity_m_s2) - 1)) < 0.01
+
+
+def test_scenario_2_on_the_rigid_body_settles_in_every_leg():
+    scenario = load_scenario("paper-2", model="rigid-body", duration_s=30.0)
+    result = run_flight(scenario, "ftfosmc")
+    m = result.metrics()
+    assert m["finite"] and result.controller_faults == 0
+    for axis in ("x", "y", "z"):
+        assert all(s is not None for s in m["axes"][axis]["settling_time_s"]), m["axes"][axis]
+        assert m["axes"][axis]["rmse"] < 0.01
+    # The worst attitude error is the transient at the profile's jump at t = 20 s (2 sin 10t -> 2 sin 12t).
+    assert m["axes"]["pitch"]["max_abs_error"] < 0.35
 
 
 def test_scenario_1_hover_thrust_settles_at_m_g_within_1_percent():
