@@ -63,43 +63,45 @@ class ControlOutput:
     valid: bool
 
 
-def euler_rates(euler, rates) -> np.ndarray:
+def euler_rates(euler, rates) -> tuple[float, float, float]:
+    """ZYX Euler-angle rates from body rates (p, q, r)."""
     ph, th, _ = euler
     p, q, r = rates
     cph, sph, cth, tth = math.cos(ph), math.sin(ph), math.cos(th), math.tan(th)
-    return np.array([p + sph * tth * q + cph * tth * r, cph * q - sph * r, (sph * q + cph * r) / cth])
-
-
-def wrap_pi(a):
-    return (a + np.pi) % (2 * np.pi) - np.pi
+    return (p + sph * tth * q + cph * tth * r, cph * q - sph * r, (sph * q + cph * r) / cth)
 
 
 class SecondOrderFilter:
-    """Critically damped ``ẍ = ω²(u − x) − 2ω ẋ``, discretised exactly per step (ZOH)."""
+    """Critically damped ``ẍ = ω²(u − x) − 2ω ẋ`` per channel, discretised exactly (ZOH)."""
 
     def __init__(self, channels: int, natural_hz: float, dt_s: float) -> None:
+        from scipy.linalg import expm
+
         w = 2 * math.pi * natural_hz
         a = np.array([[0.0, 1.0], [-w * w, -2 * w]])
         b = np.array([0.0, w * w])
-        from scipy.linalg import expm
-
         m = np.zeros((3, 3))
         m[:2, :2] = a * dt_s
         m[:2, 2] = b * dt_s
         e = expm(m)
-        self._ad, self._bd = e[:2, :2], e[:2, 2]
-        self._a, self._b = a, b
-        self.state = None
+        (self._a11, self._a12), (self._a21, self._a22) = e[:2, :2].tolist()
+        self._b1, self._b2 = e[:2, 2].tolist()
+        self._w2, self._2w = w * w, 2 * w
         self.channels = channels
+        self.state = None
 
     def step(self, u):
-        u = np.asarray(u, dtype=float)
         if self.state is None:
-            self.state = np.stack([u, np.zeros_like(u)])  # start at rest on the input
-        self.state = self._ad @ self.state + np.outer(self._bd, u)
-        x, dx = self.state
-        ddx = self._a[1, 0] * x + self._a[1, 1] * dx + self._b[1] * u
-        return x.copy(), dx.copy(), ddx
+            self.state = [(float(v), 0.0) for v in u]  # start at rest on the input
+        xs, dxs, ddxs, new = [], [], [], []
+        for (x, dx), ui in zip(self.state, u):
+            x, dx = self._a11 * x + self._a12 * dx + self._b1 * ui, self._a21 * x + self._a22 * dx + self._b2 * ui
+            new.append((x, dx))
+            xs.append(x)
+            dxs.append(dx)
+            ddxs.append(self._w2 * (ui - x) - self._2w * dx)
+        self.state = new
+        return xs, dxs, ddxs
 
     def reset(self) -> None:
         self.state = None
@@ -143,8 +145,12 @@ class CascadeController:
         self._pos_hi = np.array([a_xy, a_xy, g])
         lim = self.mixer.moment_limits()
         self._mom_lo, self._mom_hi = -lim, lim
-        self._b_att = 1.0 / np.asarray(model.inertia_kg_m2)
-        self._b_pos = np.ones(3)
+        self._b_att = [1.0 / i for i in model.inertia_kg_m2]
+        self._b_pos = [1.0, 1.0, 1.0]
+        self._pos_lo, self._pos_hi = self._pos_lo.tolist(), self._pos_hi.tolist()
+        self._mom_lo, self._mom_hi = self._mom_lo.tolist(), self._mom_hi.tolist()
+        self._tan_tilt = math.tan(max_tilt_rad)
+        self._thrust_max = 4.0 * self.mixer.t_max
         self.faults = 0
         self.reset()
 
@@ -166,24 +172,22 @@ class CascadeController:
         return ControlOutput(self._last_thrust, z, mix.levels, mix.achieved, z, z, nan6, nan6, z, False)
 
     def step(self, state: StateEstimate, ref: ReferenceSample) -> ControlOutput:
-        pos = np.asarray(state.position_m, dtype=float)
-        vel = np.asarray(state.velocity_m_s, dtype=float)
-        eul = np.asarray(state.euler_rad, dtype=float)
-        rates = np.asarray(state.body_rate_rad_s, dtype=float)
-        pd = np.asarray(ref.position_m, dtype=float)
-        vd = np.asarray(ref.velocity_m_s, dtype=float)
-        ad = np.asarray(ref.accel_m_s2, dtype=float)
-        if not (np.isfinite(pos).all() and np.isfinite(vel).all() and np.isfinite(eul).all()
-                and np.isfinite(rates).all() and np.isfinite(pd).all() and np.isfinite(vd).all()
-                and np.isfinite(ad).all() and math.isfinite(ref.yaw_rad) and math.isfinite(ref.yaw_rate_rad_s)
-                and math.isfinite(ref.yaw_accel_rad_s2) and abs(eul[1]) < 0.5 * math.pi - 1e-6):  # fmt: skip
+        px, py, pz = state.position_m
+        vx, vy, vz = state.velocity_m_s
+        eul = state.euler_rad
+        rates = state.body_rate_rad_s
+        pd, vd, ad = ref.position_m, ref.velocity_m_s, ref.accel_m_s2
+        values = (px, py, pz, vx, vy, vz, *eul, *rates, *pd, *vd, *ad,
+                  ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_accel_rad_s2)  # fmt: skip
+        isfinite = math.isfinite
+        if not all(isfinite(v) for v in values) or abs(eul[1]) >= 0.5 * math.pi - 1e-6:
             self.faults += 1
             return self._safe_output()
         m = self.model
         j = self._j
         g = m.gravity_m_s2
         h = self.land_height_m
-        if pd[2] <= h and abs(vd[2]) < 1e-9 and pos[2] <= h and abs(vel[2]) < 0.3:
+        if pd[2] <= h and abs(vd[2]) < 1e-9 and pz <= h and abs(vz) < 0.3:
             if not self.landed:
                 self.position_law.reset()
                 self.attitude_law.reset()
@@ -196,16 +200,16 @@ class CascadeController:
         self.landed = False
 
         # Outer loop → virtual accelerations.
-        e_pos = pos - pd
-        de_pos = vel - vd
-        f_pos = np.array([j[8], j[9], j[10]]) * vel
+        e_pos = [px - pd[0], py - pd[1], pz - pd[2]]
+        de_pos = [vx - vd[0], vy - vd[1], vz - vd[2]]
+        f_pos = [j[8] * vx, j[9] * vy, j[10] * vz]
         outer = self.position_law.step(e_pos, de_pos, ad, f_pos, self._b_pos, self._pos_lo, self._pos_hi)
         gx, gy, gz = outer.u
 
         # Tilt limit with vertical priority: scale Γx, Γy so that Eq. 3 stays within max tilt.
         gz_g = max(gz + g, 0.2 * g)
         horizontal = math.hypot(gx, gy)
-        room = math.tan(self.max_tilt_rad) * gz_g
+        room = self._tan_tilt * gz_g
         if horizontal > room:
             scale = room / horizontal
             self.position_law.mark_saturated([gx > 0, gy > 0, False], [gx < 0, gy < 0, False])
@@ -217,39 +221,37 @@ class CascadeController:
         thrust = m.mass_kg * math.sqrt(gx * gx + gy * gy + gz_g * gz_g)
         theta_d = math.atan((gx * cpsi + gy * spsi) / gz_g)
         phi_d = math.atan(math.cos(theta_d) * (gx * spsi - gy * cpsi) / gz_g)
-        thrust = min(max(thrust, 0.0), 4.0 * self.mixer.t_max)
+        thrust = min(max(thrust, 0.0), self._thrust_max)
         self._last_thrust = thrust
 
         # Filtered attitude reference with its rates.
         (phi_r, theta_r), (dphi_r, dtheta_r), (ddphi_r, ddtheta_r) = self.filter.step((phi_d, theta_d))
-        att_ref = np.array([phi_r, theta_r, psi_d])
-        datt_ref = np.array([dphi_r, dtheta_r, ref.yaw_rate_rad_s])
-        ddatt_ref = np.array([ddphi_r, ddtheta_r, ref.yaw_accel_rad_s2])
 
         # Inner loop → moments.
-        de = euler_rates(eul, rates)
-        dph, dth, dps = de
+        dph, dth, dps = euler_rates(eul, rates)
         om = m.net_rotor_spin(self._levels)
-        f_att = np.array([
+        f_att = [
             j[0] * dth * dps + j[1] * om * dth + j[2] * dph,
             j[3] * dph * dps + j[4] * om * dph + j[5] * dth,
             j[6] * dph * dth + j[7] * dps,
-        ])  # fmt: skip
-        e_att = eul - att_ref
-        e_att[2] = wrap_pi(e_att[2])
-        inner = self.attitude_law.step(e_att, de - datt_ref, ddatt_ref, f_att, self._b_att, self._mom_lo, self._mom_hi)
+        ]
+        e_yaw = (eul[2] - psi_d + math.pi) % (2 * math.pi) - math.pi
+        e_att = [eul[0] - phi_r, eul[1] - theta_r, e_yaw]
+        de_att = [dph - dphi_r, dth - dtheta_r, dps - ref.yaw_rate_rad_s]
+        dd_ref = [ddphi_r, ddtheta_r, ref.yaw_accel_rad_s2]
+        inner = self.attitude_law.step(e_att, de_att, dd_ref, f_att, self._b_att, self._mom_lo, self._mom_hi)
 
         mix = self.mixer.mix(thrust, inner.u)
         self._levels = mix.levels
         return ControlOutput(
             thrust_n=thrust,
-            moments_nm=inner.u,
+            moments_nm=np.array(inner.u),
             levels=mix.levels,
             achieved=mix.achieved,
-            attitude_ref_rad=att_ref,
-            attitude_rate_ref_rad_s=datt_ref,
-            sliding=np.concatenate([outer.sliding, inner.sliding]),
-            errors=np.concatenate([e_pos, e_att]),
+            attitude_ref_rad=np.array([phi_r, theta_r, psi_d]),
+            attitude_rate_ref_rad_s=np.array([dphi_r, dtheta_r, ref.yaw_rate_rad_s]),
+            sliding=np.array(outer.sliding + inner.sliding),
+            errors=np.array(e_pos + e_att),
             virtual_accel=np.array([gx, gy, gz]),
             valid=True,
         )

@@ -35,6 +35,7 @@ untouched: it is the surface, and it must stay the truth about the error.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -121,17 +122,38 @@ class BsmcGains:
 
 @dataclass
 class LawOutput:
-    u: np.ndarray
-    sliding: np.ndarray
-    saturated: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    """Per-axis lists: the (saturated) output, the sliding variable, whether it saturated."""
+
+    u: list
+    sliding: list
+    saturated: list = field(default_factory=list)
+
+
+def _per_axis(value, n: int) -> list[float]:
+    """A scalar or a sequence as a list of n floats."""
+    if np.ndim(value) == 0:
+        return [float(value)] * n
+    out = [float(v) for v in np.asarray(value).ravel()]
+    if len(out) != n:
+        raise ValueError(f"expected {n} values per axis, got {len(out)}")
+    return out
+
+
+def _floats(x) -> list:
+    return x.tolist() if isinstance(x, np.ndarray) else list(x)
 
 
 class FtfosmcLaw:
+    """FTFOSMC on ``axes`` axes. The per-axis arithmetic is plain floats (numpy costs ~1 µs
+    per operation on three-element vectors, more than the arithmetic); the fractional
+    memories are one numpy bank."""
+
     name = "ftfosmc"
 
     def __init__(self, axes: int, dt_s: float, gains: FtfosmcGains | None = None, horizon_s: float = 3600.0) -> None:
         self.axes = axes
         self.dt_s = dt_s
+        self._inv_dt = 1.0 / dt_s
         self.gains = gains or FtfosmcGains()
         g = self.gains
         if not 0.0 < g.r < 1.0:
@@ -139,8 +161,9 @@ class FtfosmcLaw:
         # Channels: [I^r g | I^r ė | I^r ë | I^(1−r) switching], each block one entry per axis.
         orders = np.concatenate([np.full(3 * axes, g.r), np.full(axes, 1.0 - g.r)])
         self.bank = FractionalIntegralBank(orders, dt_s, horizon_s)
-        self._local_now = self.bank.local_now
-        self._p3_clip = self.gains.p3_clip()
+        self._ln = self.bank.local_now.tolist()
+        cols = [g.delta1, g.delta2, g.delta3, g.delta4, g.p1, g.p2, g.p3, g.p4, g.gamma, g.lam, g.p3_clip()]
+        self._axis_gains = list(zip(*(_per_axis(c, axes) for c in cols)))
         self.reset()
 
     @property
@@ -150,43 +173,68 @@ class FtfosmcLaw:
     def reset(self) -> None:
         self.bank.reset()
         self._de_prev = None
-        self._sat_hi = np.zeros(self.axes, dtype=bool)
-        self._sat_lo = np.zeros(self.axes, dtype=bool)
+        self._sat_hi = [False] * self.axes
+        self._sat_lo = [False] * self.axes
 
     def mark_saturated(self, high, low) -> None:
         """A stage downstream clipped this step's output (high: above, low: below)."""
-        self._sat_hi = self._sat_hi | np.asarray(high, dtype=bool)
-        self._sat_lo = self._sat_lo | np.asarray(low, dtype=bool)
+        self._sat_hi = [a or bool(b) for a, b in zip(self._sat_hi, high)]
+        self._sat_lo = [a or bool(b) for a, b in zip(self._sat_lo, low)]
 
     def step(self, e, de, qdd_ref, f_known, b, u_min, u_max, d_hat=0.0) -> LawOutput:
-        g = self.gains
         n = self.axes
-        dde = np.zeros(n) if self._de_prev is None else (de - self._de_prev) / self.dt_s
+        e, de, qdd, fk, bb = _floats(e), _floats(de), _floats(qdd_ref), _floats(f_known), _floats(b)
+        lo = [u_min] * n if isinstance(u_min, (int, float)) else _floats(u_min)
+        hi = [u_max] * n if isinstance(u_max, (int, float)) else _floats(u_max)
+        dh = [d_hat] * n if isinstance(d_hat, (int, float)) else _floats(d_hat)
+        if self.bank.started:
+            base = self.bank.predict().tolist()
+            ln = self._ln
+        else:
+            base = ln = [0.0] * (4 * n)
+        prev = self._de_prev
+        inv_dt = self._inv_dt
+        copysign = math.copysign
+        shapes, ddes, switches, us, sigmas = [], [], [], [], []
+        sat_hi, sat_lo = self._sat_hi, self._sat_lo
+        new_hi, new_lo = [False] * n, [False] * n
+        for i in range(n):
+            d1, d2, d3, d4, p1, p2, p3, p4, gm, lm, clip = self._axis_gains[i]
+            ei, dei = e[i], de[i]
+            ddei = 0.0 if prev is None else (dei - prev[i]) * inv_dt
+            ae = abs(ei)
+            sh = copysign(d1 * ae**p1 + d2 * ae**p2, ei)
+            j2, j3 = n + i, 2 * n + i
+            sgm = base[i] + ln[i] * sh + gm * (base[j2] + ln[j2] * dei) + base[j3] + ln[j3] * ddei
+            if sgm != 0.0:
+                a = abs(sgm)
+                a3 = a if a < clip else clip
+                sw = copysign(d3 * a3**p3 + d4 * a**p4 + lm, sgm)
+            else:
+                sw = 0.0
+            # Conditional integration: no growth into a saturation held at the last step.
+            if sat_hi[i] and sw < 0.0:
+                sw = 0.0
+            elif sat_lo[i] and sw > 0.0:
+                sw = 0.0
+            j4 = 3 * n + i
+            isw = base[j4] + ln[j4] * sw
+            u = (-sh - gm * dei - fk[i] - dh[i] + qdd[i] - isw) / bb[i]
+            if u > hi[i]:
+                new_hi[i] = True
+                u = hi[i]
+            elif u < lo[i]:
+                new_lo[i] = True
+                u = lo[i]
+            shapes.append(sh)
+            ddes.append(ddei)
+            switches.append(sw)
+            us.append(u)
+            sigmas.append(sgm)
         self._de_prev = de
-        shape = g.delta1 * sig(e, g.p1) + g.delta2 * sig(e, g.p2)
-        base = self.bank.predict()
-        ln = self._local_now
-        first = not self.bank.started
-        if first:
-            base = np.zeros_like(base)
-            ln = np.zeros_like(ln)
-        i_shape = base[:n] + ln[:n] * shape
-        d_e = base[n : 2 * n] + ln[n : 2 * n] * de
-        d_de = base[2 * n : 3 * n] + ln[2 * n : 3 * n] * dde
-        sigma = i_shape + g.gamma * d_e + d_de
-        s3 = np.clip(sigma, -self._p3_clip, self._p3_clip)
-        switch_in = g.delta3 * sig(s3, g.p3) + g.delta4 * sig(sigma, g.p4) + g.lam * np.sign(sigma)
-        # Conditional integration: no growth into a saturation held at the last step.
-        switch_in = np.where(self._sat_hi, np.maximum(switch_in, 0.0), switch_in)
-        switch_in = np.where(self._sat_lo, np.minimum(switch_in, 0.0), switch_in)
-        i_switch = base[3 * n :] + ln[3 * n :] * switch_in
-        bu = -shape - g.gamma * de - f_known - d_hat + qdd_ref - i_switch
-        self.bank.commit(np.concatenate([shape, de, dde, switch_in]))
-        u = bu / b
-        u_sat = np.clip(u, u_min, u_max)
-        self._sat_hi = u > u_max
-        self._sat_lo = u < u_min
-        return LawOutput(u_sat, sigma, self._sat_hi | self._sat_lo)
+        self.bank.commit(shapes + de + ddes + switches)
+        self._sat_hi, self._sat_lo = new_hi, new_lo
+        return LawOutput(us, sigmas, [h or l_ for h, l_ in zip(new_hi, new_lo)])
 
 
 class FosmcLaw:
@@ -217,15 +265,16 @@ class FosmcLaw:
     def step(self, e, de, qdd_ref, f_known, b, u_min, u_max, d_hat=0.0) -> LawOutput:
         g = self.gains
         n = self.axes
+        e, de, qdd_ref, f_known = (np.asarray(v, dtype=float) for v in (e, de, qdd_ref, f_known))
         dde = np.zeros(n) if self._de_prev is None else (de - self._de_prev) / self.dt_s
         self._de_prev = de
         out = self.bank.step(np.concatenate([de, dde]))
         d_e, d_de = out[:n], out[n:]
         s = de + g.lam_p * e + g.lam * d_e
         bu = -f_known - d_hat + qdd_ref - g.lam_p * de - g.lam * d_de - g.k * s - g.eta * np.sign(s)
-        u = bu / b
+        u = bu / np.asarray(b, dtype=float)
         u_sat = np.clip(u, u_min, u_max)
-        return LawOutput(u_sat, s, (u > u_max) | (u < u_min))
+        return LawOutput(u_sat.tolist(), s.tolist(), ((u > u_max) | (u < u_min)).tolist())
 
 
 class BsmcLaw:
@@ -244,12 +293,13 @@ class BsmcLaw:
 
     def step(self, e, de, qdd_ref, f_known, b, u_min, u_max, d_hat=0.0) -> LawOutput:
         g = self.gains
+        e, de, qdd_ref, f_known = (np.asarray(v, dtype=float) for v in (e, de, qdd_ref, f_known))
         e1 = -e  # qd − q
         s = de - g.c1 * e1  # q̇ − q̇d − c1 e1
         bu = -f_known - d_hat + qdd_ref - g.c1 * de + e1 - g.k * s - g.eta * np.sign(s)
-        u = bu / b
+        u = bu / np.asarray(b, dtype=float)
         u_sat = np.clip(u, u_min, u_max)
-        return LawOutput(u_sat, s, (u > u_max) | (u < u_min))
+        return LawOutput(u_sat.tolist(), s.tolist(), ((u > u_max) | (u < u_min)).tolist())
 
 
 LAWS = {"ftfosmc": FtfosmcLaw, "fosmc": FosmcLaw, "bsmc": BsmcLaw}

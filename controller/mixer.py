@@ -44,6 +44,8 @@ class Mixer:
         c = model.yaw_moment_per_thrust_m
         self.allocation = np.array([[1.0] * 4, ys, [-x for x in xs], [-c * s for s in model.rotor_spin]])
         self.inverse = np.linalg.inv(self.allocation)
+        self._inverse_rows = self.inverse.tolist()
+        self._allocation_rows = self.allocation.tolist()
         self.t_min = model.thrust_min_n
         self.t_max = model.thrust_max_n
 
@@ -55,41 +57,48 @@ class Mixer:
         return np.array([room / np.max(np.abs(col[:, k])) for k in range(3)])
 
     def mix(self, thrust_n: float, moments_nm) -> MixerOutput:
-        inv = self.inverse
-        rp = inv[:, 1] * moments_nm[0] + inv[:, 2] * moments_nm[1]
-        yaw = inv[:, 3] * moments_nm[2]
+        # Plain floats: four rotors, and numpy's per-call cost would dominate.
+        inv = self._inverse_rows
+        m2, m3, m4 = float(moments_nm[0]), float(moments_nm[1]), float(moments_nm[2])
+        rp = [row[1] * m2 + row[2] * m3 for row in inv]
+        yaw = [row[3] * m4 for row in inv]
         span = self.t_max - self.t_min
         saturated = False
-        spread = rp.max() - rp.min()
+        spread = max(rp) - min(rp)
         if spread > span:
-            rp = rp * (span / spread)
-            yaw = yaw * 0.0
+            k = span / spread
+            rp = [v * k for v in rp]
+            yaw = [0.0] * 4
             saturated = True
         else:
-            both = rp + yaw
-            if both.max() - both.min() > span:
-                lo, hi = 0.0, 1.0  # largest yaw fraction that fits (spread is convex in it)
+            both = [a + b for a, b in zip(rp, yaw)]
+            if max(both) - min(both) > span:
+                lo, hi = 0.0, 1.0  # largest yaw fraction that fits (the spread is convex in it)
                 for _ in range(30):
                     mid = 0.5 * (lo + hi)
-                    b = rp + mid * yaw
-                    lo, hi = (mid, hi) if b.max() - b.min() <= span else (lo, mid)
-                yaw = yaw * lo
+                    b = [a + mid * y for a, y in zip(rp, yaw)]
+                    lo, hi = (mid, hi) if max(b) - min(b) <= span else (lo, mid)
+                yaw = [y * lo for y in yaw]
                 saturated = True
-        diff = rp + yaw
+        diff = [a + b for a, b in zip(rp, yaw)]
         collective = thrust_n / 4.0
-        shift_lo = self.t_min - diff.min()
-        shift_hi = self.t_max - diff.max()
+        shift_lo = self.t_min - min(diff)
+        shift_hi = self.t_max - max(diff)
         if collective < shift_lo:
             collective, saturated = shift_lo, True
         elif collective > shift_hi:
             collective, saturated = shift_hi, True
-        thrusts = np.clip(collective + diff, self.t_min, self.t_max)
+        t_lo, t_hi = self.t_min, self.t_max
+        thrusts = [min(max(collective + d, t_lo), t_hi) for d in diff]
+        kf = self.model.thrust_coefficient
+        c_lo, c_hi = self.model.command_min, self.model.command_max
         if self.model.actuator == "linear":
-            levels = thrusts / self.model.thrust_coefficient
+            levels = [min(max(t / kf, c_lo), c_hi) for t in thrusts]
         else:
-            levels = np.sqrt(thrusts / self.model.thrust_coefficient)
-        levels = np.clip(levels, self.model.command_min, self.model.command_max)
-        return MixerOutput(levels, thrusts, self.allocation @ thrusts, saturated)
+            levels = [min(max(math.sqrt(t / kf), c_lo), c_hi) for t in thrusts]
+        t1, t2, t3, t4 = thrusts
+        achieved = [r[0] * t1 + r[1] * t2 + r[2] * t3 + r[3] * t4 for r in self._allocation_rows]
+        return MixerOutput(np.array(levels), np.array(thrusts), np.array(achieved), saturated)
 
     def hover_levels(self) -> np.ndarray:
         return self.mix(self.model.weight_n, (0.0, 0.0, 0.0)).levels
