@@ -12,7 +12,10 @@ Pure: ``step(state, reference)`` once per control period, no clock, no I/O.
   reference and its first two derivatives, which are what the attitude loop tracks.
 * Inner loop: φ, θ, ψ with ``b = 1/I`` and ``F`` from Eq. 1 (Euler rates from the
   body rates; Ω_r from the last rotor command). Moments are limited to what one axis
-  can have at the hover collective.
+  can have at the hover collective. **[choice]** Its gains are the position gains
+  time-scaled exactly by ``attitude_speedup`` (default 3, the same rule for all three
+  laws): an inner loop no faster than the outer one makes BSMC and FOSMC limit-cycle
+  even without disturbance. ``attitude_speedup = 1`` is the paper's one set for all six.
 * Mixer: attitude first (:mod:`controller.mixer`).
 
 Landing: when the reference is on the ground (``z_ref ≤ land_height_m`` and at rest)
@@ -127,12 +130,19 @@ class CascadeController:
         max_tilt_rad: float = math.radians(35.0),
         attitude_filter_hz: float = 20.0,
         land_height_m: float = 0.03,
+        attitude_speedup: float = 3.0,
     ) -> None:
         self.land_height_m = land_height_m
         self.landed = False
         self.model = model
         self.law_name = law
         self.dt_s = dt_s
+        if law not in DEFAULT_GAINS:
+            raise ValueError(f"controller: unknown law {law!r}; expected one of {', '.join(DEFAULT_GAINS)}")
+        position_gains = position_gains or DEFAULT_GAINS[law]()
+        if attitude_gains is None:
+            attitude_gains = position_gains.time_scaled(attitude_speedup) if attitude_speedup != 1.0 else position_gains
+        self.attitude_speedup = attitude_speedup
         self.position_law = make_law(law, 3, dt_s, position_gains)
         self.attitude_law = make_law(law, 3, dt_s, attitude_gains)
         self.mixer = Mixer(model)

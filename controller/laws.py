@@ -111,6 +111,11 @@ class FosmcGains:
     k: float | np.ndarray = 4.0
     eta: float | np.ndarray = 0.82
 
+    def time_scaled(self, k: float) -> FosmcGains:
+        """Exact time scaling by k: s scales as k, u as k²."""
+        return FosmcGains(lam_p=self.lam_p * k, lam=self.lam * k ** (1.0 - self.alpha), alpha=self.alpha,
+                          k=self.k * k, eta=self.eta * k * k)  # fmt: skip
+
 
 @dataclass
 class BsmcGains:
@@ -118,6 +123,10 @@ class BsmcGains:
     c1: float | np.ndarray = 4.0
     k: float | np.ndarray = 6.0
     eta: float | np.ndarray = 0.82
+
+    def time_scaled(self, k: float) -> BsmcGains:
+        """Time scaling by k (exact but for the law's fixed ``+e1`` term)."""
+        return BsmcGains(c1=self.c1 * k, k=self.k * k, eta=self.eta * k * k)
 
 
 @dataclass

@@ -112,17 +112,18 @@ class FlightResult:
         }
 
 
-def make_controller(scenario: FlightScenario, law: str, r: float | None = None) -> CascadeController:
+def make_controller(scenario: FlightScenario, law: str, r: float | None = None,
+                    attitude_speedup: float = 3.0) -> CascadeController:  # fmt: skip
     model = vehicle_model_from_sim(scenario.plant.vehicle)
-    gains = None
-    if law == "ftfosmc" and r is not None:
-        gains = FtfosmcGains(r=r)
-    return CascadeController(model, law, 1.0 / scenario.plant.rate_hz, position_gains=gains, attitude_gains=gains)
+    gains = FtfosmcGains(r=r) if (law == "ftfosmc" and r is not None) else None
+    return CascadeController(model, law, 1.0 / scenario.plant.rate_hz, position_gains=gains,
+                             attitude_speedup=attitude_speedup)  # fmt: skip
 
 
-def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None) -> FlightResult:
+def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None,
+               attitude_speedup: float = 3.0) -> FlightResult:  # fmt: skip
     plant = scenario.plant.build_plant()
-    controller = make_controller(scenario, law, r)
+    controller = make_controller(scenario, law, r, attitude_speedup)
     reference = scenario.build_reference()
     rate = scenario.plant.rate_hz
     n = int(round(scenario.duration_s * rate))

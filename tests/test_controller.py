@@ -169,8 +169,13 @@ def test_scenario_2_on_the_rigid_body_settles_in_every_leg():
     for axis in ("x", "y", "z"):
         assert all(s is not None for s in m["axes"][axis]["settling_time_s"]), m["axes"][axis]
         assert m["axes"][axis]["rmse"] < 0.01
-    # The worst attitude error is the transient at the profile's jump at t = 20 s (2 sin 10t -> 2 sin 12t).
-    assert m["axes"]["pitch"]["max_abs_error"] < 0.35
+    # Attitude tracks its reference but for the transient at the profile's jump at t = 20 s
+    # (2 sin 10t -> 2 sin 12t: a 3.6 rad/s^2 and m/s^2 step), which must be over within 0.3 s.
+    rec = result.record
+    err = np.abs(rec.euler[:, :2] - rec.attitude_ref[:, :2]).max(axis=1)
+    assert err[rec.t < 19.99].max() < 0.02
+    assert err[rec.t > 20.3].max() < 0.1
+    assert np.ptp(rec.t[err > 0.1]) < 0.3
 
 
 def test_scenario_1_hover_thrust_settles_at_m_g_within_1_percent():
