@@ -8,18 +8,20 @@ is fed the true state here (``estimator = "truth"``); it sees it through
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from controller.cascade import CascadeController, StateEstimate
+from controller.estimator import Estimator, EstimatorConfig
 from controller.laws import FtfosmcGains
 from controller.model import vehicle_model_from_sim
-from controller.reference import REFERENCES, ScheduleReference
+from controller.reference import REFERENCES
 from hil.metrics import flight_metrics
 from sim.config import ConfigError, Section, load_toml
 from sim.scenario import PlantScenario, parse_plant_scenario
+from sim.sensors import SensorSuite, load_sensor_profile
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 
@@ -80,6 +82,12 @@ class FlightRecord:
     sliding: np.ndarray
     disturbance: np.ndarray  # external force (N, world) and torque (N·m, body)
     airborne: np.ndarray  # False while resting on the ground
+    est_position: np.ndarray | None = None  # what the controller was given
+    est_velocity: np.ndarray | None = None
+    est_euler: np.ndarray | None = None
+    velocity: np.ndarray | None = None
+    quaternion: np.ndarray | None = None
+    est_quaternion: np.ndarray | None = None
 
 
 @dataclass
@@ -94,6 +102,9 @@ class FlightResult:
     legs: list
     controller_faults: int
     plant_commands: dict
+    estimator: str = "truth"
+    sensors: str | None = None
+    estimator_health: dict | None = None
 
     def metrics(self) -> dict:
         m = flight_metrics(self.record, self.legs, self.duration_s)
@@ -101,7 +112,8 @@ class FlightResult:
             "scenario": self.scenario,
             "controller": self.controller,
             "model": self.model,
-            "estimator": "truth",
+            "estimator": self.estimator,
+            "sensors": self.sensors,
             "duration_s": self.duration_s,
             "rate_hz": self.rate_hz,
             **m,
@@ -109,6 +121,8 @@ class FlightResult:
             "realtime_factor": self.duration_s / self.wall_s if self.wall_s > 0 else None,
             "controller_faults": self.controller_faults,
             "plant_commands": self.plant_commands,
+            **({"estimation": estimation_metrics(self.record), "estimator_health": self.estimator_health}
+               if self.estimator != "truth" else {}),
         }
 
 
@@ -120,8 +134,27 @@ def make_controller(scenario: FlightScenario, law: str, r: float | None = None,
                              attitude_speedup=attitude_speedup)  # fmt: skip
 
 
+def make_estimator(scenario: FlightScenario, profile) -> Estimator:
+    home = scenario.plant.home
+    sh = max(profile.gps.horizontal_noise_m, 0.01)
+    sv = max(profile.gps.vertical_noise_m, 0.01)
+    cfg = EstimatorConfig(
+        gravity_m_s2=scenario.plant.vehicle.gravity_m_s2,
+        home_lat_deg=home.lat_deg, home_lon_deg=home.lon_deg, home_alt_m=home.alt_m,
+        mag_field_ned_gauss=home.mag_field_ned_gauss,
+        gps_pos_sigma_m=(sh, sv), gps_vel_sigma_m_s=max(profile.gps.velocity_noise_m_s, 0.01),
+        baro_sigma_m=max(profile.baro.noise_pa / 12.0, 0.05), gps_delay_s=profile.gps.delay_s,
+    )  # fmt: skip
+    return Estimator(cfg)
+
+
 def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None,
-               attitude_speedup: float = 3.0) -> FlightResult:  # fmt: skip
+               attitude_speedup: float = 3.0, estimator: str = "truth", sensors: str | None = None,
+               noise: bool | None = None) -> FlightResult:  # fmt: skip
+    """Fly the scenario. ``estimator``: "truth" or "mahony"; ``sensors``: a profile name
+    (default: the scenario's); the estimator never sees the truth."""
+    if estimator not in ESTIMATORS:
+        raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
     plant = scenario.plant.build_plant()
     controller = make_controller(scenario, law, r, attitude_speedup)
     reference = scenario.build_reference()
@@ -129,14 +162,37 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
     n = int(round(scenario.duration_s * rate))
     rec = FlightRecord(*(np.empty((n, k)) if k else np.empty(n) for k in (0, 3, 3, 3, 3, 4, 4, 6, 6)),
                        airborne=np.empty(n, dtype=bool))  # fmt: skip
+    est = suite = None
+    profile = None
+    if estimator != "truth":
+        profile = load_sensor_profile(sensors, noise=noise) if sensors else scenario.plant.sensors
+        if noise is not None and not sensors:
+            profile = replace(profile, noise=noise)
+        suite = SensorSuite(profile, scenario.plant.vehicle.gravity_m_s2, scenario.plant.home, scenario.plant.seed)
+        est = make_estimator(scenario, profile)
+        for name in ("est_position", "est_velocity", "est_euler", "velocity"):
+            setattr(rec, name, np.empty((n, 3)))
+        rec.quaternion = np.empty((n, 4))
+        rec.est_quaternion = np.empty((n, 4))
     dist = plant.disturbances
     start = time.perf_counter()
     for k in range(n):
         t = plant.time_s
         truth = plant.truth()
-        est = StateEstimate(truth.position_m, truth.velocity_m_s, truth.euler_rad, truth.body_rate_rad_s)
+        if est is None:
+            state = StateEstimate(truth.position_m, truth.velocity_m_s, truth.euler_rad, truth.body_rate_rad_s)
+        else:
+            for sample in suite.update(truth):
+                est.update(sample)
+            state = est.state()
+            rec.est_position[k] = state.position_m
+            rec.est_velocity[k] = state.velocity_m_s
+            rec.est_euler[k] = state.euler_rad
+            rec.velocity[k] = truth.velocity_m_s
+            rec.quaternion[k] = truth.quaternion_wxyz
+            rec.est_quaternion[k] = est.q
         ref = reference.sample(t)
-        out = controller.step(est, ref)
+        out = controller.step(state, ref)
         rec.t[k] = t
         rec.position[k] = truth.position_m
         rec.position_ref[k] = ref.position_m
@@ -150,8 +206,12 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         rec.disturbance[k] = dist.last_wrench
         rec.airborne[k] = not truth.on_ground
     wall = time.perf_counter() - start
-    legs = reference.step_times() if isinstance(reference, ScheduleReference) else reference.step_times()
+    legs = reference.step_times()
     c = plant.counters
+    health = None
+    if est is not None:
+        h = est.health
+        health = {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused), "diverged": h.diverged}
     return FlightResult(
         scenario=scenario.name,
         controller=law if r is None else f"{law}(r={r})",
@@ -163,4 +223,23 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         legs=legs,
         controller_faults=controller.faults,
         plant_commands={"accepted": c.accepted, "rejected_non_finite": c.rejected_non_finite, "clamped": c.clamped},
+        estimator=estimator,
+        sensors=profile.name if profile else None,
+        estimator_health=health,
     )
+
+
+ESTIMATORS = ("truth", "mahony")
+
+
+def estimation_metrics(rec: FlightRecord) -> dict:
+    """Estimate versus truth over the flight (attitude: the angle of the error rotation)."""
+    qt, qe = rec.quaternion, rec.est_quaternion
+    dot = np.abs(np.sum(qt * qe, axis=1)).clip(0.0, 1.0)
+    angle = 2.0 * np.arccos(dot)
+    return {
+        "attitude_rmse_deg": float(np.degrees(np.sqrt(np.mean(angle**2)))),
+        "position_rmse_m": float(np.sqrt(np.mean(np.sum((rec.est_position - rec.position) ** 2, axis=1)))),
+        "velocity_rmse_m_s": float(np.sqrt(np.mean(np.sum((rec.est_velocity - rec.velocity) ** 2, axis=1)))),
+        "position_max_error_m": float(np.max(np.linalg.norm(rec.est_position - rec.position, axis=1))),
+    }

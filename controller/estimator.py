@@ -1,0 +1,463 @@
+"""State estimation from IMU, GPS, barometer and magnetometer samples.
+
+Input: sensor samples as a flight board reports them (MAVLink conventions: body FRD,
+world NED, SI units), read by attribute name — ``time_s``, ``accel_frd_m_s2``,
+``gyro_frd_rad_s``, ``mag_frd_gauss`` (IMU); ``pressure_pa`` (baro); ``lat_deg``,
+``lon_deg``, ``alt_m``, ``vel_ned_m_s``, ``fix_type``, ``satellites`` (GPS). They are
+converted once, on entry, to the controller's frame (world NWU z-up, body FLU).
+Output: :class:`controller.cascade.StateEstimate` plus :class:`EstimatorHealth`.
+
+**Attitude — Mahony complementary filter with gyro-bias estimation** (chosen over an
+error-state EKF: a few µs per update in plain floats, no covariance to keep
+consistent, and with the two corrections below its accuracy on a multirotor is
+within the 1° target). The quaternion integrates the bias-corrected gyro; the
+correction rate is ``Kp e`` and the bias follows ``ḃ = −Ki e``, with ``e`` the sum of
+
+* accelerometer: ``f × f̂`` between the measured specific force and the one predicted
+  from the attitude and an acceleration estimate from *GPS velocity differences*,
+  low-passed (on a multirotor the accelerometer reads thrust, not gravity, during
+  manoeuvres). The compensation must not come from the accelerometer itself: then the
+  prediction is a filtered copy of the measurement and tilt becomes unobservable;
+* magnetometer: the heading error of the horizontal field, applied about the world
+  vertical only, so the magnetometer never tilts the estimate.
+
+and, at each GPS fix, a **velocity-aided tilt correction**: a tilt error δθ makes the
+IMU-propagated velocity drift at ``g ẑ × δθ``, so the GPS velocity innovation ν gives
+``Δθ = c (ẑ × ν)/g`` (world frame), applied to the quaternion and fed to the bias
+integral — the coupling a GPS-aided INS uses, in complementary form.
+
+**Translation — three decoupled Kalman filters** (x, y, z; state position and velocity),
+driven by the IMU acceleration rotated to the world frame (with gravity removed) at
+the IMU rate. With the dynamics and the measurement noises diagonal per axis this
+is the exact 6-state filter, at a fraction of the cost. GPS position and velocity
+and barometric altitude are scalar updates with χ² innovation gates (a rejected
+sample is counted and never fused).
+
+**GPS delay.** A fix is valid ``delay`` seconds before it arrives. The filter keeps a
+short history of its per-axis states and covariances; the innovation is formed
+against the state at the fix's time of validity, and the correction is carried to
+the present by the transition ``[[1, Δt], [0, 1]]`` (state) and ``Φ K S Kᵀ Φᵀ``
+(covariance) — exact for the state of this linear filter, slightly optimistic in
+covariance (the process noise over the delay is not re-weighted).
+
+**Barometer.** Altitude from the ISA; its offset to the local frame is the mean of
+``baro altitude − estimated z`` over the first ``baro_calibration_samples`` samples
+(boards calibrate the same way at arming).
+
+**Rejected input** (counted by reason in :attr:`EstimatorHealth.rejected`): non-finite
+values, accelerometer beyond ±16 g or gyro beyond ±35 rad/s, a timestamp not after
+the previous one of that sensor, a GPS fix below 3D or with fewer than 4 satellites.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+from controller.cascade import StateEstimate
+
+WGS84_A_M = 6378137.0
+WGS84_E2 = 6.69437999014e-3
+ACCEL_LIMIT_M_S2 = 16 * 9.80665
+GYRO_LIMIT_RAD_S = 35.0
+
+
+def _isa_altitude_m(pressure_pa: float) -> float:
+    return 288.15 / 0.0065 * (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588))
+
+
+@dataclass
+class EstimatorConfig:
+    gravity_m_s2: float = 9.81
+    home_lat_deg: float | None = None  # None: the first good fix
+    home_lon_deg: float | None = None
+    home_alt_m: float | None = None
+    mag_field_ned_gauss: tuple[float, float, float] | None = (0.21, 0.015, 0.42)  # None: no magnetometer
+    kp: float = 0.05  # accelerometer correction gain, rad/s per unit error (small: on a multirotor the
+    #                   accelerometer sees thrust; tilt is carried by the GPS velocity aid)
+    ki: float = 0.02  # bias integral gain, rad/s² per unit error
+    kp_mag: float = 0.5  # heading correction gain, rad/s per rad
+    mag_weight: float = 1.0
+    accel_noise_psd: float = 0.25  # (m/s²)²/Hz driving the translational filter (covers tilt errors)
+    gps_pos_sigma_m: tuple[float, float] = (0.02, 0.03)  # horizontal, vertical
+    gps_vel_sigma_m_s: float = 0.02
+    baro_sigma_m: float = 0.15
+    gate_sigma: float = 5.0  # innovation gate, in standard deviations
+    history_s: float = 0.5  # longest GPS delay handled
+    gps_delay_s: float = 0.05
+    baro_calibration_samples: int = 20
+    accel_compensation_hz: float = 1.0  # low-pass of the GPS-derived acceleration fed to the attitude filter
+    gps_tilt_gain: float = 2.0  # c of the velocity-aided tilt correction (dimensionless)
+    gps_tilt_bias_gain: float = 0.2  # share of each GPS tilt correction fed to the gyro bias, 1/s
+
+
+@dataclass
+class EstimatorHealth:
+    imu_fresh: bool = False
+    gps_fresh: bool = False
+    baro_fresh: bool = False
+    attitude_initialised: bool = False
+    diverged: bool = False
+    rejected: dict = field(default_factory=dict)
+    gated: dict = field(default_factory=lambda: {"gps_position": 0, "gps_velocity": 0, "baro": 0})
+    fused: dict = field(default_factory=lambda: {"imu": 0, "gps": 0, "baro": 0})
+
+    def reject(self, reason: str) -> None:
+        self.rejected[reason] = self.rejected.get(reason, 0) + 1
+
+
+class _AxisFilter:
+    """One axis: state (p, v), covariance (ppp, ppv, pvv)."""
+
+    __slots__ = ("p", "v", "ppp", "ppv", "pvv")
+
+    def __init__(self, p0=0.0, var_p=1.0, var_v=0.25) -> None:
+        self.p, self.v = p0, 0.0
+        self.ppp, self.ppv, self.pvv = var_p, 0.0, var_v
+
+    def predict(self, a: float, dt: float, q: float) -> None:
+        self.p += self.v * dt + 0.5 * a * dt * dt
+        self.v += a * dt
+        ppp, ppv, pvv = self.ppp, self.ppv, self.pvv
+        dt2 = dt * dt
+        self.ppp = ppp + 2 * dt * ppv + dt2 * pvv + q * dt2 * dt / 3.0
+        self.ppv = ppv + dt * pvv + q * dt2 / 2.0
+        self.pvv = pvv + q * dt
+
+
+class Estimator:
+    """Attitude (Mahony) and translation (per-axis KF) from board sensor samples."""
+
+    def __init__(self, config: EstimatorConfig | None = None) -> None:
+        self.cfg = config or EstimatorConfig()
+        self.health = EstimatorHealth()
+        self.q = (1.0, 0.0, 0.0, 0.0)  # body FLU -> world NWU
+        self.bias = [0.0, 0.0, 0.0]  # gyro bias, FLU rad/s
+        self.rate = (0.0, 0.0, 0.0)
+        self.axes = [_AxisFilter(), _AxisFilter(), _AxisFilter()]
+        self._accel_world_lp = [0.0, 0.0, 0.0]
+        self._gps_prev = None  # (t, velocity NWU) of the previous fix
+        self._last = {"imu": -math.inf, "gps": -math.inf, "baro": -math.inf}
+        self._history: deque = deque()
+        self._baro_cal: list[float] = []
+        self._baro_offset: float | None = None
+        self._home = None
+        if self.cfg.home_lat_deg is not None:
+            self._set_home(self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.cfg.home_alt_m or 0.0)
+        mf = self.cfg.mag_field_ned_gauss
+        self._mag_ref_heading = None if mf is None else math.atan2(-mf[1], mf[0])  # NWU heading of the field
+
+    # -- helpers ----------------------------------------------------------------------
+    def _set_home(self, lat, lon, alt) -> None:
+        lat0 = math.radians(lat)
+        k = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
+        self._home = (lat, lon, alt, WGS84_A_M * (1 - WGS84_E2) / k**1.5, WGS84_A_M / math.sqrt(k) * math.cos(lat0))
+
+    def _finite(self, values, reason="non_finite") -> bool:
+        if all(math.isfinite(v) for v in values):
+            return True
+        self.health.reject(reason)
+        return False
+
+    def _in_order(self, kind: str, t: float) -> bool:
+        if t <= self._last[kind]:
+            self.health.reject(f"{kind}_time_not_increasing")
+            return False
+        return True
+
+    # -- IMU ----------------------------------------------------------------------------
+    def update_imu(self, sample) -> bool:
+        t = sample.time_s
+        a_frd, g_frd, m_frd = sample.accel_frd_m_s2, sample.gyro_frd_rad_s, sample.mag_frd_gauss
+        if not self._finite((t, *a_frd, *g_frd)):
+            return False
+        if max(abs(v) for v in a_frd) > ACCEL_LIMIT_M_S2:
+            self.health.reject("accel_out_of_range")
+            return False
+        if max(abs(v) for v in g_frd) > GYRO_LIMIT_RAD_S:
+            self.health.reject("gyro_out_of_range")
+            return False
+        if not self._in_order("imu", t):
+            return False
+        mag_ok = m_frd is not None and self._mag_ref_heading is not None and all(math.isfinite(v) for v in m_frd)
+        # FRD -> FLU, once.
+        fx, fy, fz = a_frd[0], -a_frd[1], -a_frd[2]
+        gx, gy, gz = g_frd[0], -g_frd[1], -g_frd[2]
+        mx, my, mz = (m_frd[0], -m_frd[1], -m_frd[2]) if mag_ok else (0.0, 0.0, 0.0)
+        prev = self._last["imu"]
+        self._last["imu"] = t
+        h = self.health
+        if not h.attitude_initialised:
+            self._initialise_attitude(fx, fy, fz, mx, my, mz, mag_ok)
+            h.attitude_initialised = True
+            h.imu_fresh = True
+            h.fused["imu"] += 1
+            return True
+        dt = t - prev
+        if dt > 0.1:  # a gap: integrate no further than 0.1 s on one sample
+            dt = 0.1
+        cfg = self.cfg
+        w, x, y, z = self.q
+        # Rotation body -> world (rows of R).
+        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        # Predicted specific force in body: Rᵀ (a_world + g e_z), normalised.
+        ax_w, ay_w, az_w = self._accel_world_lp
+        sx, sy, sz = ax_w, ay_w, az_w + cfg.gravity_m_s2
+        px = r00 * sx + r10 * sy + r20 * sz
+        py = r01 * sx + r11 * sy + r21 * sz
+        pz = r02 * sx + r12 * sy + r22 * sz
+        nf = math.sqrt(fx * fx + fy * fy + fz * fz)
+        npred = math.sqrt(px * px + py * py + pz * pz)
+        ex = ey = ez = 0.0
+        if nf > 1e-3 and npred > 1e-3:
+            ux, uy, uz = fx / nf, fy / nf, fz / nf
+            vx, vy, vz = px / npred, py / npred, pz / npred
+            # e = measured × predicted: rotating the estimate by e aligns the prediction.
+            ex, ey, ez = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        if mag_ok:
+            hx = r00 * mx + r01 * my + r02 * mz
+            hy = r10 * mx + r11 * my + r12 * mz
+            if hx * hx + hy * hy > 1e-8:
+                err = self._mag_ref_heading - math.atan2(hy, hx)
+                err = (err + math.pi) % (2 * math.pi) - math.pi
+                # A world-vertical correction of the heading, expressed in the body frame.
+                k = cfg.mag_weight * err
+                mxb, myb, mzb = r20 * k, r21 * k, r22 * k
+            else:
+                mxb = myb = mzb = 0.0
+        else:
+            mxb = myb = mzb = 0.0
+        b = self.bias
+        kr = cfg.kp_mag / max(cfg.kp, 1e-9)  # the heading error's weight in the bias integral
+        b[0] -= cfg.ki * (ex + kr * mxb) * dt
+        b[1] -= cfg.ki * (ey + kr * myb) * dt
+        b[2] -= cfg.ki * (ez + kr * mzb) * dt
+        wx = gx - b[0] + cfg.kp * ex + cfg.kp_mag * mxb
+        wy = gy - b[1] + cfg.kp * ey + cfg.kp_mag * myb
+        wz = gz - b[2] + cfg.kp * ez + cfg.kp_mag * mzb
+        # q ← q ⊗ exp(½ ω dt), exact for a constant rate over the step.
+        ang = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
+        if ang > 1e-12:
+            s = math.sin(0.5 * ang) / (ang / dt)
+            c = math.cos(0.5 * ang)
+            dw, dx, dy, dz = c, wx * s, wy * s, wz * s
+        else:
+            dw, dx, dy, dz = 1.0, 0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt
+        w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
+                      w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        self.q = (w * n, x * n, y * n, z * n)
+        self.rate = (gx - b[0], gy - b[1], gz - b[2])
+        # Translation: world acceleration from the (pre-update) attitude.
+        aw = (r00 * fx + r01 * fy + r02 * fz, r10 * fx + r11 * fy + r12 * fz,
+              r20 * fx + r21 * fy + r22 * fz - cfg.gravity_m_s2)  # fmt: skip
+        for i in (0, 1, 2):
+            self.axes[i].predict(aw[i], dt, cfg.accel_noise_psd)
+        self._remember(t)
+        h.imu_fresh = True
+        h.fused["imu"] += 1
+        return True
+
+    def _initialise_attitude(self, fx, fy, fz, mx, my, mz, mag_ok) -> None:
+        roll = math.atan2(fy, fz)
+        pitch = math.atan2(-fx, math.hypot(fy, fz))
+        yaw = 0.0
+        if mag_ok:
+            cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+            # De-rotate the field by roll and pitch, then its heading gives the yaw.
+            hx = mx * cp + my * sr * sp + mz * cr * sp
+            hy = my * cr - mz * sr
+            yaw = self._mag_ref_heading - math.atan2(hy, hx)
+        cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+        cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+        cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+        self.q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                  cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)  # fmt: skip
+
+    def _remember(self, t: float) -> None:
+        hist = self._history
+        hist.append((t, tuple((a.p, a.v, a.ppp, a.ppv, a.pvv) for a in self.axes)))
+        while hist and hist[0][0] < t - self.cfg.history_s:
+            hist.popleft()
+
+    def _state_at(self, t: float):
+        """The buffered per-axis state nearest to (not after) time t, and its time."""
+        hist = self._history
+        if not hist or t < hist[0][0] - 1e-9:
+            return None
+        best = hist[0]
+        for entry in hist:
+            if entry[0] <= t + 1e-9:
+                best = entry
+            else:
+                break
+        return best
+
+    def _fuse(self, axis: int, which: int, z: float, r: float, t_meas: float, gate_key: str) -> bool:
+        """Scalar update of an axis' position (which = 0) or velocity (1), valid at t_meas."""
+        a = self.axes[axis]
+        past = self._state_at(t_meas)
+        if past is None:
+            tp, (p, v, ppp, ppv, pvv) = self._last["imu"], (a.p, a.v, a.ppp, a.ppv, a.pvv)
+        else:
+            tp, states = past
+            p, v, ppp, ppv, pvv = states[axis]
+        if which == 0:
+            innov, s, k0, k1 = z - p, ppp + r, ppp, ppv
+        else:
+            innov, s, k0, k1 = z - v, pvv + r, ppv, pvv
+        if innov * innov > self.cfg.gate_sigma**2 * s:
+            self.health.gated[gate_key] += 1
+            return False
+        k0, k1 = k0 / s, k1 / s
+        dp, dv = k0 * innov, k1 * innov
+        lag = max(self._last["imu"] - tp, 0.0)
+        # Carry the correction to now: δx_now = Φ δx, P_now -= Φ K S Kᵀ Φᵀ.
+        a.p += dp + lag * dv
+        a.v += dv
+        c0, c1 = k0 + lag * k1, k1
+        a.ppp -= c0 * c0 * s
+        a.ppv -= c0 * c1 * s
+        a.pvv -= c1 * c1 * s
+        # and to the buffered states after t_meas, for later delayed samples.
+        hist = self._history
+        for idx in range(len(hist)):
+            th, states = hist[idx]
+            if th <= tp:
+                continue
+            lst = list(states)
+            pp, vv, q0, q1, q2 = lst[axis]
+            d = th - tp
+            lst[axis] = (pp + dp + d * dv, vv + dv, q0, q1, q2)
+            hist[idx] = (th, tuple(lst))
+        return True
+
+    # -- GPS ----------------------------------------------------------------------------
+    def update_gps(self, sample) -> bool:
+        t = sample.time_s
+        vel = sample.vel_ned_m_s
+        if not self._finite((t, sample.lat_deg, sample.lon_deg, sample.alt_m, *vel)):
+            return False
+        if sample.fix_type < 3 or sample.satellites < 4:
+            self.health.reject("gps_no_3d_fix")
+            return False
+        if abs(sample.lat_deg) > 90 or abs(sample.lon_deg) > 180:
+            self.health.reject("gps_out_of_range")
+            return False
+        if not self._in_order("gps", t):
+            return False
+        self._last["gps"] = t
+        if self._home is None:
+            self._set_home(sample.lat_deg, sample.lon_deg, sample.alt_m)
+        lat0, lon0, alt0, r_m, r_e = self._home
+        north = math.radians(sample.lat_deg - lat0) * r_m
+        east = math.radians(sample.lon_deg - lon0) * r_e
+        local = (north, -east, sample.alt_m - alt0)  # NWU
+        vel_nwu = (vel[0], -vel[1], -vel[2])
+        cfg = self.cfg
+        self._aid_attitude(t, vel_nwu)
+        sh, sv = cfg.gps_pos_sigma_m
+        rs = (sh * sh, sh * sh, sv * sv)
+        rv = cfg.gps_vel_sigma_m_s**2
+        fused = False
+        for i in (0, 1, 2):
+            fused |= self._fuse(i, 0, local[i], rs[i], t, "gps_position")
+            fused |= self._fuse(i, 1, vel_nwu[i], rv, t, "gps_velocity")
+        self.health.gps_fresh = True
+        if fused:
+            self.health.fused["gps"] += 1
+        return fused
+
+    def _aid_attitude(self, t: float, vel_nwu) -> None:
+        """GPS-aided attitude: tilt from the velocity innovation, and the acceleration compensation."""
+        cfg = self.cfg
+        past = self._state_at(t)
+        if past is not None and self.health.attitude_initialised:
+            states = past[1]
+            nx, ny = vel_nwu[0] - states[0][1], vel_nwu[1] - states[1][1]
+            # Reject the aid with the same gate as the velocity update.
+            s_min = min(states[0][4], states[1][4]) + cfg.gps_vel_sigma_m_s**2
+            if nx * nx + ny * ny <= cfg.gate_sigma**2 * s_min * 2:
+                c = cfg.gps_tilt_gain / cfg.gravity_m_s2
+                tx, ty = -c * ny, c * nx  # c (ẑ × ν), world frame
+                # Left-multiply by the small world rotation (tx, ty, 0).
+                w, x, y, z = self.q
+                hx, hy = 0.5 * tx, 0.5 * ty
+                w, x, y, z = (w - hx * x - hy * y, x + hx * w - hy * z, y + hy * w + hx * z, z + hx * y - hy * x)
+                n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+                self.q = (w * n, x * n, y * n, z * n)
+                # The same correction, in the body frame, nudges the gyro bias.
+                r00, r01 = 1 - 2 * (y * y + z * z) * n * n, 2 * (x * y - w * z) * n * n
+                r10, r11 = 2 * (x * y + w * z) * n * n, 1 - 2 * (x * x + z * z) * n * n
+                r02, r12 = 2 * (x * z + w * y) * n * n, 2 * (y * z - w * x) * n * n
+                bx = r00 * tx + r10 * ty
+                by = r01 * tx + r11 * ty
+                bz = r02 * tx + r12 * ty
+                # Δθ ≈ b̃ Δt per fix, so b -= g Δθ converges with time constant 1/g at any fix rate.
+                kb = cfg.gps_tilt_bias_gain
+                self.bias[0] -= kb * bx
+                self.bias[1] -= kb * by
+                self.bias[2] -= kb * bz
+        if self._gps_prev is not None:
+            t0, v0 = self._gps_prev
+            dt = t - t0
+            if 0.0 < dt < 1.0:
+                alpha = min(1.0, 2 * math.pi * cfg.accel_compensation_hz * dt)
+                lp = self._accel_world_lp
+                for i in (0, 1, 2):
+                    lp[i] += alpha * ((vel_nwu[i] - v0[i]) / dt - lp[i])
+        self._gps_prev = (t, vel_nwu)
+
+    # -- barometer ----------------------------------------------------------------------
+    def update_baro(self, sample) -> bool:
+        t, pressure = sample.time_s, sample.pressure_pa
+        if not self._finite((t, pressure)):
+            return False
+        if not 1000.0 < pressure < 120000.0:
+            self.health.reject("baro_out_of_range")
+            return False
+        if not self._in_order("baro", t):
+            return False
+        self._last["baro"] = t
+        alt = _isa_altitude_m(pressure)
+        if self._baro_offset is None:
+            self._baro_cal.append(alt - self.axes[2].p)
+            if len(self._baro_cal) >= self.cfg.baro_calibration_samples:
+                self._baro_offset = sum(self._baro_cal) / len(self._baro_cal)
+            return False
+        ok = self._fuse(2, 0, alt - self._baro_offset, self.cfg.baro_sigma_m**2, t, "baro")
+        self.health.baro_fresh = True
+        if ok:
+            self.health.fused["baro"] += 1
+        return ok
+
+    def update(self, sample) -> bool:
+        """Dispatch a sample by its fields (IMU, GPS or barometer)."""
+        if hasattr(sample, "gyro_frd_rad_s"):
+            return self.update_imu(sample)
+        if hasattr(sample, "lat_deg"):
+            return self.update_gps(sample)
+        if hasattr(sample, "pressure_pa"):
+            return self.update_baro(sample)
+        self.health.reject("unknown_sample")
+        return False
+
+    # -- output -------------------------------------------------------------------------
+    def euler(self) -> tuple[float, float, float]:
+        w, x, y, z = self.q
+        return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
+                math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # fmt: skip
+
+    def state(self) -> StateEstimate:
+        ax = self.axes
+        self.health.diverged = not all(
+            math.isfinite(a.p) and math.isfinite(a.v) and 0 <= a.ppp < 1e6 for a in ax
+        ) or not all(math.isfinite(v) for v in self.q)
+        return StateEstimate((ax[0].p, ax[1].p, ax[2].p), (ax[0].v, ax[1].v, ax[2].v), self.euler(), self.rate)
+
+    def position_sigma_m(self) -> tuple[float, float, float]:
+        return tuple(math.sqrt(max(a.ppp, 0.0)) for a in self.axes)  # type: ignore[return-value]
