@@ -50,6 +50,11 @@ class StateEstimate:
     velocity_m_s: tuple[float, float, float]
     euler_rad: tuple[float, float, float]
     body_rate_rad_s: tuple[float, float, float]
+    # World acceleration (accelerometer rotated, gravity removed), when the source has it.
+    # The position loop then takes ë from it instead of differencing the velocity: an
+    # estimator's velocity steps at every GPS correction, and a step differenced at 1 kHz
+    # is a 10 m/s² spike inside σ.
+    accel_m_s2: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -188,7 +193,7 @@ class CascadeController:
         rates = state.body_rate_rad_s
         pd, vd, ad = ref.position_m, ref.velocity_m_s, ref.accel_m_s2
         values = (px, py, pz, vx, vy, vz, *eul, *rates, *pd, *vd, *ad,
-                  ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_accel_rad_s2)  # fmt: skip
+                  ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_accel_rad_s2, *(state.accel_m_s2 or ()))  # fmt: skip
         isfinite = math.isfinite
         if not all(isfinite(v) for v in values) or abs(eul[1]) >= 0.5 * math.pi - 1e-6:
             self.faults += 1
@@ -213,7 +218,10 @@ class CascadeController:
         e_pos = [px - pd[0], py - pd[1], pz - pd[2]]
         de_pos = [vx - vd[0], vy - vd[1], vz - vd[2]]
         f_pos = [j[8] * vx, j[9] * vy, j[10] * vz]
-        outer = self.position_law.step(e_pos, de_pos, ad, f_pos, self._b_pos, self._pos_lo, self._pos_hi)
+        acc = state.accel_m_s2
+        dde_pos = None if acc is None else [acc[0] - ad[0], acc[1] - ad[1], acc[2] - ad[2]]
+        outer = self.position_law.step(e_pos, de_pos, ad, f_pos, self._b_pos, self._pos_lo, self._pos_hi,
+                                       dde=dde_pos)  # fmt: skip
         gx, gy, gz = outer.u
 
         # Tilt limit with vertical priority: scale Γx, Γy so that Eq. 3 stays within max tilt.

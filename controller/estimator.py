@@ -126,7 +126,7 @@ class _AxisFilter:
         self.pvv = pvv + q * dt
 
 
-class Estimator:
+class MahonyEstimator:
     """Attitude (Mahony) and translation (per-axis KF) from board sensor samples."""
 
     def __init__(self, config: EstimatorConfig | None = None) -> None:
@@ -135,6 +135,7 @@ class Estimator:
         self.q = (1.0, 0.0, 0.0, 0.0)  # body FLU -> world NWU
         self.bias = [0.0, 0.0, 0.0]  # gyro bias, FLU rad/s
         self.rate = (0.0, 0.0, 0.0)
+        self.accel = (0.0, 0.0, 0.0)
         self.axes = [_AxisFilter(), _AxisFilter(), _AxisFilter()]
         self._accel_world_lp = [0.0, 0.0, 0.0]
         self._gps_prev = None  # (t, velocity NWU) of the previous fix
@@ -256,6 +257,7 @@ class Estimator:
               r20 * fx + r21 * fy + r22 * fz - cfg.gravity_m_s2)  # fmt: skip
         for i in (0, 1, 2):
             self.axes[i].predict(aw[i], dt, cfg.accel_noise_psd)
+        self.accel = aw
         self._remember(t)
         h.imu_fresh = True
         h.fused["imu"] += 1
@@ -457,7 +459,8 @@ class Estimator:
         self.health.diverged = not all(
             math.isfinite(a.p) and math.isfinite(a.v) and 0 <= a.ppp < 1e6 for a in ax
         ) or not all(math.isfinite(v) for v in self.q)
-        return StateEstimate((ax[0].p, ax[1].p, ax[2].p), (ax[0].v, ax[1].v, ax[2].v), self.euler(), self.rate)
+        return StateEstimate((ax[0].p, ax[1].p, ax[2].p), (ax[0].v, ax[1].v, ax[2].v), self.euler(), self.rate,
+                             tuple(self.accel))  # fmt: skip
 
     def position_sigma_m(self) -> tuple[float, float, float]:
         return tuple(math.sqrt(max(a.ppp, 0.0)) for a in self.axes)  # type: ignore[return-value]

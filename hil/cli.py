@@ -38,7 +38,8 @@ def _simulate(args: argparse.Namespace) -> int:
     from hil.runner import load_scenario, run_flight
 
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
-    result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup)
+    result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
+                        estimator=args.estimator, sensors=args.sensors)  # fmt: skip
     m = _flight_metrics(result, scenario)
     print(print_table(m))
     if args.json:
@@ -54,8 +55,8 @@ def _compare(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
     laws = ("ftfosmc", "fosmc", "bsmc")
-    results = [run_flight(scenario, law, r=args.r if law == "ftfosmc" else None, attitude_speedup=args.attitude_speedup)
-               for law in laws]  # fmt: skip
+    results = [run_flight(scenario, law, r=args.r if law == "ftfosmc" else None, attitude_speedup=args.attitude_speedup,
+                          estimator=args.estimator, sensors=args.sensors) for law in laws]  # fmt: skip
     metrics = [_flight_metrics(r, scenario) for r in results]
     write_json(out / "metrics.json", metrics)
     table = format_table(metrics)
@@ -99,6 +100,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--model", choices=("paper", "rigid-body"), help="dynamics model (default: the scenario's)")
         p.add_argument("--duration", type=float, help="seconds (default: the scenario's)")
         p.add_argument("--r", type=float, help="FTFOSMC fractional order (default 0.68; 0.34 the alternative)")
+        p.add_argument("--estimator", default="eskf", choices=("eskf", "mahony", "truth"),
+                       help="state estimator fed by the simulated sensors (default eskf); truth: the true state")
+        p.add_argument("--sensors", help="sensor profile: rtk, standard or a TOML path (default: the scenario's)")
         p.add_argument("--attitude-speedup", type=float, default=3.0,
                        help="attitude gains = position gains time-scaled by this (default 3; 1 = one set for all six)")
 

@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 
 from controller.cascade import CascadeController, StateEstimate
-from controller.estimator import Estimator, EstimatorConfig
+from controller.eskf import EskfEstimator
+from controller.estimator import EstimatorConfig, MahonyEstimator
 from controller.laws import FtfosmcGains
 from controller.model import vehicle_model_from_sim
 from controller.reference import REFERENCES
@@ -127,14 +128,16 @@ class FlightResult:
 
 
 def make_controller(scenario: FlightScenario, law: str, r: float | None = None,
-                    attitude_speedup: float = 3.0) -> CascadeController:  # fmt: skip
+                    attitude_speedup: float = 3.0, linear_zone_m: float = 0.0) -> CascadeController:  # fmt: skip
     model = vehicle_model_from_sim(scenario.plant.vehicle)
-    gains = FtfosmcGains(r=r) if (law == "ftfosmc" and r is not None) else None
+    gains = None
+    if law == "ftfosmc" and (r is not None or linear_zone_m):
+        gains = FtfosmcGains(r=0.68 if r is None else r, linear_zone=linear_zone_m)
     return CascadeController(model, law, 1.0 / scenario.plant.rate_hz, position_gains=gains,
                              attitude_speedup=attitude_speedup)  # fmt: skip
 
 
-def make_estimator(scenario: FlightScenario, profile) -> Estimator:
+def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
     home = scenario.plant.home
     sh = max(profile.gps.horizontal_noise_m, 0.01)
     sv = max(profile.gps.vertical_noise_m, 0.01)
@@ -145,13 +148,18 @@ def make_estimator(scenario: FlightScenario, profile) -> Estimator:
         gps_pos_sigma_m=(sh, sv), gps_vel_sigma_m_s=max(profile.gps.velocity_noise_m_s, 0.01),
         baro_sigma_m=max(profile.baro.noise_pa / 12.0, 0.05), gps_delay_s=profile.gps.delay_s,
     )  # fmt: skip
-    return Estimator(cfg)
+    if kind == "mahony":
+        return MahonyEstimator(cfg)
+    imu = profile.imu
+    return EskfEstimator(cfg, gyro_noise_density=imu.gyro_noise_density,
+                         gyro_bias_random_walk=imu.gyro_bias_random_walk,
+                         accel_noise_density=imu.accel_noise_density)  # fmt: skip
 
 
 def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None,
                attitude_speedup: float = 3.0, estimator: str = "truth", sensors: str | None = None,
                noise: bool | None = None) -> FlightResult:  # fmt: skip
-    """Fly the scenario. ``estimator``: "truth" or "mahony"; ``sensors``: a profile name
+    """Fly the scenario. ``estimator``: "truth", "eskf" or "mahony"; ``sensors``: a profile name
     (default: the scenario's); the estimator never sees the truth."""
     if estimator not in ESTIMATORS:
         raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
@@ -169,7 +177,7 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         if noise is not None and not sensors:
             profile = replace(profile, noise=noise)
         suite = SensorSuite(profile, scenario.plant.vehicle.gravity_m_s2, scenario.plant.home, scenario.plant.seed)
-        est = make_estimator(scenario, profile)
+        est = make_estimator(scenario, profile, estimator)
         for name in ("est_position", "est_velocity", "est_euler", "velocity"):
             setattr(rec, name, np.empty((n, 3)))
         rec.quaternion = np.empty((n, 4))
@@ -191,6 +199,7 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
             rec.velocity[k] = truth.velocity_m_s
             rec.quaternion[k] = truth.quaternion_wxyz
             rec.est_quaternion[k] = est.q
+            # The truth is used for evaluation only: the estimator never sees it.
         ref = reference.sample(t)
         out = controller.step(state, ref)
         rec.t[k] = t
@@ -229,17 +238,30 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
     )
 
 
-ESTIMATORS = ("truth", "mahony")
+ESTIMATORS = ("truth", "eskf", "mahony")
 
 
 def estimation_metrics(rec: FlightRecord) -> dict:
-    """Estimate versus truth over the flight (attitude: the angle of the error rotation)."""
-    qt, qe = rec.quaternion, rec.est_quaternion
+    """Estimate (what the controller was given) versus truth, over the airborne part.
+
+    Attitude: the angle of the error rotation. The ground phases are left out: the
+    plant's touchdown is an instantaneous inelastic impact (a 1 ms, ~30 g spike that a
+    ±16 g accelerometer clips), which no estimator can follow; ``touchdown_max_error_m``
+    reports what it costs, after the last airborne sample.
+    """
+    air = rec.airborne
+    if not air.any():
+        air = np.ones_like(air)
+    qt, qe = rec.quaternion[air], rec.est_quaternion[air]
     dot = np.abs(np.sum(qt * qe, axis=1)).clip(0.0, 1.0)
     angle = 2.0 * np.arccos(dot)
+    dp = np.linalg.norm(rec.est_position - rec.position, axis=1)
+    dv = np.linalg.norm(rec.est_velocity - rec.velocity, axis=1)
+    last_air = int(np.nonzero(rec.airborne)[0][-1]) if rec.airborne.any() else len(dp) - 1
     return {
         "attitude_rmse_deg": float(np.degrees(np.sqrt(np.mean(angle**2)))),
-        "position_rmse_m": float(np.sqrt(np.mean(np.sum((rec.est_position - rec.position) ** 2, axis=1)))),
-        "velocity_rmse_m_s": float(np.sqrt(np.mean(np.sum((rec.est_velocity - rec.velocity) ** 2, axis=1)))),
-        "position_max_error_m": float(np.max(np.linalg.norm(rec.est_position - rec.position, axis=1))),
+        "position_rmse_m": float(np.sqrt(np.mean(dp[air] ** 2))),
+        "velocity_rmse_m_s": float(np.sqrt(np.mean(dv[air] ** 2))),
+        "position_max_error_m": float(np.max(dp[air])),
+        "touchdown_max_error_m": float(np.max(dp[last_air:])) if last_air < len(dp) else 0.0,
     }

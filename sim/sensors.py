@@ -10,6 +10,8 @@ Noise model, per axis and per sample at rate f (period dt = 1/f):
 * white noise of density N (unit/√Hz) → standard deviation ``σ = N √f``;
 * bias random walk of density B (unit/s/√Hz): ``b ← b + B √dt · n``, so the bias
   spread grows as ``B √t``; plus a constant initial bias;
+* readings clip at the sensor's range (±16 g, ±2000 °/s by default), as real ones do —
+  the plant's touchdown is an instantaneous inelastic impact, a 1 ms spike of ~30 g;
 * GPS position errors optionally first-order Gauss–Markov with correlation time τ
   (stationary σ unchanged), white when τ = 0.
 
@@ -79,6 +81,8 @@ class ImuConfig:
     gyro_bias_random_walk: float  # rad/s^2/sqrt(Hz)
     gyro_bias_initial: tuple[float, float, float]  # rad/s, FRD
     mag_noise_gauss: float  # standard deviation per sample
+    accel_range_m_s2: float = 16 * 9.80665  # readings clip here, as a real accelerometer's do
+    gyro_range_rad_s: float = 34.9  # 2000 deg/s
 
     @property
     def accel_noise_std(self) -> float:
@@ -145,6 +149,8 @@ def parse_sensor_profile(section: Section) -> SensorProfile:
             gyro_bias_random_walk=imu.number("gyro_bias_random_walk", ge=0.0),
             gyro_bias_initial=imu.vector("gyro_bias_initial", 3, default=[0.0, 0.0, 0.0]),
             mag_noise_gauss=imu.number("mag_noise_gauss", ge=0.0),
+            accel_range_m_s2=imu.number("accel_range_m_s2", 16 * 9.80665, gt=0.0),
+            gyro_range_rad_s=imu.number("gyro_range_rad_s", 34.9, gt=0.0),
         ),
         baro=BaroConfig(rate_hz=baro.number("rate_hz", gt=0.0), noise_pa=baro.number("noise_pa", ge=0.0)),
         gps=GpsConfig(
@@ -258,6 +264,9 @@ class Imu:
                 accel[i] += ab[i] + sa * n[i]
                 gyro[i] += gb[i] + sg * n[3 + i]
                 mag[i] += sm * n[6 + i]
+        ra, rg = self.cfg.accel_range_m_s2, self.cfg.gyro_range_rad_s
+        accel = [min(max(v, -ra), ra) for v in accel]
+        gyro = [min(max(v, -rg), rg) for v in gyro]
         return ImuSample(truth.time_s, tuple(accel), tuple(gyro), tuple(mag))  # type: ignore[arg-type]
 
 

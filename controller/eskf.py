@@ -1,0 +1,419 @@
+"""Error-state Kalman filter (ESKF) for a GPS-aided multirotor: the default estimator.
+
+Nominal state (controller frame: world NWU z-up, body FLU): position p, velocity v,
+attitude q (body → world), gyro bias b. Error state, 12 values:
+``δx = [δp, δv, δθ, δb]`` with ``R_true = R (I + [δθ]×)`` (body-frame attitude error).
+
+Propagation, on every IMU sample (nominal, plain floats)::
+
+    ω = ω_m − b,   a = R f_m + g,   p += v dt + ½ a dt²,   v += a dt,   q ← q ⊗ exp(ω dt)
+
+and on batches of ``covariance_batch`` samples (covariance, numpy; 5 → 200 Hz at a 1 kHz
+IMU, as PX4's EKF2 downsamples)::
+
+    Φ = I + F Δt,   F = [[0, I, 0, 0], [0, 0, −R[f]×, 0], [0, 0, −[ω]×, −I], [0, 0, 0, 0]]
+    P ← Φ P Φᵀ + Q,  Q = diag(0, σa² Δt, σg² Δt, σb² Δt)
+
+Why this over the complementary filter (:class:`controller.estimator.MahonyEstimator`,
+kept as ``--estimator mahony``): on a multirotor the accelerometer sees thrust, not
+gravity, so tilt and gyro bias are observable only through the GPS velocity. The ESKF
+uses that coupling (``δv̇ = −R[f]× δθ``) with consistent gains, so the bias converges and
+the innovation gates mean something; the complementary filter needs hand-tuned gains
+that trade manoeuvre-induced tilt error against bias convergence.
+
+Measurements (scalar or 3-vector, each with a χ² gate at ``gate_sigma``): GPS position
+and velocity (``H`` selects δp or δv), barometric altitude (δp_z), and the magnetometer
+heading (``H = [0, 0, R₂, 0]``: a body error δθ changes the yaw by ``(R δθ)_z``).
+
+GPS delay: the innovation is formed against the nominal state buffered at the fix's time
+of validity; the gain uses the current covariance and the correction is applied now
+(errors in p and v change little over a 50–200 ms delay; the same approximation as
+most flight-stack EKFs without a full delayed-horizon filter).
+
+Output predictor: the controller is not given the filter's state, whose position and
+velocity step at every GPS correction, but an output state propagated with the same IMU
+acceleration and pulled towards the filter with time constant ``output_tau_s`` (0.25 s),
+as PX4's EKF2 output observer does. Without it, RTK-grade GPS noise alone (2 cm, 2 cm/s
+at 10 Hz) steps the outer loop's tilt demand at 10 Hz, the attitude reference filter
+turns the steps into acceleration spikes, and the vehicle crashes (measured).
+
+Gate lock-out: if GPS position is rejected for ``gps_reset_s`` in a row, the filter
+resets position and velocity to GPS and widens their covariance (counted as
+``gps_resets``), so one bad stretch cannot lock the estimate out forever.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from controller.cascade import StateEstimate
+from controller.estimator import (
+    ACCEL_LIMIT_M_S2,
+    GYRO_LIMIT_RAD_S,
+    WGS84_A_M,
+    WGS84_E2,
+    EstimatorConfig,
+    EstimatorHealth,
+    _isa_altitude_m,
+)
+
+#: m/s²/√Hz. The velocity propagation errs by more than the accelerometer's white noise:
+#: attitude error × g, vibration, accelerometer bias (not a state here).
+ACCEL_PROCESS_NOISE_FLOOR = 0.05
+
+
+class EskfEstimator:
+    def __init__(self, config: EstimatorConfig | None = None, *, gyro_noise_density: float = 1e-4,
+                 gyro_bias_random_walk: float = 2e-5, accel_noise_density: float = 2e-3,
+                 covariance_batch: int = 5, gps_reset_s: float = 2.0, output_tau_s: float = 0.25) -> None:  # fmt: skip
+        self.cfg = config or EstimatorConfig()
+        self.health = EstimatorHealth()
+        self.health.gated["mag"] = 0
+        self.health.fused["mag"] = 0
+        self.health.fused["gps_resets"] = 0
+        self.p = [0.0, 0.0, 0.0]
+        self.v = [0.0, 0.0, 0.0]
+        self.p_out = [0.0, 0.0, 0.0]  # output predictor (what the controller sees)
+        self.v_out = [0.0, 0.0, 0.0]
+        self._output_tau_s = output_tau_s
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self.bias = [0.0, 0.0, 0.0]
+        self.rate = (0.0, 0.0, 0.0)
+        self.accel = (0.0, 0.0, 0.0)  # world acceleration from the last IMU sample
+        # Process noise: accelerometer white noise inflated for unmodelled effects (vibration, accel bias).
+        self._qa = max(accel_noise_density, ACCEL_PROCESS_NOISE_FLOOR) ** 2
+        self._qg = max(gyro_noise_density, 1e-5) ** 2
+        self._qb = max(gyro_bias_random_walk, 1e-6) ** 2
+        self.P = np.diag([1.0] * 3 + [0.25] * 3 + [0.05**2] * 3 + [0.02**2] * 3)
+        self._batch = covariance_batch
+        self._acc_f = [0.0, 0.0, 0.0]
+        self._acc_w = [0.0, 0.0, 0.0]
+        self._acc_dt = 0.0
+        self._acc_n = 0
+        self._last = {"imu": -math.inf, "gps": -math.inf, "baro": -math.inf}
+        self._history: deque = deque()
+        self._baro_cal: list[float] = []
+        self._baro_offset: float | None = None
+        self._gps_rejected_since: float | None = None
+        self._gps_reset_s = gps_reset_s
+        self._home = None
+        if self.cfg.home_lat_deg is not None:
+            self._set_home(self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.cfg.home_alt_m or 0.0)
+        mf = self.cfg.mag_field_ned_gauss
+        self._mag_ref_heading = None if mf is None else math.atan2(-mf[1], mf[0])
+        self._initialised = False
+
+    # -- shared helpers ---------------------------------------------------------------
+    def _set_home(self, lat, lon, alt) -> None:
+        lat0 = math.radians(lat)
+        k = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
+        self._home = (lat, lon, alt, WGS84_A_M * (1 - WGS84_E2) / k**1.5, WGS84_A_M / math.sqrt(k) * math.cos(lat0))
+
+    def _finite(self, values) -> bool:
+        if all(math.isfinite(v) for v in values):
+            return True
+        self.health.reject("non_finite")
+        return False
+
+    def _in_order(self, kind: str, t: float) -> bool:
+        if t <= self._last[kind]:
+            self.health.reject(f"{kind}_time_not_increasing")
+            return False
+        return True
+
+    def _rotation(self):
+        w, x, y, z = self.q
+        return (
+            (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+        )
+
+    # -- IMU ----------------------------------------------------------------------------
+    def update_imu(self, sample) -> bool:
+        t = sample.time_s
+        a_frd, g_frd, m_frd = sample.accel_frd_m_s2, sample.gyro_frd_rad_s, sample.mag_frd_gauss
+        if not self._finite((t, *a_frd, *g_frd)):
+            return False
+        if max(abs(v) for v in a_frd) > ACCEL_LIMIT_M_S2:
+            self.health.reject("accel_out_of_range")
+            return False
+        if max(abs(v) for v in g_frd) > GYRO_LIMIT_RAD_S:
+            self.health.reject("gyro_out_of_range")
+            return False
+        if not self._in_order("imu", t):
+            return False
+        fx, fy, fz = a_frd[0], -a_frd[1], -a_frd[2]  # FRD -> FLU, once
+        gx, gy, gz = g_frd[0], -g_frd[1], -g_frd[2]
+        mag_ok = m_frd is not None and self._mag_ref_heading is not None and all(math.isfinite(v) for v in m_frd)
+        prev = self._last["imu"]
+        self._last["imu"] = t
+        h = self.health
+        h.imu_fresh = True
+        h.fused["imu"] += 1
+        if not self._initialised:
+            self._initialise(fx, fy, fz, (m_frd[0], -m_frd[1], -m_frd[2]) if mag_ok else None)
+            self._remember(t)
+            return True
+        dt = min(t - prev, 0.1)
+        b = self.bias
+        wx, wy, wz = gx - b[0], gy - b[1], gz - b[2]
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation()
+        g = self.cfg.gravity_m_s2
+        ax = r00 * fx + r01 * fy + r02 * fz
+        ay = r10 * fx + r11 * fy + r12 * fz
+        az = r20 * fx + r21 * fy + r22 * fz - g
+        p, v = self.p, self.v
+        hdt2 = 0.5 * dt * dt
+        p[0] += v[0] * dt + ax * hdt2
+        p[1] += v[1] * dt + ay * hdt2
+        p[2] += v[2] * dt + az * hdt2
+        v[0] += ax * dt
+        v[1] += ay * dt
+        v[2] += az * dt
+        self._rotate_body(wx * dt, wy * dt, wz * dt)
+        self.rate = (wx, wy, wz)
+        self.accel = (ax, ay, az)
+        po, vo = self.p_out, self.v_out
+        k = min(dt / self._output_tau_s, 1.0) if self._output_tau_s > 0 else 1.0
+        for i, a_i in enumerate((ax, ay, az)):
+            po[i] += vo[i] * dt + a_i * hdt2
+            vo[i] += a_i * dt
+            vo[i] += k * (v[i] - vo[i])
+            po[i] += k * (p[i] - po[i])
+        af, aw = self._acc_f, self._acc_w
+        af[0] += fx * dt
+        af[1] += fy * dt
+        af[2] += fz * dt
+        aw[0] += wx * dt
+        aw[1] += wy * dt
+        aw[2] += wz * dt
+        self._acc_dt += dt
+        self._acc_n += 1
+        if self._acc_n >= self._batch:
+            self._propagate_covariance()
+        if mag_ok:
+            self._fuse_mag((m_frd[0], -m_frd[1], -m_frd[2]))
+        self._remember(t)
+        return True
+
+    def _rotate_body(self, rx, ry, rz) -> None:
+        """q ← q ⊗ exp(r), r a body-frame rotation vector (rad)."""
+        ang = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if ang > 1e-12:
+            s = math.sin(0.5 * ang) / ang
+            dw, dx, dy, dz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
+        else:
+            dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+        w, x, y, z = self.q
+        w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
+                      w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        self.q = (w * n, x * n, y * n, z * n)
+
+    def _initialise(self, fx, fy, fz, mag) -> None:
+        roll = math.atan2(fy, fz)
+        pitch = math.atan2(-fx, math.hypot(fy, fz))
+        yaw = 0.0
+        if mag is not None:
+            mx, my, mz = mag
+            cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+            hx = mx * cp + my * sr * sp + mz * cr * sp
+            hy = my * cr - mz * sr
+            yaw = self._mag_ref_heading - math.atan2(hy, hx)
+        cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+        cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+        cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+        self.q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                  cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)  # fmt: skip
+        self._initialised = True
+        self.health.attitude_initialised = True
+
+    def _propagate_covariance(self) -> None:
+        dt = self._acc_dt
+        f = np.array(self._acc_f) / dt
+        w = np.array(self._acc_w) / dt
+        self._acc_f = [0.0, 0.0, 0.0]
+        self._acc_w = [0.0, 0.0, 0.0]
+        self._acc_dt = 0.0
+        self._acc_n = 0
+        r = np.array(self._rotation())
+        phi = np.eye(12)
+        phi[0:3, 3:6] = np.eye(3) * dt
+        fx = np.array([[0.0, -f[2], f[1]], [f[2], 0.0, -f[0]], [-f[1], f[0], 0.0]])
+        wx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+        phi[3:6, 6:9] = -r @ fx * dt
+        phi[6:9, 6:9] = np.eye(3) - wx * dt
+        phi[6:9, 9:12] = -np.eye(3) * dt
+        P = phi @ self.P @ phi.T
+        idx = np.arange(3)
+        P[3 + idx, 3 + idx] += self._qa * dt
+        P[6 + idx, 6 + idx] += self._qg * dt
+        P[9 + idx, 9 + idx] += self._qb * dt
+        self.P = 0.5 * (P + P.T)
+
+    def _remember(self, t: float) -> None:
+        hist = self._history
+        hist.append((t, tuple(self.p), tuple(self.v)))
+        while hist and hist[0][0] < t - self.cfg.history_s:
+            hist.popleft()
+
+    def _state_at(self, t: float):
+        hist = self._history
+        if not hist or t < hist[0][0] - 1e-9:
+            return None
+        best = hist[0]
+        for entry in hist:
+            if entry[0] <= t + 1e-9:
+                best = entry
+            else:
+                break
+        return best
+
+    # -- corrections --------------------------------------------------------------------
+    def _correct(self, rows: list[int], innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
+                 h_rows: np.ndarray | None = None) -> bool:  # fmt: skip
+        """Kalman update with H selecting ``rows`` of δx (or explicit ``h_rows``); χ² gated."""
+        P = self.P
+        if h_rows is None:
+            ph = P[:, rows]
+            s = P[np.ix_(rows, rows)] + np.diag(r_diag)
+        else:
+            ph = P @ h_rows.T
+            s = h_rows @ ph + np.diag(r_diag)
+        s_inv = np.linalg.inv(s)
+        if float(innovation @ s_inv @ innovation) > self.cfg.gate_sigma**2 * len(innovation):
+            self.health.gated[gate_key] = self.health.gated.get(gate_key, 0) + 1
+            return False
+        k = ph @ s_inv
+        dx = k @ innovation
+        self.P = P - k @ ph.T
+        self.P = 0.5 * (self.P + self.P.T)
+        self._inject(dx)
+        return True
+
+    def _inject(self, dx) -> None:
+        for i in (0, 1, 2):
+            self.p[i] += float(dx[i])
+            self.v[i] += float(dx[3 + i])
+            self.bias[i] += float(dx[9 + i])
+        self._rotate_body(float(dx[6]), float(dx[7]), float(dx[8]))
+
+    def _fuse_mag(self, mag) -> None:
+        mx, my, mz = mag
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation()
+        hx = r00 * mx + r01 * my + r02 * mz
+        hy = r10 * mx + r11 * my + r12 * mz
+        if hx * hx + hy * hy < 1e-8:
+            return
+        innov = (self._mag_ref_heading - math.atan2(hy, hx) + math.pi) % (2 * math.pi) - math.pi
+        # Fused at 50 Hz with a 0.05 rad (3 deg) heading noise: the field is disturbed near motors.
+        if self.health.fused["imu"] % 20:
+            return
+        h = np.zeros((1, 12))
+        h[0, 6:9] = (r20, r21, r22)
+        if self._correct([], np.array([innov]), np.array([0.05**2]), "mag", h_rows=h):
+            self.health.fused["mag"] += 1
+
+    def update_gps(self, sample) -> bool:
+        t = sample.time_s
+        vel = sample.vel_ned_m_s
+        if not self._finite((t, sample.lat_deg, sample.lon_deg, sample.alt_m, *vel)):
+            return False
+        if sample.fix_type < 3 or sample.satellites < 4:
+            self.health.reject("gps_no_3d_fix")
+            return False
+        if abs(sample.lat_deg) > 90 or abs(sample.lon_deg) > 180:
+            self.health.reject("gps_out_of_range")
+            return False
+        if not self._in_order("gps", t):
+            return False
+        self._last["gps"] = t
+        if self._home is None:
+            self._set_home(sample.lat_deg, sample.lon_deg, sample.alt_m)
+        lat0, lon0, alt0, r_m, r_e = self._home
+        pos = np.array([math.radians(sample.lat_deg - lat0) * r_m, -math.radians(sample.lon_deg - lon0) * r_e,
+                        sample.alt_m - alt0])  # fmt: skip
+        vel_nwu = np.array([vel[0], -vel[1], -vel[2]])
+        past = self._state_at(t)
+        p_then, v_then = (past[1], past[2]) if past else (self.p, self.v)
+        cfg = self.cfg
+        sh, sv = cfg.gps_pos_sigma_m
+        ok_p = self._correct([0, 1, 2], pos - np.array(p_then), np.array([sh * sh, sh * sh, sv * sv]), "gps_position")
+        # The velocity innovation against the state at validity, corrected by what the position fix just did.
+        ok_v = self._correct([3, 4, 5], vel_nwu - np.array(v_then), np.full(3, cfg.gps_vel_sigma_m_s**2),
+                             "gps_velocity")  # fmt: skip
+        self.health.gps_fresh = True
+        if ok_p or ok_v:
+            self.health.fused["gps"] += 1
+        if ok_p:
+            self._gps_rejected_since = None
+        else:
+            if self._gps_rejected_since is None:
+                self._gps_rejected_since = t
+            elif t - self._gps_rejected_since >= self._gps_reset_s:
+                self._reset_to_gps(pos, vel_nwu, sh, sv)
+                self._gps_rejected_since = None
+        return ok_p or ok_v
+
+    def _reset_to_gps(self, pos, vel, sh, sv) -> None:
+        self.p = [float(v) for v in pos]
+        self.v = [float(v) for v in vel]
+        self.p_out, self.v_out = list(self.p), list(self.v)
+        self.P[0:6, :] = 0.0
+        self.P[:, 0:6] = 0.0
+        self.P[0:6, 0:6] = np.diag([sh * sh, sh * sh, sv * sv] + [max(self.cfg.gps_vel_sigma_m_s, 0.1) ** 2] * 3)
+        self._history.clear()
+        self.health.fused["gps_resets"] += 1
+
+    def update_baro(self, sample) -> bool:
+        t, pressure = sample.time_s, sample.pressure_pa
+        if not self._finite((t, pressure)):
+            return False
+        if not 1000.0 < pressure < 120000.0:
+            self.health.reject("baro_out_of_range")
+            return False
+        if not self._in_order("baro", t):
+            return False
+        self._last["baro"] = t
+        alt = _isa_altitude_m(pressure)
+        if self._baro_offset is None:
+            self._baro_cal.append(alt - self.p[2])
+            if len(self._baro_cal) >= self.cfg.baro_calibration_samples:
+                self._baro_offset = sum(self._baro_cal) / len(self._baro_cal)
+            return False
+        ok = self._correct([2], np.array([alt - self._baro_offset - self.p[2]]), np.array([self.cfg.baro_sigma_m**2]),
+                           "baro")  # fmt: skip
+        self.health.baro_fresh = True
+        if ok:
+            self.health.fused["baro"] += 1
+        return ok
+
+    def update(self, sample) -> bool:
+        if hasattr(sample, "gyro_frd_rad_s"):
+            return self.update_imu(sample)
+        if hasattr(sample, "lat_deg"):
+            return self.update_gps(sample)
+        if hasattr(sample, "pressure_pa"):
+            return self.update_baro(sample)
+        self.health.reject("unknown_sample")
+        return False
+
+    # -- output -------------------------------------------------------------------------
+    def euler(self) -> tuple[float, float, float]:
+        w, x, y, z = self.q
+        return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
+                math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # fmt: skip
+
+    def state(self) -> StateEstimate:
+        self.health.diverged = not (np.isfinite(self.P).all() and float(np.trace(self.P[0:3, 0:3])) < 1e6
+                                    and all(math.isfinite(v) for v in (*self.p, *self.v, *self.q)))  # fmt: skip
+        return StateEstimate(tuple(self.p_out), tuple(self.v_out), self.euler(), self.rate, self.accel)
+
+    def position_sigma_m(self) -> tuple[float, float, float]:
+        d = np.diag(self.P)[0:3]
+        return tuple(float(math.sqrt(max(v, 0.0))) for v in d)  # type: ignore[return-value]
