@@ -71,6 +71,15 @@ def print_table(m: dict) -> str:
                      f"({100 * leg['relative_error']:+.2f} % of m g, "
                      f"{100 * leg['relative_to_required']:+.2f} % of the {leg['required_thrust_n']:.4f} N "
                      "the disturbance requires)")  # fmt: skip
+    if "estimation" in m:
+        e = m["estimation"]
+        lines.append(f"estimator {m['estimator']} on {m['sensors']} sensors: "
+                     f"attitude RMSE {e['attitude_rmse_deg']:.3f} deg, position RMSE {e['position_rmse_m']:.4f} m, "
+                     f"velocity RMSE {e['velocity_rmse_m_s']:.4f} m/s")  # fmt: skip
+        h = m["estimator_health"]
+        lines.append(f"  fused {h['fused']}, gated {h['gated']}, rejected {h['rejected'] or 'none'}")
+    else:
+        lines.append("controller fed the true state (--estimator truth)")
     lines.append(f"wall {m['wall_s']:.2f} s, {m['realtime_factor']:.1f}x real time, finite: {m['finite']}")
     return "\n".join(lines)
 
