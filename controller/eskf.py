@@ -50,27 +50,18 @@ from collections import deque
 import numpy as np
 
 from controller.cascade import StateEstimate
-from controller.estimator import (
-    ACCEL_LIMIT_M_S2,
-    GYRO_LIMIT_RAD_S,
-    WGS84_A_M,
-    WGS84_E2,
-    EstimatorConfig,
-    EstimatorHealth,
-    _isa_altitude_m,
-)
+from controller.estimator import EstimatorConfig, SampleFrontEnd
 
 #: m/s²/√Hz. The velocity propagation errs by more than the accelerometer's white noise:
 #: attitude error × g, vibration, accelerometer bias (not a state here).
 ACCEL_PROCESS_NOISE_FLOOR = 0.05
 
 
-class EskfEstimator:
+class EskfEstimator(SampleFrontEnd):
     def __init__(self, config: EstimatorConfig | None = None, *, gyro_noise_density: float = 1e-4,
                  gyro_bias_random_walk: float = 2e-5, accel_noise_density: float = 2e-3,
                  covariance_batch: int = 5, gps_reset_s: float = 2.0, output_tau_s: float = 0.25) -> None:  # fmt: skip
-        self.cfg = config or EstimatorConfig()
-        self.health = EstimatorHealth()
+        super().__init__(config)
         self.health.gated["mag"] = 0
         self.health.fused["mag"] = 0
         self.health.fused["gps_resets"] = 0
@@ -93,36 +84,10 @@ class EskfEstimator:
         self._acc_w = [0.0, 0.0, 0.0]
         self._acc_dt = 0.0
         self._acc_n = 0
-        self._last = {"imu": -math.inf, "gps": -math.inf, "baro": -math.inf}
         self._history: deque = deque()
-        self._baro_cal: list[float] = []
-        self._baro_offset: float | None = None
         self._gps_rejected_since: float | None = None
         self._gps_reset_s = gps_reset_s
-        self._home = None
-        if self.cfg.home_lat_deg is not None:
-            self._set_home(self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.cfg.home_alt_m or 0.0)
-        mf = self.cfg.mag_field_ned_gauss
-        self._mag_ref_heading = None if mf is None else math.atan2(-mf[1], mf[0])
         self._initialised = False
-
-    # -- shared helpers ---------------------------------------------------------------
-    def _set_home(self, lat, lon, alt) -> None:
-        lat0 = math.radians(lat)
-        k = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
-        self._home = (lat, lon, alt, WGS84_A_M * (1 - WGS84_E2) / k**1.5, WGS84_A_M / math.sqrt(k) * math.cos(lat0))
-
-    def _finite(self, values) -> bool:
-        if all(math.isfinite(v) for v in values):
-            return True
-        self.health.reject("non_finite")
-        return False
-
-    def _in_order(self, kind: str, t: float) -> bool:
-        if t <= self._last[kind]:
-            self.health.reject(f"{kind}_time_not_increasing")
-            return False
-        return True
 
     def _rotation(self):
         w, x, y, z = self.q
@@ -134,28 +99,19 @@ class EskfEstimator:
 
     # -- IMU ----------------------------------------------------------------------------
     def update_imu(self, sample) -> bool:
-        t = sample.time_s
-        a_frd, g_frd, m_frd = sample.accel_frd_m_s2, sample.gyro_frd_rad_s, sample.mag_frd_gauss
-        if not self._finite((t, *a_frd, *g_frd)):
+        accepted = self._accept_imu(sample)
+        if accepted is None:
             return False
-        if max(abs(v) for v in a_frd) > ACCEL_LIMIT_M_S2:
-            self.health.reject("accel_out_of_range")
-            return False
-        if max(abs(v) for v in g_frd) > GYRO_LIMIT_RAD_S:
-            self.health.reject("gyro_out_of_range")
-            return False
-        if not self._in_order("imu", t):
-            return False
-        fx, fy, fz = a_frd[0], -a_frd[1], -a_frd[2]  # FRD -> FLU, once
-        gx, gy, gz = g_frd[0], -g_frd[1], -g_frd[2]
-        mag_ok = m_frd is not None and self._mag_ref_heading is not None and all(math.isfinite(v) for v in m_frd)
+        t, (fx, fy, fz), (gx, gy, gz), mag = accepted
         prev = self._last["imu"]
         self._last["imu"] = t
         h = self.health
         h.imu_fresh = True
         h.fused["imu"] += 1
         if not self._initialised:
-            self._initialise(fx, fy, fz, (m_frd[0], -m_frd[1], -m_frd[2]) if mag_ok else None)
+            self.q = self._initial_attitude((fx, fy, fz), mag)
+            self._initialised = True
+            h.attitude_initialised = True
             self._remember(t)
             return True
         dt = min(t - prev, 0.1)
@@ -195,8 +151,8 @@ class EskfEstimator:
         self._acc_n += 1
         if self._acc_n >= self._batch:
             self._propagate_covariance()
-        if mag_ok:
-            self._fuse_mag((m_frd[0], -m_frd[1], -m_frd[2]))
+        if mag is not None:
+            self._fuse_mag(mag)
         self._remember(t)
         return True
 
@@ -213,24 +169,6 @@ class EskfEstimator:
                       w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
         n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
         self.q = (w * n, x * n, y * n, z * n)
-
-    def _initialise(self, fx, fy, fz, mag) -> None:
-        roll = math.atan2(fy, fz)
-        pitch = math.atan2(-fx, math.hypot(fy, fz))
-        yaw = 0.0
-        if mag is not None:
-            mx, my, mz = mag
-            cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-            hx = mx * cp + my * sr * sp + mz * cr * sp
-            hy = my * cr - mz * sr
-            yaw = self._mag_ref_heading - math.atan2(hy, hx)
-        cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-        cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-        cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-        self.q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                  cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)  # fmt: skip
-        self._initialised = True
-        self.health.attitude_initialised = True
 
     def _propagate_covariance(self) -> None:
         dt = self._acc_dt
@@ -318,26 +256,12 @@ class EskfEstimator:
         if self._correct([], np.array([innov]), np.array([0.05**2]), "mag", h_rows=h):
             self.health.fused["mag"] += 1
 
-    def update_gps(self, sample) -> bool:
-        t = sample.time_s
-        vel = sample.vel_ned_m_s
-        if not self._finite((t, sample.lat_deg, sample.lon_deg, sample.alt_m, *vel)):
-            return False
-        if sample.fix_type < 3 or sample.satellites < 4:
-            self.health.reject("gps_no_3d_fix")
-            return False
-        if abs(sample.lat_deg) > 90 or abs(sample.lon_deg) > 180:
-            self.health.reject("gps_out_of_range")
-            return False
-        if not self._in_order("gps", t):
-            return False
-        self._last["gps"] = t
-        if self._home is None:
-            self._set_home(sample.lat_deg, sample.lon_deg, sample.alt_m)
-        lat0, lon0, alt0, r_m, r_e = self._home
-        pos = np.array([math.radians(sample.lat_deg - lat0) * r_m, -math.radians(sample.lon_deg - lon0) * r_e,
-                        sample.alt_m - alt0])  # fmt: skip
-        vel_nwu = np.array([vel[0], -vel[1], -vel[2]])
+    def position_z(self) -> float:
+        return self.p[2]
+
+    def _fuse_gps(self, t: float, local, vel) -> bool:
+        pos = np.array(local)
+        vel_nwu = np.array(vel)
         past = self._state_at(t)
         p_then, v_then = (past[1], past[2]) if past else (self.p, self.v)
         cfg = self.cfg
@@ -346,9 +270,6 @@ class EskfEstimator:
         # The velocity innovation against the state at validity, corrected by what the position fix just did.
         ok_v = self._correct([3, 4, 5], vel_nwu - np.array(v_then), np.full(3, cfg.gps_vel_sigma_m_s**2),
                              "gps_velocity")  # fmt: skip
-        self.health.gps_fresh = True
-        if ok_p or ok_v:
-            self.health.fused["gps"] += 1
         if ok_p:
             self._gps_rejected_since = None
         else:
@@ -369,46 +290,10 @@ class EskfEstimator:
         self._history.clear()
         self.health.fused["gps_resets"] += 1
 
-    def update_baro(self, sample) -> bool:
-        t, pressure = sample.time_s, sample.pressure_pa
-        if not self._finite((t, pressure)):
-            return False
-        if not 1000.0 < pressure < 120000.0:
-            self.health.reject("baro_out_of_range")
-            return False
-        if not self._in_order("baro", t):
-            return False
-        self._last["baro"] = t
-        alt = _isa_altitude_m(pressure)
-        if self._baro_offset is None:
-            self._baro_cal.append(alt - self.p[2])
-            if len(self._baro_cal) >= self.cfg.baro_calibration_samples:
-                self._baro_offset = sum(self._baro_cal) / len(self._baro_cal)
-            return False
-        ok = self._correct([2], np.array([alt - self._baro_offset - self.p[2]]), np.array([self.cfg.baro_sigma_m**2]),
-                           "baro")  # fmt: skip
-        self.health.baro_fresh = True
-        if ok:
-            self.health.fused["baro"] += 1
-        return ok
-
-    def update(self, sample) -> bool:
-        if hasattr(sample, "gyro_frd_rad_s"):
-            return self.update_imu(sample)
-        if hasattr(sample, "lat_deg"):
-            return self.update_gps(sample)
-        if hasattr(sample, "pressure_pa"):
-            return self.update_baro(sample)
-        self.health.reject("unknown_sample")
-        return False
+    def _fuse_baro(self, t: float, altitude_m: float) -> bool:
+        return self._correct([2], np.array([altitude_m - self.p[2]]), np.array([self.cfg.baro_sigma_m**2]), "baro")
 
     # -- output -------------------------------------------------------------------------
-    def euler(self) -> tuple[float, float, float]:
-        w, x, y, z = self.q
-        return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-                math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
-                math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # fmt: skip
-
     def state(self) -> StateEstimate:
         self.health.diverged = not (np.isfinite(self.P).all() and float(np.trace(self.P[0:3, 0:3])) < 1e6
                                     and all(math.isfinite(v) for v in (*self.p, *self.v, *self.q)))  # fmt: skip

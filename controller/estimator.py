@@ -126,21 +126,20 @@ class _AxisFilter:
         self.pvv = pvv + q * dt
 
 
-class MahonyEstimator:
-    """Attitude (Mahony) and translation (per-axis KF) from board sensor samples."""
+class SampleFrontEnd:
+    """What every estimator here does with a board sample before fusing it.
+
+    Validation (rejected samples are counted by reason and never fused), the one frame
+    conversion (FRD → FLU, NED → NWU), the local frame of GPS fixes, the barometer's
+    offset, and the dispatch of a sample by its fields. Subclasses implement
+    ``update_imu``, ``_fuse_gps(t, position_nwu, velocity_nwu)``,
+    ``_fuse_baro(t, altitude_m)``, ``position_z()`` and ``state()``.
+    """
 
     def __init__(self, config: EstimatorConfig | None = None) -> None:
         self.cfg = config or EstimatorConfig()
         self.health = EstimatorHealth()
-        self.q = (1.0, 0.0, 0.0, 0.0)  # body FLU -> world NWU
-        self.bias = [0.0, 0.0, 0.0]  # gyro bias, FLU rad/s
-        self.rate = (0.0, 0.0, 0.0)
-        self.accel = (0.0, 0.0, 0.0)
-        self.axes = [_AxisFilter(), _AxisFilter(), _AxisFilter()]
-        self._accel_world_lp = [0.0, 0.0, 0.0]
-        self._gps_prev = None  # (t, velocity NWU) of the previous fix
         self._last = {"imu": -math.inf, "gps": -math.inf, "baro": -math.inf}
-        self._history: deque = deque()
         self._baro_cal: list[float] = []
         self._baro_offset: float | None = None
         self._home = None
@@ -149,16 +148,15 @@ class MahonyEstimator:
         mf = self.cfg.mag_field_ned_gauss
         self._mag_ref_heading = None if mf is None else math.atan2(-mf[1], mf[0])  # NWU heading of the field
 
-    # -- helpers ----------------------------------------------------------------------
     def _set_home(self, lat, lon, alt) -> None:
         lat0 = math.radians(lat)
         k = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
         self._home = (lat, lon, alt, WGS84_A_M * (1 - WGS84_E2) / k**1.5, WGS84_A_M / math.sqrt(k) * math.cos(lat0))
 
-    def _finite(self, values, reason="non_finite") -> bool:
+    def _finite(self, values) -> bool:
         if all(math.isfinite(v) for v in values):
             return True
-        self.health.reject(reason)
+        self.health.reject("non_finite")
         return False
 
     def _in_order(self, kind: str, t: float) -> bool:
@@ -167,37 +165,141 @@ class MahonyEstimator:
             return False
         return True
 
-    # -- IMU ----------------------------------------------------------------------------
-    def update_imu(self, sample) -> bool:
+    def _accept_imu(self, sample):
+        """``(t, accel FLU, gyro FLU, mag FLU or None)`` for a valid IMU sample, else None."""
         t = sample.time_s
         a_frd, g_frd, m_frd = sample.accel_frd_m_s2, sample.gyro_frd_rad_s, sample.mag_frd_gauss
         if not self._finite((t, *a_frd, *g_frd)):
-            return False
+            return None
         if max(abs(v) for v in a_frd) > ACCEL_LIMIT_M_S2:
             self.health.reject("accel_out_of_range")
-            return False
+            return None
         if max(abs(v) for v in g_frd) > GYRO_LIMIT_RAD_S:
             self.health.reject("gyro_out_of_range")
-            return False
+            return None
         if not self._in_order("imu", t):
-            return False
+            return None
         mag_ok = m_frd is not None and self._mag_ref_heading is not None and all(math.isfinite(v) for v in m_frd)
-        # FRD -> FLU, once.
-        fx, fy, fz = a_frd[0], -a_frd[1], -a_frd[2]
-        gx, gy, gz = g_frd[0], -g_frd[1], -g_frd[2]
-        mx, my, mz = (m_frd[0], -m_frd[1], -m_frd[2]) if mag_ok else (0.0, 0.0, 0.0)
+        mag = (m_frd[0], -m_frd[1], -m_frd[2]) if mag_ok else None
+        return t, (a_frd[0], -a_frd[1], -a_frd[2]), (g_frd[0], -g_frd[1], -g_frd[2]), mag
+
+    def update_gps(self, sample) -> bool:
+        t = sample.time_s
+        vel = sample.vel_ned_m_s
+        if not self._finite((t, sample.lat_deg, sample.lon_deg, sample.alt_m, *vel)):
+            return False
+        if sample.fix_type < 3 or sample.satellites < 4:
+            self.health.reject("gps_no_3d_fix")
+            return False
+        if abs(sample.lat_deg) > 90 or abs(sample.lon_deg) > 180:
+            self.health.reject("gps_out_of_range")
+            return False
+        if not self._in_order("gps", t):
+            return False
+        self._last["gps"] = t
+        if self._home is None:
+            self._set_home(sample.lat_deg, sample.lon_deg, sample.alt_m)
+        lat0, lon0, alt0, r_m, r_e = self._home
+        north = math.radians(sample.lat_deg - lat0) * r_m
+        east = math.radians(sample.lon_deg - lon0) * r_e
+        self.health.gps_fresh = True
+        fused = self._fuse_gps(t, (north, -east, sample.alt_m - alt0), (vel[0], -vel[1], -vel[2]))
+        if fused:
+            self.health.fused["gps"] += 1
+        return fused
+
+    def update_baro(self, sample) -> bool:
+        t, pressure = sample.time_s, sample.pressure_pa
+        if not self._finite((t, pressure)):
+            return False
+        if not 1000.0 < pressure < 120000.0:
+            self.health.reject("baro_out_of_range")
+            return False
+        if not self._in_order("baro", t):
+            return False
+        self._last["baro"] = t
+        alt = _isa_altitude_m(pressure)
+        if self._baro_offset is None:
+            self._baro_cal.append(alt - self.position_z())
+            if len(self._baro_cal) >= self.cfg.baro_calibration_samples:
+                self._baro_offset = sum(self._baro_cal) / len(self._baro_cal)
+            return False
+        self.health.baro_fresh = True
+        ok = self._fuse_baro(t, alt - self._baro_offset)
+        if ok:
+            self.health.fused["baro"] += 1
+        return ok
+
+    def update(self, sample) -> bool:
+        """Dispatch a sample by its fields (IMU, GPS or barometer)."""
+        if hasattr(sample, "gyro_frd_rad_s"):
+            return self.update_imu(sample)
+        if hasattr(sample, "lat_deg"):
+            return self.update_gps(sample)
+        if hasattr(sample, "pressure_pa"):
+            return self.update_baro(sample)
+        self.health.reject("unknown_sample")
+        return False
+
+    def euler(self) -> tuple[float, float, float]:
+        w, x, y, z = self.q
+        return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+                math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
+                math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # fmt: skip
+
+    def _initial_attitude(self, f, mag) -> tuple[float, float, float, float]:
+        """Quaternion from the specific force (tilt) and the magnetometer (heading) at rest."""
+        fx, fy, fz = f
+        roll = math.atan2(fy, fz)
+        pitch = math.atan2(-fx, math.hypot(fy, fz))
+        yaw = 0.0
+        if mag is not None:
+            mx, my, mz = mag
+            cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
+            # De-rotate the field by roll and pitch, then its heading gives the yaw.
+            hx = mx * cp + my * sr * sp + mz * cr * sp
+            hy = my * cr - mz * sr
+            yaw = self._mag_ref_heading - math.atan2(hy, hx)
+        cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+        cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+        cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+        return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)  # fmt: skip
+
+
+class MahonyEstimator(SampleFrontEnd):
+    """Attitude (Mahony, GPS-velocity aided) and translation (per-axis KF); ``--estimator mahony``."""
+
+    def __init__(self, config: EstimatorConfig | None = None) -> None:
+        super().__init__(config)
+        self.q = (1.0, 0.0, 0.0, 0.0)  # body FLU -> world NWU
+        self.bias = [0.0, 0.0, 0.0]  # gyro bias, FLU rad/s
+        self.rate = (0.0, 0.0, 0.0)
+        self.accel = (0.0, 0.0, 0.0)
+        self.axes = [_AxisFilter(), _AxisFilter(), _AxisFilter()]
+        self._accel_world_lp = [0.0, 0.0, 0.0]
+        self._gps_prev = None  # (t, velocity NWU) of the previous fix
+        self._history: deque = deque()
+
+    def position_z(self) -> float:
+        return self.axes[2].p
+
+    # -- IMU ----------------------------------------------------------------------------
+    def update_imu(self, sample) -> bool:
+        accepted = self._accept_imu(sample)
+        if accepted is None:
+            return False
+        t, (fx, fy, fz), (gx, gy, gz), mag = accepted
         prev = self._last["imu"]
         self._last["imu"] = t
         h = self.health
+        h.imu_fresh = True
+        h.fused["imu"] += 1
         if not h.attitude_initialised:
-            self._initialise_attitude(fx, fy, fz, mx, my, mz, mag_ok)
+            self.q = self._initial_attitude((fx, fy, fz), mag)
             h.attitude_initialised = True
-            h.imu_fresh = True
-            h.fused["imu"] += 1
             return True
-        dt = t - prev
-        if dt > 0.1:  # a gap: integrate no further than 0.1 s on one sample
-            dt = 0.1
+        dt = min(t - prev, 0.1)  # a gap: integrate no further than 0.1 s on one sample
         cfg = self.cfg
         w, x, y, z = self.q
         # Rotation body -> world (rows of R).
@@ -218,7 +320,9 @@ class MahonyEstimator:
             vx, vy, vz = px / npred, py / npred, pz / npred
             # e = measured × predicted: rotating the estimate by e aligns the prediction.
             ex, ey, ez = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-        if mag_ok:
+        mxb = myb = mzb = 0.0
+        if mag is not None:
+            mx, my, mz = mag
             hx = r00 * mx + r01 * my + r02 * mz
             hy = r10 * mx + r11 * my + r12 * mz
             if hx * hx + hy * hy > 1e-8:
@@ -227,10 +331,6 @@ class MahonyEstimator:
                 # A world-vertical correction of the heading, expressed in the body frame.
                 k = cfg.mag_weight * err
                 mxb, myb, mzb = r20 * k, r21 * k, r22 * k
-            else:
-                mxb = myb = mzb = 0.0
-        else:
-            mxb = myb = mzb = 0.0
         b = self.bias
         kr = cfg.kp_mag / max(cfg.kp, 1e-9)  # the heading error's weight in the bias integral
         b[0] -= cfg.ki * (ex + kr * mxb) * dt
@@ -242,9 +342,8 @@ class MahonyEstimator:
         # q ← q ⊗ exp(½ ω dt), exact for a constant rate over the step.
         ang = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
         if ang > 1e-12:
-            s = math.sin(0.5 * ang) / (ang / dt)
-            c = math.cos(0.5 * ang)
-            dw, dx, dy, dz = c, wx * s, wy * s, wz * s
+            sn = math.sin(0.5 * ang) / (ang / dt)
+            dw, dx, dy, dz = math.cos(0.5 * ang), wx * sn, wy * sn, wz * sn
         else:
             dw, dx, dy, dz = 1.0, 0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt
         w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
@@ -259,25 +358,7 @@ class MahonyEstimator:
             self.axes[i].predict(aw[i], dt, cfg.accel_noise_psd)
         self.accel = aw
         self._remember(t)
-        h.imu_fresh = True
-        h.fused["imu"] += 1
         return True
-
-    def _initialise_attitude(self, fx, fy, fz, mx, my, mz, mag_ok) -> None:
-        roll = math.atan2(fy, fz)
-        pitch = math.atan2(-fx, math.hypot(fy, fz))
-        yaw = 0.0
-        if mag_ok:
-            cr, sr, cp, sp = math.cos(roll), math.sin(roll), math.cos(pitch), math.sin(pitch)
-            # De-rotate the field by roll and pitch, then its heading gives the yaw.
-            hx = mx * cp + my * sr * sp + mz * cr * sp
-            hy = my * cr - mz * sr
-            yaw = self._mag_ref_heading - math.atan2(hy, hx)
-        cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-        cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-        cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-        self.q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                  cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)  # fmt: skip
 
     def _remember(self, t: float) -> None:
         hist = self._history
@@ -337,28 +418,8 @@ class MahonyEstimator:
             hist[idx] = (th, tuple(lst))
         return True
 
-    # -- GPS ----------------------------------------------------------------------------
-    def update_gps(self, sample) -> bool:
-        t = sample.time_s
-        vel = sample.vel_ned_m_s
-        if not self._finite((t, sample.lat_deg, sample.lon_deg, sample.alt_m, *vel)):
-            return False
-        if sample.fix_type < 3 or sample.satellites < 4:
-            self.health.reject("gps_no_3d_fix")
-            return False
-        if abs(sample.lat_deg) > 90 or abs(sample.lon_deg) > 180:
-            self.health.reject("gps_out_of_range")
-            return False
-        if not self._in_order("gps", t):
-            return False
-        self._last["gps"] = t
-        if self._home is None:
-            self._set_home(sample.lat_deg, sample.lon_deg, sample.alt_m)
-        lat0, lon0, alt0, r_m, r_e = self._home
-        north = math.radians(sample.lat_deg - lat0) * r_m
-        east = math.radians(sample.lon_deg - lon0) * r_e
-        local = (north, -east, sample.alt_m - alt0)  # NWU
-        vel_nwu = (vel[0], -vel[1], -vel[2])
+    # -- GPS and barometer ------------------------------------------------------------
+    def _fuse_gps(self, t: float, local, vel_nwu) -> bool:
         cfg = self.cfg
         self._aid_attitude(t, vel_nwu)
         sh, sv = cfg.gps_pos_sigma_m
@@ -368,9 +429,6 @@ class MahonyEstimator:
         for i in (0, 1, 2):
             fused |= self._fuse(i, 0, local[i], rs[i], t, "gps_position")
             fused |= self._fuse(i, 1, vel_nwu[i], rv, t, "gps_velocity")
-        self.health.gps_fresh = True
-        if fused:
-            self.health.fused["gps"] += 1
         return fused
 
     def _aid_attitude(self, t: float, vel_nwu) -> None:
@@ -390,15 +448,13 @@ class MahonyEstimator:
                 hx, hy = 0.5 * tx, 0.5 * ty
                 w, x, y, z = (w - hx * x - hy * y, x + hx * w - hy * z, y + hy * w + hx * z, z + hx * y - hy * x)
                 n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-                self.q = (w * n, x * n, y * n, z * n)
-                # The same correction, in the body frame, nudges the gyro bias.
-                r00, r01 = 1 - 2 * (y * y + z * z) * n * n, 2 * (x * y - w * z) * n * n
-                r10, r11 = 2 * (x * y + w * z) * n * n, 1 - 2 * (x * x + z * z) * n * n
-                r02, r12 = 2 * (x * z + w * y) * n * n, 2 * (y * z - w * x) * n * n
-                bx = r00 * tx + r10 * ty
-                by = r01 * tx + r11 * ty
-                bz = r02 * tx + r12 * ty
+                w, x, y, z = w * n, x * n, y * n, z * n
+                self.q = (w, x, y, z)
+                # The same correction in the body frame (Rᵀ t) nudges the gyro bias:
                 # Δθ ≈ b̃ Δt per fix, so b -= g Δθ converges with time constant 1/g at any fix rate.
+                bx = (1 - 2 * (y * y + z * z)) * tx + 2 * (x * y + w * z) * ty
+                by = 2 * (x * y - w * z) * tx + (1 - 2 * (x * x + z * z)) * ty
+                bz = 2 * (x * z + w * y) * tx + 2 * (y * z - w * x) * ty
                 kb = cfg.gps_tilt_bias_gain
                 self.bias[0] -= kb * bx
                 self.bias[1] -= kb * by
@@ -413,47 +469,10 @@ class MahonyEstimator:
                     lp[i] += alpha * ((vel_nwu[i] - v0[i]) / dt - lp[i])
         self._gps_prev = (t, vel_nwu)
 
-    # -- barometer ----------------------------------------------------------------------
-    def update_baro(self, sample) -> bool:
-        t, pressure = sample.time_s, sample.pressure_pa
-        if not self._finite((t, pressure)):
-            return False
-        if not 1000.0 < pressure < 120000.0:
-            self.health.reject("baro_out_of_range")
-            return False
-        if not self._in_order("baro", t):
-            return False
-        self._last["baro"] = t
-        alt = _isa_altitude_m(pressure)
-        if self._baro_offset is None:
-            self._baro_cal.append(alt - self.axes[2].p)
-            if len(self._baro_cal) >= self.cfg.baro_calibration_samples:
-                self._baro_offset = sum(self._baro_cal) / len(self._baro_cal)
-            return False
-        ok = self._fuse(2, 0, alt - self._baro_offset, self.cfg.baro_sigma_m**2, t, "baro")
-        self.health.baro_fresh = True
-        if ok:
-            self.health.fused["baro"] += 1
-        return ok
-
-    def update(self, sample) -> bool:
-        """Dispatch a sample by its fields (IMU, GPS or barometer)."""
-        if hasattr(sample, "gyro_frd_rad_s"):
-            return self.update_imu(sample)
-        if hasattr(sample, "lat_deg"):
-            return self.update_gps(sample)
-        if hasattr(sample, "pressure_pa"):
-            return self.update_baro(sample)
-        self.health.reject("unknown_sample")
-        return False
+    def _fuse_baro(self, t: float, altitude_m: float) -> bool:
+        return self._fuse(2, 0, altitude_m, self.cfg.baro_sigma_m**2, t, "baro")
 
     # -- output -------------------------------------------------------------------------
-    def euler(self) -> tuple[float, float, float]:
-        w, x, y, z = self.q
-        return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-                math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
-                math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # fmt: skip
-
     def state(self) -> StateEstimate:
         ax = self.axes
         self.health.diverged = not all(

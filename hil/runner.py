@@ -20,7 +20,7 @@ from controller.laws import FtfosmcGains
 from controller.model import vehicle_model_from_sim
 from controller.reference import REFERENCES
 from hil.metrics import flight_metrics
-from sim.config import ConfigError, Section, load_toml
+from sim.config import ConfigError, Section, bundled_path, load_toml
 from sim.scenario import PlantScenario, parse_plant_scenario
 from sim.sensors import SensorSuite, load_sensor_profile
 
@@ -46,13 +46,8 @@ class FlightScenario:
 
 
 def load_scenario(name_or_path: str | Path, *, model: str | None = None, duration_s: float | None = None):
-    """A bundled scenario (``paper-1``, ``paper-2``, ``hover``, ``circle``) or a TOML path."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = SCENARIO_DIR / f"{name_or_path}.toml"
-        if not path.exists():
-            known = ", ".join(sorted(p.stem for p in SCENARIO_DIR.glob("*.toml")))
-            raise ConfigError(f"scenario: unknown scenario {str(name_or_path)!r}; bundled: {known}")
+    """A bundled scenario (``paper-1``, ``paper-2``, ``hover``, ``circle``, ``fan-gust``) or a TOML path."""
+    path = bundled_path(name_or_path, SCENARIO_DIR, "scenario")
     data = load_toml(path)
     if model is not None:
         data.setdefault("plant", {})["model"] = model

@@ -31,6 +31,18 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"{path}: not valid TOML: {exc}") from exc
 
 
+def bundled_path(name_or_path: str | Path, directory: Path, what: str) -> Path:
+    """A bundled file by name (``directory/NAME.toml``) or a path; unknown names list the bundled ones."""
+    path = Path(name_or_path)
+    if path.suffix:
+        return path
+    path = directory / f"{name_or_path}.toml"
+    if not path.exists():
+        known = ", ".join(sorted(p.stem for p in directory.glob("*.toml")))
+        raise ConfigError(f"{what.split()[-1]}: unknown {what} {str(name_or_path)!r}; bundled: {known}")
+    return path
+
+
 _MISSING = object()
 
 

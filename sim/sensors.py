@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from sim.config import ConfigError, Section, load_toml
+from sim.config import ConfigError, Section, bundled_path, load_toml
 from sim.plant import TruthState
 
 PROFILE_DIR = Path(__file__).parent / "sensor_profiles"
@@ -168,12 +168,7 @@ def parse_sensor_profile(section: Section) -> SensorProfile:
 
 def load_sensor_profile(name_or_path: str | Path, *, noise: bool | None = None) -> SensorProfile:
     """Load a bundled profile (``rtk``, ``standard``) or a TOML file; ``noise`` overrides the switch."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = PROFILE_DIR / f"{name_or_path}.toml"
-        if not path.exists():
-            known = ", ".join(sorted(p.stem for p in PROFILE_DIR.glob("*.toml")))
-            raise ConfigError(f"sensors: unknown sensor profile {str(name_or_path)!r}; bundled: {known}")
+    path = bundled_path(name_or_path, PROFILE_DIR, "sensor profile")
     profile = parse_sensor_profile(Section(load_toml(path), "sensors"))
     return profile if noise is None else replace(profile, noise=noise)
 

@@ -17,7 +17,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim.config import ConfigError, Section, load_toml
+from sim.config import ConfigError, Section, bundled_path, load_toml
 
 VEHICLE_DIR = Path(__file__).parent / "vehicles"
 
@@ -187,11 +187,5 @@ def parse_vehicle(section: Section) -> Vehicle:
 
 def load_vehicle(name_or_path: str | Path) -> Vehicle:
     """Load a vehicle by bundled name (``paper``, ``compact``) or by TOML path."""
-    path = Path(name_or_path)
-    if not path.suffix:
-        path = VEHICLE_DIR / f"{name_or_path}.toml"
-        if not path.exists():
-            known = ", ".join(sorted(p.stem for p in VEHICLE_DIR.glob("*.toml")))
-            raise ConfigError(f"vehicle: unknown vehicle {str(name_or_path)!r}; bundled: {known}")
-    data = load_toml(path)
+    data = load_toml(bundled_path(name_or_path, VEHICLE_DIR, "vehicle"))
     return parse_vehicle(Section(data, "vehicle"))

@@ -186,3 +186,18 @@ def test_scenario_1_hover_thrust_settles_at_m_g_within_1_percent():
     assert len(legs) == 5
     for leg in legs:
         assert leg["mean_thrust_n"] == pytest.approx(7.2594, rel=0.01), leg
+
+
+@pytest.mark.parametrize("name", ["hover", "circle", "fan-gust"])
+def test_bundled_scenarios_fly(name):
+    scenario = load_scenario(name, duration_s=12.0 if name != "fan-gust" else None)
+    result = run_flight(scenario, "ftfosmc")
+    m = result.metrics()
+    assert m["finite"] and result.controller_faults == 0
+    rec = result.record
+    late = rec.t > 4.0  # after the climb
+    err = np.linalg.norm(rec.position[late] - rec.position_ref[late], axis=1)
+    assert err.max() < 0.1, (name, err.max())
+    if name == "fan-gust":
+        # The fan pushes along -y with the drag the vehicle file documents; the loop holds position.
+        assert rec.disturbance[:, 1].min() < -0.5 * 1.225 * 1.1 * 0.06 * 16 * 0.9
