@@ -1,0 +1,203 @@
+"""The MAVLink wire contract (DESIGN.md) as typed samples and setpoints, both directions.
+
+Board → companion: HIGHRES_IMU (accel m/s², gyro rad/s, mag gauss, FRD) → :class:`ImuSample`;
+HIL_GPS (lat/lon 1e-7 deg, alt mm, vn/ve/vd cm/s, NED) → :class:`GpsSample`;
+SCALED_PRESSURE (hPa, cdegC) → :class:`BaroSample`. Companion → board:
+SET_ATTITUDE_TARGET with type_mask 0x80 (body rates FRD rad/s + thrust 0..1) and
+HIL_ACTUATOR_CONTROLS (controls[0..3] 0..1, PX4 quad-X order).
+
+The samples keep MAVLink's frames (FRD, NED) and SI units, field for field as the
+estimator reads them; the controller's frame conversion happens once, in the
+estimator's front end (:mod:`controller.estimator`). This module converts units and
+scales only, and :func:`frd_from_flu` / :func:`ned_from_nwu` are the one place the
+companion's outgoing setpoints are put back into the wire's frames.
+
+Decoding validates: a message whose fields are not finite, or out of their message's
+range, is rejected with a :class:`RejectedMessage` naming the message and the field,
+so the link can count it and nothing reaches the estimator.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+ATTITUDE_IGNORE = 0x80  # SET_ATTITUDE_TARGET type_mask: ignore the attitude quaternion
+HIL_ACTUATOR_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS flags bit 0
+HIGHRES_IMU_FIELDS = 0x1FFF  # accel, gyro, mag, abs/diff pressure, pressure alt, temperature
+
+
+class RejectedMessage(ValueError):
+    """A decoded message is not usable; ``str()`` names the message and the field."""
+
+    def __init__(self, message: str, field: str, value) -> None:
+        super().__init__(f"{message}.{field}: {value!r} rejected")
+        self.message, self.field, self.value = message, field, value
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    time_s: float
+    accel_frd_m_s2: tuple[float, float, float]
+    gyro_frd_rad_s: tuple[float, float, float]
+    mag_frd_gauss: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class BaroSample:
+    time_s: float
+    pressure_pa: float
+    temperature_c: float
+    pressure_altitude_m: float
+
+
+@dataclass(frozen=True)
+class GpsSample:
+    time_s: float
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+    vel_ned_m_s: tuple[float, float, float]
+    fix_type: int
+    satellites: int
+    eph_m: float
+    epv_m: float
+
+
+@dataclass(frozen=True)
+class RateSetpoint:
+    """SET_ATTITUDE_TARGET (type_mask 0x80): body rates FRD (rad/s) and thrust 0..1."""
+
+    time_s: float
+    rates_frd_rad_s: tuple[float, float, float]
+    thrust: float
+
+
+@dataclass(frozen=True)
+class MotorSetpoint:
+    """HIL_ACTUATOR_CONTROLS: four motor commands 0..1, PX4 quad-X order."""
+
+    time_s: float
+    controls: tuple[float, float, float, float]
+    armed: bool
+    lockstep: bool
+
+
+def frd_from_flu(v):
+    """Body FLU → FRD (and back: the map is its own inverse)."""
+    return (v[0], -v[1], -v[2])
+
+
+def ned_from_nwu(v):
+    """World NWU (the paper's z-up frame here) → NED (its own inverse too)."""
+    return (v[0], -v[1], -v[2])
+
+
+def _usec(t_s: float) -> int:
+    return int(round(t_s * 1e6))
+
+
+def _check(name: str, fields: dict, limits: dict | None = None) -> None:
+    for field, value in fields.items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise RejectedMessage(name, field, value)
+        if limits and field in limits:
+            lo, hi = limits[field]
+            if not lo <= value <= hi:
+                raise RejectedMessage(name, field, value)
+
+
+class Codec:
+    """Encode and decode the contract's messages with pymavlink's MAVLink 2 codec."""
+
+    def __init__(self, system_id: int = 1, component_id: int = 1) -> None:
+        self.mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+        self.mav.robust_parsing = True
+
+    # -- board side ---------------------------------------------------------------------
+    def imu(self, s, baro=None) -> mavlink2.MAVLink_highres_imu_message:
+        ax, ay, az = s.accel_frd_m_s2
+        gx, gy, gz = s.gyro_frd_rad_s
+        mx, my, mz = s.mag_frd_gauss
+        p_hpa = baro.pressure_pa / 100.0 if baro else 0.0
+        alt = baro.pressure_altitude_m if baro else 0.0
+        temp = baro.temperature_c if baro else 0.0
+        fields = HIGHRES_IMU_FIELDS if baro else 0x1FF
+        return self.mav.highres_imu_encode(_usec(s.time_s), ax, ay, az, gx, gy, gz, mx, my, mz,
+                                           p_hpa, 0.0, alt, temp, fields)  # fmt: skip
+
+    def gps(self, s) -> mavlink2.MAVLink_hil_gps_message:
+        vn, ve, vd = s.vel_ned_m_s
+        ground = math.hypot(vn, ve)
+        cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0 if ground > 0.05 else 65535
+        return self.mav.hil_gps_encode(
+            _usec(s.time_s), int(s.fix_type), int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7)),
+            int(round(s.alt_m * 1000.0)), min(int(round(s.eph_m * 100)), 65535), min(int(round(s.epv_m * 100)), 65535),
+            min(int(round(ground * 100)), 65535), int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)),
+            int(cog), int(s.satellites),
+        )  # fmt: skip
+
+    def baro(self, s) -> mavlink2.MAVLink_scaled_pressure_message:
+        return self.mav.scaled_pressure_encode(int(round(s.time_s * 1000)), s.pressure_pa / 100.0, 0.0,
+                                               int(round(s.temperature_c * 100)))  # fmt: skip
+
+    # -- companion side -----------------------------------------------------------------
+    def rates(self, sp: RateSetpoint, target_system: int = 1, target_component: int = 1):
+        p, q, r = sp.rates_frd_rad_s
+        return self.mav.set_attitude_target_encode(int(round(sp.time_s * 1000)) & 0xFFFFFFFF, target_system,
+                                                   target_component, ATTITUDE_IGNORE, [1.0, 0.0, 0.0, 0.0],
+                                                   p, q, r, sp.thrust)  # fmt: skip
+
+    def motors(self, sp: MotorSetpoint):
+        controls = list(sp.controls) + [0.0] * 12
+        mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if sp.armed else 0
+        flags = HIL_ACTUATOR_LOCKSTEP if sp.lockstep else 0
+        return self.mav.hil_actuator_controls_encode(_usec(sp.time_s), controls, mode, flags)
+
+    # -- bytes --------------------------------------------------------------------------
+    def pack(self, msg) -> bytes:
+        return msg.pack(self.mav)
+
+    def parse(self, data: bytes) -> list:
+        """Messages in a byte string (garbage and truncated frames are skipped by the parser)."""
+        return self.mav.parse_buffer(data) or []
+
+    # -- decoding with validation -------------------------------------------------------
+    @staticmethod
+    def decode(msg):
+        """A typed sample or setpoint from a message of the contract; None for other messages."""
+        kind = msg.get_type()
+        if kind == "HIGHRES_IMU":
+            names = ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag")
+            f = {k: getattr(msg, k) for k in names}
+            _check(kind, f)
+            return ImuSample(msg.time_usec * 1e-6, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro),
+                             (msg.xmag, msg.ymag, msg.zmag))  # fmt: skip
+        if kind == "HIL_GPS":
+            _check(kind, {"lat": msg.lat, "lon": msg.lon},
+                   {"lat": (-900_000_000, 900_000_000), "lon": (-1_800_000_000, 1_800_000_000)})  # fmt: skip
+            return GpsSample(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                             (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01), msg.fix_type, msg.satellites_visible,
+                             msg.eph * 0.01, msg.epv * 0.01)  # fmt: skip
+        if kind == "SCALED_PRESSURE":
+            _check(kind, {"press_abs": msg.press_abs}, {"press_abs": (10.0, 1200.0)})
+            p = msg.press_abs * 100.0
+            alt = 288.15 / 0.0065 * (1.0 - (p / 101325.0) ** (1.0 / 5.25588))
+            return BaroSample(msg.time_boot_ms * 1e-3, p, msg.temperature * 0.01, alt)
+        if kind == "SET_ATTITUDE_TARGET":
+            f = {"body_roll_rate": msg.body_roll_rate, "body_pitch_rate": msg.body_pitch_rate,
+                 "body_yaw_rate": msg.body_yaw_rate, "thrust": msg.thrust}  # fmt: skip
+            _check(kind, f, {"thrust": (0.0, 1.0)})
+            if not msg.type_mask & ATTITUDE_IGNORE:
+                raise RejectedMessage(kind, "type_mask", msg.type_mask)
+            return RateSetpoint(msg.time_boot_ms * 1e-3, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+                                msg.thrust)  # fmt: skip
+        if kind == "HIL_ACTUATOR_CONTROLS":
+            c = tuple(msg.controls[:4])
+            _check(kind, {f"controls[{i}]": v for i, v in enumerate(c)},
+                   {f"controls[{i}]": (0.0, 1.0) for i in range(4)})  # fmt: skip
+            return MotorSetpoint(msg.time_usec * 1e-6, c, bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+                                 bool(msg.flags & HIL_ACTUATOR_LOCKSTEP))  # fmt: skip
+        return None
