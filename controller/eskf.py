@@ -45,7 +45,6 @@ resets position and velocity to GPS and widens their covariance (counted as
 from __future__ import annotations
 
 import math
-from collections import deque
 
 import numpy as np
 
@@ -84,7 +83,6 @@ class EskfEstimator(SampleFrontEnd):
         self._acc_w = [0.0, 0.0, 0.0]
         self._acc_dt = 0.0
         self._acc_n = 0
-        self._history: deque = deque()
         self._gps_rejected_since: float | None = None
         self._gps_reset_s = gps_reset_s
         self._initialised = False
@@ -193,23 +191,8 @@ class EskfEstimator(SampleFrontEnd):
         P[9 + idx, 9 + idx] += self._qb * dt
         self.P = 0.5 * (P + P.T)
 
-    def _remember(self, t: float) -> None:
-        hist = self._history
-        hist.append((t, tuple(self.p), tuple(self.v)))
-        while hist and hist[0][0] < t - self.cfg.history_s:
-            hist.popleft()
-
-    def _state_at(self, t: float):
-        hist = self._history
-        if not hist or t < hist[0][0] - 1e-9:
-            return None
-        best = hist[0]
-        for entry in hist:
-            if entry[0] <= t + 1e-9:
-                best = entry
-            else:
-                break
-        return best
+    def _snapshot(self):
+        return (tuple(self.p), tuple(self.v))
 
     # -- corrections --------------------------------------------------------------------
     def _correct(self, rows: list[int], innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
@@ -263,7 +246,7 @@ class EskfEstimator(SampleFrontEnd):
         pos = np.array(local)
         vel_nwu = np.array(vel)
         past = self._state_at(t)
-        p_then, v_then = (past[1], past[2]) if past else (self.p, self.v)
+        p_then, v_then = past[1] if past else (self.p, self.v)
         cfg = self.cfg
         sh, sv = cfg.gps_pos_sigma_m
         ok_p = self._correct([0, 1, 2], pos - np.array(p_then), np.array([sh * sh, sh * sh, sv * sv]), "gps_position")

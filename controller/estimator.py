@@ -147,6 +147,30 @@ class SampleFrontEnd:
             self._set_home(self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.cfg.home_alt_m or 0.0)
         mf = self.cfg.mag_field_ned_gauss
         self._mag_ref_heading = None if mf is None else math.atan2(-mf[1], mf[0])  # NWU heading of the field
+        self._history: deque = deque()  # (t, snapshot) over the last history_s, for delayed GPS fixes
+
+    def _snapshot(self):
+        """What a delayed measurement needs of the state at a past time (per filter)."""
+        raise NotImplementedError
+
+    def _remember(self, t: float) -> None:
+        hist = self._history
+        hist.append((t, self._snapshot()))
+        while hist and hist[0][0] < t - self.cfg.history_s:
+            hist.popleft()
+
+    def _state_at(self, t: float):
+        """The buffered ``(time, snapshot)`` nearest to, and not after, time t (None: older than the buffer)."""
+        hist = self._history
+        if not hist or t < hist[0][0] - 1e-9:
+            return None
+        best = hist[0]
+        for entry in hist:
+            if entry[0] <= t + 1e-9:
+                best = entry
+            else:
+                break
+        return best
 
     def _set_home(self, lat, lon, alt) -> None:
         lat0 = math.radians(lat)
@@ -279,7 +303,6 @@ class MahonyEstimator(SampleFrontEnd):
         self.axes = [_AxisFilter(), _AxisFilter(), _AxisFilter()]
         self._accel_world_lp = [0.0, 0.0, 0.0]
         self._gps_prev = None  # (t, velocity NWU) of the previous fix
-        self._history: deque = deque()
 
     def position_z(self) -> float:
         return self.axes[2].p
@@ -360,24 +383,8 @@ class MahonyEstimator(SampleFrontEnd):
         self._remember(t)
         return True
 
-    def _remember(self, t: float) -> None:
-        hist = self._history
-        hist.append((t, tuple((a.p, a.v, a.ppp, a.ppv, a.pvv) for a in self.axes)))
-        while hist and hist[0][0] < t - self.cfg.history_s:
-            hist.popleft()
-
-    def _state_at(self, t: float):
-        """The buffered per-axis state nearest to (not after) time t, and its time."""
-        hist = self._history
-        if not hist or t < hist[0][0] - 1e-9:
-            return None
-        best = hist[0]
-        for entry in hist:
-            if entry[0] <= t + 1e-9:
-                best = entry
-            else:
-                break
-        return best
+    def _snapshot(self):
+        return tuple((a.p, a.v, a.ppp, a.ppv, a.pvv) for a in self.axes)
 
     def _fuse(self, axis: int, which: int, z: float, r: float, t_meas: float, gate_key: str) -> bool:
         """Scalar update of an axis' position (which = 0) or velocity (1), valid at t_meas."""

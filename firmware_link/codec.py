@@ -12,6 +12,10 @@ estimator's front end (:mod:`controller.estimator`). This module converts units 
 scales only, and :func:`frd_from_flu` / :func:`ned_from_nwu` are the one place the
 companion's outgoing setpoints are put back into the wire's frames.
 
+The sample types mirror :mod:`sim.sensors`' field for field on purpose: the companion
+never imports the plant (it must fly a real board the same way), and the estimator reads
+samples by field name, so either kind feeds it.
+
 Decoding validates: a message whose fields are not finite, or out of their message's
 range, is rejected with a :class:`RejectedMessage` naming the message and the field,
 so the link can count it and nothing reaches the estimator.
