@@ -83,6 +83,12 @@ class EskfEstimator(SampleFrontEnd):
         self._acc_w = [0.0, 0.0, 0.0]
         self._acc_dt = 0.0
         self._acc_n = 0
+        # Without a heading source, yaw and the yaw gyro bias are unobservable in a hover: GPS
+        # innovations reach them only through covariance noise, and they wander (measured: 1.3x
+        # the drift of the bias alone, the bias estimate ending on the wrong side). Both are
+        # then inhibited, as EKF2 does for unobservable states: yaw is dead-reckoned on the
+        # gyro. The price: no GPS yaw alignment in manoeuvres without a magnetometer.
+        self._inhibited = [8, 11] if self._mag_ref_heading is None else []
         self._gps_rejected_since: float | None = None
         self._gps_reset_s = gps_reset_s
         self._initialised = False
@@ -210,6 +216,8 @@ class EskfEstimator(SampleFrontEnd):
             self.health.gated[gate_key] = self.health.gated.get(gate_key, 0) + 1
             return False
         k = ph @ s_inv
+        if self._inhibited:
+            k[self._inhibited, :] = 0.0  # states no measurement here can observe: not learned
         dx = k @ innovation
         self.P = P - k @ ph.T
         self.P = 0.5 * (self.P + self.P.T)

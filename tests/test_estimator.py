@@ -116,9 +116,9 @@ def test_without_a_magnetometer_yaw_drifts_no_faster_than_the_gyro_bias_allows()
     prof = replace(prof, imu=replace(prof.imu, gyro_bias_initial=(0.0, 0.0, bz)))
     _, log = fly_open_loop(prof, hover((0.0, 0.0, 1.0), 0.0), 30.0, config_kw={"mag_field_ned_gauss": None})
     t = log["t"]
-    # Measured: 0.158 rad after 30 s against bz t = 0.12 rad — 1.3x the bias alone: in a hover
-    # the GPS velocity updates couple into yaw only weakly and noisily, and move it a little more.
-    assert np.all(np.abs(log["yaw"]) <= 1.5 * bz * t + 0.02)
+    # Yaw is dead-reckoned on the gyro when there is no heading source (its error state and the
+    # yaw bias are inhibited): the drift is the bias's, b t, plus the angle random walk.
+    assert np.all(np.abs(log["yaw"]) <= bz * t + 0.02)
     assert abs(log["yaw"][-1]) > 0.5 * bz * t[-1]  # it does drift: hover leaves yaw unobservable
 
 
