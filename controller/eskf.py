@@ -232,6 +232,9 @@ class EskfEstimator(SampleFrontEnd):
         self._rotate_body(float(dx[6]), float(dx[7]), float(dx[8]))
 
     def _fuse_mag(self, mag) -> None:
+        # Fused at 50 Hz with a 0.05 rad (3 deg) heading noise: the field is disturbed near motors.
+        if self.health.fused["imu"] % 20:
+            return
         mx, my, mz = mag
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation()
         hx = r00 * mx + r01 * my + r02 * mz
@@ -239,9 +242,6 @@ class EskfEstimator(SampleFrontEnd):
         if hx * hx + hy * hy < 1e-8:
             return
         innov = (self._mag_ref_heading - math.atan2(hy, hx) + math.pi) % (2 * math.pi) - math.pi
-        # Fused at 50 Hz with a 0.05 rad (3 deg) heading noise: the field is disturbed near motors.
-        if self.health.fused["imu"] % 20:
-            return
         h = np.zeros((1, 12))
         h[0, 6:9] = (r20, r21, r22)
         if self._correct([], np.array([innov]), np.array([0.05**2]), "mag", h_rows=h):

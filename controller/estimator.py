@@ -192,20 +192,30 @@ class SampleFrontEnd:
     def _accept_imu(self, sample):
         """``(t, accel FLU, gyro FLU, mag FLU or None)`` for a valid IMU sample, else None."""
         t = sample.time_s
-        a_frd, g_frd, m_frd = sample.accel_frd_m_s2, sample.gyro_frd_rad_s, sample.mag_frd_gauss
-        if not self._finite((t, *a_frd, *g_frd)):
+        ax, ay, az = sample.accel_frd_m_s2
+        gx, gy, gz = sample.gyro_frd_rad_s
+        m_frd = sample.mag_frd_gauss
+        # One test for all: a NaN or an infinity anywhere makes the sum non-finite.
+        if not math.isfinite(t + ax + ay + az + gx + gy + gz):
+            self.health.reject("non_finite")
             return None
-        if max(abs(v) for v in a_frd) > ACCEL_LIMIT_M_S2:
+        lim = ACCEL_LIMIT_M_S2
+        if abs(ax) > lim or abs(ay) > lim or abs(az) > lim:
             self.health.reject("accel_out_of_range")
             return None
-        if max(abs(v) for v in g_frd) > GYRO_LIMIT_RAD_S:
+        lim = GYRO_LIMIT_RAD_S
+        if abs(gx) > lim or abs(gy) > lim or abs(gz) > lim:
             self.health.reject("gyro_out_of_range")
             return None
-        if not self._in_order("imu", t):
+        if t <= self._last["imu"]:
+            self.health.reject("imu_time_not_increasing")
             return None
-        mag_ok = m_frd is not None and self._mag_ref_heading is not None and all(math.isfinite(v) for v in m_frd)
-        mag = (m_frd[0], -m_frd[1], -m_frd[2]) if mag_ok else None
-        return t, (a_frd[0], -a_frd[1], -a_frd[2]), (g_frd[0], -g_frd[1], -g_frd[2]), mag
+        mag = None
+        if m_frd is not None and self._mag_ref_heading is not None:
+            mx, my, mz = m_frd
+            if math.isfinite(mx + my + mz):
+                mag = (mx, -my, -mz)
+        return t, (ax, -ay, -az), (gx, -gy, -gz), mag
 
     def update_gps(self, sample) -> bool:
         t = sample.time_s
