@@ -91,7 +91,6 @@ class EskfEstimator(SampleFrontEnd):
         self._inhibited = [8, 11] if self._mag_ref_heading is None else []
         self._gps_rejected_since: float | None = None
         self._gps_reset_s = gps_reset_s
-        self._initialised = False
 
     def _rotation(self):
         w, x, y, z = self.q
@@ -103,22 +102,13 @@ class EskfEstimator(SampleFrontEnd):
 
     # -- IMU ----------------------------------------------------------------------------
     def update_imu(self, sample) -> bool:
-        accepted = self._accept_imu(sample)
-        if accepted is None:
+        begun = self._begin_imu(sample)
+        if begun is None:
             return False
-        t, (fx, fy, fz), (gx, gy, gz), mag = accepted
-        prev = self._last["imu"]
-        self._last["imu"] = t
-        h = self.health
-        h.imu_fresh = True
-        h.fused["imu"] += 1
-        if not self._initialised:
-            self.q = self._initial_attitude((fx, fy, fz), mag)
-            self._initialised = True
-            h.attitude_initialised = True
+        t, dt, (fx, fy, fz), (gx, gy, gz), mag = begun
+        if dt is None:
             self._remember(t)
             return True
-        dt = min(t - prev, 0.1)
         b = self.bias
         wx, wy, wz = gx - b[0], gy - b[1], gz - b[2]
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation()

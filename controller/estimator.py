@@ -217,6 +217,24 @@ class SampleFrontEnd:
                 mag = (mx, -my, -mz)
         return t, (ax, -ay, -az), (gx, -gy, -gz), mag
 
+    def _begin_imu(self, sample):
+        """Accept an IMU sample and count it: ``(t, dt, f, ω, mag)``, dt None on the first one
+        (which initialises the attitude from the specific force and the field), or None if rejected."""
+        accepted = self._accept_imu(sample)
+        if accepted is None:
+            return None
+        t, f, w, mag = accepted
+        prev = self._last["imu"]
+        self._last["imu"] = t
+        h = self.health
+        h.imu_fresh = True
+        h.fused["imu"] += 1
+        if not h.attitude_initialised:
+            self.q = self._initial_attitude(f, mag)
+            h.attitude_initialised = True
+            return t, None, f, w, mag
+        return t, min(t - prev, 0.1), f, w, mag  # a gap: integrate no further than 0.1 s at once
+
     def update_gps(self, sample) -> bool:
         t = sample.time_s
         vel = sample.vel_ned_m_s
@@ -319,20 +337,12 @@ class MahonyEstimator(SampleFrontEnd):
 
     # -- IMU ----------------------------------------------------------------------------
     def update_imu(self, sample) -> bool:
-        accepted = self._accept_imu(sample)
-        if accepted is None:
+        begun = self._begin_imu(sample)
+        if begun is None:
             return False
-        t, (fx, fy, fz), (gx, gy, gz), mag = accepted
-        prev = self._last["imu"]
-        self._last["imu"] = t
-        h = self.health
-        h.imu_fresh = True
-        h.fused["imu"] += 1
-        if not h.attitude_initialised:
-            self.q = self._initial_attitude((fx, fy, fz), mag)
-            h.attitude_initialised = True
+        t, dt, (fx, fy, fz), (gx, gy, gz), mag = begun
+        if dt is None:
             return True
-        dt = min(t - prev, 0.1)  # a gap: integrate no further than 0.1 s on one sample
         cfg = self.cfg
         w, x, y, z = self.q
         # Rotation body -> world (rows of R).
