@@ -85,7 +85,6 @@ class EstimatorConfig:
     baro_sigma_m: float = 0.15
     gate_sigma: float = 5.0  # innovation gate, in standard deviations
     history_s: float = 0.5  # longest GPS delay handled
-    gps_delay_s: float = 0.05
     baro_calibration_samples: int = 20
     accel_compensation_hz: float = 1.0  # low-pass of the GPS-derived acceleration fed to the attitude filter
     gps_tilt_gain: float = 2.0  # c of the velocity-aided tilt correction (dimensionless)

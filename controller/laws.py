@@ -12,10 +12,12 @@ for the attitude loop) and is pure: ``step`` takes the error ``e = q − qd``, i
             − I^(1−r)[δ3 sig^p3 σ + δ4 sig^p4 σ + λ sign σ]
 
   Caputo derivatives are taken as ``D^(1−r) e = I^r ė`` (ė is measured) and
-  ``D^(1−r) ė = I^r ë`` with ë the backward difference of ė. An optional first-order
-  low-pass on ë (``dde_cutoff_hz``) is off by default: at 30 Hz its lag inside σ
-  quadruples the position error of scenario 2 (0.0031 → 0.0136 m). Four fractional
-  channels per axis, in one :class:`FractionalIntegralBank`.
+  ``D^(1−r) ė = I^r ë`` with ë the backward difference of ė, or measured when the
+  caller has it (``dde``: the position loop takes it from the accelerometer). Not done,
+  measured: a 30 Hz low-pass on the differenced ë (its lag inside σ quadruples the
+  position error of scenario 2, 0.0031 → 0.0136 m), and a linear zone of sig^p2 near 0
+  against estimate noise (no improvement). Four fractional channels per axis, in one
+  :class:`FractionalIntegralBank`.
 * :class:`FosmcLaw` — a fractional PD surface ``s = ė + λp e + λ D^α e`` with
   ``b u = −F + q̈d − λp ė − λ D^α ė − k s − η sign s``. **[choice]** The issue's
   surface is ``ė + λ D^α e``; with a Caputo D^α (α < 1) a constant error has
@@ -71,10 +73,6 @@ class FtfosmcGains:
     # t = 20 s) makes δ3 σ^4.52 ~ 1e6 and the 1 kHz loop diverges; below the crossover the
     # law is the paper's exactly. inf switches the guard off.
     sigma_clip: float | None = None
-    # [choice] Linear zone of the error shape terms: for |e| < linear_zone, sig^p(e) is the
-    # line ε^(p−1) e (continuous at ε). sig^0.69 has infinite slope at 0, so without it
-    # a centimetre of estimate noise becomes ~1 m/s² of tilt demand. 0 = the paper's law.
-    linear_zone: float = 0.0
 
     def p3_clip(self) -> np.ndarray:
         if self.sigma_clip is not None:
@@ -98,7 +96,6 @@ class FtfosmcGains:
             p1=self.p1, p2=self.p2, p3=self.p3, p4=self.p4,
             gamma=self.gamma * k, lam=self.lam * k ** (3.0 - r), r=r,
             sigma_clip=None if self.sigma_clip is None else self.sigma_clip * k ** (2.0 - r),
-            linear_zone=self.linear_zone,
         )  # fmt: skip
 
     def settling_bound_s(self) -> tuple[float, float]:
@@ -159,20 +156,30 @@ def _floats(x) -> list:
     return x.tolist() if isinstance(x, np.ndarray) else list(x)
 
 
-class FtfosmcLaw:
+class _Law:
+    """What every law shares: its fractional memory (if any) and the saturation hook."""
+
+    bank: FractionalIntegralBank | None = None
+
+    @property
+    def fractional_channels(self) -> int:
+        return 0 if self.bank is None else self.bank.channels
+
+    def mark_saturated(self, high, low) -> None:
+        """A stage downstream clipped this step's output (high: above, low: below)."""
+
+
+class FtfosmcLaw(_Law):
     """FTFOSMC on ``axes`` axes. The per-axis arithmetic is plain floats (numpy costs ~1 µs
     per operation on three-element vectors, more than the arithmetic); the fractional
     memories are one numpy bank."""
 
     name = "ftfosmc"
 
-    def __init__(self, axes: int, dt_s: float, gains: FtfosmcGains | None = None, horizon_s: float = 3600.0,
-                 dde_cutoff_hz: float | None = None) -> None:  # fmt: skip
+    def __init__(self, axes: int, dt_s: float, gains: FtfosmcGains | None = None, horizon_s: float = 3600.0) -> None:
         self.axes = axes
         self.dt_s = dt_s
         self._inv_dt = 1.0 / dt_s
-        # First-order low-pass on ë: y += a (x − y), a = 1 − exp(−2π f h).
-        self._dde_alpha = 1.0 if dde_cutoff_hz is None else 1.0 - math.exp(-2 * math.pi * dde_cutoff_hz * dt_s)
         self.gains = gains or FtfosmcGains()
         g = self.gains
         if not 0.0 < g.r < 1.0:
@@ -181,24 +188,17 @@ class FtfosmcLaw:
         orders = np.concatenate([np.full(3 * axes, g.r), np.full(axes, 1.0 - g.r)])
         self.bank = FractionalIntegralBank(orders, dt_s, horizon_s)
         self._ln = self.bank.local_now.tolist()
-        cols = [g.delta1, g.delta2, g.delta3, g.delta4, g.p1, g.p2, g.p3, g.p4, g.gamma, g.lam, g.p3_clip(),
-                g.linear_zone]  # fmt: skip
+        cols = [g.delta1, g.delta2, g.delta3, g.delta4, g.p1, g.p2, g.p3, g.p4, g.gamma, g.lam, g.p3_clip()]
         self._axis_gains = list(zip(*(_per_axis(c, axes) for c in cols)))
         self.reset()
-
-    @property
-    def fractional_channels(self) -> int:
-        return self.bank.channels
 
     def reset(self) -> None:
         self.bank.reset()
         self._de_prev = None
-        self._dde = [0.0] * self.axes
         self._sat_hi = [False] * self.axes
         self._sat_lo = [False] * self.axes
 
     def mark_saturated(self, high, low) -> None:
-        """A stage downstream clipped this step's output (high: above, low: below)."""
         self._sat_hi = [a or bool(b) for a, b in zip(self._sat_hi, high)]
         self._sat_lo = [a or bool(b) for a, b in zip(self._sat_lo, low)]
 
@@ -217,25 +217,19 @@ class FtfosmcLaw:
             base = ln = [0.0] * (4 * n)
         prev = self._de_prev
         inv_dt = self._inv_dt
-        alpha = self._dde_alpha
-        dde_f = self._dde
         copysign = math.copysign
         shapes, ddes, switches, us, sigmas = [], [], [], [], []
         sat_hi, sat_lo = self._sat_hi, self._sat_lo
         new_hi, new_lo = [False] * n, [False] * n
         for i in range(n):
-            d1, d2, d3, d4, p1, p2, p3, p4, gm, lm, clip, lz = self._axis_gains[i]
+            d1, d2, d3, d4, p1, p2, p3, p4, gm, lm, clip = self._axis_gains[i]
             ei, dei = e[i], de[i]
             if dde_in is not None:
-                dde_f[i] = dde_in[i]
-            elif prev is not None:
-                dde_f[i] += alpha * ((dei - prev[i]) * inv_dt - dde_f[i])
-            ddei = dde_f[i]
-            ae = abs(ei)
-            if ae >= lz:
-                sh = copysign(d1 * ae**p1 + d2 * ae**p2, ei)
+                ddei = dde_in[i]
             else:
-                sh = (d1 * lz ** (p1 - 1.0) + d2 * lz ** (p2 - 1.0)) * ei
+                ddei = 0.0 if prev is None else (dei - prev[i]) * inv_dt
+            ae = abs(ei)
+            sh = copysign(d1 * ae**p1 + d2 * ae**p2, ei)
             j2, j3 = n + i, 2 * n + i
             sgm = base[i] + ln[i] * sh + gm * (base[j2] + ln[j2] * dei) + base[j3] + ln[j3] * ddei
             if sgm != 0.0:
@@ -269,7 +263,7 @@ class FtfosmcLaw:
         return LawOutput(us, sigmas, [h or l_ for h, l_ in zip(new_hi, new_lo)])
 
 
-class FosmcLaw:
+class FosmcLaw(_Law):
     name = "fosmc"
 
     def __init__(self, axes: int, dt_s: float, gains: FosmcGains | None = None, horizon_s: float = 3600.0) -> None:
@@ -283,16 +277,9 @@ class FosmcLaw:
         self.bank = FractionalIntegralBank(np.full(2 * axes, 1.0 - a), dt_s, horizon_s)
         self.reset()
 
-    @property
-    def fractional_channels(self) -> int:
-        return self.bank.channels
-
     def reset(self) -> None:
         self.bank.reset()
         self._de_prev = None
-
-    def mark_saturated(self, high, low) -> None:
-        pass
 
     def step(self, e, de, qdd_ref, f_known, b, u_min, u_max, d_hat=0.0, dde=None) -> LawOutput:
         g = self.gains
@@ -312,18 +299,14 @@ class FosmcLaw:
         return LawOutput(u_sat.tolist(), s.tolist(), ((u > u_max) | (u < u_min)).tolist())
 
 
-class BsmcLaw:
+class BsmcLaw(_Law):
     name = "bsmc"
-    fractional_channels = 0
 
     def __init__(self, axes: int, dt_s: float, gains: BsmcGains | None = None, horizon_s: float = 3600.0) -> None:
         self.axes = axes
         self.gains = gains or BsmcGains()
 
     def reset(self) -> None:
-        pass
-
-    def mark_saturated(self, high, low) -> None:
         pass
 
     def step(self, e, de, qdd_ref, f_known, b, u_min, u_max, d_hat=0.0, dde=None) -> LawOutput:

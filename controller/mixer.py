@@ -103,8 +103,3 @@ class Mixer:
     def hover_levels(self) -> np.ndarray:
         return self.mix(self.model.weight_n, (0.0, 0.0, 0.0)).levels
 
-
-def level_for_thrust(model: VehicleModel, thrust_n: float) -> float:
-    if model.actuator == "linear":
-        return thrust_n / model.thrust_coefficient
-    return math.sqrt(max(thrust_n, 0.0) / model.thrust_coefficient)

@@ -186,6 +186,7 @@ class Lemniscate:
 REFERENCES = {
     "paper-square": paper_square,
     "hover": hover,
+    "step": step,
     "circle": Circle,
     "lemniscate": Lemniscate,
 }

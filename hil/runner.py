@@ -123,11 +123,9 @@ class FlightResult:
 
 
 def make_controller(scenario: FlightScenario, law: str, r: float | None = None,
-                    attitude_speedup: float = 3.0, linear_zone_m: float = 0.0) -> CascadeController:  # fmt: skip
+                    attitude_speedup: float = 3.0) -> CascadeController:  # fmt: skip
     model = vehicle_model_from_sim(scenario.plant.vehicle)
-    gains = None
-    if law == "ftfosmc" and (r is not None or linear_zone_m):
-        gains = FtfosmcGains(r=0.68 if r is None else r, linear_zone=linear_zone_m)
+    gains = FtfosmcGains(r=r) if (law == "ftfosmc" and r is not None) else None
     return CascadeController(model, law, 1.0 / scenario.plant.rate_hz, position_gains=gains,
                              attitude_speedup=attitude_speedup)  # fmt: skip
 
@@ -141,7 +139,7 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
         home_lat_deg=home.lat_deg, home_lon_deg=home.lon_deg, home_alt_m=home.alt_m,
         mag_field_ned_gauss=home.mag_field_ned_gauss,
         gps_pos_sigma_m=(sh, sv), gps_vel_sigma_m_s=max(profile.gps.velocity_noise_m_s, 0.01),
-        baro_sigma_m=max(profile.baro.noise_pa / 12.0, 0.05), gps_delay_s=profile.gps.delay_s,
+        baro_sigma_m=max(profile.baro.noise_pa / 12.0, 0.05),
     )  # fmt: skip
     if kind == "mahony":
         return MahonyEstimator(cfg)
