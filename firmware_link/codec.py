@@ -31,6 +31,10 @@ from pymavlink.dialects.v20 import common as mavlink2
 ATTITUDE_IGNORE = 0x80  # SET_ATTITUDE_TARGET type_mask: ignore the attitude quaternion
 HIL_ACTUATOR_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS flags bit 0
 HIGHRES_IMU_FIELDS = 0x1FFF  # accel, gyro, mag, abs/diff pressure, pressure alt, temperature
+HIL_SENSOR_IMU = 0x1FF  # fields_updated: accel 0x7 | gyro 0x38 | mag 0x1C0
+HIL_SENSOR_BARO = 0x1A00  # abs pressure 0x200 | pressure alt 0x800 | temperature 0x1000
+ARM_DISARM = mavlink2.MAV_CMD_COMPONENT_ARM_DISARM
+ARMED_FLAG = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 class RejectedMessage(ValueError):
@@ -103,6 +107,10 @@ def _usec(t_s: float) -> int:
     return int(round(t_s * 1e6))
 
 
+def _int16(v: float) -> int:
+    return max(-32768, min(32767, int(round(v))))
+
+
 def _check(name: str, fields: dict, limits: dict | None = None) -> None:
     for field, value in fields.items():
         if isinstance(value, float) and not math.isfinite(value):
@@ -111,6 +119,15 @@ def _check(name: str, fields: dict, limits: dict | None = None) -> None:
             lo, hi = limits[field]
             if not lo <= value <= hi:
                 raise RejectedMessage(name, field, value)
+
+
+def _isa_altitude_m(pressure_pa: float) -> float:
+    return 288.15 / 0.0065 * (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588))
+
+
+def q_ned_frd_from_nwu_flu(q):
+    """The body→world quaternion (w, x, y, z) re-expressed NED/FRD (and back: its own inverse)."""
+    return (q[0], q[1], -q[2], -q[3])
 
 
 class Codec:
@@ -147,6 +164,38 @@ class Codec:
         return self.mav.scaled_pressure_encode(int(round(s.time_s * 1000)), s.pressure_pa / 100.0, 0.0,
                                                int(round(s.temperature_c * 100)))  # fmt: skip
 
+    def hil_sensor(self, s, baro=None) -> mavlink2.MAVLink_hil_sensor_message:
+        """PX4-simulator profile: one HIL_SENSOR per step, the baro group flagged only when fresh."""
+        ax, ay, az = s.accel_frd_m_s2
+        gx, gy, gz = s.gyro_frd_rad_s
+        mx, my, mz = s.mag_frd_gauss
+        fields = HIL_SENSOR_IMU | (HIL_SENSOR_BARO if baro else 0)
+        p_hpa = baro.pressure_pa / 100.0 if baro else 0.0
+        alt = baro.pressure_altitude_m if baro else 0.0
+        temp = baro.temperature_c if baro else 0.0
+        return self.mav.hil_sensor_encode(_usec(s.time_s), ax, ay, az, gx, gy, gz, mx, my, mz, p_hpa, 0.0, alt, temp,
+                                          fields)  # fmt: skip
+
+    def truth(self, time_s, q_ned_frd, rates_frd, lat_deg, lon_deg, alt_m, vel_ned, accel_ned):
+        """HIL_STATE_QUATERNION: ground truth for evaluation and telemetry (never for the estimator)."""
+        g = 9.80665
+        return self.mav.hil_state_quaternion_encode(
+            _usec(time_s), list(q_ned_frd), *rates_frd, int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
+            int(round(alt_m * 1000)), *(_int16(v * 100) for v in vel_ned), 0, 0,
+            *(_int16(a / g * 1000) for a in accel_ned),
+        )  # fmt: skip
+
+    def heartbeat(self, mav_type: int, armed: bool, autopilot: int = mavlink2.MAV_AUTOPILOT_INVALID,
+                  status: int = mavlink2.MAV_STATE_ACTIVE):  # fmt: skip
+        return self.mav.heartbeat_encode(mav_type, autopilot, ARMED_FLAG if armed else 0, 0, status)
+
+    def arm(self, armed: bool, target_system: int = 1, target_component: int = 1):
+        return self.mav.command_long_encode(target_system, target_component, ARM_DISARM, 0, 1.0 if armed else 0.0,
+                                            0, 0, 0, 0, 0, 0)  # fmt: skip
+
+    def ack(self, command: int, result: int, target_system: int = 0, target_component: int = 0):
+        return self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component)
+
     # -- companion side -----------------------------------------------------------------
     def rates(self, sp: RateSetpoint, target_system: int = 1, target_component: int = 1):
         p, q, r = sp.rates_frd_rad_s
@@ -171,7 +220,9 @@ class Codec:
     # -- decoding with validation -------------------------------------------------------
     @staticmethod
     def decode(msg):
-        """A typed sample or setpoint from a message of the contract; None for other messages."""
+        """A typed sample or setpoint from a message of the contract; None for other messages.
+
+        HIL_SENSOR gives a pair ``(ImuSample, BaroSample or None)``."""
         kind = msg.get_type()
         if kind == "HIGHRES_IMU":
             names = ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag")
@@ -179,6 +230,21 @@ class Codec:
             _check(kind, f)
             return ImuSample(msg.time_usec * 1e-6, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro),
                              (msg.xmag, msg.ymag, msg.zmag))  # fmt: skip
+        if kind == "HIL_SENSOR":
+            names = ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag")
+            f = {k: getattr(msg, k) for k in names}
+            _check(kind, f)
+            if msg.fields_updated & 0x3F != 0x3F:
+                raise RejectedMessage(kind, "fields_updated", msg.fields_updated)
+            t = msg.time_usec * 1e-6
+            imu = ImuSample(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro),
+                            (msg.xmag, msg.ymag, msg.zmag))  # fmt: skip
+            if msg.fields_updated & HIL_SENSOR_BARO != HIL_SENSOR_BARO:
+                return imu, None
+            _check(kind, {"abs_pressure": msg.abs_pressure, "temperature": msg.temperature},
+                   {"abs_pressure": (10.0, 1200.0)})  # fmt: skip
+            p = msg.abs_pressure * 100.0
+            return imu, BaroSample(t, p, msg.temperature, _isa_altitude_m(p))
         if kind == "HIL_GPS":
             _check(kind, {"lat": msg.lat, "lon": msg.lon},
                    {"lat": (-900_000_000, 900_000_000), "lon": (-1_800_000_000, 1_800_000_000)})  # fmt: skip
@@ -188,8 +254,7 @@ class Codec:
         if kind == "SCALED_PRESSURE":
             _check(kind, {"press_abs": msg.press_abs}, {"press_abs": (10.0, 1200.0)})
             p = msg.press_abs * 100.0
-            alt = 288.15 / 0.0065 * (1.0 - (p / 101325.0) ** (1.0 / 5.25588))
-            return BaroSample(msg.time_boot_ms * 1e-3, p, msg.temperature * 0.01, alt)
+            return BaroSample(msg.time_boot_ms * 1e-3, p, msg.temperature * 0.01, _isa_altitude_m(p))
         if kind == "SET_ATTITUDE_TARGET":
             f = {"body_roll_rate": msg.body_roll_rate, "body_pitch_rate": msg.body_pitch_rate,
                  "body_yaw_rate": msg.body_yaw_rate, "thrust": msg.thrust}  # fmt: skip

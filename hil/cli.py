@@ -79,6 +79,111 @@ def _fixed_time(args: argparse.Namespace) -> int:
     return 0
 
 
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+
+
+def _scenario_data(args) -> tuple[dict, Path]:
+    """A scenario file's data with the command line's overrides (plant-side keys only)."""
+    from sim.config import bundled_path, load_toml
+
+    path = bundled_path(args.scenario, SCENARIO_DIR, "scenario")
+    data = load_toml(path)
+    plant = data.setdefault("plant", {})
+    if args.model:
+        plant["model"] = args.model
+    if getattr(args, "rate", None):
+        plant["rate_hz"] = args.rate
+    if args.duration is not None:
+        data["duration_s"] = args.duration
+    if getattr(args, "seed", None) is not None:
+        data["seed"] = args.seed
+    if getattr(args, "no_noise", False):
+        data.setdefault("sensors", {})["noise"] = False
+    return data, path
+
+
+def _plant(args: argparse.Namespace) -> int:
+    import json
+
+    from sim.board import BoardConfig, RateLoopGains
+    from sim.board_server import BoardServer, ServeOptions, write_report
+    from sim.config import Section
+    from sim.scenario import parse_plant_scenario
+
+    data, path = _scenario_data(args)
+    scenario = parse_plant_scenario(Section(data, "scenario"), base_dir=path.parent)
+    listen = args.listen or ("tcpin:0.0.0.0:4560" if args.profile == "px4-sim" else "udpin:127.0.0.1:14560")
+    opts = ServeOptions(listen=listen, profile=args.profile, clock="realtime" if args.realtime else "lockstep",
+                        truth_hz=args.truth_hz, wait_s=args.wait, baud=args.baud, tlog=args.tlog,
+                        gps_off_after_s=args.gps_off_after)  # fmt: skip
+    p = tuple(args.rate_p)
+    board = BoardConfig(rate_gains=RateLoopGains(p=p, i=tuple(args.rate_i), d=tuple(args.rate_d)),
+                        failsafe_action=args.failsafe)  # fmt: skip
+    server = BoardServer(scenario, opts, board, on_ready=lambda url: print(json.dumps({"ready": url}), flush=True))
+    try:
+        report = server.run()
+    finally:
+        server.close()
+    if args.report:
+        write_report(report, server.record, args.report)
+    print(json.dumps({k: report[k] for k in ("outcome", "sim_time_s", "wall_s", "failsafe")}), flush=True)
+    return 0 if report["outcome"] in ("disarmed", "failsafe_landed") else 1
+
+
+def _fly(args: argparse.Namespace) -> int:
+    import json
+
+    from firmware_link.companion import COMPANION_COMPONENT
+    from firmware_link.link import Link
+    from hil.runner import load_scenario
+    from hil.sitl import build_companion
+
+    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
+    if args.rate:
+        scenario.plant.rate_hz = args.rate
+    if args.vehicle:
+        from sim.vehicle import load_vehicle
+
+        scenario.plant.vehicle = load_vehicle(args.vehicle)
+    link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
+                tlog=args.tlog)  # fmt: skip
+    companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
+                                board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep)  # fmt: skip
+    try:
+        report = companion.run()
+    finally:
+        link.close()
+    text = json.dumps(report, indent=2)
+    if args.json:
+        Path(args.json).write_text(text)
+    print(text)
+    return 0 if report["outcome"] == "done" and not report["failsafes"] else 1
+
+
+def _sitl(args: argparse.Namespace) -> int:
+    from hil.reports import print_table, write_json
+    from hil.runner import load_scenario
+    from hil.sitl import run_sitl
+
+    model = args.model or "rigid-body"
+    scenario = load_scenario(args.scenario, model=model, duration_s=args.duration)
+    if args.rate:
+        scenario.plant.rate_hz = args.rate
+    metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,
+                          transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
+                          rate=args.rate, noise=False if args.no_noise else None, r=args.r)  # fmt: skip
+    if "rmse_m" in metrics or "finite" in metrics:
+        print(print_table(metrics))
+    loop = metrics["loop"]
+    print(f"sitl: {metrics['sitl']['transport']} {metrics['sitl']['clock']} {metrics['sitl']['mode']}: "
+          f"flight_ok={metrics['flight_ok']} cycles={loop['cycles']} deadline_misses={loop['deadline_misses']} "
+          f"cycle p50/p99 {loop['cycle_us_p50'] or 0:.0f}/{loop['cycle_us_p99'] or 0:.0f} us, "
+          f"latency p50/p99 {loop['latency_us_p50'] or 0:.0f}/{loop['latency_us_p99'] or 0:.0f} us")  # fmt: skip
+    if args.json:
+        write_json(Path(args.json), metrics)
+    return 0 if metrics["flight_ok"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ftfosmc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -116,6 +221,64 @@ def build_parser() -> argparse.ArgumentParser:
     flight_args(cmp_)
     cmp_.add_argument("--out", required=True, help="output folder")
     cmp_.set_defaults(func=_compare)
+
+    def link_args(p):
+        p.add_argument("--scenario", default="paper-2", help="bundled scenario name or TOML path (default paper-2)")
+        p.add_argument("--model", choices=("paper", "rigid-body"), help="dynamics model (default: the scenario's)")
+        p.add_argument("--duration", type=float, help="seconds of the scenario (default: the scenario's)")
+        p.add_argument("--rate", type=float, help="loop rate, Hz: IMU and plant step (default: the scenario's)")
+        p.add_argument("--profile", default="board", choices=("board", "px4-sim"),
+                       help="board: HIGHRES_IMU etc.; px4-sim: PX4's simulator protocol (HIL_SENSOR, TCP 4560)")
+        p.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+        p.add_argument("--tlog", help="record all link traffic to this tlog")
+
+    pl = sub.add_parser("plant", help="the plant as a MAVLink flight board (one flight, then exit)")
+    link_args(pl)
+    pl.add_argument("--listen", help="udpin:/tcpin:/udpout:/tcp: URL, a serial device, or pty: for a new pty pair "
+                                     "(default udpin:127.0.0.1:14560; px4-sim: tcpin:0.0.0.0:4560)")
+    pl.add_argument("--realtime", action="store_true", help="step on the wall clock (default: lockstep)")
+    pl.add_argument("--truth-hz", type=float, default=0.0, help="HIL_STATE_QUATERNION rate (default 0: off)")
+    pl.add_argument("--wait", type=float, default=30.0, help="seconds to wait for the companion (default 30)")
+    pl.add_argument("--seed", type=int, help="override the scenario's seed")
+    pl.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
+    pl.add_argument("--gps-off-after", type=float, help="the GPS fails at this time (s) and stays silent")
+    pl.add_argument("--failsafe", default="land", choices=("land", "cut"), help="setpoint/heartbeat loss action")
+    pl.add_argument("--rate-p", type=float, nargs=3, default=[20.0, 20.0, 20.0], metavar=("ROLL", "PITCH", "YAW"),
+                    help="board rate loop P, (rad/s^2)/(rad/s) (default 20 20 20)")
+    pl.add_argument("--rate-i", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("ROLL", "PITCH", "YAW"))
+    pl.add_argument("--rate-d", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("ROLL", "PITCH", "YAW"))
+    pl.add_argument("--report", help="write the plant's report (JSON) and its truth record (.npz) here")
+    pl.set_defaults(func=_plant)
+
+    fl = sub.add_parser("fly", help="the companion: fly a board (or a simulator) over MAVLink")
+    link_args(fl)
+    fl.add_argument("--connect", required=True, help="pymavlink URL: udpout:/udpin:/tcp:/tcpin: or DEVICE[,BAUD]")
+    fl.add_argument("--mode", default="motors", choices=("rates", "motors"))
+    fl.add_argument("--controller", default="ftfosmc", choices=("ftfosmc", "fosmc", "bsmc"))
+    fl.add_argument("--r", type=float, help="FTFOSMC fractional order")
+    fl.add_argument("--vehicle", help="vehicle TOML (default: the scenario's)")
+    fl.add_argument("--board-rate-p", type=float, nargs=3, default=[20.0, 20.0, 20.0], metavar=("ROLL", "PITCH", "YAW"),
+                    help="the board's rate-loop P for rates mode (default 20 20 20)")
+    fl.add_argument("--lockstep", action="store_true",
+                    help="the board is a lockstep simulator: a stall under 0.5 s is not a sensor timeout")
+    fl.add_argument("--json", help="write the report here")
+    fl.set_defaults(func=_fly)
+
+    st = sub.add_parser("sitl", help="plant process + companion over MAVLink: arm, fly the scenario, land")
+    st.add_argument("--scenario", default="paper-2", help="bundled scenario name or TOML path (default paper-2)")
+    st.add_argument("--model", choices=("paper", "rigid-body"), help="dynamics model (default rigid-body)")
+    st.add_argument("--duration", type=float, help="seconds of the scenario (default: the scenario's)")
+    st.add_argument("--rate", type=float, help="loop rate, Hz (default: the scenario's, 1000)")
+    st.add_argument("--mode", default="motors", choices=("rates", "motors"))
+    st.add_argument("--profile", default="board", choices=("board", "px4-sim"))
+    st.add_argument("--transport", default="udp", choices=("udp", "tcp", "serial"),
+                    help="udp loopback (default), tcp, or serial: a pty pair at 921600 baud")
+    st.add_argument("--realtime", action="store_true", help="real-time clock (default: lockstep)")
+    st.add_argument("--controller", default="ftfosmc", choices=("ftfosmc", "fosmc", "bsmc"))
+    st.add_argument("--r", type=float, help="FTFOSMC fractional order")
+    st.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
+    st.add_argument("--json", help="write the metrics here")
+    st.set_defaults(func=_sitl)
 
     ft = sub.add_parser("fixed-time", help="settling time vs initial error on the ideal single axis")
     ft.add_argument("--out", required=True)

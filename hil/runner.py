@@ -19,6 +19,7 @@ from controller.estimator import EstimatorConfig, MahonyEstimator
 from controller.laws import FtfosmcGains
 from controller.model import vehicle_model_from_sim
 from controller.reference import REFERENCES
+from firmware_link.codec import Codec
 from hil.metrics import flight_metrics
 from sim.config import ConfigError, Section, bundled_path, load_toml
 from sim.scenario import PlantScenario, parse_plant_scenario
@@ -151,9 +152,14 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
 
 def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None,
                attitude_speedup: float = 3.0, estimator: str = "truth", sensors: str | None = None,
-               noise: bool | None = None) -> FlightResult:  # fmt: skip
+               noise: bool | None = None, wire: bool = False) -> FlightResult:  # fmt: skip
     """Fly the scenario. ``estimator``: "truth", "eskf" or "mahony"; ``sensors``: a profile name
-    (default: the scenario's); the estimator never sees the truth."""
+    (default: the scenario's); the estimator never sees the truth.
+
+    ``wire``: hand the estimator each step's samples as the MAVLink link does — through the
+    codec's bytes (HIL_GPS carries lat/lon in 1e-7° ≈ 1.1 cm steps, SCALED_PRESSURE 0.01 Pa
+    ... ) and with the IMU sample last — so that an in-process flight and a lockstep SITL
+    flight see the same numbers."""
     if estimator not in ESTIMATORS:
         raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
     plant = scenario.plant.build_plant()
@@ -176,6 +182,7 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         rec.quaternion = np.empty((n, 4))
         rec.est_quaternion = np.empty((n, 4))
     dist = plant.disturbances
+    codec = Codec() if wire else None
     start = time.perf_counter()
     for k in range(n):
         t = plant.time_s
@@ -183,7 +190,10 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         if est is None:
             state = StateEstimate(truth.position_m, truth.velocity_m_s, truth.euler_rad, truth.body_rate_rad_s)
         else:
-            for sample in suite.update(truth):
+            samples = suite.update(truth)
+            if wire:
+                samples = wire_round_trip(codec, samples)
+            for sample in samples:
                 est.update(sample)
             state = est.state()
             rec.est_position[k] = state.position_m
@@ -232,6 +242,20 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
 
 
 ESTIMATORS = ("truth", "eskf", "mahony")
+
+
+def wire_round_trip(codec: Codec, samples: list) -> list:
+    """The samples as the companion decodes them off the board profile's link, IMU last."""
+    out, imu = [], None
+    for s in samples:
+        if hasattr(s, "gyro_frd_rad_s"):
+            imu = s
+            continue
+        msg = codec.gps(s) if hasattr(s, "lat_deg") else codec.baro(s)
+        out.append(msg)
+    if imu is not None:
+        out.append(codec.imu(imu))
+    return [Codec.decode(m) for m in codec.parse(b"".join(codec.pack(m) for m in out))]
 
 
 def estimation_metrics(rec: FlightRecord) -> dict:

@@ -1,0 +1,401 @@
+"""The companion computer's real-time loop: ``ftfosmc fly --connect URL --mode rates|motors``.
+
+On every IMU message: the estimator takes the sample (GPS and barometer samples are
+fused as they arrive), the cascade computes Γ1..Γ4 from the estimate and the reference,
+and one setpoint goes back, stamped with the IMU sample's time (the board's lockstep
+uses the stamp to know which step it answers).
+
+Setpoints:
+
+* ``motors`` — HIL_ACTUATOR_CONTROLS: the cascade's rotor commands scaled to 0..1
+  (``(level − min)/(max − min)``, the board's map inverted).
+* ``rates`` — SET_ATTITUDE_TARGET (type_mask 0x80): the board runs the body-rate loop
+  ``Γ = I P (ω_cmd − ω)`` (:mod:`sim.board`; PX4's works the same way in normalised
+  units), so the companion sends the rate at which that loop produces the moment its
+  attitude law asked for: ``ω_cmd = ω̂ + Γ/(I P)``, with ``P`` the board's rate gain
+  (a parameter, ``board_rate_p``). Thrust: ``Γ1 / (4 T_max)``.
+
+Flight: HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, component 191) at 1 Hz of the sample
+clock; at the first IMU sample, ARM (COMMAND_LONG, or the armed bit of the actuator
+message in the px4-sim profile) and fly the reference from that moment; after
+``duration_s`` descend to the ground (if the reference has not) and, once the cascade's
+land detector says landed, DISARM; done when the board acknowledges it.
+
+Failsafes (the companion's own, each recorded in the report's ``failsafes``):
+
+* no IMU sample for ``imu_timeout_s`` (50 ms, wall clock; 0.5 s against a lockstep plant,
+  where a stalled plant stops the sample clock too): ``imu_timeout`` — a level hold
+  setpoint (zero rates, 90 % hover thrust; or hover motor levels) at 20 Hz, and the flight
+  resumes if samples return; after ``peer_lost_s`` without any: ``board_lost``, and the
+  companion stops with its report (the board's own failsafe has the vehicle).
+* no GPS fix for ``gps_timeout_s`` (1 s of sample time) in flight: ``gps_timeout`` — land
+  where the estimate is (vertical descent; the estimator dead-reckons on the IMU).
+
+Measured per cycle (the ``loop`` report): ``cycle_us``, from the IMU message decoded to
+the setpoint written (estimator + controller + encode); ``latency_us``, from the bytes
+read off the link to the setpoint written; a deadline miss is a latency over one
+period; ``imu_interval_us`` the arrival intervals (their spread is the jitter).
+
+Truth (HIL_STATE_QUATERNION) is counted and kept aside for evaluation; the estimator
+and the controller never see it.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from controller.cascade import CascadeController
+from controller.reference import ReferenceSample, min_jerk
+from firmware_link.codec import ARM_DISARM, ARMED_FLAG, Codec, MotorSetpoint, RateSetpoint, RejectedMessage
+from firmware_link.link import Link
+
+COMPANION_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+MODES = ("rates", "motors")
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    mode: str = "motors"
+    profile: str = "board"
+    duration_s: float = 60.0
+    rate_hz: float = 1000.0  # the IMU rate: one period is the deadline
+    board_rate_p: tuple[float, float, float] = (20.0, 20.0, 20.0)  # the board's rate-loop P, (rad/s²)/(rad/s)
+    imu_timeout_s: float = 0.05
+    # Lockstep (the plant waits for each answer): no sample time passes while the plant stalls,
+    # so a stall is not a sensor timeout until ``lockstep_imu_timeout_s`` of wall time.
+    lockstep: bool = False
+    lockstep_imu_timeout_s: float = 0.5
+    gps_timeout_s: float = 1.0
+    peer_lost_s: float = 2.0
+    connect_timeout_s: float = 30.0
+    land_speed_m_s: float = 0.4
+    landing_timeout_s: float = 30.0
+    target_system: int = 1
+    target_component: int = 1
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode: {self.mode!r}; expected one of {', '.join(MODES)}")
+        if self.profile == "px4-sim" and self.mode != "motors":
+            raise ValueError("mode: the px4-sim profile takes motor setpoints only (HIL_ACTUATOR_CONTROLS)")
+
+
+class LandingReference:
+    """Hold x, y and yaw of ``start`` and bring z to the ground: a minimum-jerk descent
+    whose peak speed is ``speed_m_s``."""
+
+    def __init__(self, start: ReferenceSample, t0: float, speed_m_s: float) -> None:
+        self.start, self.t0 = start, t0
+        z0 = max(start.position_m[2], 0.0)
+        self.z0 = z0
+        self.duration = max(1.875 * z0 / speed_m_s, 0.5)
+
+    def sample(self, t: float) -> ReferenceSample:
+        z, vz, az = min_jerk(t, self.t0, self.duration, self.z0, 0.0)
+        x, y, _ = self.start.position_m
+        return ReferenceSample((x, y, z), (0.0, 0.0, vz), (0.0, 0.0, az), self.start.yaw_rad)
+
+
+@dataclass
+class LoopStats:
+    cycle_s: list = field(default_factory=list)
+    latency_s: list = field(default_factory=list)
+    arrival_s: list = field(default_factory=list)
+
+    def as_dict(self, period_s: float) -> dict:
+        cyc = np.asarray(self.cycle_s) * 1e6
+        lat = np.asarray(self.latency_s) * 1e6
+        gaps = np.diff(np.asarray(self.arrival_s)) * 1e6 if len(self.arrival_s) > 1 else np.zeros(0)
+
+        def pct(a, q):
+            return float(np.percentile(a, q)) if len(a) else None
+
+        return {
+            "cycles": int(len(cyc)),
+            "deadline_us": period_s * 1e6,
+            "deadline_misses": int(np.sum(lat > period_s * 1e6)),
+            "cycle_us_p50": pct(cyc, 50),
+            "cycle_us_p99": pct(cyc, 99),
+            "cycle_us_max": float(cyc.max()) if len(cyc) else None,
+            "latency_us_p50": pct(lat, 50),
+            "latency_us_p99": pct(lat, 99),
+            "latency_us_max": float(lat.max()) if len(lat) else None,
+            "imu_interval_us_p50": pct(gaps, 50),
+            "imu_interval_us_p99": pct(gaps, 99),
+            "jitter_us_std": float(np.std(gaps)) if len(gaps) else None,
+        }
+
+
+class Companion:
+    """One flight over ``link``. ``run()`` returns the report; :attr:`record` the per-cycle data."""
+
+    def __init__(self, link: Link, controller: CascadeController, estimator, reference,
+                 config: CompanionConfig | None = None) -> None:  # fmt: skip
+        self.link = link
+        self.codec: Codec = link.codec
+        self.controller = controller
+        self.model = controller.model
+        self.est = estimator
+        self.reference = reference
+        self.cfg = config or CompanionConfig()
+        self.phase = "connecting"
+        self.failsafes: list[dict] = []
+        self.loop = LoopStats()
+        self.rows: list[tuple] = []
+        self.truth_samples = 0
+        self.ignored: dict[str, int] = {}
+        self.armed_at_s: float | None = None
+        self.disarmed_at_s: float | None = None
+        self.board_armed = False
+        self._t_arm = 0.0
+        self._last_imu_t = -math.inf
+        self._last_gps_t: float | None = None
+        self._last_imu_wall = None
+        self._next_heartbeat = 0.0
+        self._landing: LandingReference | None = None
+        self._periods: list[float] = []
+        self._imu_timed_out = False
+        self._arm_sent_t = None
+        self._disarm_sent_wall = None
+        m = self.model
+        self._span = m.command_max - m.command_min
+        self._thrust_full = 4.0 * m.thrust_max_n
+        self._hover_levels = controller.mixer.hover_levels()
+
+    # -- sending ------------------------------------------------------------------------
+    def _heartbeat(self) -> None:
+        armed = self.phase in ("arming", "flying") and self.cfg.profile == "px4-sim"
+        self.link.send(self.codec.mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+                                                       mavlink2.MAV_AUTOPILOT_INVALID,
+                                                       ARMED_FLAG if armed else 0, 0,
+                                                       mavlink2.MAV_STATE_ACTIVE))  # fmt: skip
+
+    def _arm(self, armed: bool) -> None:
+        if self.cfg.profile == "board":
+            self.link.send(self.codec.arm(armed, self.cfg.target_system, self.cfg.target_component))
+
+    def _send_setpoint(self, t: float, out, rates_flu) -> None:
+        cfg = self.cfg
+        if cfg.mode == "motors":
+            lo, span = self.model.command_min, self._span
+            controls = tuple(min(max((v - lo) / span, 0.0), 1.0) for v in out.levels.tolist())
+            armed = self.phase in ("arming", "flying")
+            msg = self.codec.motors(MotorSetpoint(t, controls, armed, True))
+        else:
+            inertia, kp = self.model.inertia_kg_m2, cfg.board_rate_p
+            m = out.moments_nm
+            w = [rates_flu[k] + m[k] / (inertia[k] * kp[k]) for k in range(3)]
+            thrust = min(max(out.thrust_n / self._thrust_full, 0.0), 1.0)
+            msg = self.codec.rates(RateSetpoint(t, (w[0], -w[1], -w[2]), thrust),
+                                   cfg.target_system, cfg.target_component)  # fmt: skip
+        self.link.send(msg)
+
+    def _send_hold(self) -> None:
+        t = self._last_imu_t if math.isfinite(self._last_imu_t) else 0.0
+        if self.cfg.mode == "motors":
+            lo, span = self.model.command_min, self._span
+            controls = tuple(min(max((v - lo) / span, 0.0), 1.0) for v in self._hover_levels.tolist())
+            self.link.send(self.codec.motors(MotorSetpoint(t, controls, self.phase == "flying", True)))
+        else:
+            thrust = 0.9 * self.model.weight_n / self._thrust_full
+            self.link.send(self.codec.rates(RateSetpoint(t, (0.0, 0.0, 0.0), thrust), self.cfg.target_system,
+                                            self.cfg.target_component))  # fmt: skip
+
+    # -- receiving ----------------------------------------------------------------------
+    def _decode(self, msg):
+        try:
+            return Codec.decode(msg)
+        except RejectedMessage as exc:
+            self.link.reject(f"{exc.message}.{exc.field}")
+            return None
+
+    def _handle(self, msg, read_wall: float) -> None:
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            if msg.type != mavlink2.MAV_TYPE_ONBOARD_CONTROLLER:
+                self.board_armed = bool(msg.base_mode & ARMED_FLAG)
+                if self.phase == "connecting":
+                    self.phase = "ready"
+            return
+        if kind == "COMMAND_ACK":
+            if msg.command == ARM_DISARM:
+                self._on_arm_ack(msg.result == mavlink2.MAV_RESULT_ACCEPTED)
+            return
+        if kind in ("HIL_GPS", "SCALED_PRESSURE"):
+            sample = self._decode(msg)
+            if sample is None:
+                return
+            if kind == "HIL_GPS" and sample.fix_type >= 3:
+                self._last_gps_t = sample.time_s  # a fix arrived (whether the estimator's gate takes it or not)
+            self.est.update(sample)
+            return
+        if kind in ("HIGHRES_IMU", "HIL_SENSOR"):
+            sample = self._decode(msg)
+            if sample is None:
+                return
+            if kind == "HIL_SENSOR":
+                sample, baro = sample
+                if baro is not None and sample.time_s > self._last_imu_t:
+                    self.est.update(baro)
+                if self.phase == "connecting":
+                    self.phase = "ready"
+            self._cycle(sample, read_wall)
+            return
+        if kind == "HIL_STATE_QUATERNION":
+            self.truth_samples += 1  # evaluation only: never reaches the estimator
+            return
+        self.ignored[kind] = self.ignored.get(kind, 0) + 1
+
+    def _on_arm_ack(self, accepted: bool) -> None:
+        if self.phase == "arming":
+            if accepted:
+                self.phase = "flying"
+            else:
+                self._fail("arm_denied")
+        elif self.phase == "disarming":
+            self.phase = "done"
+
+    def _fail(self, reason: str, t: float | None = None) -> None:
+        self.failsafes.append({"reason": reason, "at_s": t})
+
+    # -- the cycle ----------------------------------------------------------------------
+    def _cycle(self, imu, read_wall: float) -> None:
+        start = time.perf_counter()
+        t = imu.time_s
+        if t <= self._last_imu_t:
+            self.link.reject("IMU.time_not_increasing")
+            return
+        if math.isfinite(self._last_imu_t) and len(self._periods) < 20:
+            self._periods.append(t - self._last_imu_t)
+            if len(self._periods) == 20 and abs(sorted(self._periods)[10] * self.cfg.rate_hz - 1.0) > 0.1:
+                # The controller's discretisation assumes the configured rate: refuse to fly on another one.
+                self._fail("imu_rate_mismatch", t)
+                if self._landing is None:
+                    start = self.reference.sample(0.0)
+                    self._landing = LandingReference(start, t - self._t_arm, self.cfg.land_speed_m_s)
+        self._last_imu_t = t
+        self._last_imu_wall = read_wall
+        if self._imu_timed_out:
+            self._imu_timed_out = False
+            self._fail("imu_recovered", t)
+        self.loop.arrival_s.append(read_wall)
+        self.est.update(imu)
+        cfg = self.cfg
+        if t >= self._next_heartbeat:
+            self._heartbeat()
+            self._next_heartbeat = t + 1.0
+        if self.phase == "ready":
+            self._arm(True)
+            self._t_arm, self.armed_at_s, self._arm_sent_t = t, t, t
+            self.phase = "arming" if cfg.profile == "board" else "flying"
+        elif self.phase == "arming" and t - self._arm_sent_t > 1.0:
+            self._arm(True)  # no answer: ask again
+            self._arm_sent_t = t
+        tf = t - self._t_arm
+        if self.phase == "flying":
+            if self._last_gps_t is None:
+                self._last_gps_t = t
+            if self._landing is None and t - self._last_gps_t > cfg.gps_timeout_s:
+                self._fail("gps_timeout", t)
+                p = self.est.state().position_m
+                here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                       self.reference.sample(tf).yaw_rad)  # fmt: skip
+                self._landing = LandingReference(here, tf, cfg.land_speed_m_s)
+            if self._landing is None and tf >= cfg.duration_s:
+                self._landing = LandingReference(self.reference.sample(cfg.duration_s), tf, cfg.land_speed_m_s)
+        ref = self._landing.sample(tf) if self._landing else self.reference.sample(min(tf, cfg.duration_s))
+        state = self.est.state()
+        out = self.controller.step(state, ref)
+        if self.phase == "flying" and self._landing is not None and self.controller.landed:
+            self.phase = "disarming"
+            self.disarmed_at_s = t
+            self._disarm_sent_wall = time.perf_counter()
+            self._arm(False)
+            if cfg.profile == "px4-sim":
+                self.phase = "done"
+        elif self.phase == "flying" and self._landing is not None and tf > self._landing.t0 + cfg.landing_timeout_s:
+            self._fail("landing_timeout", t)
+            self.phase = "disarming"
+            self.disarmed_at_s = t
+            self._disarm_sent_wall = time.perf_counter()
+            self._arm(False)
+        self._send_setpoint(t, out, state.body_rate_rad_s)
+        end = time.perf_counter()
+        self.loop.cycle_s.append(end - start)
+        self.loop.latency_s.append(end - read_wall)
+        self.rows.append((t, *ref.position_m, *out.attitude_ref_rad.tolist(), out.thrust_n, *out.moments_nm.tolist(),
+                          *out.levels.tolist(), *out.sliding.tolist(), *state.position_m, *state.velocity_m_s,
+                          *state.euler_rad, *self.est.q))  # fmt: skip
+
+    # -- the loop -----------------------------------------------------------------------
+    def run(self) -> dict:
+        cfg = self.cfg
+        link = self.link
+        wall0 = time.perf_counter()
+        last_beat_wall = -1.0
+        last_hold = 0.0
+        imu_timeout = max(cfg.imu_timeout_s, cfg.lockstep_imu_timeout_s) if cfg.lockstep else cfg.imu_timeout_s
+        while self.phase != "done":
+            msgs = link.receive(cfg.imu_timeout_s)
+            now = time.perf_counter()
+            for msg in msgs:
+                self._handle(msg, now)
+                if self.phase == "done":
+                    break
+            if self.phase in ("connecting", "ready") and not math.isfinite(self._last_imu_t):
+                if now - last_beat_wall >= 1.0:
+                    self._heartbeat()
+                    last_beat_wall = now
+                if now - wall0 > cfg.connect_timeout_s:
+                    self._fail("no_board")
+                    break
+                continue
+            if self.phase == "disarming" and now - self._disarm_sent_wall > 2.0:
+                self._fail("disarm_unacknowledged", self._last_imu_t)
+                break
+            silent = now - self._last_imu_wall if self._last_imu_wall is not None else 0.0
+            if silent > imu_timeout and self.phase in ("arming", "flying"):
+                if not self._imu_timed_out:
+                    self._imu_timed_out = True
+                    self._fail("imu_timeout", self._last_imu_t)
+                if now - last_hold >= 0.05:
+                    self._send_hold()
+                    last_hold = now
+                if silent > cfg.peer_lost_s:
+                    self._fail("board_lost", self._last_imu_t)
+                    break
+        return self.report(time.perf_counter() - wall0)
+
+    def report(self, wall_s: float) -> dict:
+        h = self.est.health
+        return {
+            "outcome": self.phase,
+            "mode": self.cfg.mode,
+            "profile": self.cfg.profile,
+            "armed_at_s": self.armed_at_s,
+            "disarmed_at_s": self.disarmed_at_s,
+            "failsafes": self.failsafes,
+            "wall_s": wall_s,
+            "truth_messages_seen": self.truth_samples,
+            "ignored_messages": dict(self.ignored),
+            "link": self.link.stats.as_dict(),
+            "loop": self.loop.as_dict(1.0 / self.cfg.rate_hz),
+            "estimator_health": {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused),
+                                 "diverged": h.diverged},  # fmt: skip
+            "controller_faults": self.controller.faults,
+        }
+
+    def record(self) -> dict:
+        a = np.array(self.rows) if self.rows else np.zeros((0, 40))
+        names = (("t", 1), ("position_ref", 3), ("attitude_ref", 3), ("inputs", 4), ("levels", 4), ("sliding", 6),
+                 ("est_position", 3), ("est_velocity", 3), ("est_euler", 3), ("est_quaternion", 4))  # fmt: skip
+        out, col = {}, 0
+        for name, width in names:
+            out[name] = a[:, col] if width == 1 else a[:, col : col + width]
+            col += width
+        return out

@@ -1,0 +1,240 @@
+"""A MAVLink 2 link over a pymavlink connection string, with every message counted.
+
+``Link(url)`` opens what pymavlink's ``mavutil.mavlink_connection`` opens — ``udpin:HOST:PORT``,
+``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``tcpin:HOST:PORT``, a serial device ``/dev/ttyX``
+with ``baud`` (or ``/dev/ttyX,BAUD``) — and uses it as a byte pipe: bytes are parsed and
+packed by one MAVLink 2 codec (:class:`firmware_link.codec.Codec`), not by mavutil's
+per-message bookkeeping, which costs more than the control step at 1 kHz.
+
+``pty:`` (plant side only) creates a pseudo-terminal pair, a real serial port: the link
+holds the master end and :attr:`Link.peer_url` is the device the other side opens.
+
+Nothing is lost silently. :class:`LinkStats` counts, per message type, what was sent and
+received, and separately what was dropped before reaching the application: bytes that
+did not parse (``malformed``: bad CRC, garbage, truncated frames), message ids outside
+the dialect (``unknown``), frames from another system id (``foreign``), and sequence
+gaps per sender (``lost``, messages the peer sent that never arrived). Messages the
+application refuses (a NaN field, a timestamp going backwards) are counted by it in
+:attr:`LinkStats.rejected`, keyed by ``MESSAGE.field`` or ``MESSAGE.reason``.
+
+A tlog (``tlog=PATH``) records every message in both directions as MAVProxy writes it: a
+64-bit big-endian microsecond wall-clock timestamp, then the frame's bytes; readable by
+``mavutil.mavlink_connection(PATH)`` and ``mavlogdump.py``. It is flushed at least every
+100 ms, so a killed process loses no more than that.
+"""
+
+from __future__ import annotations
+
+import os
+import select
+import struct
+import time
+import tty
+from collections import Counter
+from dataclasses import dataclass, field
+
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from firmware_link.codec import Codec
+
+TLOG_FLUSH_S = 0.1
+
+
+@dataclass
+class LinkStats:
+    sent: Counter = field(default_factory=Counter)
+    received: Counter = field(default_factory=Counter)
+    rejected: Counter = field(default_factory=Counter)
+    malformed: int = 0
+    unknown: int = 0
+    foreign: int = 0
+    lost: int = 0
+    bytes_sent: int = 0
+    bytes_received: int = 0
+
+    def as_dict(self) -> dict:
+        return {
+            "sent": dict(sorted(self.sent.items())),
+            "received": dict(sorted(self.received.items())),
+            "rejected": dict(sorted(self.rejected.items())),
+            "dropped": {"malformed": self.malformed, "unknown": self.unknown, "foreign": self.foreign,
+                        "lost_in_transit": self.lost},  # fmt: skip
+            "bytes_sent": self.bytes_sent,
+            "bytes_received": self.bytes_received,
+        }
+
+
+class Tlog:
+    """MAVProxy's tlog format: ``>Q`` µs timestamp + the raw frame, per message."""
+
+    def __init__(self, path) -> None:
+        self.file = open(path, "wb")  # noqa: SIM115 - closed in close()
+        self._last_flush = time.monotonic()
+
+    def write(self, frame: bytes, now_s: float | None = None) -> None:
+        self.file.write(struct.pack(">Q", int((now_s if now_s is not None else time.time()) * 1e6)) + frame)
+        mono = time.monotonic()
+        if mono - self._last_flush >= TLOG_FLUSH_S:
+            self.file.flush()
+            self._last_flush = mono
+
+    def close(self) -> None:
+        self.file.flush()
+        self.file.close()
+
+
+class _PtyMaster:
+    """The master end of a fresh pty pair, as a byte pipe; the slave is the serial device."""
+
+    def __init__(self) -> None:
+        self.fd, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self.fd, False)
+        self.device = os.ttyname(self._slave)
+
+    def recv(self, n: int = 65536) -> bytes:
+        try:
+            return os.read(self.fd, n)
+        except (BlockingIOError, OSError):
+            return b""
+
+    def write(self, data: bytes) -> int:
+        try:
+            return os.write(self.fd, data)
+        except BlockingIOError:
+            return 0
+
+    def close(self) -> None:
+        os.close(self.fd)
+        os.close(self._slave)
+
+
+class Link:
+    """One MAVLink 2 endpoint. ``send(msg)`` and ``receive(timeout_s) -> [messages]``."""
+
+    def __init__(self, url: str, *, system_id: int = 1, component_id: int = 1, baud: int = 921600,
+                 peer_system: int | None = None, tlog=None, spin_s: float = 0.0) -> None:  # fmt: skip
+        self.url = url
+        self.spin_s = spin_s
+        self.codec = Codec(system_id, component_id)
+        self.stats = LinkStats()
+        self.peer_system = peer_system
+        self.tlog = Tlog(tlog) if tlog else None
+        self._seq: dict[tuple[int, int], int] = {}
+        self.peer_url = url
+        if url.startswith("pty:"):
+            self.conn = _PtyMaster()
+            self.peer_url = f"{self.conn.device},{baud}"
+            self._fd = lambda: self.conn.fd
+            self._recv = self.conn.recv
+        else:
+            self.conn = mavutil.mavlink_connection(url, baud=baud, source_system=system_id,
+                                                   source_component=component_id, autoreconnect=False)  # fmt: skip
+            self._fd = lambda: self.conn.fd
+            self._recv = lambda: self.conn.recv(65536)
+        self._mav = self.codec.mav
+        self._datagrams = url.startswith("udp")
+
+    # -- sending ------------------------------------------------------------------------
+    def send(self, msg) -> None:
+        data = msg.pack(self._mav)
+        self.write(data)
+        self.stats.sent[msg.get_type()] += 1
+        if self.tlog:
+            self.tlog.write(data)
+
+    def write(self, data: bytes) -> None:
+        """Raw bytes onto the wire (the tests use it for garbage)."""
+        self.conn.write(data)
+        self.stats.bytes_sent += len(data)
+
+    # -- receiving ----------------------------------------------------------------------
+    def receive(self, timeout_s: float = 0.0) -> list:
+        """The messages that arrive within ``timeout_s`` (all that are waiting, at least one
+        read); dropped frames are counted, never returned."""
+        fd = self._fd()
+        if self.spin_s > 0.0 and timeout_s > 0.0:
+            # Busy-poll first: a core that sleeps in select() wakes up slow and cold (measured:
+            # the whole control step then costs twice its benchmark).
+            end = time.perf_counter() + min(self.spin_s, timeout_s)
+            while True:
+                out = self._read_all()
+                if out or time.perf_counter() >= end:
+                    break
+            if out:
+                return out
+            timeout_s -= self.spin_s
+        if fd is not None and timeout_s > 0.0:
+            try:
+                ready, _, _ = select.select([fd], [], [], timeout_s)
+            except (OSError, ValueError):
+                return []
+            if not ready:
+                return []
+        return self._read_all()
+
+    def _read_all(self) -> list:
+        out = []
+        for _ in range(64):
+            data = self._recv()
+            if not data:
+                break
+            if isinstance(data, str):
+                data = data.encode("latin-1")
+            self.stats.bytes_received += len(data)
+            out.extend(self._accept(self._mav.parse_buffer(data) or []))
+            if self._datagrams and self._mav.buf_len():
+                # A datagram holds whole frames: what is left is a truncated frame. Drop it here so
+                # that the next datagram (perhaps from another sender) starts clean.
+                self.stats.malformed += 1
+                self._reset_parser()
+        return out
+
+    def _reset_parser(self) -> None:
+        mav = self._mav
+        mav.buf = bytearray()
+        mav.buf_index = 0
+        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        mav.have_prefix_error = False
+
+    def _accept(self, msgs: list) -> list:
+        st = self.stats
+        kept = []
+        for msg in msgs:
+            kind = msg.get_type()
+            if kind == "BAD_DATA":
+                st.malformed += 1
+                continue
+            if kind.startswith("UNKNOWN"):
+                st.unknown += 1
+                continue
+            src = msg.get_srcSystem()
+            if self.peer_system is not None and src != self.peer_system:
+                st.foreign += 1
+                continue
+            key = (src, msg.get_srcComponent())
+            seq = msg.get_seq()
+            last = self._seq.get(key)
+            if last is not None:
+                gap = (seq - last - 1) % 256
+                if gap < 128:  # a larger "gap" is a duplicate or a reordered frame, not a loss
+                    st.lost += gap
+            self._seq[key] = seq
+            st.received[kind] += 1
+            if self.tlog:
+                self.tlog.write(msg.get_msgbuf())
+            kept.append(msg)
+        return kept
+
+    def reject(self, what: str) -> None:
+        self.stats.rejected[what] += 1
+
+    def close(self) -> None:
+        if self.tlog:
+            self.tlog.close()
+            self.tlog = None
+        try:
+            self.conn.close()
+        except OSError:
+            pass

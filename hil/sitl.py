@@ -1,0 +1,206 @@
+"""Software in the loop: the plant in its own process as the flight board, the companion here.
+
+``run_sitl`` starts ``ftfosmc plant`` as a child process on a fresh local endpoint (UDP
+loopback by default; TCP, or a pty pair as a real serial port at 921600 baud), waits
+for it to say where to connect, flies the companion loop against it, and merges the two
+sides' records into the metrics of the in-process runner (:mod:`hil.runner`): the truth
+comes from the plant's own record (float64, not the 1 cm HIL_STATE_QUATERNION), the
+references, commands and estimates from the companion's. Added: ``link`` (both sides'
+counters), ``loop`` (the companion's timing), ``plant`` and ``companion`` (their reports),
+and ``flight_ok``: armed, flew the whole scenario, landed and disarmed without a failsafe.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionConfig
+from firmware_link.link import Link
+from hil.runner import FlightRecord, FlightResult, FlightScenario, make_controller, make_estimator
+from sim.config import ConfigError
+
+TRANSPORTS = ("udp", "tcp", "serial")
+SPIN_S = float(os.environ.get("FTFOSMC_SPIN_S", "0.002"))
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def endpoints(transport: str, port: int | None = None) -> tuple[str, str | None]:
+    """(plant's listen URL, companion's connect URL; None: the plant tells it, as for a pty)."""
+    if transport == "udp":
+        port = port or free_port()
+        return f"udpin:127.0.0.1:{port}", f"udpout:127.0.0.1:{port}"
+    if transport == "tcp":
+        port = port or free_port()
+        return f"tcpin:127.0.0.1:{port}", f"tcp:127.0.0.1:{port}"
+    if transport == "serial":
+        return "pty:", None
+    raise ConfigError(f"transport: {transport!r}; expected one of {', '.join(TRANSPORTS)}")
+
+
+def build_companion(link: Link, scenario: FlightScenario, law: str, mode: str, profile: str, r: float | None = None,
+                    board_rate_p=(20.0, 20.0, 20.0), estimator: str = "eskf", lockstep: bool = True) -> Companion:
+    """The companion for a scenario: its controller, estimator (tuned for the scenario's
+    sensor profile) and reference; the vehicle model from the scenario's vehicle file."""
+    controller = make_controller(scenario, law, r)
+    est = make_estimator(scenario, scenario.plant.sensors, estimator)
+    cfg = CompanionConfig(mode=mode, profile=profile, duration_s=scenario.duration_s, rate_hz=scenario.plant.rate_hz,
+                          board_rate_p=tuple(board_rate_p), lockstep=lockstep)  # fmt: skip
+    return Companion(link, controller, est, scenario.build_reference(), cfg)
+
+
+def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | None, duration: float | None,
+                  rate: float | None, profile: str, realtime: bool, noise: bool | None, seed: int | None,
+                  extra: list[str] | None = None) -> list[str]:  # fmt: skip
+    cmd = [sys.executable, "-m", "hil.cli", "plant", "--listen", listen, "--scenario", scenario_arg,
+           "--profile", profile, "--report", str(report)]  # fmt: skip
+    if model:
+        cmd += ["--model", model]
+    if duration is not None:
+        cmd += ["--duration", str(duration)]
+    if rate is not None:
+        cmd += ["--rate", str(rate)]
+    if realtime:
+        cmd.append("--realtime")
+    if noise is False:
+        cmd.append("--no-noise")
+    if seed is not None:
+        cmd += ["--seed", str(seed)]
+    return cmd + (extra or [])
+
+
+def _wait_ready(proc: subprocess.Popen, timeout_s: float = 30.0) -> str:
+    """The plant's first stdout line: ``{"ready": URL}``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            if proc.poll() is not None:
+                err = proc.stderr.read()
+                raise RuntimeError(f"plant exited before it was ready (status {proc.returncode}): {err.strip()}")
+            continue
+        try:
+            return json.loads(line)["ready"]
+        except (ValueError, KeyError):
+            continue
+    raise RuntimeError("plant did not become ready")
+
+
+def merge_records(plant: dict, companion: dict, rate_hz: float, t0: float, duration_s: float) -> FlightRecord:
+    """One record over [t0, t0 + duration): truth from the plant, the rest from the companion."""
+    n = int(round(duration_s * rate_hz))
+    kp = np.rint(plant["t"] * rate_hz).astype(np.int64)
+    kc = np.rint(companion["t"] * rate_hz).astype(np.int64)
+    k0 = int(round(t0 * rate_hz))
+    want = np.arange(k0, k0 + n)
+    ip = np.searchsorted(kp, want).clip(0, max(len(kp) - 1, 0))
+    ic = np.searchsorted(kc, want).clip(0, max(len(kc) - 1, 0))
+    missing = int(np.sum(kp[ip] != want) + np.sum(kc[ic] != want)) if len(kp) and len(kc) else 2 * n
+    if missing:
+        raise RuntimeError(f"records do not cover the flight: {missing} plant/companion steps missing")
+    P = {k: v[ip] for k, v in plant.items()}
+    C = {k: v[ic] for k, v in companion.items()}
+    return FlightRecord(
+        t=P["t"] - t0, position=P["position"], position_ref=C["position_ref"], euler=P["euler"],
+        attitude_ref=C["attitude_ref"], inputs=C["inputs"], levels=C["levels"], sliding=C["sliding"],
+        disturbance=P["disturbance"], airborne=P["airborne"].astype(bool), est_position=C["est_position"],
+        est_velocity=C["est_velocity"], est_euler=C["est_euler"], velocity=P["velocity"],
+        quaternion=P["quaternion"], est_quaternion=C["est_quaternion"],
+    )  # fmt: skip
+
+
+def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc", mode: str = "motors",
+             profile: str = "board", transport: str = "udp", realtime: bool = False, model: str | None = None,
+             duration: float | None = None, rate: float | None = None, noise: bool | None = None,
+             r: float | None = None, port: int | None = None, workdir: str | Path | None = None,
+             plant_extra: list[str] | None = None, companion_hook=None) -> tuple[dict, FlightResult | None]:
+    """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
+    whether it armed, flew the scenario, landed and disarmed with no failsafe."""
+    if rate is not None:
+        scenario.plant.rate_hz = rate
+    if noise is not None:
+        scenario.plant.sensors = replace(scenario.plant.sensors, noise=noise)
+    tmp = Path(workdir) if workdir else Path(tempfile.mkdtemp(prefix="ftfosmc-sitl-"))
+    tmp.mkdir(parents=True, exist_ok=True)
+    report_path = tmp / "plant.json"
+    listen, connect = endpoints(transport if profile == "board" else "tcp", port)
+    cmd = plant_command(scenario_arg, listen, report_path, model=model, duration=duration, rate=rate,
+                        profile=profile, realtime=realtime, noise=noise, seed=None, extra=plant_extra)  # fmt: skip
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    try:
+        ready = _wait_ready(proc)
+        connect = connect or ready
+        link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S)
+        companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime)
+        if companion_hook:
+            companion_hook(companion)
+        start = time.perf_counter()
+        comp_report = companion.run()
+        wall = time.perf_counter() - start
+        link.close()
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if not report_path.exists():
+        raise RuntimeError(f"plant wrote no report (status {proc.returncode}): {proc.stderr.read().strip()}")
+    plant_report = json.loads(report_path.read_text())
+    plant_rec = dict(np.load(report_path.with_suffix(".npz")))
+    comp_rec = companion.record()
+    rate_hz = scenario.plant.rate_hz
+    result = None
+    metrics: dict = {}
+    t_arm = comp_report["armed_at_s"]
+    flew = (t_arm is not None and comp_report["disarmed_at_s"] is not None
+            and comp_report["disarmed_at_s"] - t_arm >= scenario.duration_s - 1e-6)  # fmt: skip
+    if t_arm is not None:
+        try:
+            rec = merge_records(plant_rec, comp_rec, rate_hz, t_arm, min(scenario.duration_s,
+                                max(plant_rec["t"][-1] - t_arm, 0.0) if len(plant_rec["t"]) else 0.0))  # fmt: skip
+        except RuntimeError as exc:
+            metrics["merge_error"] = str(exc)
+            rec = None
+        if rec is not None and len(rec.t):
+            result = FlightResult(
+                scenario=scenario.name, controller=law if r is None else f"{law}(r={r})", model=scenario.plant.model,
+                rate_hz=rate_hz, duration_s=scenario.duration_s, record=rec, wall_s=wall,
+                legs=scenario.build_reference().step_times(), controller_faults=companion.controller.faults,
+                plant_commands=plant_report["plant_commands"], estimator="eskf",
+                sensors=scenario.plant.sensors.name, estimator_health=comp_report["estimator_health"],
+            )  # fmt: skip
+            metrics.update(result.metrics())
+    ok = (flew and comp_report["outcome"] == "done" and not comp_report["failsafes"]
+          and plant_report["outcome"] == "disarmed" and plant_report["failsafe"] is None
+          and bool(metrics.get("finite", False)))  # fmt: skip
+    metrics.update({
+        "sitl": {"mode": mode, "profile": profile, "transport": transport if profile == "board" else "tcp",
+                 "clock": "realtime" if realtime else "lockstep", "plant_url": listen, "companion_url": connect},
+        "link": {"companion": comp_report["link"], "plant": plant_report["link"]},
+        "loop": {**comp_report["loop"], "plant_rtt_us": plant_report["rtt_us"]},
+        "plant": {k: v for k, v in plant_report.items() if k != "link"},
+        "companion": {k: v for k, v in comp_report.items() if k not in ("link", "loop")},
+        "flight_ok": bool(ok),
+    })  # fmt: skip
+    if "realtime_factor" in metrics:
+        metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else None
+    return metrics, result

@@ -1,0 +1,234 @@
+"""What a flight board does with a companion's setpoints: arming, the body-rate loop, the
+mixer, and the failsafes. Pure logic (no sockets, no clock): :mod:`sim.board_server` puts
+it behind MAVLink.
+
+Setpoints (wire frames, :mod:`firmware_link.codec`'s types):
+
+* rates — body rates FRD (rad/s) and a collective thrust 0..1. The board runs its own
+  body-rate loop like PX4's ``MC_*RATE_*`` PID, here in angular-acceleration units so the
+  gains do not depend on the vehicle: ``Γ = I (P e + I ∫e − D ω̇)`` with
+  ``e = ω_cmd − ω_gyro`` per FRD axis (the derivative on the measurement, as PX4 does),
+  then the mixer. Thrust 0..1 maps linearly onto ``0 … 4 T_max`` (T_max: one rotor's
+  maximum thrust).
+* motors — four commands 0..1 in PX4 quad-X order, mapped linearly onto the rotor
+  command: ``ω = u ω_max`` for a speed-commanded rotor, ``u`` itself for a linear one
+  (what PX4's simulators do with actuator outputs).
+
+Mixer (rates mode): the quad-X allocation inverted exactly, per-rotor thrusts shifted as
+one (collective yields to attitude, like PX4's mixer without airmode) and then clipped.
+
+Failsafes, like PX4's offboard-loss ones (``COM_OF_LOSS_T = 1 s``): fewer than 2 setpoints
+in the last ``setpoint_timeout_s`` (so: stream lost for 1 s, or below 2 Hz), or no
+companion HEARTBEAT for ``heartbeat_timeout_s`` (3 missed beats) while armed → the
+configured action: ``land`` (level, descend at ``land_speed_m_s``, disarm on the ground)
+or ``cut`` (motors off and disarm at once). **[choice]** The land action uses the plant's
+true attitude and vertical velocity as the board's own estimate: a real board has its own
+EKF for this, and emulating a second estimator buys the test nothing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from sim.dynamics import RotorModel
+from sim.vehicle import LinearActuator, Vehicle
+
+FAILSAFE_ACTIONS = ("land", "cut")
+
+
+@dataclass(frozen=True)
+class RateLoopGains:
+    """The board's body-rate PID, per FRD axis, in angular-acceleration units."""
+
+    p: tuple[float, float, float] = (20.0, 20.0, 20.0)  # (rad/s²)/(rad/s)
+    i: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (rad/s²)/rad
+    d: tuple[float, float, float] = (0.0, 0.0, 0.0)  # (rad/s²)/(rad/s²)
+    i_limit_rad_s2: float = 50.0
+
+
+@dataclass(frozen=True)
+class BoardConfig:
+    rate_gains: RateLoopGains = field(default_factory=RateLoopGains)
+    failsafe_action: str = "land"
+    setpoint_timeout_s: float = 1.0
+    heartbeat_timeout_s: float = 3.0
+    land_speed_m_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.failsafe_action not in FAILSAFE_ACTIONS:
+            choices = ", ".join(FAILSAFE_ACTIONS)
+            raise ValueError(f"failsafe_action: {self.failsafe_action!r}; expected one of {choices}")
+
+
+class Mixer:
+    """(Γ1 N, Γ2..Γ4 N·m FLU) → rotor commands, by the inverse of the plant's own allocation."""
+
+    def __init__(self, vehicle: Vehicle) -> None:
+        rm = RotorModel(vehicle)
+        k_yaw = rm.cq / rm.ct
+        self.alloc = np.array([[1.0] * 4, rm.ys, [-x for x in rm.xs], [-s * k_yaw for s in rm.spin]])
+        self.inverse = np.linalg.inv(self.alloc)
+        act = vehicle.actuator
+        self.linear = isinstance(act, LinearActuator)
+        self.ct = rm.ct
+        self.t_min = act.thrust_n(act.command_min)
+        self.t_max = act.max_thrust_n()
+        self.command_min, self.command_max = act.command_min, act.command_max
+
+    def mix(self, thrust_n: float, moments_flu_nm) -> list[float]:
+        t = self.inverse @ np.array([thrust_n, *moments_flu_nm])
+        lo, hi = float(t.min()), float(t.max())
+        if hi - lo <= self.t_max - self.t_min:  # room for the moments: move the collective into range
+            if hi > self.t_max:
+                t -= hi - self.t_max
+            elif lo < self.t_min:
+                t += self.t_min - lo
+        t = np.clip(t, self.t_min, self.t_max)
+        if self.linear:
+            return (t / self.ct).tolist()
+        return np.sqrt(t / self.ct).tolist()
+
+
+class Board:
+    """Arming, setpoints, the rate loop and the failsafes. Times are the plant's clock (s)."""
+
+    def __init__(self, vehicle: Vehicle, config: BoardConfig | None = None, dt_s: float = 1e-3) -> None:
+        self.vehicle = vehicle
+        self.config = config or BoardConfig()
+        self.dt_s = dt_s
+        self.mixer = Mixer(vehicle)
+        self.inertia = vehicle.inertia_kg_m2
+        self.armed = False
+        self.ever_armed = False
+        self.flight_over = False
+        self.armed_at_s: float | None = None
+        self.disarmed_at_s: float | None = None
+        self.failsafe: dict | None = None
+        self.mode: str | None = None  # "rates" or "motors", from the last setpoint
+        self._rates = (0.0, 0.0, 0.0)
+        self._thrust = 0.0
+        self._motors = (0.0, 0.0, 0.0, 0.0)
+        self._setpoint_times: list[float] = []
+        self._last_heartbeat_s: float | None = None
+        self._integral = [0.0, 0.0, 0.0]
+        self._prev_gyro = None
+        self.counts = {"rates": 0, "motors": 0, "ignored_disarmed": 0}
+
+    # -- inputs -------------------------------------------------------------------------
+    def heartbeat(self, now_s: float) -> None:
+        self._last_heartbeat_s = now_s
+
+    def arm(self, armed: bool, now_s: float) -> bool:
+        """ARM/DISARM command; False if refused (arming during a failsafe)."""
+        if armed:
+            if self.failsafe is not None or self.flight_over:
+                return False
+            if not self.armed:
+                self.armed, self.ever_armed, self.armed_at_s = True, True, now_s
+                self._integral = [0.0, 0.0, 0.0]
+                self._setpoint_times = [now_s]
+                self._last_heartbeat_s = now_s if self._last_heartbeat_s is None else self._last_heartbeat_s
+            return True
+        self._disarm(now_s)
+        return True
+
+    def _disarm(self, now_s: float) -> None:
+        if self.armed:
+            self.armed = False
+            self.disarmed_at_s = now_s
+            if self.ever_armed:
+                self.flight_over = True
+
+    def setpoint_rates(self, rates_frd_rad_s, thrust: float, now_s: float) -> None:
+        self._rates, self._thrust = tuple(rates_frd_rad_s), float(thrust)
+        self._accept("rates", now_s)
+
+    def setpoint_motors(self, controls, now_s: float) -> None:
+        self._motors = tuple(controls)
+        self._accept("motors", now_s)
+
+    def _accept(self, mode: str, now_s: float) -> None:
+        self.mode = mode
+        self.counts[mode] += 1
+        if not self.armed:
+            self.counts["ignored_disarmed"] += 1
+        times = self._setpoint_times
+        times.append(now_s)
+        if len(times) > 2:
+            del times[0]
+
+    # -- failsafes ----------------------------------------------------------------------
+    def check(self, now_s: float) -> None:
+        """Trip the failsafe if the setpoint stream or the companion's heartbeat is lost."""
+        if not self.armed or self.failsafe is not None:
+            return
+        cfg = self.config
+        reason = None
+        if now_s - self._setpoint_times[0] > cfg.setpoint_timeout_s:  # fewer than 2 in the last timeout
+            reason = "setpoint_lost"
+        if reason is None and self._last_heartbeat_s is not None:
+            if now_s - self._last_heartbeat_s > cfg.heartbeat_timeout_s:
+                reason = "heartbeat_lost"
+        if reason is not None:
+            self.trip(reason, now_s)
+
+    def trip(self, reason: str, now_s: float) -> None:
+        if self.failsafe is not None:
+            return
+        self.failsafe = {"reason": reason, "at_s": now_s, "action": self.config.failsafe_action}
+        if self.config.failsafe_action == "cut":
+            self._disarm(now_s)
+
+    # -- output -------------------------------------------------------------------------
+    def command(self, truth, gyro_frd_rad_s, now_s: float) -> list[float]:
+        """The rotor commands for this step (the actuator's unit)."""
+        mx = self.mixer
+        if not self.armed:
+            return [mx.command_min] * 4
+        if self.failsafe is not None:
+            if truth.on_ground and now_s - self.failsafe["at_s"] > 0.5:
+                self._disarm(now_s)
+                return [mx.command_min] * 4
+            rates, thrust_n = self._land(truth)
+            return self._rate_loop(rates, thrust_n, gyro_frd_rad_s)
+        if self.mode == "motors":
+            return [mx.command_min + u * (mx.command_max - mx.command_min) for u in self._motors]
+        if self.mode == "rates":
+            return self._rate_loop(self._rates, self._thrust * 4.0 * mx.t_max, gyro_frd_rad_s)
+        return [mx.command_min] * 4
+
+    def _rate_loop(self, rates_cmd, thrust_n: float, gyro) -> list[float]:
+        g = self.config.rate_gains
+        dt = self.dt_s
+        prev = self._prev_gyro or gyro
+        self._prev_gyro = gyro
+        moments = []
+        lim = g.i_limit_rad_s2
+        for k in range(3):
+            e = rates_cmd[k] - gyro[k]
+            if g.i[k]:
+                self._integral[k] = min(max(self._integral[k] + g.i[k] * e * dt, -lim), lim)
+            acc = g.p[k] * e + self._integral[k] - g.d[k] * (gyro[k] - prev[k]) / dt
+            moments.append(self.inertia[k] * acc)
+        return self.mixer.mix(thrust_n, (moments[0], -moments[1], -moments[2]))  # FRD → FLU
+
+    def _land(self, truth) -> tuple[tuple[float, float, float], float]:
+        """Level the vehicle and descend at the land speed (FRD rates, total thrust N)."""
+        roll, pitch, _ = truth.euler_rad  # FLU/NWU: roll same sign in FRD, pitch opposite
+        v = self.vehicle
+        climb = truth.velocity_m_s[2]
+        tilt = max(math.cos(roll) * math.cos(pitch), 0.5)
+        thrust = v.mass_kg * (v.gravity_m_s2 + 3.0 * (-self.config.land_speed_m_s - climb)) / tilt
+        return (-6.0 * roll, 6.0 * pitch, 0.0), max(thrust, 0.0)
+
+    def report(self) -> dict:
+        return {
+            "armed_at_s": self.armed_at_s,
+            "disarmed_at_s": self.disarmed_at_s,
+            "failsafe": self.failsafe,
+            "setpoints": dict(self.counts),
+            "mode": self.mode,
+        }

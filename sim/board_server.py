@@ -1,0 +1,377 @@
+"""The plant as a flight board on a MAVLink link: ``ftfosmc plant --listen URL``.
+
+One flight per run: the plant waits for the companion's first HEARTBEAT, streams its
+sensors, flies whatever setpoints come back, and exits when the vehicle is disarmed
+after a flight (by command, or by a failsafe that landed it), writing its report.
+
+Profiles (what goes on the wire each plant step, in this order — the IMU message last,
+because the companion runs its loop on it and should have fused the rest first):
+
+* ``board`` — HEARTBEAT at 1 Hz (MAV_TYPE_QUADROTOR, the armed bit), SCALED_PRESSURE and
+  HIL_GPS when the sensors have a new sample, HIL_STATE_QUATERNION at ``truth_hz`` if
+  asked for, HIGHRES_IMU every step. In: HEARTBEAT, COMMAND_LONG (ARM_DISARM, answered
+  by COMMAND_ACK), SET_ATTITUDE_TARGET (rates) or HIL_ACTUATOR_CONTROLS (motors).
+* ``px4-sim`` — what PX4's simulators speak on TCP 4560: HEARTBEAT, HIL_GPS and
+  HIL_SENSOR (the barometer group flagged when fresh) out; HIL_ACTUATOR_CONTROLS in, its
+  mode's armed bit arming the vehicle (no COMMAND_LONG).
+
+Clocks:
+
+* ``lockstep`` — the plant steps only when the answer to this step's IMU message has
+  arrived: a setpoint whose timestamp is this step's (SET_ATTITUDE_TARGET.time_boot_ms,
+  HIL_ACTUATOR_CONTROLS.time_usec); in the px4-sim profile, any new actuator message, as
+  PX4's simulators do. Deterministic: the same seed gives the same flight. If no answer
+  comes within ``lockstep_timeout_s`` of wall time the setpoint stream is declared lost,
+  the failsafe fires and the plant runs on by itself (there is nobody left to wait for).
+* ``realtime`` — one step per period of the wall clock; setpoints that arrived by the
+  end of a period act from the next step on, as on a real board's control tick.
+
+Counted and visible in the report: the link's statistics, setpoints applied, late
+(answering an earlier step), duplicated and rejected (with the message and field), and
+the round trip from this step's IMU message to its answer (``rtt_us``).
+
+The board's messages are encoded by the wire contract's codec
+(:mod:`firmware_link.codec`), the one both sides implement; the plant never imports
+``controller/``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from firmware_link.codec import Codec, RejectedMessage, q_ned_frd_from_nwu_flu
+from firmware_link.link import Link
+from sim.board import Board, BoardConfig
+from sim.scenario import PlantScenario
+from sim.sensors import BaroSample, GpsSample, ImuSample
+
+PROFILES = ("board", "px4-sim")
+CLOCKS = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class ServeOptions:
+    listen: str
+    profile: str = "board"
+    clock: str = "lockstep"
+    truth_hz: float = 0.0
+    wait_s: float = 30.0  # for the companion's first HEARTBEAT
+    lockstep_timeout_s: float = 1.0  # wall time for an answer before the stream counts as lost
+    resend_s: float = 0.1  # lockstep: no answer this long (wall) → send the step's IMU message again
+    extra_time_s: float = 60.0  # the flight may run this long past the scenario's duration
+    baud: int = 921600
+    tlog: str | None = None
+    gps_off_after_s: float | None = None  # a GPS failure from this time on (bench and failsafe tests)
+    spin_s: float = 0.002  # busy-poll this long before sleeping in select() (a sleeping core wakes slow)
+
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ValueError(f"profile: {self.profile!r}; expected one of {', '.join(PROFILES)}")
+        if self.clock not in CLOCKS:
+            raise ValueError(f"clock: {self.clock!r}; expected one of {', '.join(CLOCKS)}")
+
+
+def _percentiles_us(values) -> dict:
+    if not values:
+        return {"p50": None, "p99": None, "max": None}
+    a = np.asarray(values) * 1e6
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+class BoardServer:
+    """The loop of one flight. ``run()`` returns the report and fills :attr:`record`."""
+
+    def __init__(self, scenario: PlantScenario, options: ServeOptions, board_config: BoardConfig | None = None,
+                 on_ready=None) -> None:  # fmt: skip
+        self.scenario = scenario
+        self.opts = options
+        self.plant = scenario.build_plant()
+        self.suite = scenario.build_sensors()
+        self.dt_s = 1.0 / scenario.rate_hz
+        self.board = Board(scenario.vehicle, board_config, self.dt_s)
+        self.link = Link(options.listen, system_id=1, component_id=1, baud=options.baud, tlog=options.tlog,
+                         spin_s=options.spin_s)
+        self.codec: Codec = self.link.codec
+        self.on_ready = on_ready
+        self.setpoints = {"applied": 0, "late": 0, "duplicate": 0}
+        self.ignored: dict[str, int] = {}
+        self._last_echo = -1
+        self._answered = False
+        self._step_echo = 0
+        self.rtt_s: list[float] = []
+        self.resends = 0
+        self._last_baro = None
+        self.record: dict[str, np.ndarray] = {}
+        self.outcome = "running"
+
+    # -- messages in --------------------------------------------------------------------
+    def _handle(self, msg, t: float) -> None:
+        kind = msg.get_type()
+        board = self.board
+        if kind == "HEARTBEAT":
+            board.heartbeat(t)
+            return
+        if kind == "COMMAND_LONG":
+            if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and self.opts.profile == "board":
+                if not math.isfinite(msg.param1):
+                    self.link.reject("COMMAND_LONG.param1")
+                    return
+                ok = board.arm(msg.param1 > 0.5, t)
+                result = mavlink2.MAV_RESULT_ACCEPTED if ok else mavlink2.MAV_RESULT_DENIED
+            else:
+                result = mavlink2.MAV_RESULT_UNSUPPORTED
+            self.link.send(self.codec.ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent()))
+            return
+        if kind in ("SET_ATTITUDE_TARGET", "HIL_ACTUATOR_CONTROLS"):
+            try:
+                sp = Codec.decode(msg)
+            except RejectedMessage as exc:
+                self.link.reject(f"{exc.message}.{exc.field}")
+                return
+            echo = msg.time_boot_ms * 1000 if kind == "SET_ATTITUDE_TARGET" else msg.time_usec
+            if echo == self._last_echo:
+                self.setpoints["duplicate"] += 1
+                return
+            if echo < self._last_echo:
+                self.setpoints["late"] += 1
+                return
+            self._last_echo = echo
+            if kind == "SET_ATTITUDE_TARGET":
+                board.setpoint_rates(sp.rates_frd_rad_s, sp.thrust, t)
+            else:
+                if self.opts.profile == "px4-sim" and sp.armed != board.armed:
+                    board.arm(sp.armed, t)
+                board.setpoint_motors(sp.controls, t)
+            self.setpoints["applied"] += 1
+            # time_boot_ms has 1 ms resolution: an answer is the setpoint stamped with this step's time.
+            if self.opts.profile == "px4-sim" or echo >= self._step_echo - 500:
+                self._answered = True
+            return
+        self.ignored[kind] = self.ignored.get(kind, 0) + 1
+
+    def _drain(self, t: float, timeout_s: float = 0.0) -> None:
+        for msg in self.link.receive(timeout_s):
+            self._handle(msg, t)
+
+    # -- messages out -------------------------------------------------------------------
+    def _send_sensors(self, t: float, truth, samples, send_truth: bool) -> ImuSample | None:
+        imu = baro = gps = None
+        for s in samples:
+            if isinstance(s, ImuSample):
+                imu = s
+            elif isinstance(s, BaroSample):
+                baro = s
+            elif isinstance(s, GpsSample):
+                off = self.opts.gps_off_after_s
+                gps = s if off is None or t < off else None
+        c, send = self.codec, self.link.send
+        if self.opts.profile == "board":
+            if baro is not None:
+                send(c.baro(baro))
+            if gps is not None:
+                send(c.gps(gps))
+            if send_truth:
+                send(self._truth_message(truth))
+            if imu is not None:
+                self._send_imu(imu)
+        else:
+            if gps is not None:
+                send(c.gps(gps))
+            if imu is not None:
+                self._last_baro = baro
+                self._send_imu(imu)
+        return imu
+
+    def _send_imu(self, imu) -> None:
+        c = self.codec
+        if self.opts.profile == "board":
+            self.link.send(c.imu(imu))
+        else:
+            self.link.send(c.hil_sensor(imu, self._last_baro))
+
+    def _truth_message(self, truth):
+        gps = self.suite.gps
+        home = self.suite.home
+        n, w, u = truth.position_m
+        lat = home.lat_deg + math.degrees(n / gps.meridian_radius_m)
+        lon = home.lon_deg + math.degrees(-w / (gps.normal_radius_m * math.cos(math.radians(home.lat_deg))))
+        p, q, r = truth.body_rate_rad_s
+        vx, vy, vz = truth.velocity_m_s
+        ax, ay, az = truth.accel_m_s2
+        return self.codec.truth(truth.time_s, q_ned_frd_from_nwu_flu(truth.quaternion_wxyz), (p, -q, -r),
+                                lat, lon, home.alt_m + u, (vx, -vy, -vz), (ax, -ay, -az))  # fmt: skip
+
+    def _heartbeat(self) -> None:
+        status = mavlink2.MAV_STATE_CRITICAL if self.board.failsafe else mavlink2.MAV_STATE_ACTIVE
+        self.link.send(self.codec.heartbeat(mavlink2.MAV_TYPE_QUADROTOR, self.board.armed,
+                                            mavlink2.MAV_AUTOPILOT_GENERIC, status))  # fmt: skip
+
+    # -- the loop -----------------------------------------------------------------------
+    def _wait_for_companion(self) -> bool:
+        deadline = time.monotonic() + self.opts.wait_s
+        while time.monotonic() < deadline:
+            for msg in self.link.receive(0.05):
+                if msg.get_type() == "HEARTBEAT":
+                    self.link.peer_system = msg.get_srcSystem()
+                    self.board.heartbeat(0.0)
+                    return True
+        return False
+
+    def run(self) -> dict:
+        opts = self.opts
+        if self.on_ready:
+            self.on_ready(self.link.peer_url)
+        wall0 = time.perf_counter()
+        if not self._wait_for_companion():
+            self.outcome = "no_companion"
+            return self._report(0.0, time.perf_counter() - wall0)
+        plant, board, dt = self.plant, self.board, self.dt_s
+        lockstep = opts.clock == "lockstep"
+        limit_s = self.scenario.duration_s + opts.extra_time_s
+        next_heartbeat = 0.0
+        truth_period = 1.0 / opts.truth_hz if opts.truth_hz > 0 else None
+        next_truth = 0.0
+        rows = []
+        rate = self.scenario.rate_hz
+        start = time.perf_counter()
+        sent_wall = start
+        k = 0
+        while True:
+            t = plant.time_s
+            truth = plant.truth()
+            samples = self.suite.update(truth)
+            if not lockstep:
+                deadline = start + k * dt
+                while True:
+                    now = time.perf_counter()
+                    if now >= deadline:
+                        break
+                    self._drain_rt(t, deadline - now, sent_wall)
+            self._drain(t)
+            board.check(t)
+            if t + 1e-9 >= next_heartbeat:
+                self._heartbeat()
+                next_heartbeat += 1.0
+            send_truth = truth_period is not None and t + 1e-9 >= next_truth
+            if send_truth:
+                next_truth += truth_period
+            self._answered = False
+            self._step_echo = int(round(t * 1e6))
+            imu = self._send_sensors(t, truth, samples, send_truth)
+            sent_wall = time.perf_counter()
+            if lockstep:
+                waited = 0.0
+                resent = sent_wall
+                while not self._answered:
+                    self._drain(t, opts.resend_s)
+                    now = time.perf_counter()
+                    waited = now - sent_wall
+                    if not self._answered and now - resent >= opts.resend_s and imu is not None:
+                        # A frame can be lost (a corrupted byte on a serial line): send the step's IMU again.
+                        self._send_imu(imu)
+                        self.resends += 1
+                        resent = now
+                    if waited > opts.lockstep_timeout_s:
+                        board.trip("setpoint_lost", t)
+                        lockstep = False
+                        start = time.perf_counter() - (k + 1) * dt
+                        break
+                if self._answered:
+                    self.rtt_s.append(time.perf_counter() - sent_wall)
+            levels = board.command(truth, imu.gyro_frd_rad_s if imu else (0.0, 0.0, 0.0), t)
+            dist = plant.disturbances
+            plant.step(levels)
+            rows.append((t, *truth.position_m, *truth.velocity_m_s, *truth.quaternion_wxyz, *truth.euler_rad,
+                         *truth.body_rate_rad_s, *truth.actuator_levels, *dist.last_wrench,
+                         0.0 if truth.on_ground else 1.0))  # fmt: skip
+            k += 1
+            if board.flight_over:
+                self.outcome = "failsafe_landed" if board.failsafe else "disarmed"
+                self._settle(rows)
+                break
+            if t > limit_s:
+                self.outcome = "time_limit"
+                break
+            if not board.ever_armed and k > opts.wait_s * rate:
+                self.outcome = "never_armed"
+                break
+        wall = time.perf_counter() - wall0
+        self._heartbeat()
+        self._drain(plant.time_s, 0.05)
+        a = np.array(rows) if rows else np.zeros((0, 30))
+        names = (("t", 1), ("position", 3), ("velocity", 3), ("quaternion", 4), ("euler", 3), ("body_rate", 3),
+                 ("levels", 4), ("disturbance", 6), ("airborne", 1))  # fmt: skip
+        col = 0
+        for name, width in names:
+            self.record[name] = a[:, col] if width == 1 else a[:, col : col + width]
+            col += width
+        self.record["airborne"] = self.record["airborne"] > 0.5
+        return self._report(plant.time_s, wall)
+
+    def _settle(self, rows: list) -> None:
+        """After the disarm, the motors are off: let the vehicle come to rest (at most 2 s)."""
+        plant = self.plant
+        idle = [self.board.mixer.command_min] * 4
+        for _ in range(int(2.0 * self.scenario.rate_hz)):
+            truth = plant.truth()
+            if truth.on_ground:
+                break
+            plant.step(idle)
+            rows.append((truth.time_s, *truth.position_m, *truth.velocity_m_s, *truth.quaternion_wxyz,
+                         *truth.euler_rad, *truth.body_rate_rad_s, *truth.actuator_levels,
+                         *plant.disturbances.last_wrench, 1.0))  # fmt: skip
+        truth = plant.truth()
+        rows.append((truth.time_s, *truth.position_m, *truth.velocity_m_s, *truth.quaternion_wxyz, *truth.euler_rad,
+                     *truth.body_rate_rad_s, *truth.actuator_levels, *plant.disturbances.last_wrench,
+                     0.0 if truth.on_ground else 1.0))  # fmt: skip
+
+    def _drain_rt(self, t: float, timeout_s: float, sent_wall: float) -> None:
+        for msg in self.link.receive(timeout_s):
+            was = self._answered
+            self._handle(msg, t)
+            if self._answered and not was:
+                self.rtt_s.append(time.perf_counter() - sent_wall)
+
+    def _report(self, sim_s: float, wall_s: float) -> dict:
+        st = self.link.stats
+        bytes_per_s = st.bytes_sent / sim_s if sim_s > 0 else 0.0
+        serial = not self.opts.listen.startswith(("udp", "tcp"))
+        return {
+            "outcome": self.outcome,
+            "profile": self.opts.profile,
+            "clock": self.opts.clock,
+            "rate_hz": self.scenario.rate_hz,
+            "steps": self.plant.steps,
+            "sim_time_s": sim_s,
+            "wall_s": wall_s,
+            "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
+            **self.board.report(),
+            "setpoint_handling": dict(self.setpoints),
+            "ignored_messages": dict(self.ignored),
+            "rtt_us": _percentiles_us(self.rtt_s),
+            "lockstep_resends": self.resends,
+            "link": st.as_dict(),
+            "bytes_per_s_sent": bytes_per_s,
+            **({"serial_budget_used": bytes_per_s * 10.0 / self.opts.baud} if serial else {}),
+            "plant_commands": {"accepted": self.plant.counters.accepted,
+                               "rejected_non_finite": self.plant.counters.rejected_non_finite,
+                               "clamped": self.plant.counters.clamped},  # fmt: skip
+        }
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def write_report(report: dict, record: dict, path: str | Path) -> None:
+    """The report as JSON at ``path`` and the truth record beside it (``.npz``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=2))
+    np.savez(path.with_suffix(".npz"), **record)

@@ -1,0 +1,276 @@
+"""Software in the loop: the plant process and the companion over real sockets and a real pty.
+
+Every flight here is a real two-process MAVLink flight: ``ftfosmc plant`` as a child
+process, the companion loop in the test's process (or as ``ftfosmc fly``, where it has
+to be killed).
+"""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from firmware_link.codec import Codec, RateSetpoint
+from firmware_link.companion import COMPANION_COMPONENT
+from firmware_link.link import Link
+from hil.runner import load_scenario, run_flight
+from hil.sitl import _wait_ready, build_companion, endpoints, plant_command, run_sitl
+
+
+def _square(rate_hz, duration_s=None):
+    sc = load_scenario("paper-2", model="rigid-body", duration_s=duration_s)
+    sc.plant.rate_hz = rate_hz
+    return sc
+
+
+def _rmse(m):
+    return np.array([m["axes"][a]["rmse"] for a in "xyz"])
+
+
+def _assert_flew_the_square(m, result, tol_m=0.03):
+    assert m["flight_ok"], (m["companion"]["failsafes"], m["plant"]["outcome"])
+    assert m["finite"] and m["controller_faults"] == 0
+    rec = result.record
+    # at the end of every leg the vehicle is at the leg's corner
+    for t_end in (9.5, 19.5, 29.5, 39.5, 49.5):
+        k = int(np.searchsorted(rec.t, t_end))
+        assert np.all(np.abs(rec.position[k] - rec.position_ref[k]) < tol_m), (t_end, rec.position[k])
+    assert np.all(_rmse(m) < 0.02)
+    assert m["loop"]["cycles"] >= result.duration_s * result.rate_hz
+    # nothing was lost or mangled on a clean link
+    comp, plant = m["link"]["companion"], m["link"]["plant"]
+    for side in (comp, plant):
+        assert side["dropped"] == {"malformed": 0, "unknown": 0, "foreign": 0, "lost_in_transit": 0}
+    assert plant["rejected"] == {}
+    # an IMU message the plant sent again (no answer within 0.1 s of wall time) is a duplicate
+    resends = m["plant"]["lockstep_resends"]
+    assert comp["rejected"] == ({"IMU.time_not_increasing": resends} if resends else {})
+    for kind, n in comp["sent"].items():
+        assert plant["received"].get(kind) == n, kind
+    for kind, n in plant["sent"].items():
+        # the plant's last HEARTBEAT (disarmed) goes out after the companion has left
+        assert comp["received"].get(kind) == n - (kind == "HEARTBEAT"), kind
+
+
+def test_lockstep_sitl_flies_the_in_process_flight_with_noise_off():
+    """Same scenario, sensor noise off, 1 kHz: the lockstep two-process flight and the
+    in-process one agree. The in-process run hands the estimator the samples through the
+    codec (``wire=True``), as the link does; without that, HIL_GPS's 1e-7° lat/lon steps
+    (1.1 cm) are the one difference (tracking 1.06 → 2.7 mm on x, measured)."""
+    duration = 30.0
+    m, result = run_sitl(_square(1000.0, duration), "paper-2", model="rigid-body", duration=duration, noise=False)
+    sc = _square(1000.0, duration)
+    ref = run_flight(sc, "ftfosmc", estimator="eskf", noise=False, wire=True).metrics()
+    assert m["flight_ok"]
+    sitl, inproc = _rmse(m), _rmse(ref)
+    assert np.all(np.abs(sitl / inproc - 1.0) < 0.10), (sitl, inproc)
+    assert m["loop"]["cycles"] > duration * 1000
+    assert m["plant"]["setpoint_handling"]["late"] == 0
+
+
+@pytest.mark.parametrize("transport, mode", [("udp", "rates"), ("serial", "motors"), ("serial", "rates")])
+def test_sitl_flies_the_paper_square(transport, mode):
+    """The whole 60 s square at 250 Hz, in lockstep, over UDP loopback or a pty pair."""
+    m, result = run_sitl(_square(250.0), "paper-2", model="rigid-body", rate=250.0, mode=mode, transport=transport)
+    _assert_flew_the_square(m, result)
+    assert m["sitl"]["transport"] == transport and m["sitl"]["mode"] == mode
+    if transport == "serial":
+        assert m["sitl"]["companion_url"].startswith("/dev/pts/") and m["sitl"]["companion_url"].endswith(",921600")
+        assert m["plant"]["serial_budget_used"] < 1.0  # the traffic fits 921600 baud at 250 Hz
+
+
+def test_px4_sim_profile_and_tcp():
+    m, result = run_sitl(_square(250.0, 20.0), "paper-2", model="rigid-body", rate=250.0, duration=20.0,
+                         profile="px4-sim")  # fmt: skip
+    assert m["flight_ok"] and m["sitl"]["transport"] == "tcp"
+    assert m["link"]["plant"]["sent"]["HIL_SENSOR"] >= 20 * 250
+    assert "HIGHRES_IMU" not in m["link"]["plant"]["sent"]
+    sent = m["link"]["companion"]["sent"]["HIL_ACTUATOR_CONTROLS"]
+    assert m["link"]["plant"]["received"]["HIL_ACTUATOR_CONTROLS"] == sent
+    assert np.all(_rmse(m) < 0.02)
+
+
+def test_realtime_sitl_reports_its_timing():
+    m, result = run_sitl(load_scenario("hover", duration_s=6.0), "hover", duration=6.0, realtime=True)
+    assert m["flight_ok"], m["companion"]["failsafes"]
+    loop = m["loop"]
+    assert loop["cycles"] >= 6000
+    assert 900 < loop["imu_interval_us_p50"] < 1100  # the plant steps on the wall clock
+    assert loop["latency_us_p50"] > 0 and loop["plant_rtt_us"]["p50"] > 0
+    assert 0.8 < m["plant"]["realtime_factor"] < 1.05
+
+
+class _Attacker:
+    """Sends bad input to the companion's socket while it flies."""
+
+    def __init__(self, link: Link) -> None:
+        self.link = link
+        self.sent = {"garbage": 0, "truncated": 0, "nan_imu": 0, "unknown": 0, "foreign": 0, "old_imu": 0}
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        port = self.link.conn.port.getsockname()[1]  # bound by now: the companion has sent
+        board = Link(f"udpout:127.0.0.1:{port}", system_id=1, component_id=1)
+        foreign = Link(f"udpout:127.0.0.1:{port}", system_id=42, component_id=1)
+        c = board.codec
+        rng = np.random.default_rng(7)
+        from sim.sensors import ImuSample
+
+        imu = ImuSample(0.001, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0), (0.2, 0.0, 0.4))
+        while not self.stop.wait(0.02):
+            board.write(bytes(rng.integers(0, 256, 200, dtype=np.uint8)))
+            self.sent["garbage"] += 1
+            board.write(c.pack(c.imu(imu))[:20])
+            self.sent["truncated"] += 1
+            bad = c.imu(imu)
+            bad.xacc = float("nan")
+            board.send(bad)
+            self.sent["nan_imu"] += 1
+            frame = bytearray(c.pack(c.heartbeat(2, True)))
+            frame[7:10] = b"\xfa\xff\x00"
+            board.write(bytes(frame))
+            self.sent["unknown"] += 1
+            foreign.send(foreign.codec.imu(imu))
+            self.sent["foreign"] += 1
+            board.send(c.imu(imu))  # a valid frame with a timestamp long past
+            self.sent["old_imu"] += 1
+        board.close()
+        foreign.close()
+
+
+def test_bad_input_on_the_link_is_counted_and_ignored_while_it_flies():
+    attacker = None
+    threads = []
+
+    def hook(companion):
+        nonlocal attacker
+        attacker = _Attacker(companion.link)
+        th = threading.Thread(target=attacker.run, daemon=True)
+        threads.append(th)
+        orig = companion._cycle
+
+        def cycle(imu, wall):  # start once airborne
+            if imu.time_s > 3.0 and not th.is_alive() and not attacker.stop.is_set():
+                th.start()
+            if imu.time_s > 18.0:
+                attacker.stop.set()
+            orig(imu, wall)
+
+        companion._cycle = cycle
+
+    clean, _ = run_sitl(load_scenario("hover", duration_s=20.0), "hover", duration=20.0, rate=250.0)
+    m, _ = run_sitl(load_scenario("hover", duration_s=20.0), "hover", duration=20.0, rate=250.0,
+                    companion_hook=hook)  # fmt: skip
+    threads[0].join(2)
+    assert m["flight_ok"], m["companion"]["failsafes"]
+    link = m["link"]["companion"]
+    sent = attacker.sent
+    assert sent["garbage"] > 50
+    assert link["dropped"]["malformed"] >= sent["garbage"]
+    assert link["dropped"]["foreign"] == sent["foreign"]
+    assert link["rejected"]["HIGHRES_IMU.xacc"] == sent["nan_imu"]
+    assert link["rejected"]["IMU.time_not_increasing"] >= sent["old_imu"] - 3  # a few lost to resync after garbage
+    assert link["dropped"]["unknown"] > 0
+    # the flight did not notice: same tracking as without the attack
+    assert np.all(np.abs(_rmse(m) - _rmse(clean)) < 0.1 * _rmse(clean) + 1e-4), (_rmse(m), _rmse(clean))
+
+
+def _hover(duration_s=20.0, rate_hz=250.0):
+    sc = load_scenario("hover", duration_s=duration_s)
+    sc.plant.rate_hz = rate_hz
+    return sc
+
+
+def _start_plant(tmp_path, scenario="hover", extra=None, duration=20.0):
+    listen, connect = endpoints("udp")
+    report = tmp_path / "plant.json"
+    cmd = plant_command(scenario, listen, report, model=None, duration=duration, rate=250.0, profile="board",
+                        realtime=False, noise=None, seed=None, extra=extra)  # fmt: skip
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+    _wait_ready(proc)
+    return proc, connect, report
+
+
+def test_killed_companion_the_plant_lands_and_reports(tmp_path):
+    proc, connect, report = _start_plant(tmp_path)
+    fly = subprocess.Popen([sys.executable, "-m", "hil.cli", "fly", "--connect", connect, "--scenario", "hover",
+                            "--duration", "20", "--rate", "250", "--lockstep"], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        time.sleep(4.0)
+        fly.send_signal(signal.SIGKILL)
+        fly.wait(5)
+        assert proc.wait(30) == 0
+    finally:
+        for p in (proc, fly):
+            if p.poll() is None:
+                p.kill()
+    rep = json.loads(report.read_text())
+    rec = np.load(report.with_suffix(".npz"))
+    assert rep["outcome"] == "failsafe_landed"
+    assert rep["failsafe"]["reason"] == "setpoint_lost" and rep["failsafe"]["action"] == "land"
+    t_fs = rep["failsafe"]["at_s"]
+    z, vz, t = rec["position"][:, 2], rec["velocity"][:, 2], rec["t"]
+    assert z[t <= t_fs].max() > 0.9  # it was flying at 1 m
+    assert z[-1] == 0.0 and not rec["airborne"][-1]
+    assert vz[t > t_fs].min() > -0.8  # came down at about the land speed, no fall
+
+
+def test_killed_plant_the_companion_fails_safe_and_reports(tmp_path):
+    proc, connect, _ = _start_plant(tmp_path)
+    link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
+    companion = build_companion(link, _hover(), "ftfosmc", "rates", "board")
+    killed_at = []
+
+    def kill_when_airborne():
+        while not companion.rows or companion.rows[-1][0] < 4.0:
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGKILL)
+        killed_at.append(time.perf_counter())
+
+    th = threading.Thread(target=kill_when_airborne, daemon=True)
+    th.start()
+    try:
+        report = companion.run()
+    finally:
+        link.close()
+        if proc.poll() is None:
+            proc.kill()
+    done = time.perf_counter()
+    reasons = [f["reason"] for f in report["failsafes"]]
+    assert reasons[0] == "imu_timeout" and reasons[-1] == "board_lost"
+    assert 1.8 < done - killed_at[0] < 3.0  # 0.5 s to notice (lockstep), 2 s to give up
+    assert report["link"]["sent"]["SET_ATTITUDE_TARGET"] > report["loop"]["cycles"]  # the hold setpoints
+    assert report["outcome"] == "flying"
+
+
+def test_gps_failure_the_companion_lands(tmp_path):
+    proc, connect, report_path = _start_plant(tmp_path, extra=["--gps-off-after", "6"])
+    link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
+    companion = build_companion(link, _hover(), "ftfosmc", "motors", "board")
+    try:
+        report = companion.run()
+        assert proc.wait(30) == 0
+    finally:
+        link.close()
+        if proc.poll() is None:
+            proc.kill()
+    (fs,) = report["failsafes"]
+    assert fs["reason"] == "gps_timeout" and 6.9 < fs["at_s"] < 7.3  # the last fix before 6 s, plus 1 s
+    assert report["outcome"] == "done" and report["disarmed_at_s"] < 12.0  # landed long before 20 s
+    rec = np.load(report_path.with_suffix(".npz"))
+    assert rec["position"][-1, 2] == 0.0 and np.abs(rec["position"][:, :2]).max() < 1.0  # IMU-only drift
+
+
+def test_codec_rates_setpoint_stamp_identifies_the_step():
+    c = Codec()
+    for t in (0.004, 12.348, 59.996):
+        (msg,) = c.parse(c.pack(c.rates(RateSetpoint(t, (0.1, 0.2, 0.3), 0.5))))
+        assert msg.time_boot_ms * 1000 == int(round(t * 1e6))
