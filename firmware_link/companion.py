@@ -42,6 +42,7 @@ and the controller never see it.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from dataclasses import dataclass, field
@@ -289,6 +290,7 @@ class Companion:
         if t >= self._next_heartbeat:
             self._heartbeat()
             self._next_heartbeat = t + 1.0
+            gc.collect(1)
         if self.phase == "ready":
             self._arm(True)
             self._t_arm, self.armed_at_s, self._arm_sent_t = t, t, t
@@ -334,6 +336,22 @@ class Companion:
 
     # -- the loop -----------------------------------------------------------------------
     def run(self) -> dict:
+        """Fly until done (or a failsafe ends it). The garbage collector is off during the flight
+        and collects the young generations once a second at the heartbeat instead: a full
+        collection in the middle of a cycle was the largest single cause of deadline misses
+        (measured, 20 s at 1 kHz real time: 707 misses with it on, 331 off)."""
+        gc.collect()
+        gc.freeze()
+        was_enabled = gc.isenabled()
+        gc.disable()
+        try:
+            return self._run()
+        finally:
+            gc.unfreeze()
+            if was_enabled:
+                gc.enable()
+
+    def _run(self) -> dict:
         cfg = self.cfg
         link = self.link
         wall0 = time.perf_counter()

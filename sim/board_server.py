@@ -37,6 +37,7 @@ The board's messages are encoded by the wire contract's codec
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import time
@@ -225,6 +226,17 @@ class BoardServer:
         return False
 
     def run(self) -> dict:
+        """One flight; the garbage collector runs once a second (at the heartbeat), not mid-step."""
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            return self._run()
+        finally:
+            gc.unfreeze()
+            gc.enable()
+
+    def _run(self) -> dict:
         opts = self.opts
         if self.on_ready:
             self.on_ready(self.link.peer_url)
@@ -259,6 +271,7 @@ class BoardServer:
             if t + 1e-9 >= next_heartbeat:
                 self._heartbeat()
                 next_heartbeat += 1.0
+                gc.collect(1)
             send_truth = truth_period is not None and t + 1e-9 >= next_truth
             if send_truth:
                 next_truth += truth_period

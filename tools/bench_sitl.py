@@ -1,0 +1,93 @@
+"""SITL benchmark: lockstep real-time factor at 250 Hz and 1 kHz, real-time latency at 1 kHz,
+and the anchor measured in the same run — a bare pymavlink UDP ping-pong between two processes.
+
+    python tools/bench_sitl.py [--seconds 30] [--realtime-seconds 60]
+
+Both processes run on this machine (the plant as a child process, the companion here), as
+``ftfosmc sitl`` runs them. The lockstep factor is the plant's simulated time over its wall
+time for the flight (arming to disarm).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import platform
+import time
+
+import numpy as np
+
+
+def _echo(port: int, n: int) -> None:
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1)
+    for _ in range(n):
+        msg = conn.recv_match(type="HIGHRES_IMU", blocking=True, timeout=5)
+        if msg is None:
+            return
+        conn.mav.hil_actuator_controls_send(msg.time_usec, [0.5] * 16, 0, 1)
+
+
+def ping_pong(n: int = 5000) -> dict:
+    """pymavlink both sides (mavutil recv_match, *_send): HIGHRES_IMU out, HIL_ACTUATOR_CONTROLS back."""
+    from pymavlink import mavutil
+
+    from hil.sitl import free_port
+
+    port = free_port()
+    child = mp.get_context("spawn").Process(target=_echo, args=(port, n + 1))
+    child.start()
+    time.sleep(1.0)
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=191)
+    rtt = []
+    for k in range(n + 1):
+        t0 = time.perf_counter()
+        conn.mav.highres_imu_send(k, 0, 0, -9.81, 0, 0, 0, 0.2, 0, 0.4, 1013, 0, 0, 20, 0x1FFF)
+        if conn.recv_match(type="HIL_ACTUATOR_CONTROLS", blocking=True, timeout=5) is None:
+            break
+        if k:
+            rtt.append(time.perf_counter() - t0)
+    child.join(5)
+    a = np.array(rtt) * 1e6
+    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "n": len(a)}
+
+
+def sitl(rate_hz: float, seconds: float, realtime: bool, mode: str = "motors") -> dict:
+    from hil.runner import load_scenario
+    from hil.sitl import run_sitl
+
+    sc = load_scenario("paper-2", model="rigid-body", duration_s=seconds)
+    m, _ = run_sitl(sc, "paper-2", model="rigid-body", duration=seconds, rate=rate_hz, realtime=realtime, mode=mode)
+    loop = m["loop"]
+    return {"ok": m["flight_ok"], "rtf": m["plant"]["realtime_factor"], "cycles": loop["cycles"],
+            "misses": loop["deadline_misses"], "cycle_p50": loop["cycle_us_p50"], "cycle_p99": loop["cycle_us_p99"],
+            "lat_p50": loop["latency_us_p50"], "lat_p99": loop["latency_us_p99"],
+            "rtt_p50": loop["plant_rtt_us"]["p50"], "rtt_p99": loop["plant_rtt_us"]["p99"],
+            "jitter": loop["jitter_us_std"]}  # fmt: skip
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument("--seconds", type=float, default=30.0, help="lockstep flight length (s)")
+    ap.add_argument("--realtime-seconds", type=float, default=60.0, help="real-time flight length (s)")
+    args = ap.parse_args()
+    print(f"machine: {platform.machine()}, {mp.cpu_count()} cores, Python {platform.python_version()}")
+    pp = ping_pong()
+    print(f"anchor: bare pymavlink UDP ping-pong, two processes: p50 {pp['p50']:.0f} us, p99 {pp['p99']:.0f} us "
+          f"({pp['n']} round trips)")  # fmt: skip
+    print("| run | flight ok | real-time factor | cycles | deadline misses | cycle p50/p99 us | "
+          "latency p50/p99 us | plant RTT p50/p99 us | jitter std us |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    runs = [("lockstep 250 Hz", 250.0, args.seconds, False), ("lockstep 1 kHz", 1000.0, args.seconds, False),
+            ("real time 1 kHz", 1000.0, args.realtime_seconds, True)]  # fmt: skip
+    for name, rate, secs, rt in runs:
+        r = sitl(rate, secs, rt)
+        print(f"| {name}, {secs:.0f} s | {r['ok']} | {r['rtf']:.2f}x | {r['cycles']} | {r['misses']} "
+              f"({100 * r['misses'] / max(r['cycles'], 1):.2f} %) | {r['cycle_p50']:.0f}/{r['cycle_p99']:.0f} | "
+              f"{r['lat_p50']:.0f}/{r['lat_p99']:.0f} | {r['rtt_p50']:.0f}/{r['rtt_p99']:.0f} | "
+              f"{r['jitter']:.0f} |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
