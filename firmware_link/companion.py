@@ -149,6 +149,9 @@ class Companion:
         self.loop = LoopStats()
         self.rows: list[tuple] = []
         self.truth_samples = 0
+        # Observers (telemetry): called after each cycle's setpoint is out, and once a second.
+        self.on_cycle = None  # f(t, reference, control output, state estimate, cycle_s, latency_s)
+        self.on_health = None  # f(t, companion)
         self.ignored: dict[str, int] = {}
         self.armed_at_s: float | None = None
         self.disarmed_at_s: float | None = None
@@ -290,6 +293,8 @@ class Companion:
         if t >= self._next_heartbeat:
             self._heartbeat()
             self._next_heartbeat = t + 1.0
+            if self.on_health is not None:
+                self.on_health(t, self)
             gc.collect(1)
         if self.phase == "ready":
             self._arm(True)
@@ -333,6 +338,8 @@ class Companion:
         self.rows.append((t, *ref.position_m, *out.attitude_ref_rad.tolist(), out.thrust_n, *out.moments_nm.tolist(),
                           *out.levels.tolist(), *out.sliding.tolist(), *state.position_m, *state.velocity_m_s,
                           *state.euler_rad, *self.est.q))  # fmt: skip
+        if self.on_cycle is not None:
+            self.on_cycle(t, ref, out, state, end - start, end - read_wall)
 
     # -- the loop -----------------------------------------------------------------------
     def run(self) -> dict:

@@ -138,7 +138,9 @@ class Link:
 
     # -- sending ------------------------------------------------------------------------
     def send(self, msg) -> None:
-        data = msg.pack(self._mav)
+        mav = self._mav
+        data = msg.pack(mav)
+        mav.seq = (mav.seq + 1) % 256  # pack() stamps the sequence number; MAVLink.send() would advance it
         self.write(data)
         self.stats.sent[msg.get_type()] += 1
         if self.tlog:

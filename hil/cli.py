@@ -36,14 +36,24 @@ def _flight_metrics(result, scenario) -> dict:
 def _simulate(args: argparse.Namespace) -> int:
     from hil.reports import print_table, write_json
     from hil.runner import load_scenario, run_flight
+    from hil.telemetry import Telemetry
 
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
-    result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
-                        estimator=args.estimator, sensors=args.sensors)  # fmt: skip
+    out = _outputs(args, "simulate")
+    cfg = _telemetry_config(args, out, f"simulate {scenario.name} {args.controller}")
+    tel = Telemetry(cfg) if cfg.enabled else None
+    try:
+        result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
+                            estimator=args.estimator, sensors=args.sensors, telemetry=tel)  # fmt: skip
+    finally:
+        if tel:
+            tel.close()
     m = _flight_metrics(result, scenario)
+    if tel:
+        m["telemetry"] = tel.report()
     print(print_table(m))
-    if args.json:
-        write_json(Path(args.json), m)
+    write_json(out, m)
+    print("wrote", out, *([cfg.rrd] if cfg.rrd else []))
     return 0 if m["finite"] else 1
 
 
@@ -55,8 +65,19 @@ def _compare(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
     laws = ("ftfosmc", "fosmc", "bsmc")
-    results = [run_flight(scenario, law, r=args.r if law == "ftfosmc" else None, attitude_speedup=args.attitude_speedup,
-                          estimator=args.estimator, sensors=args.sensors) for law in laws]  # fmt: skip
+    from hil.telemetry import Telemetry
+
+    results = []
+    for law in laws:
+        cfg = _telemetry_config(args, out / f"{law}.json", f"compare {scenario.name} {law}")
+        tel = Telemetry(cfg) if cfg.enabled else None
+        try:
+            results.append(run_flight(scenario, law, r=args.r if law == "ftfosmc" else None,
+                                      attitude_speedup=args.attitude_speedup, estimator=args.estimator,
+                                      sensors=args.sensors, telemetry=tel))  # fmt: skip
+        finally:
+            if tel:
+                tel.close()
     metrics = [_flight_metrics(r, scenario) for r in results]
     write_json(out / "metrics.json", metrics)
     table = format_table(metrics)
@@ -80,6 +101,36 @@ def _fixed_time(args: argparse.Namespace) -> int:
 
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
+RUNS_DIR = Path("runs")
+
+
+def _outputs(args, command: str) -> Path:
+    """The metrics path: ``--json``, or ``runs/<command>-<scenario>/metrics.json``; the recording
+    (``.rrd``) and the tlog go beside it unless told otherwise."""
+    if getattr(args, "json", None):
+        return Path(args.json)
+    stem = Path(str(args.scenario)).stem
+    return RUNS_DIR / f"{command}-{stem}" / "metrics.json"
+
+
+def _telemetry_config(args, metrics_path: Path, name: str):
+    from hil.telemetry import TelemetryConfig
+
+    rrd = None if args.no_rrd else (args.rrd or str(metrics_path.with_suffix(".rrd")))
+    if rrd:
+        Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+    return TelemetryConfig(rrd=rrd, spawn=args.viewer, serve=args.serve, connect=args.viewer_connect, name=name)
+
+
+def _telemetry_args(p, connect_alias: bool = True) -> None:
+    g = p.add_argument_group("telemetry (Rerun)")
+    g.add_argument("--viewer", action="store_true", help="spawn the native Rerun viewer and stream to it")
+    g.add_argument("--serve", action="store_true", help="serve the web viewer on 127.0.0.1 (gRPC 9876, web 9090)")
+    names = ["--viewer-connect"] + (["--connect"] if connect_alias else [])
+    g.add_argument(*names, dest="viewer_connect", metavar="URL",
+                   help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    g.add_argument("--rrd", help="the recording file (default: beside the metrics)")
+    g.add_argument("--no-rrd", action="store_true", help="do not save a recording")
 
 
 def _scenario_data(args) -> tuple[dict, Path]:
@@ -145,17 +196,33 @@ def _fly(args: argparse.Namespace) -> int:
         from sim.vehicle import load_vehicle
 
         scenario.plant.vehicle = load_vehicle(args.vehicle)
+    from hil.sitl import write_replay_meta
+    from hil.telemetry import Telemetry, attach
+
+    out = _outputs(args, "fly")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tlog = args.tlog or str(out.with_suffix(".tlog"))
     link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
-                tlog=args.tlog)  # fmt: skip
+                tlog=tlog)  # fmt: skip
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep)  # fmt: skip
+    write_replay_meta(tlog, args.scenario, scenario, args.controller, args.mode, args.profile, args.r,
+                      not args.lockstep)  # fmt: skip
+    cfg = _telemetry_config(args, out, f"fly {scenario.name}")
+    tel = Telemetry(cfg) if cfg.enabled else None
+    if tel:
+        attach(companion, tel)
     try:
         report = companion.run()
     finally:
         link.close()
+        if tel:
+            tel.close()
+    if tel:
+        report["telemetry"] = tel.report()
+    report["tlog"] = tlog
     text = json.dumps(report, indent=2)
-    if args.json:
-        Path(args.json).write_text(text)
+    out.write_text(text)
     print(text)
     return 0 if report["outcome"] == "done" and not report["failsafes"] else 1
 
@@ -169,9 +236,14 @@ def _sitl(args: argparse.Namespace) -> int:
     scenario = load_scenario(args.scenario, model=model, duration_s=args.duration)
     if args.rate:
         scenario.plant.rate_hz = args.rate
+    out = _outputs(args, "sitl")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cfg = _telemetry_config(args, out, f"sitl {scenario.name} {args.mode}")
+    tlog = args.tlog or str(out.with_suffix(".tlog"))
     metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,
                           transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
-                          rate=args.rate, noise=False if args.no_noise else None, r=args.r)  # fmt: skip
+                          rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=cfg,
+                          tlog=tlog)  # fmt: skip
     if "rmse_m" in metrics or "finite" in metrics:
         print(print_table(metrics))
     loop = metrics["loop"]
@@ -179,9 +251,20 @@ def _sitl(args: argparse.Namespace) -> int:
           f"flight_ok={metrics['flight_ok']} cycles={loop['cycles']} deadline_misses={loop['deadline_misses']} "
           f"cycle p50/p99 {loop['cycle_us_p50'] or 0:.0f}/{loop['cycle_us_p99'] or 0:.0f} us, "
           f"latency p50/p99 {loop['latency_us_p50'] or 0:.0f}/{loop['latency_us_p99'] or 0:.0f} us")  # fmt: skip
-    if args.json:
-        write_json(Path(args.json), metrics)
+    write_json(out, metrics)
+    print("wrote", out, tlog, *([cfg.rrd] if cfg.rrd else []))
     return 0 if metrics["flight_ok"] else 1
+
+
+def _replay(args: argparse.Namespace) -> int:
+    import json
+
+    from hil.replay import replay
+
+    rrd = args.rrd or str(Path(args.tlog).with_suffix(".replay.rrd"))
+    report = replay(args.tlog, rrd, {"scenario": args.scenario, "mode": args.mode, "controller": args.controller})
+    print(json.dumps(report, indent=2))
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -214,12 +297,14 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("simulate", help="fly a scenario in-process and print its metrics")
     flight_args(sim)
     sim.add_argument("--controller", default="ftfosmc", choices=("ftfosmc", "fosmc", "bsmc"))
-    sim.add_argument("--json", help="write the metrics to this file")
+    sim.add_argument("--json", help="the metrics file (default runs/simulate-<scenario>/metrics.json)")
+    _telemetry_args(sim)
     sim.set_defaults(func=_simulate)
 
     cmp_ = sub.add_parser("compare", help="fly FTFOSMC, FOSMC and BSMC; write metrics, a table and figures")
     flight_args(cmp_)
     cmp_.add_argument("--out", required=True, help="output folder")
+    _telemetry_args(cmp_)
     cmp_.set_defaults(func=_compare)
 
     def link_args(p):
@@ -261,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
                     help="the board's rate-loop P for rates mode (default 20 20 20)")
     fl.add_argument("--lockstep", action="store_true",
                     help="the board is a lockstep simulator: a stall under 0.5 s is not a sensor timeout")
-    fl.add_argument("--json", help="write the report here")
+    fl.add_argument("--json", help="the report (default runs/fly-<scenario>/metrics.json; tlog and rrd beside)")
+    _telemetry_args(fl, connect_alias=False)  # --connect is the MAVLink link here
     fl.set_defaults(func=_fly)
 
     st = sub.add_parser("sitl", help="plant process + companion over MAVLink: arm, fly the scenario, land")
@@ -277,8 +363,18 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--controller", default="ftfosmc", choices=("ftfosmc", "fosmc", "bsmc"))
     st.add_argument("--r", type=float, help="FTFOSMC fractional order")
     st.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
-    st.add_argument("--json", help="write the metrics here")
+    st.add_argument("--json", help="the metrics (default runs/sitl-<scenario>/metrics.json; tlog and rrd beside)")
+    st.add_argument("--tlog", help="the link's tlog (default: beside the metrics)")
+    _telemetry_args(st)
     st.set_defaults(func=_sitl)
+
+    rp = sub.add_parser("replay", help="rebuild the Rerun recording of a flight from its tlog")
+    rp.add_argument("tlog")
+    rp.add_argument("--rrd", help="output recording (default: FILE.replay.rrd)")
+    rp.add_argument("--scenario", help="re-run the companion with this scenario (default: the tlog's .meta.json)")
+    rp.add_argument("--mode", choices=("rates", "motors"))
+    rp.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"))
+    rp.set_defaults(func=_replay)
 
     ft = sub.add_parser("fixed-time", help="settling time vs initial error on the ideal single axis")
     ft.add_argument("--out", required=True)

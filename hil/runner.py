@@ -21,6 +21,7 @@ from controller.model import vehicle_model_from_sim
 from controller.reference import REFERENCES
 from firmware_link.codec import Codec
 from hil.metrics import flight_metrics
+from hil.telemetry import cycle_row
 from sim.config import ConfigError, Section, bundled_path, load_toml
 from sim.scenario import PlantScenario, parse_plant_scenario
 from sim.sensors import SensorSuite, load_sensor_profile
@@ -152,14 +153,17 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
 
 def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None,
                attitude_speedup: float = 3.0, estimator: str = "truth", sensors: str | None = None,
-               noise: bool | None = None, wire: bool = False) -> FlightResult:  # fmt: skip
+               noise: bool | None = None, wire: bool = False, telemetry=None) -> FlightResult:  # fmt: skip
     """Fly the scenario. ``estimator``: "truth", "eskf" or "mahony"; ``sensors``: a profile name
     (default: the scenario's); the estimator never sees the truth.
 
     ``wire``: hand the estimator each step's samples as the MAVLink link does — through the
     codec's bytes (HIL_GPS carries lat/lon in 1e-7° ≈ 1.1 cm steps, SCALED_PRESSURE 0.01 Pa
     ... ) and with the IMU sample last — so that an in-process flight and a lockstep SITL
-    flight see the same numbers."""
+    flight see the same numbers.
+
+    ``telemetry``: a :class:`hil.telemetry.Telemetry` that gets each step's cycle and truth
+    rows (it only stores them: the flight is the same with or without it)."""
     if estimator not in ESTIMATORS:
         raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
     plant = scenario.plant.build_plant()
@@ -216,6 +220,10 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         rec.sliding[k] = out.sliding
         plant.step(out.levels.tolist())
         rec.disturbance[k] = dist.last_wrench
+        if telemetry is not None:
+            telemetry.cycle(cycle_row(t, ref, out, state))
+            telemetry.truth((t, *truth.position_m, *truth.euler_rad, *truth.velocity_m_s, *truth.quaternion_wxyz,
+                             *dist.last_wrench))  # fmt: skip
         rec.airborne[k] = not truth.on_ground
     wall = time.perf_counter() - start
     legs = reference.step_times()

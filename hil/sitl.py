@@ -27,6 +27,7 @@ import numpy as np
 from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionConfig
 from firmware_link.link import Link
 from hil.runner import FlightRecord, FlightResult, FlightScenario, make_controller, make_estimator
+from hil.telemetry import Telemetry, TelemetryConfig, attach, truth_rows
 from sim.config import ConfigError
 
 TRANSPORTS = ("udp", "tcp", "serial")
@@ -100,6 +101,17 @@ def _wait_ready(proc: subprocess.Popen, timeout_s: float = 30.0) -> str:
     raise RuntimeError("plant did not become ready")
 
 
+def write_replay_meta(tlog, scenario_arg: str, scenario: FlightScenario, law: str, mode: str, profile: str,
+                      r: float | None, realtime: bool) -> Path:
+    """What ``ftfosmc replay`` needs to run the same companion over the tlog's messages."""
+    path = Path(str(tlog) + ".meta.json")
+    path.write_text(json.dumps({"scenario": scenario_arg, "model": scenario.plant.model,
+                                "rate_hz": scenario.plant.rate_hz, "duration_s": scenario.duration_s,
+                                "controller": law, "r": r, "mode": mode, "profile": profile,
+                                "lockstep": not realtime}, indent=2))  # fmt: skip
+    return path
+
+
 def merge_records(plant: dict, companion: dict, rate_hz: float, t0: float, duration_s: float) -> FlightRecord:
     """One record over [t0, t0 + duration): truth from the plant, the rest from the companion."""
     n = int(round(duration_s * rate_hz))
@@ -127,9 +139,14 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
              profile: str = "board", transport: str = "udp", realtime: bool = False, model: str | None = None,
              duration: float | None = None, rate: float | None = None, noise: bool | None = None,
              r: float | None = None, port: int | None = None, workdir: str | Path | None = None,
-             plant_extra: list[str] | None = None, companion_hook=None) -> tuple[dict, FlightResult | None]:
+             plant_extra: list[str] | None = None, companion_hook=None, telemetry: TelemetryConfig | None = None,
+             tlog: str | Path | None = None) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
-    whether it armed, flew the scenario, landed and disarmed with no failsafe."""
+    whether it armed, flew the scenario, landed and disarmed with no failsafe.
+
+    ``telemetry``: stream and record the flight to Rerun (the companion's cycles live, the
+    plant's truth record after landing); ``tlog``: the companion's link traffic, both
+    directions, with a ``.meta.json`` beside it that ``ftfosmc replay`` reads."""
     if rate is not None:
         scenario.plant.rate_hz = rate
     if noise is not None:
@@ -145,8 +162,13 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
     try:
         ready = _wait_ready(proc)
         connect = connect or ready
-        link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S)
+        link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S, tlog=tlog)
         companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime)
+        if tlog:
+            write_replay_meta(tlog, scenario_arg, scenario, law, mode, profile, r, realtime)
+        tel = Telemetry(telemetry) if telemetry and telemetry.enabled else None
+        if tel:
+            attach(companion, tel)
         if companion_hook:
             companion_hook(companion)
         start = time.perf_counter()
@@ -166,6 +188,10 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
         raise RuntimeError(f"plant wrote no report (status {proc.returncode}): {proc.stderr.read().strip()}")
     plant_report = json.loads(report_path.read_text())
     plant_rec = dict(np.load(report_path.with_suffix(".npz")))
+    if tel:
+        for row in truth_rows(plant_rec):
+            tel.truth(tuple(row))
+        tel.close()
     comp_rec = companion.record()
     rate_hz = scenario.plant.rate_hz
     result = None
@@ -200,6 +226,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
         "plant": {k: v for k, v in plant_report.items() if k != "link"},
         "companion": {k: v for k, v in comp_report.items() if k not in ("link", "loop")},
         "flight_ok": bool(ok),
+        **({"telemetry": tel.report()} if tel else {}),
+        **({"tlog": str(tlog)} if tlog else {}),
     })  # fmt: skip
     if "realtime_factor" in metrics:
         metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else None

@@ -1,0 +1,382 @@
+"""Telemetry to Rerun, off the control loop's hot path.
+
+The loop calls :meth:`Telemetry.cycle` (and :meth:`Telemetry.truth`, :meth:`Telemetry.health`)
+with a tuple of floats. That only appends to a list; every ``batch`` rows the list is packed
+into one float64 block and written to a pipe whose write end is non-blocking. A writer
+*process* (:func:`_writer_main`) reads the blocks and turns each into a few
+``rr.send_columns`` calls — one per series group, hundreds of samples per call (Rerun's
+``rr.log`` tops out near 20 000 calls/s, ``send_columns`` passes millions of scalars/s).
+If the pipe is full, the block waits in a bounded backlog; past it, the block is dropped
+and counted (``dropped_rows``) — the loop never waits for telemetry. A process rather
+than a thread: a thread doing numpy and Rerun work would hold the GIL the loop needs.
+
+Sinks (any combination): an ``.rrd`` file (the default, beside the metrics), ``spawn`` (the
+native viewer), ``serve`` (the web viewer bound to 127.0.0.1 only: the ``rerun`` CLI with
+``--bind 127.0.0.1``; Rerun's Python serve functions bind 0.0.0.0), ``connect`` (a running
+viewer's gRPC URL).
+
+Entity paths, grouped by what a person looks at (timeline ``sim_time``, seconds)::
+
+    position/{x,y,z}/{reference,estimate,truth}          m, world NWU z up
+    attitude/{roll,pitch,yaw}/{reference,estimate,truth} rad
+    inputs/{thrust_n,moment_roll_nm,moment_pitch_nm,moment_yaw_nm}   Γ1..Γ4 demanded
+    inputs/rotor/{1..4}                                  rotor commands (actuator unit)
+    sliding/{x,y,z,roll,pitch,yaw}, error/{x,y,z,roll,pitch,yaw}
+    estimation/{position_error_m,velocity_error_m_s,attitude_error_deg}   when truth exists
+    disturbance/{force_x_n,...,torque_z_nm}               where the plant's record has it
+    link/{received_per_s,sent_per_s,malformed,unknown,foreign,lost,rejected}
+    loop/{cycle_us,latency_us,deadline_misses}, telemetry/dropped_rows
+    world/{path,reference_path,vehicle}                   3D, z up
+
+The blueprint lays these out like the paper's figures: positions (Figs. 3/6), attitudes
+(Figs. 4/7), control inputs (Figs. 5/8), the 3D path (Fig. 9), then sliding variables and
+errors, estimation, disturbance, link and loop.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import shutil
+import struct
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+AXES = ("x", "y", "z")
+ANGLES = ("roll", "pitch", "yaw")
+SIX = AXES + ANGLES
+
+#: Row layouts of the three kinds of block (column names, in order).
+CYCLE = ("t", "ref_x", "ref_y", "ref_z", "est_x", "est_y", "est_z", "ref_roll", "ref_pitch", "ref_yaw",
+         "est_roll", "est_pitch", "est_yaw", "thrust_n", "moment_roll_nm", "moment_pitch_nm", "moment_yaw_nm",
+         "rotor_1", "rotor_2", "rotor_3", "rotor_4", *(f"sliding_{a}" for a in SIX), *(f"error_{a}" for a in SIX),
+         "est_vx", "est_vy", "est_vz", "cycle_us", "latency_us")  # fmt: skip
+TRUTH = ("t", "x", "y", "z", "roll", "pitch", "yaw", "vx", "vy", "vz", "qw", "qx", "qy", "qz",
+         "force_x_n", "force_y_n", "force_z_n", "torque_x_nm", "torque_y_nm", "torque_z_nm")  # fmt: skip
+HEALTH = ("t", "received_per_s", "sent_per_s", "malformed", "unknown", "foreign", "lost", "rejected",
+          "deadline_misses", "dropped_rows")  # fmt: skip
+KINDS = {1: CYCLE, 2: TRUTH, 3: HEALTH}
+_HEADER = struct.Struct("<III")
+BACKLOG_LIMIT_BYTES = 8 << 20
+
+
+@dataclass(frozen=True)
+class TelemetryConfig:
+    rrd: str | None = None
+    spawn: bool = False
+    serve: bool = False  # web viewer on 127.0.0.1
+    connect: str | None = None
+    name: str = "ftfosmc"
+    batch: int = 200  # rows per block (0.2 s at 1 kHz)
+    serve_ports: tuple[int, int] = (9876, 9090)  # gRPC, web viewer
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.rrd or self.spawn or self.serve or self.connect)
+
+
+def blueprint():
+    """The layout: the paper's figures first, then what a person checks next."""
+    import rerun.blueprint as rrb
+
+    def series(title, paths):
+        return rrb.TimeSeriesView(name=title, origin="/", contents=[f"+ {p}/**" for p in paths])
+
+    positions = rrb.Vertical(*(series(f"{a} (m)", [f"position/{a}"]) for a in AXES), name="Positions (Figs. 3/6)")
+    attitudes = rrb.Vertical(*(series(f"{a} (rad)", [f"attitude/{a}"]) for a in ANGLES), name="Attitudes (Figs. 4/7)")
+    inputs = rrb.Vertical(
+        rrb.TimeSeriesView(name="Γ1 thrust (N)", contents=["+ inputs/thrust_n"]),
+        rrb.TimeSeriesView(name="Γ2..Γ4 moments (N·m)", contents=["+ inputs/moment_*"]),
+        rrb.TimeSeriesView(name="rotor commands", contents=["+ inputs/rotor/**"]),
+        name="Inputs (Figs. 5/8)",
+    )
+    path = rrb.Spatial3DView(name="3D path (Fig. 9)", origin="world")
+    sliding = rrb.Vertical(rrb.TimeSeriesView(name="sliding variables σ", contents=["+ sliding/**"]),
+                           rrb.TimeSeriesView(name="tracking errors", contents=["+ error/**"]),
+                           name="Sliding & errors")  # fmt: skip
+    estimation = rrb.Vertical(rrb.TimeSeriesView(name="estimate vs truth", contents=["+ estimation/**"]),
+                              rrb.TimeSeriesView(name="disturbance", contents=["+ disturbance/**"]),
+                              name="Estimation & disturbance")  # fmt: skip
+    health = rrb.Vertical(rrb.TimeSeriesView(name="link", contents=["+ link/**"]),
+                          rrb.TimeSeriesView(name="loop timing (µs)", contents=["+ loop/**", "+ telemetry/**"]),
+                          name="Link & loop")  # fmt: skip
+    return rrb.Blueprint(
+        rrb.Tabs(rrb.Horizontal(positions, attitudes, name="Tracking"), inputs, path, sliding, estimation, health),
+        rrb.TimePanel(state="collapsed"),
+    )
+
+
+# -- the writer process -------------------------------------------------------------------
+def _columns(rec, entity: str, t, values) -> None:
+    import rerun as rr
+
+    rec.send_columns(entity, indexes=[rr.TimeColumn("sim_time", duration=t)],
+                     columns=rr.Scalars.columns(scalars=values))  # fmt: skip
+
+
+def _send_block(rec, kind: int, a: np.ndarray, state: dict) -> None:
+    import rerun as rr
+
+    names = KINDS[kind]
+    col = {n: a[:, i] for i, n in enumerate(names)}
+    t = col["t"]
+    if kind == 1:
+        for a_ in AXES:
+            _columns(rec, f"position/{a_}/reference", t, col[f"ref_{a_}"])
+            _columns(rec, f"position/{a_}/estimate", t, col[f"est_{a_}"])
+        for a_ in ANGLES:
+            _columns(rec, f"attitude/{a_}/reference", t, col[f"ref_{a_}"])
+            _columns(rec, f"attitude/{a_}/estimate", t, col[f"est_{a_}"])
+        for n in ("thrust_n", "moment_roll_nm", "moment_pitch_nm", "moment_yaw_nm"):
+            _columns(rec, f"inputs/{n}", t, col[n])
+        for i in range(1, 5):
+            _columns(rec, f"inputs/rotor/{i}", t, col[f"rotor_{i}"])
+        for a_ in SIX:
+            _columns(rec, f"sliding/{a_}", t, col[f"sliding_{a_}"])
+            _columns(rec, f"error/{a_}", t, col[f"error_{a_}"])
+        _columns(rec, "loop/cycle_us", t, col["cycle_us"])
+        _columns(rec, "loop/latency_us", t, col["latency_us"])
+        # 3D: the estimated path and the reference path as line strips (decimated), the pose.
+        est = np.stack([col["est_x"], col["est_y"], col["est_z"]], 1)[::10]
+        ref = np.stack([col["ref_x"], col["ref_y"], col["ref_z"]], 1)[::10]
+        state["path"].append(est)
+        state["ref"].append(ref)
+        tt = rr.TimeColumn("sim_time", duration=t[::10])
+        rec.send_columns("world/vehicle", indexes=[tt], columns=rr.Transform3D.columns(translation=est))
+        rec.set_time("sim_time", duration=float(t[-1]))
+        rec.log("world/path", rr.LineStrips3D([np.concatenate(state["path"])], colors=[[40, 140, 255]]))
+        rec.log("world/reference_path", rr.LineStrips3D([np.concatenate(state["ref"])], colors=[[255, 120, 0]]))
+    elif kind == 2:
+        for a_ in AXES:
+            _columns(rec, f"position/{a_}/truth", t, col[a_])
+        for a_ in ANGLES:
+            _columns(rec, f"attitude/{a_}/truth", t, col[a_])
+        for n in ("force_x_n", "force_y_n", "force_z_n", "torque_x_nm", "torque_y_nm", "torque_z_nm"):
+            _columns(rec, f"disturbance/{n}", t, col[n])
+        state["truth"] = (t, a)
+    else:
+        for n in HEALTH[1:-2]:
+            _columns(rec, f"link/{n}", t, col[n])
+        _columns(rec, "loop/deadline_misses", t, col["deadline_misses"])
+        _columns(rec, "telemetry/dropped_rows", t, col["dropped_rows"])
+
+
+def _send_named(rec, payload: bytes) -> None:
+    """Kind 4: ``"base|col1,col2,..."`` (utf-8, length-prefixed) then rows of [t, col1, col2, ...]."""
+    (n,) = struct.unpack_from("<I", payload)
+    base, cols = payload[4 : 4 + n].decode().split("|")
+    names = cols.split(",")
+    a = np.frombuffer(payload[4 + n :], dtype=np.float64).reshape(-1, len(names) + 1)
+    for i, c in enumerate(names):
+        _columns(rec, f"{base}/{c}", a[:, 0], a[:, i + 1])
+
+
+def _writer_main(conn, cfg: TelemetryConfig) -> None:
+    import rerun as rr
+
+    rec = rr.RecordingStream("ftfosmc")
+    bp = blueprint()
+    sinks = []
+    if cfg.rrd:
+        sinks.append(rr.FileSink(cfg.rrd))
+    if cfg.connect:
+        sinks.append(rr.GrpcSink(cfg.connect))
+    if cfg.serve:
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{cfg.serve_ports[0]}/proxy"))
+    if cfg.spawn:
+        rec.spawn(connect=False)  # the native viewer, listening on its default port
+        sinks.append(rr.GrpcSink())
+    rec.set_sinks(*sinks, default_blueprint=bp)
+    rec.send_recording_name(cfg.name)
+    rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    rec.log("world/vehicle/body", rr.Boxes3D(half_sizes=[[0.25, 0.25, 0.04]], colors=[[200, 200, 200]]), static=True)
+    state = {"path": [], "ref": [], "truth": None}
+    f = os.fdopen(os.dup(conn.fileno()), "rb")
+    conn.close()
+    while True:
+        head = f.read(_HEADER.size)
+        if len(head) < _HEADER.size:
+            break
+        kind, rows, cols = _HEADER.unpack(head)
+        size = rows * cols if kind == 4 else rows * cols * 8  # kind 4: (bytes, 1)
+        data = f.read(size)
+        if len(data) < size:
+            break
+        if kind == 4:
+            _send_named(rec, data)
+        else:
+            _send_block(rec, kind, np.frombuffer(data, dtype=np.float64).reshape(rows, cols), state)
+    rec.flush()
+    rec.disconnect()
+
+
+# -- the loop's side ----------------------------------------------------------------------
+class Telemetry:
+    """Hand rows over, never wait. ``close()`` flushes and waits for the writer."""
+
+    def __init__(self, config: TelemetryConfig) -> None:
+        self.config = config
+        self.rows = {1: [], 2: [], 3: []}
+        self.sent_rows = {1: 0, 2: 0, 3: 0}
+        self.dropped_rows = 0
+        self._backlog = bytearray()
+        self._viewer = None
+        if config.serve:
+            self._viewer = serve_web_viewer(None, *config.serve_ports)
+        ctx = mp.get_context("spawn")  # a fresh interpreter: nothing of the loop's state, no fork hazards
+        reader, writer = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_writer_main, args=(reader, config), daemon=True)
+        self._proc.start()
+        reader.close()
+        self._conn = writer  # raw framed bytes go on its descriptor, not pickles
+        self._w = writer.fileno()
+        os.set_blocking(self._w, False)
+
+    # hot path -------------------------------------------------------------------------
+    def cycle(self, row: tuple) -> None:
+        rows = self.rows[1]
+        rows.append(row)
+        if len(rows) >= self.config.batch:
+            self._ship(1)
+
+    def truth(self, row: tuple) -> None:
+        rows = self.rows[2]
+        rows.append(row)
+        if len(rows) >= self.config.batch:
+            self._ship(2)
+
+    def health(self, row: tuple) -> None:
+        self.rows[3].append(row)
+        self._ship(3)
+
+    def series(self, base: str, columns: tuple[str, ...], rows) -> None:
+        """Any other scalar series (not on the hot path): ``base/<column>`` over ``rows`` of
+        ``(t, value, ...)``, sent as one block."""
+        a = np.asarray(rows, dtype=np.float64).reshape(-1, len(columns) + 1)
+        name = f"{base}|{','.join(columns)}".encode()
+        payload = struct.pack("<I", len(name)) + name + a.tobytes()
+        self._backlog += _HEADER.pack(4, len(payload), 1) + payload
+        self._pump()
+
+    def _ship(self, kind: int) -> None:
+        rows = self.rows[kind]
+        if not rows:
+            return
+        a = np.asarray(rows, dtype=np.float64)
+        self.rows[kind] = []
+        block = _HEADER.pack(kind, a.shape[0], a.shape[1]) + a.tobytes()
+        if len(self._backlog) + len(block) > BACKLOG_LIMIT_BYTES:
+            self.dropped_rows += a.shape[0]
+            return
+        self._backlog += block
+        self.sent_rows[kind] += a.shape[0]
+        self._pump()
+
+    def _pump(self) -> None:
+        try:
+            n = os.write(self._w, self._backlog)
+        except BlockingIOError:
+            return
+        except BrokenPipeError:  # the writer is gone: count what cannot be delivered
+            self.dropped_rows += sum(self.sent_rows.values())
+            self._backlog.clear()
+            return
+        del self._backlog[:n]
+
+    # after the flight ------------------------------------------------------------------
+    def close(self, timeout_s: float = 60.0) -> None:
+        for kind in (1, 2, 3):
+            self._ship(kind)
+        os.set_blocking(self._w, True)
+        if self._backlog:
+            os.write(self._w, bytes(self._backlog))
+            self._backlog.clear()
+        self._conn.close()
+        self._proc.join(timeout_s)
+
+    def report(self) -> dict:
+        return {"rows_sent": {"cycle": self.sent_rows[1], "truth": self.sent_rows[2], "health": self.sent_rows[3]},
+                "dropped_rows": self.dropped_rows, "rrd": self.config.rrd}  # fmt: skip
+
+
+def serve_web_viewer(rrd: str | None, grpc_port: int = 9876, web_port: int = 9090) -> subprocess.Popen:
+    """The ``rerun`` CLI serving the web viewer (and a gRPC proxy for live data) on 127.0.0.1 only."""
+    exe = shutil.which("rerun")
+    cmd = [exe] if exe else ["python", "-m", "rerun"]
+    cmd += ["--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port), "--web-viewer-port", str(web_port)]
+    if rrd:
+        cmd.append(str(rrd))
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def cycle_row(t: float, ref, out, state, cycle_s: float = math.nan, latency_s: float = math.nan) -> tuple:
+    """One :data:`CYCLE` row from a control step's reference, output and state estimate."""
+    return (t, *ref.position_m, *state.position_m, *out.attitude_ref_rad.tolist(), *state.euler_rad, out.thrust_n,
+            *out.moments_nm.tolist(), *out.levels.tolist(), *out.sliding.tolist(), *out.errors.tolist(),
+            *state.velocity_m_s, cycle_s * 1e6, latency_s * 1e6)  # fmt: skip
+
+
+def truth_rows(record: dict) -> np.ndarray:
+    """:data:`TRUTH` rows from a plant record (``sim.board_server`` or the in-process runner's)."""
+    return np.column_stack([record["t"], record["position"], record["euler"], record["velocity"],
+                            record["quaternion"], record["disturbance"]])  # fmt: skip
+
+
+def write_truth(tel: Telemetry, rows: np.ndarray) -> None:
+    for r in rows:
+        tel.truth(tuple(r))
+
+
+def rrd_series(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every scalar series in an ``.rrd`` file, read back with Rerun's own reader:
+    ``{entity: (sim_time s, values)}``, sorted by time."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list] = {}
+    for ch in RrdReader(str(Path(path))).stream():
+        if ch.is_static or not ch.num_rows or "sim_time" not in ch.timeline_names:
+            continue
+        b = ch.to_record_batch()
+        names = b.schema.names
+        if "Scalars:scalars" not in names:
+            continue
+        t = b.column(names.index("sim_time")).to_numpy(zero_copy_only=False).astype("timedelta64[ns]")
+        v = b.column(names.index("Scalars:scalars")).to_pylist()
+        out.setdefault(ch.entity_path.lstrip("/"), []).append((t.astype(np.int64) * 1e-9, np.array([x[0] for x in v])))
+    series = {}
+    for k, parts in out.items():
+        t = np.concatenate([p[0] for p in parts])
+        v = np.concatenate([p[1] for p in parts])
+        order = np.argsort(t, kind="stable")
+        series[k] = (t[order], v[order])
+    return series
+
+
+def attach(companion, tel: Telemetry) -> None:
+    """Wire a companion's observers to ``tel``: a cycle row per control step, a health row
+    per second (link counters, message rates, deadline misses, telemetry drops)."""
+    last = {"t": None, "rx": 0, "tx": 0, "cycles": 0, "misses": 0}
+    period = 1.0 / companion.cfg.rate_hz
+
+    def on_cycle(t, ref, out, state, cycle_s, latency_s):
+        tel.cycle(cycle_row(t, ref, out, state, cycle_s, latency_s))
+
+    def on_health(t, c):
+        st = c.link.stats
+        rx, tx = sum(st.received.values()), sum(st.sent.values())
+        lat = c.loop.latency_s
+        last["misses"] += sum(1 for x in lat[last["cycles"]:] if x > period)
+        last["cycles"] = len(lat)
+        dt = t - last["t"] if last["t"] is not None else 0.0
+        rate_rx = (rx - last["rx"]) / dt if dt > 0 else 0.0
+        rate_tx = (tx - last["tx"]) / dt if dt > 0 else 0.0
+        last.update(t=t, rx=rx, tx=tx)
+        tel.health((t, rate_rx, rate_tx, st.malformed, st.unknown, st.foreign, st.lost, sum(st.rejected.values()),
+                    last["misses"], tel.dropped_rows))  # fmt: skip
+
+    companion.on_cycle = on_cycle
+    companion.on_health = on_health

@@ -1,0 +1,168 @@
+"""Telemetry: the .rrd read back with Rerun's own reader, the tlog with pymavlink's tools,
+replay equal to the live recording, the web viewer in a real (headless) browser."""
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from hil import telemetry as telemetry_mod
+from hil.replay import replay
+from hil.runner import load_scenario, run_flight
+from hil.sitl import run_sitl
+from hil.telemetry import CYCLE, Telemetry, TelemetryConfig, rrd_series, serve_web_viewer
+
+
+def _at(series, t):
+    ts, vs = series
+    k = int(np.argmin(np.abs(ts - t)))
+    assert abs(ts[k] - t) < 1e-6
+    return vs[k]
+
+
+def test_rrd_holds_the_flight_and_telemetry_changes_nothing(tmp_path):
+    sc = load_scenario("hover", duration_s=4.0)
+    rrd = tmp_path / "f.rrd"
+    tel = Telemetry(TelemetryConfig(rrd=str(rrd)))
+    with_tel = run_flight(sc, "ftfosmc", estimator="eskf", telemetry=tel)
+    tel.close()
+    without = run_flight(load_scenario("hover", duration_s=4.0), "ftfosmc", estimator="eskf")
+    a, b = with_tel.record, without.record
+    for name in ("position", "inputs", "levels", "sliding", "est_position"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name  # same seed, same flight, bit for bit
+
+    series = rrd_series(rrd)
+    n = len(a.t)
+    assert tel.report()["dropped_rows"] == 0
+    for key in ("position/x/reference", "position/z/estimate", "position/z/truth", "attitude/yaw/truth",
+                "inputs/thrust_n", "inputs/rotor/3", "sliding/z", "error/roll", "disturbance/force_x_n"):  # fmt: skip
+        assert len(series[key][0]) == n, key
+    for t in (0.0, 1.234, 2.5, 3.999):
+        k = int(round(t * 1000))
+        assert _at(series["position/z/truth"], t) == a.position[k, 2]
+        assert _at(series["position/x/reference"], t) == a.position_ref[k, 0]
+        assert _at(series["position/y/estimate"], t) == a.est_position[k, 1]
+        assert _at(series["attitude/pitch/reference"], t) == a.attitude_ref[k, 1]
+        assert _at(series["inputs/thrust_n"], t) == a.inputs[k, 0]
+        assert _at(series["inputs/moment_yaw_nm"], t) == a.inputs[k, 3]
+        assert _at(series["inputs/rotor/2"], t) == a.levels[k, 1]
+        assert _at(series["sliding/pitch"], t) == a.sliding[k, 4]
+
+
+def test_a_stalled_writer_never_blocks_the_loop_and_drops_are_counted(tmp_path, monkeypatch):
+    monkeypatch.setattr(telemetry_mod, "BACKLOG_LIMIT_BYTES", 1 << 20)
+    tel = Telemetry(TelemetryConfig(rrd=str(tmp_path / "s.rrd"), batch=100))
+    time.sleep(2.0)  # let the writer start, then freeze it
+    os.kill(tel._proc.pid, signal.SIGSTOP)
+    pushed = 40_000
+    row = (0.0,) * len(CYCLE)
+    done = threading.Event()
+
+    def push():
+        for k in range(pushed):
+            tel.cycle((k * 1e-3, *row[1:]))
+        done.set()
+
+    th = threading.Thread(target=push, daemon=True)
+    th.start()
+    th.join(60)
+    os.kill(tel._proc.pid, signal.SIGCONT)
+    assert done.is_set()  # it returned while the writer was frozen
+    rep = tel.report()
+    assert rep["dropped_rows"] > 0
+    assert rep["rows_sent"]["cycle"] + rep["dropped_rows"] == pushed
+    tel.close()
+    series = rrd_series(tmp_path / "s.rrd")
+    assert len(series["position/x/reference"][0]) == rep["rows_sent"]["cycle"]  # what was accepted arrived
+
+
+@pytest.fixture(scope="module")
+def sitl_flight(tmp_path_factory):
+    d = tmp_path_factory.mktemp("sitl")
+    sc = load_scenario("paper-2", model="rigid-body", duration_s=12.0)
+    m, result = run_sitl(sc, "paper-2", model="rigid-body", duration=12.0, rate=250.0, mode="rates",
+                         telemetry=TelemetryConfig(rrd=str(d / "f.rrd")), tlog=d / "f.tlog",
+                         plant_extra=["--truth-hz", "50"])  # fmt: skip
+    return d, m, result
+
+
+def test_tlog_holds_every_message_in_order_with_timestamps(sitl_flight):
+    d, m, _ = sitl_flight
+    assert m["flight_ok"]
+    log = mavutil.mavlink_connection(str(d / "f.tlog"), dialect="common")
+    ours, theirs, stamps, seqs = {}, {}, [], []
+    while (msg := log.recv_match()) is not None:
+        kind = msg.get_type()
+        assert kind != "BAD_DATA"
+        stamps.append(msg._timestamp)
+        if msg.get_srcComponent() == 191:
+            ours[kind] = ours.get(kind, 0) + 1
+            seqs.append(msg.get_seq())
+        else:
+            theirs[kind] = theirs.get(kind, 0) + 1
+    link = m["link"]["companion"]
+    assert ours == link["sent"]
+    assert theirs == link["received"]
+    assert np.all(np.diff(stamps) >= 0) and stamps[0] > 1.7e9  # µs wall clock, in order
+    assert np.all(np.diff(seqs) % 256 == 1)  # every message the companion sent, none missing, in order
+    # and MAVProxy's dump tool reads it
+    exe = shutil.which("mavlogdump.py")
+    if exe:
+        out = subprocess.run([sys.executable, exe, "--types", "HEARTBEAT", str(d / "f.tlog")], capture_output=True,
+                             text=True, timeout=120).stdout  # fmt: skip
+        assert out.count("HEARTBEAT") == ours["HEARTBEAT"] + theirs["HEARTBEAT"]
+
+
+def test_replay_rebuilds_the_live_recording(sitl_flight):
+    d, m, result = sitl_flight
+    rep = replay(d / "f.tlog", str(d / "r.rrd"))
+    assert rep["setpoint_mismatches"] == 0
+    assert rep["cycles_replayed"] == m["loop"]["cycles"]
+    assert rep["truth_samples"] > 12 * 50 * 0.9
+    live, again = rrd_series(d / "f.rrd"), rrd_series(d / "r.rrd")
+    controller_series = [k for k in live if k.split("/")[0] in ("position", "attitude", "inputs", "sliding", "error")
+                         and not k.endswith("truth")]  # fmt: skip
+    assert len(controller_series) == 32  # 12 position/attitude, 8 inputs, 6 sigma, 6 errors
+    for k in controller_series:
+        assert np.array_equal(live[k][0], again[k][0]) and np.array_equal(live[k][1], again[k][1]), k
+    # the tlog's own content: sensors and setpoints, and the truth message (1 cm resolution)
+    assert len(again["sensors/imu/accel_z"][0]) == m["link"]["companion"]["received"]["HIGHRES_IMU"]
+    assert len(again["setpoints/thrust"][0]) == m["link"]["companion"]["sent"]["SET_ATTITUDE_TARGET"]
+    tz, z = again["position/z/truth"]
+    k = np.searchsorted(result.record.t, tz[(tz > 1) & (tz < 11)])
+    assert np.max(np.abs(z[(tz > 1) & (tz < 11)] - result.record.position[k, 2])) < 0.005
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium not installed (apt-get install chromium)")
+def test_the_web_viewer_loads_the_recording_in_a_real_browser(sitl_flight, tmp_path):
+    pytest.importorskip("websocket", reason="websocket-client not installed (pip install websocket-client)")
+    import matplotlib.image as mpimg
+
+    from tools.screenshot import screenshot
+
+    d, _, _ = sitl_flight
+    from hil.sitl import free_port
+
+    grpc, web = free_port(), free_port()
+    server = serve_web_viewer(str(d / "f.rrd"), grpc, web)
+    try:
+        time.sleep(3.0)
+        out = tmp_path / "viewer.png"
+        screenshot(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy", str(out), 25.0)
+    finally:
+        server.terminate()
+        server.wait(10)
+    img = (mpimg.imread(out)[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
+    colours = len(np.unique(img, axis=0))
+    saturated = np.mean(img.max(axis=1).astype(int) - img.min(axis=1) > 100)
+    # The loading screen is two colours on black; the loaded viewer draws the blueprint's panels,
+    # text and coloured plot lines.
+    assert colours > 1000, colours
+    assert saturated > 0.002, saturated
