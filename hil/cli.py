@@ -54,6 +54,7 @@ def _simulate(args: argparse.Namespace) -> int:
     print(print_table(m))
     write_json(out, m)
     print("wrote", out, *([cfg.rrd] if cfg.rrd else []))
+    _hold_viewer(tel)
     return 0 if m["finite"] else 1
 
 
@@ -120,6 +121,19 @@ def _telemetry_config(args, metrics_path: Path, name: str):
     if rrd:
         Path(rrd).parent.mkdir(parents=True, exist_ok=True)
     return TelemetryConfig(rrd=rrd, spawn=args.viewer, serve=args.serve, connect=args.viewer_connect, name=name)
+
+
+def _hold_viewer(tel) -> None:
+    """With ``--serve``: keep the web viewer up after the flight until Ctrl-C."""
+    if tel is None or tel.viewer is None:
+        return
+    print(f"serving the recording at {tel.viewer.url}; Ctrl-C to stop", flush=True)
+    try:
+        tel.viewer.proc.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        tel.viewer.stop()
 
 
 def _telemetry_args(p, connect_alias: bool = True) -> None:
@@ -224,6 +238,7 @@ def _fly(args: argparse.Namespace) -> int:
     text = json.dumps(report, indent=2)
     out.write_text(text)
     print(text)
+    _hold_viewer(tel)
     return 0 if report["outcome"] == "done" and not report["failsafes"] else 1
 
 
@@ -238,11 +253,14 @@ def _sitl(args: argparse.Namespace) -> int:
         scenario.plant.rate_hz = args.rate
     out = _outputs(args, "sitl")
     out.parent.mkdir(parents=True, exist_ok=True)
+    from hil.telemetry import Telemetry
+
     cfg = _telemetry_config(args, out, f"sitl {scenario.name} {args.mode}")
+    tel = Telemetry(cfg) if cfg.enabled else None
     tlog = args.tlog or str(out.with_suffix(".tlog"))
     metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,
                           transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
-                          rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=cfg,
+                          rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=tel,
                           tlog=tlog)  # fmt: skip
     if "rmse_m" in metrics or "finite" in metrics:
         print(print_table(metrics))
@@ -253,6 +271,7 @@ def _sitl(args: argparse.Namespace) -> int:
           f"latency p50/p99 {loop['latency_us_p50'] or 0:.0f}/{loop['latency_us_p99'] or 0:.0f} us")  # fmt: skip
     write_json(out, metrics)
     print("wrote", out, tlog, *([cfg.rrd] if cfg.rrd else []))
+    _hold_viewer(tel)
     return 0 if metrics["flight_ok"] else 1
 
 

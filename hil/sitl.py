@@ -139,7 +139,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
              profile: str = "board", transport: str = "udp", realtime: bool = False, model: str | None = None,
              duration: float | None = None, rate: float | None = None, noise: bool | None = None,
              r: float | None = None, port: int | None = None, workdir: str | Path | None = None,
-             plant_extra: list[str] | None = None, companion_hook=None, telemetry: TelemetryConfig | None = None,
+             plant_extra: list[str] | None = None, companion_hook=None,
+             telemetry: TelemetryConfig | Telemetry | None = None,
              tlog: str | Path | None = None) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
     whether it armed, flew the scenario, landed and disarmed with no failsafe.
@@ -166,7 +167,10 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
         companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime)
         if tlog:
             write_replay_meta(tlog, scenario_arg, scenario, law, mode, profile, r, realtime)
-        tel = Telemetry(telemetry) if telemetry and telemetry.enabled else None
+        if isinstance(telemetry, Telemetry):
+            tel = telemetry
+        else:
+            tel = Telemetry(telemetry) if telemetry and telemetry.enabled else None
         if tel:
             attach(companion, tel)
         if companion_hook:

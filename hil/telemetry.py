@@ -1,8 +1,8 @@
 """Telemetry to Rerun, off the control loop's hot path.
 
 The loop calls :meth:`Telemetry.cycle` (and :meth:`Telemetry.truth`, :meth:`Telemetry.health`)
-with a tuple of floats. That only appends to a list; every ``batch`` rows the list is packed
-into one float64 block and written to a pipe whose write end is non-blocking. A writer
+with a tuple of floats. That only appends to a list; every 0.5 s of flight the list is
+packed into one float64 block and written to a pipe whose write end is non-blocking. A writer
 *process* (:func:`_writer_main`) reads the blocks and turns each into a few
 ``rr.send_columns`` calls — one per series group, hundreds of samples per call (Rerun's
 ``rr.log`` tops out near 20 000 calls/s, ``send_columns`` passes millions of scalars/s).
@@ -35,12 +35,15 @@ errors, estimation, disturbance, link and loop.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing as mp
 import os
 import shutil
+import signal
 import struct
 import subprocess
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -71,7 +74,11 @@ class TelemetryConfig:
     serve: bool = False  # web viewer on 127.0.0.1
     connect: str | None = None
     name: str = "ftfosmc"
-    batch: int = 200  # rows per block (0.2 s at 1 kHz)
+    # A block goes out every ``batch_s`` of flight time (or ``batch`` rows): Rerun's cost is per
+    # send_columns call (measured: 160 µs for 200 rows, 230 µs for 1000), so fewer, longer
+    # blocks cost the machine less; 0.5 s is still live to a person watching.
+    batch: int = 1000
+    batch_s: float = 0.5
     serve_ports: tuple[int, int] = (9876, 9090)  # gRPC, web viewer
 
     @property
@@ -94,7 +101,9 @@ def blueprint():
         rrb.TimeSeriesView(name="rotor commands", contents=["+ inputs/rotor/**"]),
         name="Inputs (Figs. 5/8)",
     )
-    path = rrb.Spatial3DView(name="3D path (Fig. 9)", origin="world")
+    whole_flight = rrb.VisibleTimeRange("sim_time", start=rrb.TimeRangeBoundary.infinite(),
+                                        end=rrb.TimeRangeBoundary.cursor_relative())  # fmt: skip
+    path = rrb.Spatial3DView(name="3D path (Fig. 9)", origin="world", time_ranges=[whole_flight])
     sliding = rrb.Vertical(rrb.TimeSeriesView(name="sliding variables σ", contents=["+ sliding/**"]),
                            rrb.TimeSeriesView(name="tracking errors", contents=["+ error/**"]),
                            name="Sliding & errors")  # fmt: skip
@@ -140,16 +149,15 @@ def _send_block(rec, kind: int, a: np.ndarray, state: dict) -> None:
             _columns(rec, f"error/{a_}", t, col[f"error_{a_}"])
         _columns(rec, "loop/cycle_us", t, col["cycle_us"])
         _columns(rec, "loop/latency_us", t, col["latency_us"])
-        # 3D: the estimated path and the reference path as line strips (decimated), the pose.
+        # 3D, every 10th step: the pose, and the estimated and reference paths as points over
+        # time (the 3D view shows all of them up to the time cursor): columnar, so the cost per
+        # block stays constant however long the flight.
         est = np.stack([col["est_x"], col["est_y"], col["est_z"]], 1)[::10]
         ref = np.stack([col["ref_x"], col["ref_y"], col["ref_z"]], 1)[::10]
-        state["path"].append(est)
-        state["ref"].append(ref)
         tt = rr.TimeColumn("sim_time", duration=t[::10])
         rec.send_columns("world/vehicle", indexes=[tt], columns=rr.Transform3D.columns(translation=est))
-        rec.set_time("sim_time", duration=float(t[-1]))
-        rec.log("world/path", rr.LineStrips3D([np.concatenate(state["path"])], colors=[[40, 140, 255]]))
-        rec.log("world/reference_path", rr.LineStrips3D([np.concatenate(state["ref"])], colors=[[255, 120, 0]]))
+        rec.send_columns("world/path", indexes=[tt], columns=rr.Points3D.columns(positions=est))
+        rec.send_columns("world/reference_path", indexes=[tt], columns=rr.Points3D.columns(positions=ref))
     elif kind == 2:
         for a_ in AXES:
             _columns(rec, f"position/{a_}/truth", t, col[a_])
@@ -178,6 +186,9 @@ def _send_named(rec, payload: bytes) -> None:
 def _writer_main(conn, cfg: TelemetryConfig) -> None:
     import rerun as rr
 
+    with contextlib.suppress(OSError):
+        os.nice(5)  # the control loop (and, in SITL, the plant) come first when cores are short
+
     rec = rr.RecordingStream("ftfosmc")
     bp = blueprint()
     sinks = []
@@ -194,7 +205,9 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
     rec.send_recording_name(cfg.name)
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
     rec.log("world/vehicle/body", rr.Boxes3D(half_sizes=[[0.25, 0.25, 0.04]], colors=[[200, 200, 200]]), static=True)
-    state = {"path": [], "ref": [], "truth": None}
+    rec.log("world/path", rr.Points3D.from_fields(colors=[[40, 140, 255]], radii=[0.004]), static=True)
+    rec.log("world/reference_path", rr.Points3D.from_fields(colors=[[255, 120, 0]], radii=[0.004]), static=True)
+    state = {"truth": None}
     f = os.fdopen(os.dup(conn.fileno()), "rb")
     conn.close()
     while True:
@@ -224,9 +237,10 @@ class Telemetry:
         self.sent_rows = {1: 0, 2: 0, 3: 0}
         self.dropped_rows = 0
         self._backlog = bytearray()
-        self._viewer = None
+        self.viewer = None
         if config.serve:
-            self._viewer = serve_web_viewer(None, *config.serve_ports)
+            self.viewer = serve_web_viewer(None, *config.serve_ports)
+            print(f"telemetry: web viewer at {self.viewer.url} (127.0.0.1 only)", flush=True)
         ctx = mp.get_context("spawn")  # a fresh interpreter: nothing of the loop's state, no fork hazards
         reader, writer = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_writer_main, args=(reader, config), daemon=True)
@@ -240,13 +254,13 @@ class Telemetry:
     def cycle(self, row: tuple) -> None:
         rows = self.rows[1]
         rows.append(row)
-        if len(rows) >= self.config.batch:
+        if len(rows) >= self.config.batch or row[0] - rows[0][0] >= self.config.batch_s:
             self._ship(1)
 
     def truth(self, row: tuple) -> None:
         rows = self.rows[2]
         rows.append(row)
-        if len(rows) >= self.config.batch:
+        if len(rows) >= self.config.batch or row[0] - rows[0][0] >= self.config.batch_s:
             self._ship(2)
 
     def health(self, row: tuple) -> None:
@@ -303,14 +317,37 @@ class Telemetry:
                 "dropped_rows": self.dropped_rows, "rrd": self.config.rrd}  # fmt: skip
 
 
-def serve_web_viewer(rrd: str | None, grpc_port: int = 9876, web_port: int = 9090) -> subprocess.Popen:
-    """The ``rerun`` CLI serving the web viewer (and a gRPC proxy for live data) on 127.0.0.1 only."""
-    exe = shutil.which("rerun")
-    cmd = [exe] if exe else ["python", "-m", "rerun"]
-    cmd += ["--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port), "--web-viewer-port", str(web_port)]
-    if rrd:
-        cmd.append(str(rrd))
-    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+class ViewerServer:
+    """The ``rerun`` CLI serving the web viewer (and a gRPC proxy for live data) on 127.0.0.1 only.
+
+    ``stop()`` ends the whole process group: the ``rerun`` script runs the viewer binary as a
+    child, and terminating the script alone leaves the binary serving (and spinning a core)."""
+
+    def __init__(self, rrd: str | None, grpc_port: int = 9876, web_port: int = 9090) -> None:
+        exe = shutil.which("rerun")
+        cmd = [exe] if exe else [sys.executable, "-m", "rerun"]
+        cmd += ["--serve-web", "--bind", "127.0.0.1", "--port", str(grpc_port), "--web-viewer-port", str(web_port)]
+        if rrd:
+            cmd.append(str(rrd))
+        self.grpc_port, self.web_port = grpc_port, web_port
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+
+    @property
+    def url(self) -> str:
+        return f"http://127.0.0.1:{self.web_port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{self.grpc_port}%2Fproxy"
+
+    def stop(self) -> None:
+        try:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            self.proc.wait(10)
+        except (ProcessLookupError, subprocess.TimeoutExpired):
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(self.proc.pid, signal.SIGKILL)
+            self.proc.wait(10)
+
+
+def serve_web_viewer(rrd: str | None, grpc_port: int = 9876, web_port: int = 9090) -> ViewerServer:
+    return ViewerServer(rrd, grpc_port, web_port)
 
 
 def cycle_row(t: float, ref, out, state, cycle_s: float = math.nan, latency_s: float = math.nan) -> tuple:

@@ -157,8 +157,7 @@ def test_the_web_viewer_loads_the_recording_in_a_real_browser(sitl_flight, tmp_p
         out = tmp_path / "viewer.png"
         screenshot(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy", str(out), 25.0)
     finally:
-        server.terminate()
-        server.wait(10)
+        server.stop()
     img = (mpimg.imread(out)[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
     colours = len(np.unique(img, axis=0))
     saturated = np.mean(img.max(axis=1).astype(int) - img.min(axis=1) > 100)
