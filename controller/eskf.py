@@ -79,6 +79,12 @@ class EskfEstimator(SampleFrontEnd):
         self._qb = max(gyro_bias_random_walk, 1e-6) ** 2
         self.P = np.diag([1.0] * 3 + [0.25] * 3 + [0.05**2] * 3 + [0.02**2] * 3)
         self._batch = covariance_batch
+        # A real-time loop sets this: the covariance step (numpy, every ``covariance_batch``-th
+        # sample) then waits for :meth:`finish_cycle`, called once the setpoint is out, and the
+        # estimate is bit-for-bit the same (the step reads nothing the controller changes; a
+        # sample with a magnetometer fusion, which needs P, still propagates at once).
+        self.defer_covariance = False
+        self._covariance_due = False
         self._acc_f = [0.0, 0.0, 0.0]
         self._acc_w = [0.0, 0.0, 0.0]
         self._acc_dt = 0.0
@@ -101,7 +107,14 @@ class EskfEstimator(SampleFrontEnd):
         )
 
     # -- IMU ----------------------------------------------------------------------------
+    def finish_cycle(self) -> None:
+        """The covariance step deferred by :attr:`defer_covariance`: run it now (idempotent)."""
+        if self._covariance_due:
+            self._covariance_due = False
+            self._propagate_covariance()
+
     def update_imu(self, sample) -> bool:
+        self.finish_cycle()
         begun = self._begin_imu(sample)
         if begun is None:
             return False
@@ -144,7 +157,11 @@ class EskfEstimator(SampleFrontEnd):
         self._acc_dt += dt
         self._acc_n += 1
         if self._acc_n >= self._batch:
-            self._propagate_covariance()
+            mag_now = mag is not None and not self.health.fused["imu"] % 20  # _fuse_mag's decimation
+            if self.defer_covariance and not mag_now:
+                self._covariance_due = True  # the controller reads none of P: do it after the setpoint
+            else:
+                self._propagate_covariance()
         if mag is not None:
             self._fuse_mag(mag)
         self._remember(t)
@@ -222,7 +239,8 @@ class EskfEstimator(SampleFrontEnd):
         self._rotate_body(float(dx[6]), float(dx[7]), float(dx[8]))
 
     def _fuse_mag(self, mag) -> None:
-        # Fused at 50 Hz with a 0.05 rad (3 deg) heading noise: the field is disturbed near motors.
+        # Fused at 50 Hz (every 20th sample; update_imu knows this too) with a 0.05 rad (3 deg)
+        # heading noise: the field is disturbed near motors.
         if self.health.fused["imu"] % 20:
             return
         mx, my, mz = mag

@@ -234,7 +234,11 @@ class SampleFrontEnd:
             return t, None, f, w, mag
         return t, min(t - prev, 0.1), f, w, mag  # a gap: integrate no further than 0.1 s at once
 
+    def finish_cycle(self) -> None:
+        """Work deferred off the control path (see :attr:`defer_covariance` in the ESKF); a no-op here."""
+
     def update_gps(self, sample) -> bool:
+        self.finish_cycle()
         t = sample.time_s
         vel = sample.vel_ned_m_s
         if not self._finite((t, sample.lat_deg, sample.lon_deg, sample.alt_m, *vel)):
@@ -260,6 +264,7 @@ class SampleFrontEnd:
         return fused
 
     def update_baro(self, sample) -> bool:
+        self.finish_cycle()
         t, pressure = sample.time_s, sample.pressure_pa
         if not self._finite((t, pressure)):
             return False

@@ -32,7 +32,9 @@ Failsafes (the companion's own, each recorded in the report's ``failsafes``):
   where the estimate is (vertical descent; the estimator dead-reckons on the IMU).
 
 Measured per cycle (the ``loop`` report): ``cycle_us``, from the IMU message decoded to
-the setpoint written (estimator + controller + encode); ``latency_us``, from the bytes
+the setpoint written (estimator + controller + encode); ``busy_us``, the whole cycle with
+the work done after the setpoint is out (the estimator's covariance step); ``latency_us``,
+from the bytes
 read off the link to the setpoint written; a deadline miss is a latency over one
 period; ``imu_interval_us`` the arrival intervals (their spread is the jitter).
 
@@ -107,6 +109,7 @@ class LoopStats:
     cycle_s: list = field(default_factory=list)
     latency_s: list = field(default_factory=list)
     arrival_s: list = field(default_factory=list)
+    busy_s: list = field(default_factory=list)  # the whole cycle, deferred estimator work included
 
     def as_dict(self, period_s: float) -> dict:
         cyc = np.asarray(self.cycle_s) * 1e6
@@ -123,6 +126,8 @@ class LoopStats:
             "cycle_us_p50": pct(cyc, 50),
             "cycle_us_p99": pct(cyc, 99),
             "cycle_us_max": float(cyc.max()) if len(cyc) else None,
+            "busy_us_p50": pct(np.asarray(self.busy_s) * 1e6, 50),
+            "busy_us_p99": pct(np.asarray(self.busy_s) * 1e6, 99),
             "latency_us_p50": pct(lat, 50),
             "latency_us_p99": pct(lat, 99),
             "latency_us_max": float(lat.max()) if len(lat) else None,
@@ -163,6 +168,8 @@ class Companion:
         self._next_heartbeat = 0.0
         self._landing: LandingReference | None = None
         self._periods: list[float] = []
+        if hasattr(estimator, "defer_covariance"):
+            estimator.defer_covariance = True
         self._imu_timed_out = False
         self._arm_sent_t = None
         self._disarm_sent_wall = None
@@ -338,6 +345,12 @@ class Companion:
         self.rows.append((t, *ref.position_m, *out.attitude_ref_rad.tolist(), out.thrust_n, *out.moments_nm.tolist(),
                           *out.levels.tolist(), *out.sliding.tolist(), *state.position_m, *state.velocity_m_s,
                           *state.euler_rad, *self.est.q))  # fmt: skip
+        # Off the latency path: the estimator's covariance step (bit-for-bit the same estimate).
+        # Not the GPS fusion: fusing a fix after the setpoint instead of before it doubled the
+        # tracking error at 250 Hz (9.8/10.9/13.7 → 18.7/18.9/21.9 mm, in-process; no change at
+        # 1 kHz), so a GPS cycle keeps its ~0.6 ms of fusion on the latency path.
+        self.est.finish_cycle()
+        self.loop.busy_s.append(time.perf_counter() - start)
         if self.on_cycle is not None:
             self.on_cycle(t, ref, out, state, end - start, end - read_wall)
 

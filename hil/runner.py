@@ -187,6 +187,8 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         rec.est_quaternion = np.empty((n, 4))
     dist = plant.disturbances
     codec = Codec() if wire else None
+    if wire and est is not None and hasattr(est, "defer_covariance"):
+        est.defer_covariance = True
     start = time.perf_counter()
     for k in range(n):
         t = plant.time_s
@@ -209,6 +211,8 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
             # The truth is used for evaluation only: the estimator never sees it.
         ref = reference.sample(t)
         out = controller.step(state, ref)
+        if wire and est is not None:
+            est.finish_cycle()  # the companion runs the covariance step after the setpoint
         rec.t[k] = t
         rec.position[k] = truth.position_m
         rec.position_ref[k] = ref.position_m

@@ -159,3 +159,31 @@ def test_closed_loop_on_the_estimator_flies_scenario_2():
         assert est["axes"][axis]["rmse"] < 0.02
         assert est["axes"][axis]["rmse"] < 6 * truth["axes"][axis]["rmse"]
     assert sum(est["estimator_health"]["rejected"].values()) == 0
+
+
+def test_deferred_covariance_step_gives_the_same_estimate_bit_for_bit():
+    """The real-time loop runs the ESKF's covariance step after the setpoint is out."""
+    from hil.runner import load_scenario, make_estimator
+    from sim.plant import InitialState, Plant
+    from sim.sensors import SensorSuite
+    from sim.vehicle import load_vehicle
+
+    sc = load_scenario("hover")
+    v = load_vehicle("paper")
+    h = v.hover_level()
+    plant = Plant(v, initial=InitialState(position_m=(0, 0, 2.0), actuator_levels=(h,) * 4))
+    suite = SensorSuite(sc.plant.sensors, v.gravity_m_s2, sc.plant.home, 3)
+    now, later = make_estimator(sc, sc.plant.sensors), make_estimator(sc, sc.plant.sensors)
+    later.defer_covariance = True
+    deferred_steps = 0
+    for k in range(3000):
+        c = h + 3.0 * math.sin(k / 200.0)
+        plant.step((c + 1.0, c - 1.0, c, c))
+        for s in suite.update(plant.truth()):
+            now.update(s)
+            later.update(s)
+            deferred_steps += later._covariance_due
+        assert later.state() == now.state()  # what the controller reads, before the deferred work
+        later.finish_cycle()
+    assert deferred_steps > 400
+    assert np.array_equal(later.P, now.P) and later.q == now.q

@@ -54,8 +54,9 @@ def _assert_flew_the_square(m, result, tol_m=0.03):
     for kind, n in comp["sent"].items():
         assert plant["received"].get(kind) == n, kind
     for kind, n in plant["sent"].items():
-        # the plant's last HEARTBEAT (disarmed) goes out after the companion has left
-        assert comp["received"].get(kind) == n - (kind == "HEARTBEAT"), kind
+        # the plant's last HEARTBEAT (disarmed) goes out as the companion leaves: it may miss it
+        got = comp["received"].get(kind)
+        assert got == n or (kind == "HEARTBEAT" and got == n - 1), kind
 
 
 def test_lockstep_sitl_flies_the_in_process_flight_with_noise_off():
