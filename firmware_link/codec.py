@@ -12,9 +12,8 @@ estimator's front end (:mod:`controller.estimator`). This module converts units 
 scales only, and :func:`frd_from_flu` / :func:`ned_from_nwu` are the one place the
 companion's outgoing setpoints are put back into the wire's frames.
 
-The sample types mirror :mod:`sim.sensors`' field for field on purpose: the companion
-never imports the plant (it must fly a real board the same way), and the estimator reads
-samples by field name, so either kind feeds it.
+The sample types are :mod:`firmware_link.samples`', the one definition both sides use
+(the plant's sensor models produce them; the companion never imports the plant).
 
 Decoding validates: a message whose fields are not finite, or out of their message's
 range, is rejected with a :class:`RejectedMessage` naming the message and the field,
@@ -27,6 +26,8 @@ import math
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from firmware_link.samples import BaroSample, GpsSample, ImuSample
 
 ATTITUDE_IGNORE = 0x80  # SET_ATTITUDE_TARGET type_mask: ignore the attitude quaternion
 HIL_ACTUATOR_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS flags bit 0
@@ -43,35 +44,6 @@ class RejectedMessage(ValueError):
     def __init__(self, message: str, field: str, value) -> None:
         super().__init__(f"{message}.{field}: {value!r} rejected")
         self.message, self.field, self.value = message, field, value
-
-
-@dataclass(frozen=True)
-class ImuSample:
-    time_s: float
-    accel_frd_m_s2: tuple[float, float, float]
-    gyro_frd_rad_s: tuple[float, float, float]
-    mag_frd_gauss: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class BaroSample:
-    time_s: float
-    pressure_pa: float
-    temperature_c: float
-    pressure_altitude_m: float
-
-
-@dataclass(frozen=True)
-class GpsSample:
-    time_s: float
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-    vel_ned_m_s: tuple[float, float, float]
-    fix_type: int
-    satellites: int
-    eph_m: float
-    epv_m: float
 
 
 @dataclass(frozen=True)

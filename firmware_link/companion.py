@@ -190,13 +190,16 @@ class Companion:
         if self.cfg.profile == "board":
             self.link.send(self.codec.arm(armed, self.cfg.target_system, self.cfg.target_component))
 
+    def _controls(self, levels) -> tuple:
+        """Rotor commands (the actuator's unit) → HIL_ACTUATOR_CONTROLS 0..1, the board's map inverted."""
+        lo, span = self.model.command_min, self._span
+        return tuple(min(max((v - lo) / span, 0.0), 1.0) for v in levels)
+
     def _send_setpoint(self, t: float, out, rates_flu) -> None:
         cfg = self.cfg
         if cfg.mode == "motors":
-            lo, span = self.model.command_min, self._span
-            controls = tuple(min(max((v - lo) / span, 0.0), 1.0) for v in out.levels.tolist())
             armed = self.phase in ("arming", "flying")
-            msg = self.codec.motors(MotorSetpoint(t, controls, armed, True))
+            msg = self.codec.motors(MotorSetpoint(t, self._controls(out.levels.tolist()), armed, True))
         else:
             inertia, kp = self.model.inertia_kg_m2, cfg.board_rate_p
             m = out.moments_nm
@@ -209,8 +212,7 @@ class Companion:
     def _send_hold(self) -> None:
         t = self._last_imu_t if math.isfinite(self._last_imu_t) else 0.0
         if self.cfg.mode == "motors":
-            lo, span = self.model.command_min, self._span
-            controls = tuple(min(max((v - lo) / span, 0.0), 1.0) for v in self._hover_levels.tolist())
+            controls = self._controls(self._hover_levels.tolist())
             self.link.send(self.codec.motors(MotorSetpoint(t, controls, self.phase == "flying", True)))
         else:
             thrust = 0.9 * self.model.weight_n / self._thrust_full

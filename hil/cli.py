@@ -302,10 +302,14 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=1)
     demo.set_defaults(func=_plant_demo)
 
+    def scenario_args(p, model_default="the scenario's"):
+        p.add_argument("--scenario", default="paper-2",
+                       help="paper-1, paper-2, hover, circle, fan-gust or a TOML path (default paper-2)")
+        p.add_argument("--model", choices=("paper", "rigid-body"), help=f"dynamics model (default: {model_default})")
+        p.add_argument("--duration", type=float, help="seconds of the scenario (default: the scenario's)")
+
     def flight_args(p):
-        p.add_argument("--scenario", default="paper-2", help="paper-1, paper-2, hover, circle or a TOML path")
-        p.add_argument("--model", choices=("paper", "rigid-body"), help="dynamics model (default: the scenario's)")
-        p.add_argument("--duration", type=float, help="seconds (default: the scenario's)")
+        scenario_args(p)
         p.add_argument("--r", type=float, help="FTFOSMC fractional order (default 0.68; 0.34 the alternative)")
         p.add_argument("--estimator", default="eskf", choices=("eskf", "mahony", "truth"),
                        help="state estimator fed by the simulated sensors (default eskf); truth: the true state")
@@ -327,9 +331,7 @@ def build_parser() -> argparse.ArgumentParser:
     cmp_.set_defaults(func=_compare)
 
     def link_args(p):
-        p.add_argument("--scenario", default="paper-2", help="bundled scenario name or TOML path (default paper-2)")
-        p.add_argument("--model", choices=("paper", "rigid-body"), help="dynamics model (default: the scenario's)")
-        p.add_argument("--duration", type=float, help="seconds of the scenario (default: the scenario's)")
+        scenario_args(p)
         p.add_argument("--rate", type=float, help="loop rate, Hz: IMU and plant step (default: the scenario's)")
         p.add_argument("--profile", default="board", choices=("board", "px4-sim"),
                        help="board: HIGHRES_IMU etc.; px4-sim: PX4's simulator protocol (HIL_SENSOR, TCP 4560)")
@@ -370,9 +372,7 @@ def build_parser() -> argparse.ArgumentParser:
     fl.set_defaults(func=_fly)
 
     st = sub.add_parser("sitl", help="plant process + companion over MAVLink: arm, fly the scenario, land")
-    st.add_argument("--scenario", default="paper-2", help="bundled scenario name or TOML path (default paper-2)")
-    st.add_argument("--model", choices=("paper", "rigid-body"), help="dynamics model (default rigid-body)")
-    st.add_argument("--duration", type=float, help="seconds of the scenario (default: the scenario's)")
+    scenario_args(st, model_default="rigid-body")
     st.add_argument("--rate", type=float, help="loop rate, Hz (default: the scenario's, 1000)")
     st.add_argument("--mode", default="motors", choices=("rates", "motors"))
     st.add_argument("--profile", default="board", choices=("board", "px4-sim"))

@@ -30,7 +30,8 @@ from firmware_link.codec import Codec, q_ned_frd_from_nwu_flu
 from firmware_link.companion import COMPANION_COMPONENT
 from firmware_link.link import LinkStats
 from hil.runner import load_scenario
-from hil.telemetry import Telemetry, TelemetryConfig, attach
+from hil.telemetry import Telemetry, TelemetryConfig, attach, write_truth
+from sim.plant import euler_from_quaternion
 
 
 class ReplayLink:
@@ -63,16 +64,13 @@ def read_tlog(path) -> list:
     return msgs
 
 
-SETPOINT_FIELDS = {
-    "SET_ATTITUDE_TARGET": ("body_roll_rate", "body_pitch_rate", "body_yaw_rate", "thrust"),
-    "HIL_ACTUATOR_CONTROLS": None,
-}
+SETPOINTS = ("SET_ATTITUDE_TARGET", "HIL_ACTUATOR_CONTROLS")
 
 
 def _setpoint_values(m) -> tuple:
     if m.get_type() == "HIL_ACTUATOR_CONTROLS":
         return tuple(m.controls[:4])
-    return tuple(getattr(m, f) for f in SETPOINT_FIELDS["SET_ATTITUDE_TARGET"])
+    return (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate, m.thrust)
 
 
 def replay(tlog, rrd: str, overrides: dict | None = None) -> dict:
@@ -100,7 +98,7 @@ def replay(tlog, rrd: str, overrides: dict | None = None) -> dict:
     for m in msgs:
         kind = m.get_type()
         if m.get_srcComponent() == COMPANION_COMPONENT:
-            if kind in SETPOINT_FIELDS:
+            if kind in SETPOINTS:
                 logged_sp.append(_setpoint_values(m))
                 logged_sp_t.append(m.time_usec * 1e-6 if kind == "HIL_ACTUATOR_CONTROLS" else m.time_boot_ms * 1e-3)
             continue
@@ -126,11 +124,10 @@ def replay(tlog, rrd: str, overrides: dict | None = None) -> dict:
         names = ("c1", "c2", "c3", "c4") if len(logged_sp[0]) == 4 and meta.get("mode") != "rates" else \
             ("roll_rate", "pitch_rate", "yaw_rate", "thrust")  # fmt: skip
         tel.series("setpoints", names, [(t, *v) for t, v in zip(logged_sp_t, logged_sp)])
-    for row in truth:
-        tel.truth(row)
+    write_truth(tel, truth)
     mismatches = None
     if companion is not None:
-        replayed = [_setpoint_values(m) for m in companion.link.sent if m.get_type() in SETPOINT_FIELDS]
+        replayed = [_setpoint_values(m) for m in companion.link.sent if m.get_type() in SETPOINTS]
         n = min(len(replayed), len(logged_sp))
         a = np.array(replayed[:n], dtype=np.float32)
         b = np.array(logged_sp[:n], dtype=np.float32)
@@ -152,10 +149,7 @@ def replay(tlog, rrd: str, overrides: dict | None = None) -> dict:
 def _truth_row(m, home: list) -> tuple:
     """HIL_STATE_QUATERNION (NED/FRD, lat/lon) → a TRUTH row (NWU/FLU, metres from the first fix)."""
     q = q_ned_frd_from_nwu_flu(tuple(m.attitude_quaternion))
-    w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    roll, pitch, yaw = euler_from_quaternion(q)
     lat, lon = m.lat * 1e-7, m.lon * 1e-7
     if not home:
         home.append((lat, lon, m.alt * 1e-3))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import socket
 import subprocess
 import sys
@@ -27,7 +28,7 @@ import numpy as np
 from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionConfig
 from firmware_link.link import Link
 from hil.runner import FlightRecord, FlightResult, FlightScenario, make_controller, make_estimator
-from hil.telemetry import Telemetry, TelemetryConfig, attach, truth_rows
+from hil.telemetry import Telemetry, TelemetryConfig, attach, truth_rows, write_truth
 from sim.config import ConfigError
 
 TRANSPORTS = ("udp", "tcp", "serial")
@@ -65,8 +66,8 @@ def build_companion(link: Link, scenario: FlightScenario, law: str, mode: str, p
 
 
 def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | None, duration: float | None,
-                  rate: float | None, profile: str, realtime: bool, noise: bool | None, seed: int | None,
-                  extra: list[str] | None = None) -> list[str]:  # fmt: skip
+                  rate: float | None, profile: str, realtime: bool, noise: bool | None,
+                  extra: list[str] | None = None) -> list[str]:
     cmd = [sys.executable, "-m", "hil.cli", "plant", "--listen", listen, "--scenario", scenario_arg,
            "--profile", profile, "--report", str(report)]  # fmt: skip
     if model:
@@ -79,8 +80,6 @@ def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | 
         cmd.append("--realtime")
     if noise is False:
         cmd.append("--no-noise")
-    if seed is not None:
-        cmd += ["--seed", str(seed)]
     return cmd + (extra or [])
 
 
@@ -157,7 +156,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
     report_path = tmp / "plant.json"
     listen, connect = endpoints(transport if profile == "board" else "tcp", port)
     cmd = plant_command(scenario_arg, listen, report_path, model=model, duration=duration, rate=rate,
-                        profile=profile, realtime=realtime, noise=noise, seed=None, extra=plant_extra)  # fmt: skip
+                        profile=profile, realtime=realtime, noise=noise, extra=plant_extra)  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
@@ -192,9 +191,10 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
         raise RuntimeError(f"plant wrote no report (status {proc.returncode}): {proc.stderr.read().strip()}")
     plant_report = json.loads(report_path.read_text())
     plant_rec = dict(np.load(report_path.with_suffix(".npz")))
+    if not workdir:
+        shutil.rmtree(tmp, ignore_errors=True)  # the plant's report and record are loaded: keep no copy
     if tel:
-        for row in truth_rows(plant_rec):
-            tel.truth(tuple(row))
+        write_truth(tel, truth_rows(plant_rec))
         tel.close()
     comp_rec = companion.record()
     rate_hz = scenario.plant.rate_hz
@@ -233,6 +233,4 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
         **({"telemetry": tel.report()} if tel else {}),
         **({"tlog": str(tlog)} if tlog else {}),
     })  # fmt: skip
-    if "realtime_factor" in metrics:
-        metrics["realtime_factor"] = scenario.duration_s / wall if wall > 0 else None
     return metrics, result

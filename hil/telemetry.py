@@ -127,7 +127,7 @@ def _columns(rec, entity: str, t, values) -> None:
                      columns=rr.Scalars.columns(scalars=values))  # fmt: skip
 
 
-def _send_block(rec, kind: int, a: np.ndarray, state: dict) -> None:
+def _send_block(rec, kind: int, a: np.ndarray) -> None:
     import rerun as rr
 
     names = KINDS[kind]
@@ -165,7 +165,6 @@ def _send_block(rec, kind: int, a: np.ndarray, state: dict) -> None:
             _columns(rec, f"attitude/{a_}/truth", t, col[a_])
         for n in ("force_x_n", "force_y_n", "force_z_n", "torque_x_nm", "torque_y_nm", "torque_z_nm"):
             _columns(rec, f"disturbance/{n}", t, col[n])
-        state["truth"] = (t, a)
     else:
         for n in HEALTH[1:-2]:
             _columns(rec, f"link/{n}", t, col[n])
@@ -207,7 +206,6 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
     rec.log("world/vehicle/body", rr.Boxes3D(half_sizes=[[0.25, 0.25, 0.04]], colors=[[200, 200, 200]]), static=True)
     rec.log("world/path", rr.Points3D.from_fields(colors=[[40, 140, 255]], radii=[0.004]), static=True)
     rec.log("world/reference_path", rr.Points3D.from_fields(colors=[[255, 120, 0]], radii=[0.004]), static=True)
-    state = {"truth": None}
     f = os.fdopen(os.dup(conn.fileno()), "rb")
     conn.close()
     while True:
@@ -222,7 +220,7 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
         if kind == 4:
             _send_named(rec, data)
         else:
-            _send_block(rec, kind, np.frombuffer(data, dtype=np.float64).reshape(rows, cols), state)
+            _send_block(rec, kind, np.frombuffer(data, dtype=np.float64).reshape(rows, cols))
     rec.flush()
     rec.disconnect()
 

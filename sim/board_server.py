@@ -86,6 +86,12 @@ def _percentiles_us(values) -> dict:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
 
 
+def _record_row(truth, wrench, airborne: bool) -> tuple:
+    """One step of the truth record (the column order of ``BoardServer.run``'s ``names``)."""
+    return (truth.time_s, *truth.position_m, *truth.velocity_m_s, *truth.quaternion_wxyz, *truth.euler_rad,
+            *truth.body_rate_rad_s, *truth.actuator_levels, *wrench, 1.0 if airborne else 0.0)  # fmt: skip
+
+
 class BoardServer:
     """The loop of one flight. ``run()`` returns the report and fills :attr:`record`."""
 
@@ -301,9 +307,7 @@ class BoardServer:
             levels = board.command(truth, imu.gyro_frd_rad_s if imu else (0.0, 0.0, 0.0), t)
             dist = plant.disturbances
             plant.step(levels)
-            rows.append((t, *truth.position_m, *truth.velocity_m_s, *truth.quaternion_wxyz, *truth.euler_rad,
-                         *truth.body_rate_rad_s, *truth.actuator_levels, *dist.last_wrench,
-                         0.0 if truth.on_ground else 1.0))  # fmt: skip
+            rows.append(_record_row(truth, dist.last_wrench, not truth.on_ground))
             k += 1
             if board.flight_over:
                 self.outcome = "failsafe_landed" if board.failsafe else "disarmed"
@@ -337,13 +341,9 @@ class BoardServer:
             if truth.on_ground:
                 break
             plant.step(idle)
-            rows.append((truth.time_s, *truth.position_m, *truth.velocity_m_s, *truth.quaternion_wxyz,
-                         *truth.euler_rad, *truth.body_rate_rad_s, *truth.actuator_levels,
-                         *plant.disturbances.last_wrench, 1.0))  # fmt: skip
+            rows.append(_record_row(truth, plant.disturbances.last_wrench, True))
         truth = plant.truth()
-        rows.append((truth.time_s, *truth.position_m, *truth.velocity_m_s, *truth.quaternion_wxyz, *truth.euler_rad,
-                     *truth.body_rate_rad_s, *truth.actuator_levels, *plant.disturbances.last_wrench,
-                     0.0 if truth.on_ground else 1.0))  # fmt: skip
+        rows.append(_record_row(truth, plant.disturbances.last_wrench, not truth.on_ground))
 
     def _drain_rt(self, t: float, timeout_s: float, sent_wall: float) -> None:
         for msg in self.link.receive(timeout_s):

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from firmware_link.samples import BaroSample, GpsSample, ImuSample  # what the board reports (FRD/NED)
 from sim.config import ConfigError, Section, bundled_path, load_toml
 from sim.plant import TruthState
 
@@ -38,36 +39,6 @@ ISA_P0_PA = 101325.0
 ISA_T0_K = 288.15
 ISA_LAPSE_K_M = 0.0065
 ISA_EXPONENT = 5.25588  # g M / (R L)
-
-
-# -- samples: what the board reports --------------------------------------------------
-@dataclass(frozen=True)
-class ImuSample:
-    time_s: float
-    accel_frd_m_s2: tuple[float, float, float]  # specific force; level at rest ≈ (0, 0, −g)
-    gyro_frd_rad_s: tuple[float, float, float]
-    mag_frd_gauss: tuple[float, float, float]
-
-
-@dataclass(frozen=True)
-class BaroSample:
-    time_s: float
-    pressure_pa: float
-    temperature_c: float
-    pressure_altitude_m: float  # ISA altitude of the measured pressure (AMSL)
-
-
-@dataclass(frozen=True)
-class GpsSample:
-    time_s: float  # time of validity; the sample becomes available delay_s later
-    lat_deg: float
-    lon_deg: float
-    alt_m: float  # AMSL
-    vel_ned_m_s: tuple[float, float, float]
-    fix_type: int  # GPS_FIX_TYPE: 3 = 3D, 6 = RTK fixed
-    satellites: int
-    eph_m: float
-    epv_m: float
 
 
 # -- configuration --------------------------------------------------------------------

@@ -192,7 +192,7 @@ def _start_plant(tmp_path, scenario="hover", extra=None, duration=20.0):
     listen, connect = endpoints("udp")
     report = tmp_path / "plant.json"
     cmd = plant_command(scenario, listen, report, model=None, duration=duration, rate=250.0, profile="board",
-                        realtime=False, noise=None, seed=None, extra=extra)  # fmt: skip
+                        realtime=False, noise=None, extra=extra)  # fmt: skip
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
     _wait_ready(proc)

@@ -1,0 +1,40 @@
+"""The board's sensor samples, in the wire's frames (FRD body, NED world) and SI units.
+
+One definition for both sides of the link: the plant's sensor models (:mod:`sim.sensors`)
+produce them, the codec (:mod:`firmware_link.codec`) decodes them off the wire, and the
+estimator reads them by field name. Plain data, no imports: the plant can use them without
+pulling in MAVLink, and the companion never imports the plant.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    time_s: float
+    accel_frd_m_s2: tuple[float, float, float]  # specific force; level at rest ≈ (0, 0, −g)
+    gyro_frd_rad_s: tuple[float, float, float]
+    mag_frd_gauss: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class BaroSample:
+    time_s: float
+    pressure_pa: float
+    temperature_c: float
+    pressure_altitude_m: float  # ISA altitude of the measured pressure (AMSL)
+
+
+@dataclass(frozen=True)
+class GpsSample:
+    time_s: float  # time of validity; the sample becomes available delay_s later
+    lat_deg: float
+    lon_deg: float
+    alt_m: float  # AMSL
+    vel_ned_m_s: tuple[float, float, float]
+    fix_type: int  # GPS_FIX_TYPE: 3 = 3D, 6 = RTK fixed
+    satellites: int
+    eph_m: float
+    epv_m: float
