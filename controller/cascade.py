@@ -18,10 +18,14 @@ Pure: ``step(state, reference)`` once per control period, no clock, no I/O.
   even without disturbance. ``attitude_speedup = 1`` is the paper's one set for all six.
 * Mixer: attitude first (:mod:`controller.mixer`).
 
-Landing: when the reference is on the ground (``z_ref ≤ land_height_m`` and at rest)
+Landing: when the reference is on the ground (``z_ref ≤ land_height_m``, not climbing)
 and the vehicle is there too (``z ≤ land_height_m``, ``|ż| < 0.3 m/s``), the vehicle
 is landed: the rotors go to their minimum command and the laws are reset, so no
 integrator winds up against the ground (a real stack's land detector does the same).
+Landed latches until the reference leaves the ground: the touchdown's impact (a ~1 ms,
+16 g accelerometer spike) moves the *estimated* z and ż, and un-landing on it restarted the
+reset laws against the ground — a hop of up to 7.5 cm sideways (measured, scenario 2 at
+250 Hz on the ESKF).
 
 Bad input: a non-finite state or reference reaches no output. The step is refused,
 counted in :attr:`CascadeController.faults`, the fractional memories are not fed, and
@@ -202,7 +206,7 @@ class CascadeController:
         j = self._j
         g = m.gravity_m_s2
         h = self.land_height_m
-        if pd[2] <= h and abs(vd[2]) < 1e-9 and pz <= h and abs(vz) < 0.3:
+        if pd[2] <= h and vd[2] <= 1e-9 and (self.landed or (pz <= h and abs(vz) < 0.3)):
             if not self.landed:
                 self.position_law.reset()
                 self.attitude_law.reset()

@@ -134,6 +134,27 @@ def test_nan_state_reaches_no_output_and_is_counted():
         np.testing.assert_array_equal(good.step(state, ref).levels, bad.step(state, ref).levels)
 
 
+def test_landed_latches_through_the_touchdown_and_ends_with_a_climb():
+    """On the ground with the reference there: landed (idle), and it stays landed when the
+    touchdown's impact moves the estimate; a reference that climbs un-lands."""
+    model = vehicle_model_from_sim(load_vehicle("paper"))
+    ctrl = CascadeController(model)
+    ground = ReferenceSample((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    at_rest = StateEstimate((0.0, 0.0, 0.01), (0.0, 0.0, -0.05), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    assert ctrl.step(at_rest, ground).levels.tolist() == [model.command_min] * 4 and ctrl.landed
+    # The impact: the estimate says 6 cm up and climbing at 0.5 m/s.
+    bounced = StateEstimate((0.0, 0.0, 0.06), (0.0, 0.0, 0.5), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for _ in range(100):
+        assert ctrl.step(bounced, ground).levels.tolist() == [model.command_min] * 4 and ctrl.landed
+    # The same estimate before touchdown is not landed (the vehicle is not there yet).
+    fresh = CascadeController(model)
+    fresh.step(bounced, ground)
+    assert not fresh.landed
+    takeoff = ReferenceSample((0.0, 0.0, 0.001), (0.0, 0.0, 0.1), (0.0, 0.0, 0.5), 0.0)
+    out = ctrl.step(at_rest, takeoff)
+    assert not ctrl.landed and float(np.sum(out.levels)) > 4 * model.command_min
+
+
 @pytest.fixture(scope="module")
 def paper2_ftfosmc():
     scenario = load_scenario("paper-2", model="paper")

@@ -200,9 +200,11 @@ def _start_plant(tmp_path, scenario="hover", extra=None, duration=20.0):
 
 
 def test_killed_companion_the_plant_lands_and_reports(tmp_path):
-    proc, connect, report = _start_plant(tmp_path)
+    proc, connect, report = _start_plant(tmp_path, duration=300.0)
+    # A flight far longer than the 4 s of wall time before the kill: lockstep runs at ~8x real
+    # time at 250 Hz, and a 20 s flight had sometimes ended (disarmed) before the kill.
     fly = subprocess.Popen([sys.executable, "-m", "hil.cli", "fly", "--connect", connect, "--scenario", "hover",
-                            "--duration", "20", "--rate", "250", "--lockstep"], stdout=subprocess.DEVNULL,
+                            "--duration", "300", "--rate", "250", "--lockstep"], stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL)  # fmt: skip
     try:
         time.sleep(4.0)
