@@ -1,8 +1,8 @@
 """Error-state Kalman filter (ESKF) for a GPS-aided multirotor: the default estimator.
 
 Nominal state (controller frame: world NWU z-up, body FLU): position p, velocity v,
-attitude q (body → world), gyro bias b. Error state, 12 values:
-``δx = [δp, δv, δθ, δb]`` with ``R_true = R (I + [δθ]×)`` (body-frame attitude error).
+attitude q (body → world), gyro bias b, barometer bias c. Error state, 13 values:
+``δx = [δp, δv, δθ, δb, δc]`` with ``R_true = R (I + [δθ]×)`` (body-frame attitude error).
 
 Propagation, on every IMU sample (nominal, plain floats)::
 
@@ -11,8 +11,8 @@ Propagation, on every IMU sample (nominal, plain floats)::
 and on batches of ``covariance_batch`` samples (covariance, numpy; 5 → 200 Hz at a 1 kHz
 IMU, as PX4's EKF2 downsamples)::
 
-    Φ = I + F Δt,   F = [[0, I, 0, 0], [0, 0, −R[f]×, 0], [0, 0, −[ω]×, −I], [0, 0, 0, 0]]
-    P ← Φ P Φᵀ + Q,  Q = diag(0, σa² Δt, σg² Δt, σb² Δt)
+    Φ = I + F Δt,   F = [[0, I, 0, 0, 0], [0, 0, −R[f]×, 0, 0], [0, 0, −[ω]×, −I, 0], 0, 0]
+    P ← Φ P Φᵀ + Q,  Q = diag(0, σa² Δt, σg² Δt, σb² Δt, σc² Δt)
 
 Why this over the complementary filter (:class:`controller.estimator.MahonyEstimator`,
 kept as ``--estimator mahony``): on a multirotor the accelerometer sees thrust, not
@@ -22,7 +22,7 @@ the innovation gates mean something; the complementary filter needs hand-tuned g
 that trade manoeuvre-induced tilt error against bias convergence.
 
 Measurements (scalar or 3-vector, each with a χ² gate at ``gate_sigma``): GPS position
-and velocity (``H`` selects δp or δv), barometric altitude (δp_z), and the magnetometer
+and velocity (``H`` selects δp or δv), barometric altitude (``z + c``: δp_z + δc), and the magnetometer
 heading (``H = [0, 0, R₂, 0]``: a body error δθ changes the yaw by ``(R δθ)_z``).
 
 GPS delay: the innovation is formed against the nominal state buffered at the fix's time
@@ -37,6 +37,12 @@ as PX4's EKF2 output observer does. Without it, RTK-grade GPS noise alone (2 cm,
 at 10 Hz) steps the outer loop's tilt demand at 10 Hz, the attitude reference filter
 turns the steps into acceleration spikes, and the vehicle crashes (measured).
 
+Barometer bias: the front end's offset (mean of the first 20 samples) is itself 3 cm off
+with a 0.12 m barometer, and a real one drifts with the weather; with the baro's share of
+the altitude, that bias sat in z (measured: −3.4 mm mean z error in scenario 2, 14 mm RMS
+against 7 mm in the filter's own covariance on the square; a 0.4 m baro shift moved z by
+6 cm). GPS height observes z, so c converges and z stays on GPS (tested).
+
 Gate lock-out: if GPS position is rejected for ``gps_reset_s`` in a row, the filter
 resets position and velocity to GPS and widens their covariance (counted as
 ``gps_resets``), so one bad stretch cannot lock the estimate out forever.
@@ -49,17 +55,58 @@ import math
 import numpy as np
 
 from controller.cascade import StateEstimate
-from controller.estimator import EstimatorConfig, SampleFrontEnd
+from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd
 
 #: m/s²/√Hz. The velocity propagation errs by more than the accelerometer's white noise:
 #: attitude error × g, vibration, accelerometer bias (not a state here).
 ACCEL_PROCESS_NOISE_FLOOR = 0.05
+#: m. The front end's barometer offset is the mean of its first samples (20 × 0.12 m noise
+#: → 3 cm); the filter goes on estimating what is left of it, and the baro's drift.
+BARO_BIAS_INITIAL_SIGMA_M = 0.1
+N_ERROR = 13
+_PV = (np.arange(0, 3), np.arange(3, 6))  # Φ's ∂p/∂v diagonal
+_THB = (np.arange(6, 9), np.arange(9, 12))  # Φ's ∂θ/∂b diagonal
+_DIAG = (np.arange(N_ERROR), np.arange(N_ERROR))
+
+
+#: The magnetometer heading is fused on every MAG_DECIMATION-th IMU sample (50 Hz at 1 kHz).
+MAG_DECIMATION = 20
+
+
+def _inverse_spd(s: np.ndarray) -> np.ndarray:
+    """Inverse of a 1×1 or 3×3 innovation covariance (symmetric), in floats: ~10× cheaper
+    than ``np.linalg.inv`` at this size. Bigger ones go to numpy."""
+    if s.shape == (1, 1):
+        return 1.0 / s
+    if s.shape != (3, 3):
+        return np.linalg.inv(s)
+    (a, b, c), (_, d, e), (_, _, f) = s.tolist()
+    c00, c01, c02 = d * f - e * e, c * e - b * f, b * e - c * d
+    inv_det = 1.0 / (a * c00 + b * c01 + c * c02)
+    c11, c12, c22 = a * f - c * c, b * c - a * e, a * d - b * b
+    return np.array(((c00, c01, c02), (c01, c11, c12), (c02, c12, c22))) * inv_det
+
+
+def quat_times_exp(w, x, y, z, rx, ry, rz) -> tuple[float, float, float, float]:
+    """``q ⊗ exp(r)``, normalised: q = (w, x, y, z), r a body-frame rotation vector (rad)."""
+    ang2 = rx * rx + ry * ry + rz * rz
+    if ang2 > 1e-24:
+        ang = math.sqrt(ang2)
+        s = math.sin(0.5 * ang) / ang
+        dw, dx, dy, dz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
+    else:
+        dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+    w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
+                  w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    return (w * n, x * n, y * n, z * n)
 
 
 class EskfEstimator(SampleFrontEnd):
     def __init__(self, config: EstimatorConfig | None = None, *, gyro_noise_density: float = 1e-4,
                  gyro_bias_random_walk: float = 2e-5, accel_noise_density: float = 2e-3,
-                 covariance_batch: int = 5, gps_reset_s: float = 2.0, output_tau_s: float = 0.25) -> None:  # fmt: skip
+                 covariance_batch: int = 5, gps_reset_s: float = 2.0, output_tau_s: float = 0.25,
+                 baro_bias_random_walk: float = 2e-3) -> None:  # fmt: skip
         super().__init__(config)
         self.health.gated["mag"] = 0
         self.health.fused["mag"] = 0
@@ -68,7 +115,9 @@ class EskfEstimator(SampleFrontEnd):
         self.v = [0.0, 0.0, 0.0]
         self.p_out = [0.0, 0.0, 0.0]  # output predictor (what the controller sees)
         self.v_out = [0.0, 0.0, 0.0]
-        self._output_tau_s = output_tau_s
+        self._output_gain = 1.0 / output_tau_s if output_tau_s > 0 else math.inf  # 1/s
+        self._gravity = self.cfg.gravity_m_s2
+        self._history_s = self.cfg.history_s
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.bias = [0.0, 0.0, 0.0]
         self.rate = (0.0, 0.0, 0.0)
@@ -77,7 +126,11 @@ class EskfEstimator(SampleFrontEnd):
         self._qa = max(accel_noise_density, ACCEL_PROCESS_NOISE_FLOOR) ** 2
         self._qg = max(gyro_noise_density, 1e-5) ** 2
         self._qb = max(gyro_bias_random_walk, 1e-6) ** 2
-        self.P = np.diag([1.0] * 3 + [0.25] * 3 + [0.05**2] * 3 + [0.02**2] * 3)
+        self.baro_bias = 0.0  # m: barometric altitude minus true altitude, beyond the front end's offset
+        self._qbb = baro_bias_random_walk**2
+        self._q_density = np.array([0.0] * 3 + [self._qa] * 3 + [self._qg] * 3 + [self._qb] * 3 + [self._qbb])
+        self._phi = np.eye(N_ERROR)
+        self.P = np.diag([1.0] * 3 + [0.25] * 3 + [0.05**2] * 3 + [0.02**2] * 3 + [BARO_BIAS_INITIAL_SIGMA_M**2])
         self._batch = covariance_batch
         # A real-time loop sets this: the covariance step (numpy, every ``covariance_batch``-th
         # sample) then waits for :meth:`finish_cycle`, called once the setpoint is out, and the
@@ -85,9 +138,7 @@ class EskfEstimator(SampleFrontEnd):
         # sample with a magnetometer fusion, which needs P, still propagates at once).
         self.defer_covariance = False
         self._covariance_due = False
-        self._acc_f = [0.0, 0.0, 0.0]
-        self._acc_w = [0.0, 0.0, 0.0]
-        self._acc_dt = 0.0
+        self._acc = [0.0] * 7
         self._acc_n = 0
         # Without a heading source, yaw and the yaw gyro bias are unobservable in a hover: GPS
         # innovations reach them only through covariance noise, and they wander (measured: 1.3x
@@ -114,111 +165,129 @@ class EskfEstimator(SampleFrontEnd):
             self._propagate_covariance()
 
     def update_imu(self, sample) -> bool:
-        self.finish_cycle()
+        # The hot path (every IMU sample, ~1 kHz): plain floats in locals, the rotation and
+        # the output predictor written out (each attribute or method lookup costs here).
+        if self._covariance_due:
+            self._covariance_due = False
+            self._propagate_covariance()
         begun = self._begin_imu(sample)
         if begun is None:
             return False
-        t, dt, (fx, fy, fz), (gx, gy, gz), mag = begun
+        t, dt, fx, fy, fz, gx, gy, gz, mag = begun
         if dt is None:
             self._remember(t)
             return True
         b = self.bias
         wx, wy, wz = gx - b[0], gy - b[1], gz - b[2]
-        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation()
-        g = self.cfg.gravity_m_s2
-        ax = r00 * fx + r01 * fy + r02 * fz
-        ay = r10 * fx + r11 * fy + r12 * fz
-        az = r20 * fx + r21 * fy + r22 * fz - g
+        qw, qx, qy, qz = self.q
+        # a = R(q) f − g ẑ, by v' = v + w τ + u × τ with τ = 2 u × v (u = (x, y, z), |q| = 1).
+        tx = 2.0 * (qy * fz - qz * fy)
+        ty = 2.0 * (qz * fx - qx * fz)
+        tz = 2.0 * (qx * fy - qy * fx)
+        ax = fx + qw * tx + qy * tz - qz * ty
+        ay = fy + qw * ty + qz * tx - qx * tz
+        az = fz + qw * tz + qx * ty - qy * tx - self._gravity
         p, v = self.p, self.v
+        p0, p1, p2 = p
+        v0, v1, v2 = v
         hdt2 = 0.5 * dt * dt
-        p[0] += v[0] * dt + ax * hdt2
-        p[1] += v[1] * dt + ay * hdt2
-        p[2] += v[2] * dt + az * hdt2
-        v[0] += ax * dt
-        v[1] += ay * dt
-        v[2] += az * dt
-        self._rotate_body(wx * dt, wy * dt, wz * dt)
+        p[0] = p0 = p0 + v0 * dt + ax * hdt2
+        p[1] = p1 = p1 + v1 * dt + ay * hdt2
+        p[2] = p2 = p2 + v2 * dt + az * hdt2
+        v[0] = v0 = v0 + ax * dt
+        v[1] = v1 = v1 + ay * dt
+        v[2] = v2 = v2 + az * dt
+        self.q = quat_times_exp(qw, qx, qy, qz, wx * dt, wy * dt, wz * dt)
         self.rate = (wx, wy, wz)
         self.accel = (ax, ay, az)
+        # Output predictor: the same propagation, pulled towards the filter by k = dt/τ.
         po, vo = self.p_out, self.v_out
-        k = min(dt / self._output_tau_s, 1.0) if self._output_tau_s > 0 else 1.0
-        for i, a_i in enumerate((ax, ay, az)):
-            po[i] += vo[i] * dt + a_i * hdt2
-            vo[i] += a_i * dt
-            vo[i] += k * (v[i] - vo[i])
-            po[i] += k * (p[i] - po[i])
-        af, aw = self._acc_f, self._acc_w
-        af[0] += fx * dt
-        af[1] += fy * dt
-        af[2] += fz * dt
-        aw[0] += wx * dt
-        aw[1] += wy * dt
-        aw[2] += wz * dt
-        self._acc_dt += dt
+        k = dt * self._output_gain if dt * self._output_gain < 1.0 else 1.0
+        o = po[0] + vo[0] * dt + ax * hdt2
+        po[0] = o + k * (p0 - o)
+        o = vo[0] + ax * dt
+        vo[0] = o + k * (v0 - o)
+        o = po[1] + vo[1] * dt + ay * hdt2
+        po[1] = o + k * (p1 - o)
+        o = vo[1] + ay * dt
+        vo[1] = o + k * (v1 - o)
+        o = po[2] + vo[2] * dt + az * hdt2
+        po[2] = o + k * (p2 - o)
+        o = vo[2] + az * dt
+        vo[2] = o + k * (v2 - o)
+        acc = self._acc  # Σ f dt, Σ ω dt, Σ dt over the covariance batch
+        acc[0] += fx * dt
+        acc[1] += fy * dt
+        acc[2] += fz * dt
+        acc[3] += wx * dt
+        acc[4] += wy * dt
+        acc[5] += wz * dt
+        acc[6] += dt
+        mag_now = mag is not None and not self.health.fused["imu"] % MAG_DECIMATION
         self._acc_n += 1
         if self._acc_n >= self._batch:
-            mag_now = mag is not None and not self.health.fused["imu"] % 20  # _fuse_mag's decimation
             if self.defer_covariance and not mag_now:
                 self._covariance_due = True  # the controller reads none of P: do it after the setpoint
             else:
                 self._propagate_covariance()
-        if mag is not None:
+        if mag_now:
             self._fuse_mag(mag)
-        self._remember(t)
+        hist = self._history
+        hist.append((t, (p0, p1, p2, v0, v1, v2)))
+        oldest = t - self._history_s
+        while hist[0][0] < oldest:
+            hist.popleft()
         return True
+
+    def _accel_clipped(self, dt: float) -> None:
+        # The velocity change lost is a·dt with |a| beyond the range: σ = 2 × range × dt per
+        # axis, so the first GPS velocity after it is believed, not gated. Without this, a
+        # touchdown at 250 Hz left the estimate descending at 0.6 m/s for 2 s on the ground
+        # (z −0.31 m, GPS velocity gated 7 times; measured).
+        sigma = 2.0 * ACCEL_LIMIT_M_S2 * dt
+        for i in (3, 4, 5):
+            self.P[i, i] += sigma * sigma
 
     def _rotate_body(self, rx, ry, rz) -> None:
         """q ← q ⊗ exp(r), r a body-frame rotation vector (rad)."""
-        ang = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if ang > 1e-12:
-            s = math.sin(0.5 * ang) / ang
-            dw, dx, dy, dz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
-        else:
-            dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-        w, x, y, z = self.q
-        w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
-                      w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        self.q = (w * n, x * n, y * n, z * n)
+        self.q = quat_times_exp(*self.q, rx, ry, rz)
 
     def _propagate_covariance(self) -> None:
-        dt = self._acc_dt
-        f = np.array(self._acc_f) / dt
-        w = np.array(self._acc_w) / dt
-        self._acc_f = [0.0, 0.0, 0.0]
-        self._acc_w = [0.0, 0.0, 0.0]
-        self._acc_dt = 0.0
+        """P ← Φ P Φᵀ + Q over the batch: F = Σ f dt and W = Σ ω dt, so F Δt's blocks are
+        −R[F]× (row i: F × r_i) and −[W]×; Φ's constant parts live in a kept array."""
+        acc = self._acc
+        fx, fy, fz, wx, wy, wz, dt = acc
+        self._acc = [0.0] * 7
         self._acc_n = 0
-        r = np.array(self._rotation())
-        phi = np.eye(12)
-        phi[0:3, 3:6] = np.eye(3) * dt
-        fx = np.array([[0.0, -f[2], f[1]], [f[2], 0.0, -f[0]], [-f[1], f[0], 0.0]])
-        wx = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-        phi[3:6, 6:9] = -r @ fx * dt
-        phi[6:9, 6:9] = np.eye(3) - wx * dt
-        phi[6:9, 9:12] = -np.eye(3) * dt
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation()
+        phi = self._phi
+        phi[_PV] = dt
+        phi[3:6, 6:9] = ((fy * r02 - fz * r01, fz * r00 - fx * r02, fx * r01 - fy * r00),
+                         (fy * r12 - fz * r11, fz * r10 - fx * r12, fx * r11 - fy * r10),
+                         (fy * r22 - fz * r21, fz * r20 - fx * r22, fx * r21 - fy * r20))  # fmt: skip
+        phi[6:9, 6:9] = ((1.0, wz, -wy), (-wz, 1.0, wx), (wy, -wx, 1.0))
+        phi[_THB] = -dt
         P = phi @ self.P @ phi.T
-        idx = np.arange(3)
-        P[3 + idx, 3 + idx] += self._qa * dt
-        P[6 + idx, 6 + idx] += self._qg * dt
-        P[9 + idx, 9 + idx] += self._qb * dt
-        self.P = 0.5 * (P + P.T)
+        P[_DIAG] += self._q_density * dt
+        P += P.T
+        P *= 0.5
+        self.P = P
 
     def _snapshot(self):
-        return (tuple(self.p), tuple(self.v))
+        return (*self.p, *self.v)
 
     # -- corrections --------------------------------------------------------------------
-    def _correct(self, rows: list[int], innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
+    def _correct(self, rows: slice | None, innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
                  h_rows: np.ndarray | None = None) -> bool:  # fmt: skip
-        """Kalman update with H selecting ``rows`` of δx (or explicit ``h_rows``); χ² gated."""
+        """Kalman update with H selecting the ``rows`` slice of δx (or explicit ``h_rows``); χ² gated."""
         P = self.P
         if h_rows is None:
             ph = P[:, rows]
-            s = P[np.ix_(rows, rows)] + np.diag(r_diag)
+            s = P[rows, rows] + np.diag(r_diag)
         else:
             ph = P @ h_rows.T
             s = h_rows @ ph + np.diag(r_diag)
-        s_inv = np.linalg.inv(s)
+        s_inv = _inverse_spd(s)
         if float(innovation @ s_inv @ innovation) > self.cfg.gate_sigma**2 * len(innovation):
             self.health.gated[gate_key] = self.health.gated.get(gate_key, 0) + 1
             return False
@@ -226,8 +295,10 @@ class EskfEstimator(SampleFrontEnd):
         if self._inhibited:
             k[self._inhibited, :] = 0.0  # states no measurement here can observe: not learned
         dx = k @ innovation
-        self.P = P - k @ ph.T
-        self.P = 0.5 * (self.P + self.P.T)
+        P = P - k @ ph.T
+        P += P.T
+        P *= 0.5
+        self.P = P
         self._inject(dx)
         return True
 
@@ -236,13 +307,12 @@ class EskfEstimator(SampleFrontEnd):
             self.p[i] += float(dx[i])
             self.v[i] += float(dx[3 + i])
             self.bias[i] += float(dx[9 + i])
+        self.baro_bias += float(dx[12])
         self._rotate_body(float(dx[6]), float(dx[7]), float(dx[8]))
 
     def _fuse_mag(self, mag) -> None:
-        # Fused at 50 Hz (every 20th sample; update_imu knows this too) with a 0.05 rad (3 deg)
-        # heading noise: the field is disturbed near motors.
-        if self.health.fused["imu"] % 20:
-            return
+        # Fused at 50 Hz (every MAG_DECIMATION-th sample, update_imu decides) with a 0.05 rad
+        # (3 deg) heading noise: the field is disturbed near motors.
         mx, my, mz = mag
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation()
         hx = r00 * mx + r01 * my + r02 * mz
@@ -250,9 +320,9 @@ class EskfEstimator(SampleFrontEnd):
         if hx * hx + hy * hy < 1e-8:
             return
         innov = (self._mag_ref_heading - math.atan2(hy, hx) + math.pi) % (2 * math.pi) - math.pi
-        h = np.zeros((1, 12))
+        h = np.zeros((1, N_ERROR))
         h[0, 6:9] = (r20, r21, r22)
-        if self._correct([], np.array([innov]), np.array([0.05**2]), "mag", h_rows=h):
+        if self._correct(None, np.array([innov]), np.array([0.05**2]), "mag", h_rows=h):
             self.health.fused["mag"] += 1
 
     def position_z(self) -> float:
@@ -262,12 +332,13 @@ class EskfEstimator(SampleFrontEnd):
         pos = np.array(local)
         vel_nwu = np.array(vel)
         past = self._state_at(t)
-        p_then, v_then = past[1] if past else (self.p, self.v)
+        snap = past[1] if past else self._snapshot()
+        p_then, v_then = snap[0:3], snap[3:6]
         cfg = self.cfg
         sh, sv = cfg.gps_pos_sigma_m
-        ok_p = self._correct([0, 1, 2], pos - np.array(p_then), np.array([sh * sh, sh * sh, sv * sv]), "gps_position")
+        ok_p = self._correct(slice(0, 3), pos - np.array(p_then), np.array([sh * sh, sh * sh, sv * sv]), "gps_position")
         # The velocity innovation against the state at validity, corrected by what the position fix just did.
-        ok_v = self._correct([3, 4, 5], vel_nwu - np.array(v_then), np.full(3, cfg.gps_vel_sigma_m_s**2),
+        ok_v = self._correct(slice(3, 6), vel_nwu - np.array(v_then), np.full(3, cfg.gps_vel_sigma_m_s**2),
                              "gps_velocity")  # fmt: skip
         if ok_p:
             self._gps_rejected_since = None
@@ -290,7 +361,10 @@ class EskfEstimator(SampleFrontEnd):
         self.health.fused["gps_resets"] += 1
 
     def _fuse_baro(self, t: float, altitude_m: float) -> bool:
-        return self._correct([2], np.array([altitude_m - self.p[2]]), np.array([self.cfg.baro_sigma_m**2]), "baro")
+        h = np.zeros((1, N_ERROR))
+        h[0, 2] = h[0, 12] = 1.0
+        innovation = np.array([altitude_m - self.p[2] - self.baro_bias])
+        return self._correct(None, innovation, np.array([self.cfg.baro_sigma_m**2]), "baro", h_rows=h)
 
     # -- output -------------------------------------------------------------------------
     def state(self) -> StateEstimate:

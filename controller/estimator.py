@@ -60,6 +60,8 @@ from controller.cascade import StateEstimate
 WGS84_A_M = 6378137.0
 WGS84_E2 = 6.69437999014e-3
 ACCEL_LIMIT_M_S2 = 16 * 9.80665
+#: A reading this close to the range is clipped (a touchdown's impact is one): not a measurement.
+ACCEL_CLIP_M_S2 = 0.999 * ACCEL_LIMIT_M_S2
 GYRO_LIMIT_RAD_S = 35.0
 
 
@@ -163,13 +165,11 @@ class SampleFrontEnd:
         hist = self._history
         if not hist or t < hist[0][0] - 1e-9:
             return None
-        best = hist[0]
-        for entry in hist:
-            if entry[0] <= t + 1e-9:
-                best = entry
-            else:
-                break
-        return best
+        t += 1e-9
+        for entry in reversed(hist):  # from the newest: a fix is a few tens of samples old
+            if entry[0] <= t:
+                return entry
+        return hist[0]
 
     def _set_home(self, lat, lon, alt) -> None:
         lat0 = math.radians(lat)
@@ -188,51 +188,54 @@ class SampleFrontEnd:
             return False
         return True
 
-    def _accept_imu(self, sample):
-        """``(t, accel FLU, gyro FLU, mag FLU or None)`` for a valid IMU sample, else None."""
+    def _begin_imu(self, sample):
+        """Validate and count an IMU sample: ``(t, dt, fx, fy, fz, ωx, ωy, ωz, mag or None)`` in
+        FLU (m/s², rad/s, gauss), dt None on the first one (which initialises the attitude from
+        the specific force and the field), or None if rejected (counted by reason). Runs on
+        every IMU sample: kept lean."""
         t = sample.time_s
         ax, ay, az = sample.accel_frd_m_s2
         gx, gy, gz = sample.gyro_frd_rad_s
-        m_frd = sample.mag_frd_gauss
         # One test for all: a NaN or an infinity anywhere makes the sum non-finite.
         if not math.isfinite(t + ax + ay + az + gx + gy + gz):
             self.health.reject("non_finite")
             return None
-        lim = ACCEL_LIMIT_M_S2
-        if abs(ax) > lim or abs(ay) > lim or abs(az) > lim:
+        lim = ACCEL_CLIP_M_S2
+        if not (-lim < ax < lim and -lim < ay < lim and -lim < az < lim):
             self.health.reject("accel_out_of_range")
+            if math.isfinite(self._last["imu"]):
+                self._accel_clipped(min(t - self._last["imu"], 0.1))
             return None
         lim = GYRO_LIMIT_RAD_S
-        if abs(gx) > lim or abs(gy) > lim or abs(gz) > lim:
+        if not (-lim <= gx <= lim and -lim <= gy <= lim and -lim <= gz <= lim):
             self.health.reject("gyro_out_of_range")
             return None
-        if t <= self._last["imu"]:
+        last = self._last
+        prev = last["imu"]
+        if t <= prev:
             self.health.reject("imu_time_not_increasing")
             return None
         mag = None
+        m_frd = sample.mag_frd_gauss
         if m_frd is not None and self._mag_ref_heading is not None:
             mx, my, mz = m_frd
             if math.isfinite(mx + my + mz):
                 mag = (mx, -my, -mz)
-        return t, (ax, -ay, -az), (gx, -gy, -gz), mag
-
-    def _begin_imu(self, sample):
-        """Accept an IMU sample and count it: ``(t, dt, f, ω, mag)``, dt None on the first one
-        (which initialises the attitude from the specific force and the field), or None if rejected."""
-        accepted = self._accept_imu(sample)
-        if accepted is None:
-            return None
-        t, f, w, mag = accepted
-        prev = self._last["imu"]
-        self._last["imu"] = t
+        last["imu"] = t
         h = self.health
         h.imu_fresh = True
         h.fused["imu"] += 1
         if not h.attitude_initialised:
-            self.q = self._initial_attitude(f, mag)
+            self.q = self._initial_attitude((ax, -ay, -az), mag)
             h.attitude_initialised = True
-            return t, None, f, w, mag
-        return t, min(t - prev, 0.1), f, w, mag  # a gap: integrate no further than 0.1 s at once
+            return t, None, ax, -ay, -az, gx, -gy, -gz, mag
+        dt = t - prev
+        # A gap: integrate no further than 0.1 s at once.
+        return t, (dt if dt < 0.1 else 0.1), ax, -ay, -az, gx, -gy, -gz, mag
+
+    def _accel_clipped(self, dt: float) -> None:
+        """A clipped (or out-of-range) accelerometer sample was dropped: ``dt`` s of specific
+        force are unknown. Nothing here; the ESKF widens its velocity covariance."""
 
     def finish_cycle(self) -> None:
         """Work deferred off the control path (see :attr:`defer_covariance` in the ESKF); a no-op here."""
@@ -344,7 +347,7 @@ class MahonyEstimator(SampleFrontEnd):
         begun = self._begin_imu(sample)
         if begun is None:
             return False
-        t, dt, (fx, fy, fz), (gx, gy, gz), mag = begun
+        t, dt, fx, fy, fz, gx, gy, gz, mag = begun
         if dt is None:
             return True
         cfg = self.cfg

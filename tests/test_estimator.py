@@ -25,18 +25,22 @@ def _config(profile, **kw):
                            gps_vel_sigma_m_s=profile.gps.velocity_noise_m_s, **kw)  # fmt: skip
 
 
-def fly_open_loop(profile, reference, seconds, estimator_cls=EskfEstimator, config_kw=None, sample_filter=None):
-    """Fly with the *true* state in the loop; the estimator only watches (so its errors don't feed back)."""
+def fly_open_loop(profile, reference, seconds, estimator_cls=EskfEstimator, config_kw=None, sample_map=None):
+    """Fly with the *true* state in the loop; the estimator only watches (so its errors don't feed back).
+
+    ``sample_map(sample)``: what the estimator gets instead of each sample (None: nothing)."""
     vehicle = load_vehicle("paper")
     controller = CascadeController(vehicle_model_from_sim(vehicle))
     plant = Plant(vehicle, model="rigid-body")
     suite = SensorSuite(profile, vehicle.gravity_m_s2, HOME, seed=1)
     est = estimator_cls(_config(profile, **(config_kw or {})))
-    log = {"att": [], "pos": [], "vel": [], "t": [], "bias": [], "yaw": []}
+    log = {"att": [], "pos": [], "vel": [], "t": [], "bias": [], "yaw": [], "filter_pos": [], "sigma_pos": []}
     for _ in range(int(seconds * 1000)):
         truth = plant.truth()
         for sample in suite.update(truth):
-            if sample_filter is None or sample_filter(sample):
+            if sample_map is not None:
+                sample = sample_map(sample)
+            if sample is not None:
                 est.update(sample)
         state = est.state()
         q = np.array(truth.quaternion_wxyz)
@@ -46,6 +50,9 @@ def fly_open_loop(profile, reference, seconds, estimator_cls=EskfEstimator, conf
         log["yaw"].append((state.euler_rad[2] - truth.euler_rad[2] + math.pi) % (2 * math.pi) - math.pi)
         log["t"].append(truth.time_s)
         log["bias"].append(list(est.bias))
+        if isinstance(est, EskfEstimator):
+            log["filter_pos"].append(np.subtract(est.p, truth.position_m))
+            log["sigma_pos"].append(est.position_sigma_m())
         out = controller.step(StateEstimate(truth.position_m, truth.velocity_m_s, truth.euler_rad,
                                             truth.body_rate_rad_s), reference.sample(truth.time_s))  # fmt: skip
         plant.step(out.levels.tolist())
@@ -68,6 +75,31 @@ def test_rtk_accuracy_on_hover_and_the_square(reference):
     assert est.health.fused["gps"] >= 390 and not est.health.diverged
 
 
+def test_the_position_error_is_what_the_filters_own_covariance_says():
+    """Consistency: on the square (rtk), the filter's position error per axis has the RMS its
+    covariance predicts. Tracking can't beat this: it is the sensors' information, not a
+    filter defect (the closed-loop note in the README)."""
+    _, log = fly_open_loop(load_sensor_profile("rtk"), paper_square(), 40.0)
+    late = log["t"] > 5.0
+    err = np.sqrt(np.mean(log["filter_pos"][late] ** 2, axis=0))
+    sigma = np.sqrt(np.mean(log["sigma_pos"][late] ** 2, axis=0))
+    np.testing.assert_array_less(0.7 * sigma, err)
+    np.testing.assert_array_less(err, 1.4 * sigma)
+    assert np.all(sigma > 0.004)  # 2 cm GPS at 10 Hz with this IMU: about 6 mm per axis
+
+
+def test_a_clipped_accelerometer_sample_is_dropped_and_widens_the_velocity_covariance():
+    est = EskfEstimator(_config(load_sensor_profile("rtk")))
+    g = 9.80665
+    for k in range(200):
+        est.update(ImuSample(k * 1e-3, (0.0, 0.0, -g), (0.0, 0.0, 0.0), None))
+    v, p_vv = list(est.v), np.diag(est.P)[3:6].copy()
+    assert not est.update(ImuSample(0.2, (0.0, 0.0, -16 * g), (0.0, 0.0, 0.0), None))  # a touchdown's impact
+    assert est.health.rejected == {"accel_out_of_range": 1}
+    assert est.v == v
+    np.testing.assert_allclose(np.diag(est.P)[3:6] - p_vv, (2 * 16 * g * 1e-3) ** 2, rtol=1e-9)
+
+
 def test_standard_gps_position_is_clearly_below_the_gps_noise():
     _, log = fly_open_loop(load_sensor_profile("standard"), paper_square(), 40.0)
     assert rmse(log["pos"][:, :2]) < 0.5 * 0.6  # horizontal, against 0.5 m per axis of GPS noise
@@ -84,8 +116,8 @@ def test_constant_gyro_bias_is_estimated_within_10_percent_in_30_s():
 
 def test_gps_outage_of_5_s_stays_bounded_and_recovers():
     outage = (20.0, 25.0)
-    keep = lambda s: not (isinstance(s, GpsSample) and outage[0] <= s.time_s < outage[1])  # noqa: E731
-    _, log = fly_open_loop(load_sensor_profile("rtk"), hover((0.3, -0.2, 1.0), 0.5), 35.0, sample_filter=keep)
+    drop = lambda s: None if isinstance(s, GpsSample) and outage[0] <= s.time_s < outage[1] else s  # noqa: E731
+    _, log = fly_open_loop(load_sensor_profile("rtk"), hover((0.3, -0.2, 1.0), 0.5), 35.0, sample_map=drop)
     t, err = log["t"], np.linalg.norm(log["pos"], axis=1)
     during = (t >= outage[0]) & (t < outage[1] + 0.2)
     assert err[during].max() < 1.0  # dead reckoning on the IMU for 5 s (measured: 0.11 m)
@@ -108,6 +140,27 @@ def test_a_20_m_barometer_spike_is_rejected_by_the_gate():
             est.update(s)
     assert spiked and est.health.gated["baro"] == 1
     assert abs(est.state().position_m[2]) < 0.05
+
+
+def test_a_barometer_offset_is_estimated_and_leaves_the_altitude_on_gps():
+    """The barometer reads 0.4 m high from t = 5 s (weather, a gust on the port): under the
+    gate, so fused; the baro bias state takes it and z stays on GPS."""
+    prof = load_sensor_profile("rtk")
+    offset_m = 0.4
+
+    def shifted(s):
+        if isinstance(s, BaroSample) and s.time_s >= 5.0:
+            alt = s.pressure_altitude_m + offset_m
+            return replace(s, pressure_pa=isa_pressure_pa(alt), pressure_altitude_m=alt)
+        return s
+
+    est, log = fly_open_loop(prof, hover((0.0, 0.0, 1.0), 0.5), 30.0, sample_map=shifted)
+    late = log["t"] > 20.0
+    assert est.baro_bias == pytest.approx(offset_m, abs=0.04)
+    # Without the state, the baro's share of the altitude (about 1/5 against 3 cm RTK at 10 Hz)
+    # would move z by about 8 cm.
+    assert abs(float(np.mean(log["pos"][late, 2]))) < 0.01
+    assert est.health.gated["baro"] == 0
 
 
 def test_without_a_magnetometer_yaw_drifts_no_faster_than_the_gyro_bias_allows():
@@ -148,16 +201,29 @@ def test_bad_samples_are_rejected_counted_and_never_fused(cls):
 
 
 def test_closed_loop_on_the_estimator_flies_scenario_2():
+    """The controller follows its estimate as well as it follows the truth; what is left of
+    the tracking error is the estimate's own (tracking² ≈ (est−ref)² + (est−truth)²).
+
+    Not asserted, because it does not hold: the issue's tracking within 1.5× of the truth-fed
+    run. The rtk profile's GPS (2 cm, 3 cm, 2 cm/s white at 10 Hz) leaves the estimate 6–8 mm
+    per axis from the truth, in the consistency test's numbers, against a truth-fed tracking
+    of 2.5–2.8 mm (README, tools/estimator_closed_loop.py)."""
     scenario = load_scenario("paper-2", model="rigid-body", duration_s=30.0)
     truth = run_flight(scenario, "ftfosmc", estimator="truth").metrics()
-    est = run_flight(scenario, "ftfosmc", estimator="eskf", sensors="rtk").metrics()
+    flight = run_flight(scenario, "ftfosmc", estimator="eskf", sensors="rtk")
+    est = flight.metrics()
     assert est["finite"] and est["controller_faults"] == 0
     e = est["estimation"]
     assert e["attitude_rmse_deg"] < 1.0 and e["position_rmse_m"] < 0.05 and e["velocity_rmse_m_s"] < 0.1
-    for axis in ("x", "y", "z"):
-        # Bounded by the estimate, not by the law: RTK's 2 cm noise against a 6 mm (2 %) band.
-        assert est["axes"][axis]["rmse"] < 0.02
-        assert est["axes"][axis]["rmse"] < 6 * truth["axes"][axis]["rmse"]
+    rec = flight.record
+    est_ref = np.sqrt(np.mean((rec.est_position - rec.position_ref) ** 2, axis=0))
+    est_err = np.sqrt(np.mean((rec.est_position - rec.position) ** 2, axis=0))
+    for k, axis in enumerate("xyz"):
+        tracking = est["axes"][axis]["rmse"]
+        assert tracking < 0.02
+        assert est_ref[k] < 1.5 * truth["axes"][axis]["rmse"]  # measured 1.18 / 1.38 / 1.27
+        assert tracking < 1.15 * math.hypot(est_ref[k], est_err[k])  # measured 1.05 / 1.05 / 1.00
+        assert all(s is not None for s in est["axes"][axis]["settling_time_s"])  # late, but every leg
     assert sum(est["estimator_health"]["rejected"].values()) == 0
 
 

@@ -90,6 +90,41 @@ def run_ours(cls, stream, prof, home):
     return cost, tilt, full, est
 
 
+class PlainMahony:
+    """The anchor the issue names: Mahony's updateIMU in plain Python floats (no bias, no
+    magnetometer), to put this machine's speed beside the figures measured elsewhere."""
+
+    def __init__(self, kp: float = 1.0, dt: float = 0.001) -> None:
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self.kp, self.dt = kp, dt
+
+    def update_imu(self, gx, gy, gz, ax, ay, az):
+        w, x, y, z = self.q
+        n = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
+        ax, ay, az = ax * n, ay * n, az * n
+        vx, vy, vz = 2 * (x * z - w * y), 2 * (w * x + y * z), w * w - x * x - y * y + z * z
+        ex, ey, ez = ay * vz - az * vy, az * vx - ax * vz, ax * vy - ay * vx
+        gx, gy, gz = gx + self.kp * ex, gy + self.kp * ey, gz + self.kp * ez
+        h = 0.5 * self.dt
+        w, x, y, z = (w + h * (-x * gx - y * gy - z * gz), x + h * (w * gx + y * gz - z * gy),
+                      y + h * (w * gy - x * gz + z * gx), z + h * (w * gz + x * gy - y * gx))  # fmt: skip
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        self.q = (w * n, x * n, y * n, z * n)
+        return self.q
+
+
+def run_plain_mahony(stream):
+    f = PlainMahony()
+    costs = []
+    for s, _ in stream:
+        if isinstance(s, ImuSample):
+            (ax, ay, az), (gx, gy, gz) = s.accel_frd_m_s2, s.gyro_frd_rad_s
+            t0 = time.perf_counter()
+            f.update_imu(gx, -gy, -gz, ax, -ay, -az)
+            costs.append((time.perf_counter() - t0) * 1e6)
+    return costs
+
+
 def run_ahrs(name, stream):
     from ahrs.filters import EKF, Madgwick, Mahony
 
@@ -134,15 +169,20 @@ def main() -> None:
     stream, prof, home = record(args.seconds, args.profile)
     print(f"machine: {platform.machine()}, CPython {platform.python_version()}; {args.seconds:.0f} s of the square, "
           f"profile {args.profile}, gyro bias {BIAS_FRD} rad/s")  # fmt: skip
-    print("\n| filter | µs per IMU update (median) | µs per GPS | µs per baro | tilt RMSE (deg) "
+    print("\n| filter | µs per IMU update (median) | (mean) | µs per GPS | µs per baro | tilt RMSE (deg) "
           "| attitude RMSE (deg) |")  # fmt: skip
-    print("|---|---:|---:|---:|---:|---:|")
+    print("|---|---:|---:|---:|---:|---:|---:|")
     for name, cls in (("ESKF (this project)", EskfEstimator), ("Mahony + KF (this project)", MahonyEstimator)):
         cost, tilt, full, _ = run_ours(cls, stream, prof, home)
         med = {k: statistics.median(v) if v else float("nan") for k, v in cost.items()}
         rms_t = math.sqrt(np.mean(np.square(tilt)))
         rms_f = math.sqrt(np.mean(np.square(full)))
-        print(f"| {name} | {med['imu']:.1f} | {med['gps']:.1f} | {med['baro']:.1f} | {rms_t:.3f} | {rms_f:.3f} |")
+        mean_imu = statistics.fmean(cost["imu"])  # with the covariance batches and magnetometer fusions
+        print(f"| {name} | {med['imu']:.1f} | {mean_imu:.1f} | {med['gps']:.1f} | {med['baro']:.1f} | {rms_t:.3f} "
+              f"| {rms_f:.3f} |")  # fmt: skip
+    plain = run_plain_mahony(stream)
+    print(f"| anchor: Mahony.updateIMU in plain floats | {statistics.median(plain):.1f} | "
+          f"{statistics.fmean(plain):.1f} | - | - | - | - |")  # fmt: skip
     try:
         import ahrs  # noqa: F401
     except ImportError:
@@ -151,7 +191,8 @@ def main() -> None:
     for name in ("Madgwick", "Mahony", "EKF"):
         costs, tilt = run_ahrs(name, stream)
         rms = math.sqrt(np.mean(np.square(tilt)))
-        print(f"| ahrs 0.4 {name} | {statistics.median(costs):.1f} | - | - | {rms:.3f} | - |")
+        print(f"| ahrs 0.4 {name} | {statistics.median(costs):.1f} | {statistics.fmean(costs):.1f} | - | - "
+              f"| {rms:.3f} | - |")  # fmt: skip
 
 
 if __name__ == "__main__":
