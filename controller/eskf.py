@@ -1,18 +1,20 @@
 """Error-state Kalman filter (ESKF) for a GPS-aided multirotor: the default estimator.
 
 Nominal state (controller frame: world NWU z-up, body FLU): position p, velocity v,
-attitude q (body → world), gyro bias b, barometer bias c. Error state, 13 values:
-``δx = [δp, δv, δθ, δb, δc]`` with ``R_true = R (I + [δθ]×)`` (body-frame attitude error).
+attitude q (body → world), gyro bias b, barometer bias c, accelerometer bias along body z
+a_z. Error state, 14 values: ``δx = [δp, δv, δθ, δb, δc, δa_z]`` with
+``R_true = R (I + [δθ]×)`` (body-frame attitude error).
 
 Propagation, on every IMU sample (nominal, plain floats)::
 
-    ω = ω_m − b,   a = R f_m + g,   p += v dt + ½ a dt²,   v += a dt,   q ← q ⊗ exp(ω dt)
+    ω = ω_m − b,   f = f_m − a_z ẑ,   a = R f + g,   p += v dt + ½ a dt²,   v += a dt,
+    q ← q ⊗ exp(ω dt)
 
 and on batches of ``covariance_batch`` samples (covariance, numpy; 5 → 200 Hz at a 1 kHz
 IMU, as PX4's EKF2 downsamples)::
 
-    Φ = I + F Δt,   F = [[0, I, 0, 0, 0], [0, 0, −R[f]×, 0, 0], [0, 0, −[ω]×, −I, 0], 0, 0]
-    P ← Φ P Φᵀ + Q,  Q = diag(0, σa² Δt, σg² Δt, σb² Δt, σc² Δt)
+    Φ = I + F Δt,   F = [[0, I, 0, 0, 0, 0], [0, 0, −R[f]×, 0, 0, −R ẑ], [0, 0, −[ω]×, −I, 0, 0], 0, 0, 0]
+    P ← Φ P Φᵀ + Q,  Q = diag(0, σa² Δt, σg² Δt, σb² Δt, σc² Δt, σaz² Δt)
 
 Why this over the complementary filter (:class:`controller.estimator.MahonyEstimator`,
 kept as ``--estimator mahony``): on a multirotor the accelerometer sees thrust, not
@@ -43,6 +45,13 @@ the altitude, that bias sat in z (measured: −3.4 mm mean z error in scenario 2
 against 7 mm in the filter's own covariance on the square; a 0.4 m baro shift moved z by
 6 cm). GPS height observes z, so c converges and z stays on GPS (tested).
 
+Accelerometer bias, body z only: along the thrust axis a bias is a vertical acceleration
+error that GPS height and the barometer observe in a hover (0.2 m/s² left the estimate
+36 mm low and scenario 2's z tracking at 53 mm; as a state, z is unbiased: tested). Across the
+body it is indistinguishable from tilt unless the vehicle yaws hard, and as three states
+it cost attitude accuracy on the benchmark stream (tilt 0.125° → 0.29°, measured), so the
+horizontal part is left to read as tilt, which is what it does to the position.
+
 Gate lock-out: if GPS position is rejected for ``gps_reset_s`` in a row, the filter
 resets position and velocity to GPS and widens their covariance (counted as
 ``gps_resets``), so one bad stretch cannot lock the estimate out forever.
@@ -58,12 +67,17 @@ from controller.cascade import StateEstimate
 from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd
 
 #: m/s²/√Hz. The velocity propagation errs by more than the accelerometer's white noise:
-#: attitude error × g, vibration, accelerometer bias (not a state here).
+#: attitude error × g, vibration, the horizontal accelerometer bias (not a state).
 ACCEL_PROCESS_NOISE_FLOOR = 0.05
 #: m. The front end's barometer offset is the mean of its first samples (20 × 0.12 m noise
 #: → 3 cm); the filter goes on estimating what is left of it, and the baro's drift.
 BARO_BIAS_INITIAL_SIGMA_M = 0.1
-N_ERROR = 13
+#: m/s². The prior on a calibrated MEMS accelerometer's z bias. 0.2 let the first GPS
+#: velocities (2 cm/s over 0.1 s ≈ 0.2 m/s²) throw it to −0.18 at take-off, and the estimated
+#: acceleration the position law uses with it: 21/21/31 mm tracking at 250 Hz instead of
+#: 7/8/8 (measured); 0.1 still learns a 0.2 bias within 1 % in 30 s (tested).
+ACCEL_BIAS_INITIAL_SIGMA = 0.1
+N_ERROR = 14  # δp, δv, δθ, δb (gyro), δc (baro), δa_z (accelerometer bias along body z)
 _PV = (np.arange(0, 3), np.arange(3, 6))  # Φ's ∂p/∂v diagonal
 _THB = (np.arange(6, 9), np.arange(9, 12))  # Φ's ∂θ/∂b diagonal
 _DIAG = (np.arange(N_ERROR), np.arange(N_ERROR))
@@ -106,7 +120,7 @@ class EskfEstimator(SampleFrontEnd):
     def __init__(self, config: EstimatorConfig | None = None, *, gyro_noise_density: float = 1e-4,
                  gyro_bias_random_walk: float = 2e-5, accel_noise_density: float = 2e-3,
                  covariance_batch: int = 5, gps_reset_s: float = 2.0, output_tau_s: float = 0.25,
-                 baro_bias_random_walk: float = 2e-3) -> None:  # fmt: skip
+                 baro_bias_random_walk: float = 2e-3, accel_bias_random_walk: float = 3e-4) -> None:  # fmt: skip
         super().__init__(config)
         self.health.gated["mag"] = 0
         self.health.fused["mag"] = 0
@@ -120,6 +134,7 @@ class EskfEstimator(SampleFrontEnd):
         self._history_s = self.cfg.history_s
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.bias = [0.0, 0.0, 0.0]
+        self.accel_bias_z = 0.0  # m/s², body z (up): the accelerometer's z reads f_z + this
         self.rate = (0.0, 0.0, 0.0)
         self.accel = (0.0, 0.0, 0.0)  # world acceleration from the last IMU sample
         # Process noise: accelerometer white noise inflated for unmodelled effects (vibration, accel bias).
@@ -128,9 +143,12 @@ class EskfEstimator(SampleFrontEnd):
         self._qb = max(gyro_bias_random_walk, 1e-6) ** 2
         self.baro_bias = 0.0  # m: barometric altitude minus true altitude, beyond the front end's offset
         self._qbb = baro_bias_random_walk**2
-        self._q_density = np.array([0.0] * 3 + [self._qa] * 3 + [self._qg] * 3 + [self._qb] * 3 + [self._qbb])
+        qab = max(accel_bias_random_walk, 1e-5) ** 2
+        self._q_density = np.array([0.0] * 3 + [self._qa] * 3 + [self._qg] * 3 + [self._qb] * 3 + [self._qbb]
+                                   + [qab])  # fmt: skip
         self._phi = np.eye(N_ERROR)
-        self.P = np.diag([1.0] * 3 + [0.25] * 3 + [0.05**2] * 3 + [0.02**2] * 3 + [BARO_BIAS_INITIAL_SIGMA_M**2])
+        self.P = np.diag([1.0] * 3 + [0.25] * 3 + [0.05**2] * 3 + [0.02**2] * 3 + [BARO_BIAS_INITIAL_SIGMA_M**2]
+                         + [ACCEL_BIAS_INITIAL_SIGMA**2])  # fmt: skip
         self._batch = covariance_batch
         # A real-time loop sets this: the covariance step (numpy, every ``covariance_batch``-th
         # sample) then waits for :meth:`finish_cycle`, called once the setpoint is out, and the
@@ -177,6 +195,7 @@ class EskfEstimator(SampleFrontEnd):
         if dt is None:
             self._remember(t)
             return True
+        fz -= self.accel_bias_z
         b = self.bias
         wx, wy, wz = gx - b[0], gy - b[1], gz - b[2]
         qw, qx, qy, qz = self.q
@@ -267,6 +286,7 @@ class EskfEstimator(SampleFrontEnd):
                          (fy * r22 - fz * r21, fz * r20 - fx * r22, fx * r21 - fy * r20))  # fmt: skip
         phi[6:9, 6:9] = ((1.0, wz, -wy), (-wz, 1.0, wx), (wy, -wx, 1.0))
         phi[_THB] = -dt
+        phi[3:6, 13] = (-r02 * dt, -r12 * dt, -r22 * dt)
         P = phi @ self.P @ phi.T
         P[_DIAG] += self._q_density * dt
         P += P.T
@@ -308,6 +328,7 @@ class EskfEstimator(SampleFrontEnd):
             self.v[i] += float(dx[3 + i])
             self.bias[i] += float(dx[9 + i])
         self.baro_bias += float(dx[12])
+        self.accel_bias_z += float(dx[13])
         self._rotate_body(float(dx[6]), float(dx[7]), float(dx[8]))
 
     def _fuse_mag(self, mag) -> None:

@@ -114,6 +114,20 @@ def test_constant_gyro_bias_is_estimated_within_10_percent_in_30_s():
     np.testing.assert_array_less(np.abs(log["bias"][-1] - want), 0.1 * np.abs(want))
 
 
+def test_accelerometer_z_bias_is_estimated_and_keeps_the_altitude():
+    """A board's accelerometer bias, (0.1, −0.1, 0.2) m/s² FRD: z (the thrust axis) is a state;
+    the horizontal part reads as tilt, which is what it does to the position. Without the
+    state, 0.2 m/s² along z left the estimate 36 mm low and scenario 2's z tracking at 53 mm."""
+    prof = load_sensor_profile("rtk")
+    bias_frd = (0.1, -0.1, 0.2)
+    prof = replace(prof, imu=replace(prof.imu, accel_bias_initial=bias_frd))
+    est, log = fly_open_loop(prof, paper_square(), 30.0)
+    assert est.accel_bias_z == pytest.approx(-bias_frd[2], rel=0.1)  # FRD z down = FLU z up, negated
+    late = log["t"] > 15.0
+    assert abs(float(np.mean(log["pos"][late, 2]))) < 0.005
+    assert rmse(log["pos"][late]) < 0.02
+
+
 def test_gps_outage_of_5_s_stays_bounded_and_recovers():
     outage = (20.0, 25.0)
     drop = lambda s: None if isinstance(s, GpsSample) and outage[0] <= s.time_s < outage[1] else s  # noqa: E731

@@ -1,11 +1,13 @@
 """Closed loop on the estimator against the truth-fed run, and what GPS it would take.
 
     python tools/estimator_closed_loop.py [--seconds 60] [--scales 1 0.5 0.25 0]
+                                          [--accel-bias-frd BX BY BZ]
 
 The paper's scenario 2 on the rigid-body model at 1 kHz, FTFOSMC, flown once on the true
 state and then on the ESKF fed the ``rtk`` profile's sensors with the GPS noise (position,
 height and velocity together) scaled by each factor (1 = the profile as shipped; 0 = no GPS
-noise, the rest of the sensors unchanged). Per axis:
+noise, the rest of the sensors unchanged); ``--accel-bias-frd`` gives the accelerometer a
+constant bias (m/s², FRD) in every estimator-fed run. Per axis:
 
 * tracking = RMSE of truth − reference (what the issue's 1.5× is about), and its ratio to
   the truth-fed run;
@@ -33,8 +35,9 @@ from sim.sensors import load_sensor_profile
 AXES = ("x", "y", "z")
 
 
-def scaled_rtk(scale: float):
+def scaled_rtk(scale: float, accel_bias_frd=(0.0, 0.0, 0.0)):
     prof = load_sensor_profile("rtk")
+    prof = replace(prof, imu=replace(prof.imu, accel_bias_initial=tuple(accel_bias_frd)))
     g = prof.gps
     gps = replace(g, horizontal_noise_m=g.horizontal_noise_m * scale, vertical_noise_m=g.vertical_noise_m * scale,
                   velocity_noise_m_s=g.velocity_noise_m_s * scale)  # fmt: skip
@@ -54,12 +57,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--scales", type=float, nargs="+", default=[1.0, 0.5, 0.25, 0.0])
+    parser.add_argument("--accel-bias-frd", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("BX", "BY", "BZ"))
     args = parser.parse_args()
     sc = load_scenario("paper-2", model="rigid-body", duration_s=args.seconds)
     truth = run_flight(sc, "ftfosmc", estimator="truth").metrics()
     base = np.array([truth["axes"][a]["rmse"] for a in AXES])
     print(f"machine: {platform.machine()}, CPython {platform.python_version()}; scenario 2, rigid body, "
-          f"{args.seconds:.0f} s at 1 kHz, FTFOSMC")  # fmt: skip
+          f"{args.seconds:.0f} s at 1 kHz, FTFOSMC; accelerometer bias {tuple(args.accel_bias_frd)} "
+          "m/s² FRD")  # fmt: skip
     print("\nx / y / z, mm (ratio: tracking over the truth-fed run's)\n")
     print("| state fed to the controller | tracking | ratio | est−ref | est err | legs settled |")
     print("|---|---:|---:|---:|---:|---:|")
@@ -70,7 +75,7 @@ def main() -> None:
     legs = " / ".join(legs_settled(truth, a) for a in AXES)
     print(f"| truth | {fmt(base)} | 1 / 1 / 1 | {fmt(base)} | 0 | {legs} |")
     for scale in args.scales:
-        prof = scaled_rtk(scale)
+        prof = scaled_rtk(scale, args.accel_bias_frd)
         flight = run_flight(replace(sc, plant=replace(sc.plant, sensors=prof)), "ftfosmc", estimator="eskf")
         m = flight.metrics()
         rec = flight.record
