@@ -64,7 +64,7 @@ import math
 import numpy as np
 
 from controller.cascade import StateEstimate
-from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd
+from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd, quat_times_exp
 
 #: m/s²/√Hz. The velocity propagation errs by more than the accelerometer's white noise:
 #: attitude error × g, vibration, the horizontal accelerometer bias (not a state).
@@ -101,21 +101,6 @@ def _inverse_spd(s: np.ndarray) -> np.ndarray:
     return np.array(((c00, c01, c02), (c01, c11, c12), (c02, c12, c22))) * inv_det
 
 
-def quat_times_exp(w, x, y, z, rx, ry, rz) -> tuple[float, float, float, float]:
-    """``q ⊗ exp(r)``, normalised: q = (w, x, y, z), r a body-frame rotation vector (rad)."""
-    ang2 = rx * rx + ry * ry + rz * rz
-    if ang2 > 1e-24:
-        ang = math.sqrt(ang2)
-        s = math.sin(0.5 * ang) / ang
-        dw, dx, dy, dz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
-    else:
-        dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
-    w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
-                  w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
-    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-    return (w * n, x * n, y * n, z * n)
-
-
 class EskfEstimator(SampleFrontEnd):
     def __init__(self, config: EstimatorConfig | None = None, *, gyro_noise_density: float = 1e-4,
                  gyro_bias_random_walk: float = 2e-5, accel_noise_density: float = 2e-3,
@@ -131,7 +116,6 @@ class EskfEstimator(SampleFrontEnd):
         self.v_out = [0.0, 0.0, 0.0]
         self._output_gain = 1.0 / output_tau_s if output_tau_s > 0 else math.inf  # 1/s
         self._gravity = self.cfg.gravity_m_s2
-        self._history_s = self.cfg.history_s
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.bias = [0.0, 0.0, 0.0]
         self.accel_bias_z = 0.0  # m/s², body z (up): the accelerometer's z reads f_z + this
@@ -251,7 +235,7 @@ class EskfEstimator(SampleFrontEnd):
                 self._propagate_covariance()
         if mag_now:
             self._fuse_mag(mag)
-        hist = self._history
+        hist = self._history  # _remember(t), written out with the snapshot already in locals
         hist.append((t, (p0, p1, p2, v0, v1, v2)))
         oldest = t - self._history_s
         while hist[0][0] < oldest:

@@ -127,6 +127,21 @@ class _AxisFilter:
         self.pvv = pvv + q * dt
 
 
+def quat_times_exp(w, x, y, z, rx, ry, rz) -> tuple[float, float, float, float]:
+    """``q ⊗ exp(r)``, normalised: q = (w, x, y, z), r a body-frame rotation vector (rad)."""
+    ang2 = rx * rx + ry * ry + rz * rz
+    if ang2 > 1e-24:
+        ang = math.sqrt(ang2)
+        s = math.sin(0.5 * ang) / ang
+        dw, dx, dy, dz = math.cos(0.5 * ang), rx * s, ry * s, rz * s
+    else:
+        dw, dx, dy, dz = 1.0, 0.5 * rx, 0.5 * ry, 0.5 * rz
+    w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
+                  w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
+    n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+    return (w * n, x * n, y * n, z * n)
+
+
 class SampleFrontEnd:
     """What every estimator here does with a board sample before fusing it.
 
@@ -149,6 +164,7 @@ class SampleFrontEnd:
         mf = self.cfg.mag_field_ned_gauss
         self._mag_ref_heading = None if mf is None else math.atan2(-mf[1], mf[0])  # NWU heading of the field
         self._history: deque = deque()  # (t, snapshot) over the last history_s, for delayed GPS fixes
+        self._history_s = self.cfg.history_s
 
     def _snapshot(self):
         """What a delayed measurement needs of the state at a past time (per filter)."""
@@ -157,7 +173,7 @@ class SampleFrontEnd:
     def _remember(self, t: float) -> None:
         hist = self._history
         hist.append((t, self._snapshot()))
-        while hist and hist[0][0] < t - self.cfg.history_s:
+        while hist and hist[0][0] < t - self._history_s:
             hist.popleft()
 
     def _state_at(self, t: float):
@@ -389,17 +405,8 @@ class MahonyEstimator(SampleFrontEnd):
         wx = gx - b[0] + cfg.kp * ex + cfg.kp_mag * mxb
         wy = gy - b[1] + cfg.kp * ey + cfg.kp_mag * myb
         wz = gz - b[2] + cfg.kp * ez + cfg.kp_mag * mzb
-        # q ← q ⊗ exp(½ ω dt), exact for a constant rate over the step.
-        ang = math.sqrt(wx * wx + wy * wy + wz * wz) * dt
-        if ang > 1e-12:
-            sn = math.sin(0.5 * ang) / (ang / dt)
-            dw, dx, dy, dz = math.cos(0.5 * ang), wx * sn, wy * sn, wz * sn
-        else:
-            dw, dx, dy, dz = 1.0, 0.5 * wx * dt, 0.5 * wy * dt, 0.5 * wz * dt
-        w, x, y, z = (w * dw - x * dx - y * dy - z * dz, w * dx + x * dw + y * dz - z * dy,
-                      w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
-        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
-        self.q = (w * n, x * n, y * n, z * n)
+        # q ← q ⊗ exp(ω dt), exact for a constant rate over the step.
+        self.q = quat_times_exp(w, x, y, z, wx * dt, wy * dt, wz * dt)
         self.rate = (gx - b[0], gy - b[1], gz - b[2])
         # Translation: world acceleration from the (pre-update) attitude.
         aw = (r00 * fx + r01 * fy + r02 * fz, r10 * fx + r11 * fy + r12 * fz,

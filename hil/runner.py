@@ -148,7 +148,8 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
     imu = profile.imu
     return EskfEstimator(cfg, gyro_noise_density=imu.gyro_noise_density,
                          gyro_bias_random_walk=imu.gyro_bias_random_walk,
-                         accel_noise_density=imu.accel_noise_density)  # fmt: skip
+                         accel_noise_density=imu.accel_noise_density,
+                         accel_bias_random_walk=imu.accel_bias_random_walk)  # fmt: skip
 
 
 def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None,

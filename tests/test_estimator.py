@@ -235,8 +235,8 @@ def test_closed_loop_on_the_estimator_flies_scenario_2():
     for k, axis in enumerate("xyz"):
         tracking = est["axes"][axis]["rmse"]
         assert tracking < 0.02
-        assert est_ref[k] < 1.5 * truth["axes"][axis]["rmse"]  # measured 1.18 / 1.38 / 1.27
-        assert tracking < 1.15 * math.hypot(est_ref[k], est_err[k])  # measured 1.05 / 1.05 / 1.00
+        assert est_ref[k] < 1.5 * truth["axes"][axis]["rmse"]  # measured 1.18 / 1.38 / 1.28
+        assert tracking < 1.15 * math.hypot(est_ref[k], est_err[k])  # measured 1.05 / 1.05 / 0.99
         assert all(s is not None for s in est["axes"][axis]["settling_time_s"])  # late, but every leg
     assert sum(est["estimator_health"]["rejected"].values()) == 0
 
