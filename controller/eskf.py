@@ -27,10 +27,17 @@ Measurements (scalar or 3-vector, each with a χ² gate at ``gate_sigma``): GPS 
 and velocity (``H`` selects δp or δv), barometric altitude (``z + c``: δp_z + δc), and the magnetometer
 heading (``H = [0, 0, R₂, 0]``: a body error δθ changes the yaw by ``(R δθ)_z``).
 
-GPS delay: the innovation is formed against the nominal state buffered at the fix's time
-of validity; the gain uses the current covariance and the correction is applied now
-(errors in p and v change little over a 50–200 ms delay; the same approximation as
-most flight-stack EKFs without a full delayed-horizon filter).
+GPS delay (Larsen's measurement extrapolation): the filter keeps, over ``history_s``, the
+nominal state at every IMU sample and, at every covariance step, P and that step's Φ. A
+fix valid at ``t_v`` is compared with the nominal state buffered at ``t_v``; its gate and
+innovation covariance use ``P_v`` (the covariance then), and the correction reaches the
+present through ``M = Π Φ`` over the steps since ``t_v``: ``K = M P_v Hᵀ S⁻¹``,
+``P ← P − K S Kᵀ``. Exact for the linearised filter up to the process noise over the
+delay. The earlier shortcut (the current P's gain applied to the past innovation) is right
+only while the cross-covariances do not change over the delay: with a 200 ms delay (a
+standard receiver's, jMAVSim's) the take-off's changing specific force turned the tilt
+corrections around and the flight crashed (rtk noise, scenario 2 at 250 Hz: 82 m RMSE,
+measured; now within 2× of the 50 ms flight, tested).
 
 Output predictor: the controller is not given the filter's state, whose position and
 velocity step at every GPS correction, but an output state propagated with the same IMU
@@ -60,6 +67,7 @@ resets position and velocity to GPS and widens their covariance (counted as
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -150,6 +158,18 @@ class EskfEstimator(SampleFrontEnd):
         self._inhibited = [8, 11] if self._mag_ref_heading is None else []
         self._gps_rejected_since: float | None = None
         self._gps_reset_s = gps_reset_s
+        # (t, Φ of the covariance step that ended at t, P after it), over history_s: delayed fusion.
+        self._cov_history: deque = deque()
+        self._t_last = 0.0
+        # Σ of the covariance reductions by present-time corrections (barometer, magnetometer), and
+        # (t, Σ after) per correction: what a buffered P lacks when a delayed fix uses it.
+        self._reduced = np.zeros((N_ERROR, N_ERROR))
+        self._reductions: deque = deque()
+        self._reduction_floor = self._reduced
+        # Σ of the (p, v) corrections injected, and (t, Σ after) per injection over history_s.
+        self._injected = (0.0,) * 6
+        self._injections: deque = deque()
+        self._injection_floor = (0.0,) * 6  # Σ before the oldest kept injection
 
     def _rotation(self):
         w, x, y, z = self.q
@@ -176,6 +196,7 @@ class EskfEstimator(SampleFrontEnd):
         if begun is None:
             return False
         t, dt, fx, fy, fz, gx, gy, gz, mag = begun
+        self._t_last = t
         if dt is None:
             self._remember(t)
             return True
@@ -276,6 +297,12 @@ class EskfEstimator(SampleFrontEnd):
         P += P.T
         P *= 0.5
         self.P = P
+        hist = self._cov_history
+        t = self._t_last
+        hist.append([t, phi.copy(), P])
+        oldest = t - self._history_s
+        while hist[0][0] < oldest:
+            hist.popleft()
 
     def _snapshot(self):
         return (*self.p, *self.v)
@@ -299,14 +326,26 @@ class EskfEstimator(SampleFrontEnd):
         if self._inhibited:
             k[self._inhibited, :] = 0.0  # states no measurement here can observe: not learned
         dx = k @ innovation
-        P = P - k @ ph.T
+        reduction = k @ ph.T
+        P = P - reduction
         P += P.T
         P *= 0.5
         self.P = P
+        self._reduced = self._reduced + reduction
+        red = self._reductions
+        red.append((self._t_last, self._reduced))
+        while red[0][0] < self._t_last - self._history_s:
+            self._reduction_floor = red.popleft()[1]
         self._inject(dx)
         return True
 
     def _inject(self, dx) -> None:
+        c = self._injected
+        self._injected = tuple(c[k] + float(dx[k]) for k in range(6))
+        inj = self._injections
+        inj.append((self._t_last, self._injected))
+        while inj[0][0] < self._t_last - self._history_s:
+            self._injection_floor = inj.popleft()[1]
         for i in (0, 1, 2):
             self.p[i] += float(dx[i])
             self.v[i] += float(dx[3 + i])
@@ -333,18 +372,116 @@ class EskfEstimator(SampleFrontEnd):
     def position_z(self) -> float:
         return self.p[2]
 
+    def _past_covariance(self, t: float):
+        """``[P_v, M, later]`` for a measurement valid at ``t``: the covariance after the last
+        covariance step at or before ``t``, the product of the steps' Φ since, and those later
+        history entries; None if none is buffered (then the plain update, M = I)."""
+        hist = self._cov_history
+        if not hist or t < hist[0][0] - 1e-9 or t >= hist[-1][0] - 1e-9:
+            return None
+        later = []
+        m = None
+        for entry in reversed(hist):
+            if entry[0] <= t + 1e-9:
+                later.reverse()
+                return [entry[2] - self._reduced_since(entry[0]), m, later]
+            later.append(entry)
+            m = entry[1] if m is None else m @ entry[1]
+        return None
+
+    def _reduced_since(self, t: float) -> np.ndarray:
+        """Σ of the present-time covariance reductions made after ``t`` (what a P buffered at
+        ``t`` lacks). Without it a delayed fix took a gain from a P that never had the
+        barometer's corrections and drove the vertical variance negative (measured)."""
+        then = self._reduction_floor
+        for t_red, total in reversed(self._reductions):
+            if t_red < t:
+                then = total
+                break
+        return self._reduced - then
+
+    def _correct_delayed(self, rows: slice, innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
+                         past: list) -> np.ndarray | None:  # fmt: skip
+        """Kalman update of the present state by a measurement of the ``rows`` of δx at a past
+        time (``past`` from :meth:`_past_covariance`). The buffered covariances after that time
+        take the correction too: a fix that arrives after the next one's time of validity (a
+        200 ms delay at 10 Hz) must not be fused as if the earlier fix had never been (its gain
+        would be twice too large). ``past`` is updated in place, so a second measurement of
+        the same time uses the first's result. Returns the past-frame correction
+        ``P_v Hᵀ S⁻¹ ν`` (None: gated)."""
+        p_v, m, later = past
+        ph_v = p_v[:, rows]
+        s = p_v[rows, rows] + np.diag(r_diag)
+        s_inv = _inverse_spd(s)
+        if float(innovation @ s_inv @ innovation) > self.cfg.gate_sigma**2 * len(innovation):
+            self.health.gated[gate_key] = self.health.gated.get(gate_key, 0) + 1
+            return None
+        k_v = ph_v @ s_inv  # the gain at the time of validity
+        # P ← P − K (M P_v Hᵀ)ᵀ, K = M P_v Hᵀ S⁻¹: the plain update's form with the cross-covariance
+        # carried by M; rows of inhibited states zeroed as in :meth:`_correct`.
+        inhibited = self._inhibited
+        cross = ph_v
+        for entry in later:  # the buffered covariances since, each with the gain carried to it
+            cross = entry[1] @ cross
+            kj = cross @ s_inv
+            if inhibited:
+                kj[inhibited, :] = 0.0
+            pj = entry[2] - kj @ cross.T
+            entry[2] = 0.5 * (pj + pj.T)
+        cross = m @ ph_v  # carried to the present
+        k = cross @ s_inv
+        if inhibited:
+            k[inhibited, :] = 0.0
+            k_v[inhibited, :] = 0.0
+        P = self.P - k @ cross.T
+        P += P.T
+        P *= 0.5
+        self.P = P
+        self._inject(k @ innovation)
+        past[0] = p_v - k_v @ ph_v.T
+        return k_v @ innovation
+
+    def _snapshot_at(self, t: float):
+        """The nominal (p, v) at time ``t`` as the filter now knows it: the buffered state plus
+        every correction injected since it was buffered (as an offset). Without them, a fix that
+        arrived after a later fix's time of validity (a 200 ms delay at 10 Hz), and every
+        barometer correction over the delay, were missing from that later fix's innovation:
+        the static estimate wandered 3-8 cm and GPS was gated 35 times in 20 s (measured)."""
+        entry = self._state_at(t)
+        if entry is None:
+            return self._snapshot()
+        t_i, snap = entry
+        c_then = (0.0,) * 6
+        for t_inj, c in reversed(self._injections):
+            if t_inj < t_i:
+                c_then = c
+                break
+        else:
+            c_then = self._injection_floor
+        c_now = self._injected
+        return tuple(snap[k] + c_now[k] - c_then[k] for k in range(6))
+
     def _fuse_gps(self, t: float, local, vel) -> bool:
         pos = np.array(local)
         vel_nwu = np.array(vel)
-        past = self._state_at(t)
-        snap = past[1] if past else self._snapshot()
-        p_then, v_then = snap[0:3], snap[3:6]
+        snap = self._snapshot_at(t)
+        p_then, v_then = np.array(snap[0:3]), np.array(snap[3:6])
         cfg = self.cfg
         sh, sv = cfg.gps_pos_sigma_m
-        ok_p = self._correct(slice(0, 3), pos - np.array(p_then), np.array([sh * sh, sh * sh, sv * sv]), "gps_position")
-        # The velocity innovation against the state at validity, corrected by what the position fix just did.
-        ok_v = self._correct(slice(3, 6), vel_nwu - np.array(v_then), np.full(3, cfg.gps_vel_sigma_m_s**2),
-                             "gps_velocity")  # fmt: skip
+        r_pos = np.array([sh * sh, sh * sh, sv * sv])
+        r_vel = np.full(3, cfg.gps_vel_sigma_m_s**2)
+        cov = self._past_covariance(t)
+        if cov is None:  # no delay to speak of (or older than the buffer): the plain update
+            ok_p = self._correct(slice(0, 3), pos - p_then, r_pos, "gps_position")
+            ok_v = self._correct(slice(3, 6), vel_nwu - v_then, r_vel, "gps_velocity")
+        else:
+            past = cov
+            dx_v = self._correct_delayed(slice(0, 3), pos - p_then, r_pos, "gps_position", past)
+            ok_p = dx_v is not None
+            if ok_p:
+                v_then = v_then + dx_v[3:6]  # the velocity at validity, as the position fix corrected it
+            dx_v2 = self._correct_delayed(slice(3, 6), vel_nwu - v_then, r_vel, "gps_velocity", past)
+            ok_v = dx_v2 is not None
         if ok_p:
             self._gps_rejected_since = None
         else:
@@ -363,6 +500,11 @@ class EskfEstimator(SampleFrontEnd):
         self.P[:, 0:6] = 0.0
         self.P[0:6, 0:6] = np.diag([sh * sh, sh * sh, sv * sv] + [max(self.cfg.gps_vel_sigma_m_s, 0.1) ** 2] * 3)
         self._history.clear()
+        self._cov_history.clear()
+        self._injections.clear()
+        self._injection_floor = self._injected
+        self._reductions.clear()
+        self._reduction_floor = self._reduced
         self.health.fused["gps_resets"] += 1
 
     def _fuse_baro(self, t: float, altitude_m: float) -> bool:

@@ -87,6 +87,9 @@ class EstimatorConfig:
     baro_sigma_m: float = 0.15
     gate_sigma: float = 5.0  # innovation gate, in standard deviations
     history_s: float = 0.5  # longest GPS delay handled
+    # How long before its stamp a GPS fix was valid: 0 for a source that stamps the time of
+    # validity (the bundled board), the receiver's delay for one that stamps on sending (jMAVSim).
+    gps_stamp_delay_s: float = 0.0
     baro_calibration_samples: int = 20
     accel_compensation_hz: float = 1.0  # low-pass of the GPS-derived acceleration fed to the attitude filter
     gps_tilt_gain: float = 2.0  # c of the velocity-aided tilt correction (dimensionless)
@@ -258,7 +261,7 @@ class SampleFrontEnd:
 
     def update_gps(self, sample) -> bool:
         self.finish_cycle()
-        t = sample.time_s
+        t = sample.time_s - self.cfg.gps_stamp_delay_s
         vel = sample.vel_ned_m_s
         if not self._finite((t, sample.lat_deg, sample.lon_deg, sample.alt_m, *vel)):
             return False

@@ -29,7 +29,7 @@ class BaroSample:
 
 @dataclass(frozen=True)
 class GpsSample:
-    time_s: float  # time of validity; the sample becomes available delay_s later
+    time_s: float  # time of validity (a source that stamps on sending: the estimator is told the delay)
     lat_deg: float
     lon_deg: float
     alt_m: float  # AMSL

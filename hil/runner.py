@@ -142,6 +142,8 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
         mag_field_ned_gauss=home.mag_field_ned_gauss,
         gps_pos_sigma_m=(sh, sv), gps_vel_sigma_m_s=max(profile.gps.velocity_noise_m_s, 0.01),
         baro_sigma_m=max(profile.baro.noise_pa / 12.0, 0.05),
+        gps_stamp_delay_s=profile.gps.stamp_delay_s,
+        history_s=max(0.5, profile.gps.delay_s + 0.3),
     )  # fmt: skip
     if kind == "mahony":
         return MahonyEstimator(cfg)

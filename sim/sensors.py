@@ -80,6 +80,22 @@ class GpsConfig:
     correlation_time_s: float
     fix_type: int
     satellites: int
+    # "validity": a fix is stamped with the time it was measured (what this board sends);
+    # "arrival": with the time it is sent, ``delay_s`` later (jMAVSim's HIL_GPS).
+    stamp: str = "validity"
+    fix_after_s: float = 0.0  # no fix (fix_type 1) before this time: a receiver's cold start
+
+    def __post_init__(self) -> None:
+        if self.stamp not in GPS_STAMPS:
+            raise ConfigError(f"gps.stamp: {self.stamp!r}; expected one of {', '.join(GPS_STAMPS)}")
+
+    @property
+    def stamp_delay_s(self) -> float:
+        """How long before its stamp a fix was valid (what the estimator must be told)."""
+        return self.delay_s if self.stamp == "arrival" else 0.0
+
+
+GPS_STAMPS = ("validity", "arrival")
 
 
 @dataclass(frozen=True)
@@ -133,6 +149,8 @@ def parse_sensor_profile(section: Section) -> SensorProfile:
             correlation_time_s=gps.number("correlation_time_s", 0.0, ge=0.0),
             fix_type=gps.integer("fix_type", 3, ge=0),
             satellites=gps.integer("satellites", 12, ge=0),
+            stamp=gps.string("stamp", "validity", choices=GPS_STAMPS),
+            fix_after_s=gps.number("fix_after_s", 0.0, ge=0.0),
         ),
     )
 
@@ -318,8 +336,14 @@ class Gps:
         """The fix that becomes available now, if any (measured ``delay_s`` ago)."""
         if self._schedule.due(truth.time_s):
             self._pending.append(self.measure(truth))
-        if self._pending and truth.time_s + 1e-9 >= self._pending[0].time_s + self.cfg.delay_s:
-            return self._pending.pop(0)
+        cfg = self.cfg
+        if self._pending and truth.time_s + 1e-9 >= self._pending[0].time_s + cfg.delay_s:
+            fix = self._pending.pop(0)
+            if fix.time_s < cfg.fix_after_s:
+                fix = replace(fix, fix_type=1, satellites=min(fix.satellites, 3))
+            if cfg.stamp == "arrival":
+                fix = replace(fix, time_s=truth.time_s)
+            return fix
         return None
 
     def local_from_fix(self, sample: GpsSample) -> tuple[float, float, float]:

@@ -267,3 +267,46 @@ def test_deferred_covariance_step_gives_the_same_estimate_bit_for_bit():
         later.finish_cycle()
     assert deferred_steps > 400
     assert np.array_equal(later.P, now.P) and later.q == now.q
+
+
+def _with_gps(profile, **kw):
+    return replace(profile, gps=replace(profile.gps, **kw))
+
+
+def _tracking(scenario, sensors):
+    scenario.plant.sensors = sensors
+    m = run_flight(scenario, "ftfosmc", estimator="eskf").metrics()
+    return np.array([m["axes"][a]["rmse"] for a in "xyz"]), m
+
+
+def test_a_200_ms_gps_delay_tracks_scenario_2_within_twice_the_50_ms_flight():
+    """Delayed fusion (Larsen's extrapolation, with the corrections made over the delay carried
+    to the buffered states): measured 9.4/8.3/9.5 mm against 8.2/7.7/8.3 at 50 ms (250 Hz);
+    the shortcut it replaced crashed (82 m RMSE)."""
+    scenario = load_scenario("paper-2")
+    scenario.plant.rate_hz = 250.0
+    rtk = scenario.plant.sensors
+    base, _ = _tracking(scenario, rtk)
+    slow, m = _tracking(scenario, _with_gps(rtk, delay_s=0.2))
+    assert np.all(slow < 2.0 * base), (slow, base)
+    assert m["estimation"]["position_rmse_m"] < 0.03
+    assert sum(m["estimator_health"]["gated"].values()) < 5
+
+
+def test_a_source_that_stamps_gps_on_sending_is_told_its_delay(monkeypatch):
+    """jMAVSim stamps HIL_GPS when it sends it: the profile says so, and the estimator takes the
+    delay off the stamp. Told, the flight is the validity-stamped one; not told, it is worse."""
+    scenario = load_scenario("paper-2", duration_s=25.0)
+    scenario.plant.rate_hz = 250.0
+    rtk = _with_gps(scenario.plant.sensors, delay_s=0.2)
+    validity, _ = _tracking(scenario, rtk)
+    arrival = _with_gps(rtk, stamp="arrival")
+    assert arrival.gps.stamp_delay_s == 0.2
+    told, _ = _tracking(scenario, arrival)
+    np.testing.assert_allclose(told, validity, rtol=0.1)
+    import hil.runner
+
+    make = hil.runner.make_estimator
+    monkeypatch.setattr(hil.runner, "make_estimator", lambda sc, prof, kind="eskf": make(sc, rtk, kind))
+    untold, _ = _tracking(scenario, arrival)  # the filter believes the stamps
+    assert np.max(untold) > 1.5 * np.max(told), (untold, told)
