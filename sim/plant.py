@@ -124,11 +124,7 @@ class Plant:
             raise ConfigError(f"rate_hz: must be a positive number, got {self.rate_hz}")
         self.dt_s = 1.0 / self.rate_hz
         tau = self.vehicle.actuator.time_constant_s
-        if 0.0 < tau < 2.0 * self.dt_s:
-            raise ConfigError(
-                f"vehicle.actuator.time_constant_s: {tau} s is shorter than two plant steps "
-                f"({2 * self.dt_s} s): explicit integration would be unstable; use 0 (ideal) or a higher rate"
-            )
+        self._tau = tau
         self._f = make_derivative(self.model, self.vehicle)
         self.rotors = RotorModel(self.vehicle)
         self._step = INTEGRATORS[self.integrator]
@@ -201,7 +197,10 @@ class Plant:
             s[lv], s[lv + 1], s[lv + 2], s[lv + 3] = cmd
         prev = s
         v0x, v0y, v0z = s[3], s[4], s[5]
-        s = self._step(self._f, t, s, cmd, ext, self.dt_s)
+        if self._ideal_actuator:
+            s = self._step(self._f, t, s, cmd, ext, self.dt_s)
+        else:
+            s = self._lagged_step(t, s, cmd, ext)
         if self._quaternion:
             qw, qx, qy, qz = s[6], s[7], s[8], s[9]
             n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
@@ -212,6 +211,32 @@ class Plant:
         self.steps += 1
         inv = self.rate_hz
         self._accel = ((s[3] - v0x) * inv, (s[4] - v0y) * inv, (s[5] - v0z) * inv)
+
+    def _lagged_step(self, t0: float, s: list, cmd, ext) -> list:
+        """One step with the rotor lag solved exactly: with the command held, each level is
+        ``a(t) = c + (a0 − c) e^(−(t − t0)/τ)``, and every integrator stage reads the levels at
+        its own time from that. Stable and exact for any τ > 0 at any rate (an explicit RK4 step
+        of the lag itself diverges for τ < dt/2.8, and the old plant refused τ < 2 dt)."""
+        lv = self._levels
+        a0 = s[lv : lv + 4]
+        inv_tau = 1.0 / self._tau
+        exp = math.exp
+        f = self._f
+        c0, c1, c2, c3 = cmd
+        d0, d1, d2, d3 = a0[0] - c0, a0[1] - c1, a0[2] - c2, a0[3] - c3
+
+        def f_lag(t, x, cmd_, ext_):
+            x = list(x)
+            k = exp(-(t - t0) * inv_tau)
+            x[lv], x[lv + 1], x[lv + 2], x[lv + 3] = c0 + d0 * k, c1 + d1 * k, c2 + d2 * k, c3 + d3 * k
+            d = f(t, x, cmd_, ext_)
+            d[lv] = d[lv + 1] = d[lv + 2] = d[lv + 3] = 0.0
+            return d
+
+        out = self._step(f_lag, t0, s, cmd, ext, self.dt_s)
+        k = exp(-self.dt_s * inv_tau)
+        out[lv], out[lv + 1], out[lv + 2], out[lv + 3] = c0 + d0 * k, c1 + d1 * k, c2 + d2 * k, c3 + d3 * k
+        return out
 
     def _apply_ground(self, s: list, prev: list) -> None:
         if s[2] > 0.0:

@@ -123,8 +123,6 @@ def test_nan_and_out_of_range_rotor_commands_are_counted_and_never_reach_the_sta
         plant.step((h, h, h))
 
 
-def test_unknown_model_and_unstable_lag_are_refused():
+def test_unknown_model_is_refused():
     with pytest.raises(ConfigError, match="model: unknown dynamics model 'euler-angles'"):
         Plant(load_vehicle("paper"), model="euler-angles")
-    with pytest.raises(ConfigError, match="vehicle.actuator.time_constant_s"):
-        Plant(load_vehicle("compact"), rate_hz=250.0)  # 5 ms lag at a 4 ms step

@@ -225,3 +225,32 @@ def test_plant_is_deterministic(paper):
             plant.step(_command_schedule(paper, k // 100))
         runs.append(list(plant.state))
     assert runs[0] == runs[1]
+
+
+@pytest.mark.parametrize("rate_hz", [1000.0, 250.0, 100.0])
+def test_rotor_lag_is_solved_exactly_at_any_rate(rate_hz):
+    """A step of the command: each level follows ``c + (a0 − c) e^(−t/τ)`` to rounding, with a
+    5 ms lag at a 4 ms and a 10 ms step too (the plant used to refuse τ < 2 dt); and the body
+    agrees with an independent integration of the lagged model."""
+    from dataclasses import replace
+
+    base = load_vehicle("compact")
+    tau = base.actuator.time_constant_s
+    h = base.hover_level()
+    init = InitialState(position_m=(0, 0, 20), actuator_levels=(h,) * 4)
+    plant = Plant(base, model="rigid-body", rate_hz=rate_hz, initial=init, ground=False)
+    cmd = (h + 0.1, h - 0.05, h + 0.02, h - 0.07)
+    n = int(round(0.1 * rate_hz))
+    for k in range(1, n + 1):
+        plant.step(cmd)
+        t = k / rate_hz
+        expected = [c + (h - c) * math.exp(-t / tau) for c in cmd]
+        np.testing.assert_allclose(plant.truth().actuator_levels, expected, rtol=0, atol=1e-12)
+    f = make_derivative("rigid-body", replace(base))
+    y0 = np.array(Plant(base, model="rigid-body", initial=init, ground=False).state)
+    sol = solve_ivp(lambda t, s: f(t, s, cmd, None), (0.0, 0.1), y0, method="DOP853", rtol=1e-12, atol=1e-12)
+    lv = LEVELS_START["rigid-body"]
+    err = np.max(np.abs(np.array(plant.state[:lv]) - sol.y[:lv, -1]))
+    # RK4 on the body: measured 6.1e-8, 1.5e-5, 5.4e-4
+    assert err < {1000.0: 1e-6, 250.0: 1e-4, 100.0: 1e-3}[rate_hz], err
+    assert np.max(np.abs(sol.y[10:13, -1])) > 0.1  # the rotors' differences did turn it
