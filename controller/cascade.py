@@ -3,7 +3,14 @@
 Pure: ``step(state, reference)`` once per control period, no clock, no I/O.
 
 * Outer loop: x, y, z with ``b = 1``, ``F = j9 ẋ, j10 ẏ, j11 ż`` → Γx, Γy, Γz, limited to
-  ``±g·tan(max_tilt)`` horizontally and ``[−0.8 g, +g]`` vertically.
+  ``±g·tan(max_tilt)`` horizontally and ``[−(1 − f_min) g, +g]`` vertically, ``f_min`` the
+  least collective as a fraction of the weight (``min_thrust_fraction``, 0.2). The attitude
+  targets are taken as if Γz + g were at least ``tilt_floor_fraction``·g (0.5): when a vehicle
+  shoots up off a sticky ground at 0.5 m/s the z law brakes at the floor, and with Γz + g at
+  0.2 g any horizontal demand became a large tilt (tan θ = Γx/(Γz + g)) that near-idle rotors
+  cannot hold: 38° at lift-off (measured, scenario 1 on the ESKF at 250 Hz); 12° now. Raising
+  the thrust floor itself to 0.5 did the same for the take-off but doubled the z error under
+  the paper's disturbance in rates mode (10 → 24 mm, SITL at 250 Hz, measured).
 * Eq. 3 turns them into Γ1, θd, φd (with ψd from the reference). The tilt is limited
   to ``max_tilt_rad`` with vertical priority: (Γx, Γy) is scaled down to fit, and the
   position law is told (its switching integrals stop growing into the limit).
@@ -140,6 +147,9 @@ class CascadeController:
         attitude_filter_hz: float = 20.0,
         land_height_m: float = 0.03,
         attitude_speedup: float = 3.0,
+        position_scale: float = 1.0,
+        min_thrust_fraction: float = 0.2,
+        tilt_floor_fraction: float = 0.5,
     ) -> None:
         self.land_height_m = land_height_m
         self.landed = False
@@ -148,10 +158,13 @@ class CascadeController:
         self.dt_s = dt_s
         if law not in DEFAULT_GAINS:
             raise ValueError(f"controller: unknown law {law!r}; expected one of {', '.join(DEFAULT_GAINS)}")
-        position_gains = position_gains or DEFAULT_GAINS[law]()
+        base = position_gains or DEFAULT_GAINS[law]()
         if attitude_gains is None:
-            attitude_gains = position_gains.time_scaled(attitude_speedup) if attitude_speedup != 1.0 else position_gains
+            attitude_gains = base.time_scaled(attitude_speedup) if attitude_speedup != 1.0 else base
+        position_gains = base.time_scaled(position_scale) if position_scale != 1.0 else base
         self.attitude_speedup = attitude_speedup
+        self.position_scale = position_scale
+        self.position_gains, self.attitude_gains = position_gains, attitude_gains
         self.position_law = make_law(law, 3, dt_s, position_gains)
         self.attitude_law = make_law(law, 3, dt_s, attitude_gains)
         self.mixer = Mixer(model)
@@ -160,7 +173,9 @@ class CascadeController:
         self._j = model.j_coefficients()
         g = model.gravity_m_s2
         a_xy = g * math.tan(max_tilt_rad)
-        self._pos_lo = np.array([-a_xy, -a_xy, -0.8 * g])
+        self._pos_lo = np.array([-a_xy, -a_xy, -(1.0 - min_thrust_fraction) * g])
+        self._gz_floor = min_thrust_fraction * g
+        self._gz_tilt_floor = max(tilt_floor_fraction, min_thrust_fraction) * g
         self._pos_hi = np.array([a_xy, a_xy, g])
         lim = self.mixer.moment_limits()
         self._mom_lo, self._mom_hi = -lim, lim
@@ -183,6 +198,36 @@ class CascadeController:
         self.filter.reset()
         self._levels = self.mixer.hover_levels()
         self._last_thrust = self.model.weight_n
+
+    @classmethod
+    def from_config(cls, model: VehicleModel, cfg, dt_s: float) -> CascadeController:
+        """The cascade of a :class:`controller.config.ControllerConfig`, its bandwidth resolved
+        for this vehicle (:func:`controller.config.cascade_scales`)."""
+        from controller.config import cascade_scales
+
+        mixer = Mixer(model)
+        lim = mixer.moment_limits()
+        authority = min(lim[0] / model.inertia_kg_m2[0], lim[1] / model.inertia_kg_m2[1])
+        s_pos, k_att = cascade_scales(cfg, model.rotor_time_constant_s, authority, period_s=dt_s)
+        return cls(model, cfg.law, dt_s, position_gains=cfg.gains, max_tilt_rad=math.radians(cfg.max_tilt_deg),
+                   attitude_filter_hz=cfg.attitude_filter_hz, land_height_m=cfg.land_height_m,
+                   attitude_speedup=k_att, position_scale=s_pos,
+                   min_thrust_fraction=cfg.min_thrust_fraction,
+                   tilt_floor_fraction=cfg.tilt_floor_fraction)  # fmt: skip
+
+    def hold(self, thrust_n: float, ref: ReferenceSample) -> ControlOutput:
+        """On the ground (spool-up, take-off ramp): ``thrust_n`` with zero moments, every law
+        and filter held in reset so nothing winds up against the legs."""
+        self.position_law.reset()
+        self.attitude_law.reset()
+        self.filter.reset()
+        thrust = min(max(float(thrust_n), 0.0), self._thrust_max)
+        mix = self.mixer.mix(thrust, (0.0, 0.0, 0.0))
+        self._levels = mix.levels
+        self._last_thrust = thrust
+        z3, z6 = np.zeros(3), np.zeros(6)
+        return ControlOutput(thrust, z3, mix.levels, mix.achieved, np.array([0.0, 0.0, ref.yaw_rad]), z3, z6, z6,
+                             z3, True)  # fmt: skip
 
     def _safe_output(self) -> ControlOutput:
         mix = self.mixer.mix(self._last_thrust, (0.0, 0.0, 0.0))
@@ -228,10 +273,13 @@ class CascadeController:
                                        dde=dde_pos)  # fmt: skip
         gx, gy, gz = outer.u
 
-        # Tilt limit with vertical priority: scale Γx, Γy so that Eq. 3 stays within max tilt.
-        gz_g = max(gz + g, 0.2 * g)
+        # Tilt limit with vertical priority: scale Γx, Γy so that Eq. 3 stays within max tilt. The
+        # angles are taken as if Γz + g were at least tilt_floor·g (the thrust is not): braking hard
+        # on a low collective is no time to tilt (module docstring).
+        gz_g = max(gz + g, self._gz_floor)
+        gz_t = max(gz_g, self._gz_tilt_floor)
         horizontal = math.hypot(gx, gy)
-        room = self._tan_tilt * gz_g
+        room = self._tan_tilt * gz_t
         if horizontal > room:
             scale = room / horizontal
             self.position_law.mark_saturated([gx > 0, gy > 0, False], [gx < 0, gy < 0, False])
@@ -241,12 +289,15 @@ class CascadeController:
         psi_d = ref.yaw_rad
         cpsi, spsi = math.cos(psi_d), math.sin(psi_d)
         thrust = m.mass_kg * math.sqrt(gx * gx + gy * gy + gz_g * gz_g)
-        theta_d = math.atan((gx * cpsi + gy * spsi) / gz_g)
-        phi_d = math.atan(math.cos(theta_d) * (gx * spsi - gy * cpsi) / gz_g)
+        theta_d = math.atan((gx * cpsi + gy * spsi) / gz_t)
+        phi_d = math.atan(math.cos(theta_d) * (gx * spsi - gy * cpsi) / gz_t)
         thrust = min(max(thrust, 0.0), self._thrust_max)
         self._last_thrust = thrust
 
-        # Filtered attitude reference with its rates.
+        # Filtered attitude reference with its rates, started where the vehicle is when the laws
+        # engage (at lift-off the demand is already a few degrees: a step there is a jolt).
+        if self.filter.state is None:
+            self.filter.state = [(float(eul[0]), 0.0), (float(eul[1]), 0.0)]
         (phi_r, theta_r), (dphi_r, dtheta_r), (ddphi_r, ddtheta_r) = self.filter.step((phi_d, theta_d))
 
         # Inner loop → moments.

@@ -113,7 +113,7 @@ class EskfEstimator(SampleFrontEnd):
     def __init__(self, config: EstimatorConfig | None = None, *, gyro_noise_density: float = 1e-4,
                  gyro_bias_random_walk: float = 2e-5, accel_noise_density: float = 2e-3,
                  covariance_batch: int = 5, gps_reset_s: float = 2.0, output_tau_s: float = 0.25,
-                 baro_bias_random_walk: float = 2e-3, accel_bias_random_walk: float = 3e-4) -> None:  # fmt: skip
+                 baro_bias_random_walk: float = 1e-2, accel_bias_random_walk: float = 3e-4) -> None:  # fmt: skip
         super().__init__(config)
         self.health.gated["mag"] = 0
         self.health.fused["mag"] = 0
@@ -158,14 +158,10 @@ class EskfEstimator(SampleFrontEnd):
         self._inhibited = [8, 11] if self._mag_ref_heading is None else []
         self._gps_rejected_since: float | None = None
         self._gps_reset_s = gps_reset_s
+        self._gps_aligned = False
         # (t, Φ of the covariance step that ended at t, P after it), over history_s: delayed fusion.
         self._cov_history: deque = deque()
         self._t_last = 0.0
-        # Σ of the covariance reductions by present-time corrections (barometer, magnetometer), and
-        # (t, Σ after) per correction: what a buffered P lacks when a delayed fix uses it.
-        self._reduced = np.zeros((N_ERROR, N_ERROR))
-        self._reductions: deque = deque()
-        self._reduction_floor = self._reduced
         # Σ of the (p, v) corrections injected, and (t, Σ after) per injection over history_s.
         self._injected = (0.0,) * 6
         self._injections: deque = deque()
@@ -326,16 +322,10 @@ class EskfEstimator(SampleFrontEnd):
         if self._inhibited:
             k[self._inhibited, :] = 0.0  # states no measurement here can observe: not learned
         dx = k @ innovation
-        reduction = k @ ph.T
-        P = P - reduction
+        P = P - k @ ph.T
         P += P.T
         P *= 0.5
         self.P = P
-        self._reduced = self._reduced + reduction
-        red = self._reductions
-        red.append((self._t_last, self._reduced))
-        while red[0][0] < self._t_last - self._history_s:
-            self._reduction_floor = red.popleft()[1]
         self._inject(dx)
         return True
 
@@ -384,21 +374,10 @@ class EskfEstimator(SampleFrontEnd):
         for entry in reversed(hist):
             if entry[0] <= t + 1e-9:
                 later.reverse()
-                return [entry[2] - self._reduced_since(entry[0]), m, later]
+                return [entry[2], m, later]
             later.append(entry)
             m = entry[1] if m is None else m @ entry[1]
         return None
-
-    def _reduced_since(self, t: float) -> np.ndarray:
-        """Σ of the present-time covariance reductions made after ``t`` (what a P buffered at
-        ``t`` lacks). Without it a delayed fix took a gain from a P that never had the
-        barometer's corrections and drove the vertical variance negative (measured)."""
-        then = self._reduction_floor
-        for t_red, total in reversed(self._reductions):
-            if t_red < t:
-                then = total
-                break
-        return self._reduced - then
 
     def _correct_delayed(self, rows: slice, innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
                          past: list) -> np.ndarray | None:  # fmt: skip
@@ -470,6 +449,12 @@ class EskfEstimator(SampleFrontEnd):
         sh, sv = cfg.gps_pos_sigma_m
         r_pos = np.array([sh * sh, sh * sh, sv * sv])
         r_vel = np.full(3, cfg.gps_vel_sigma_m_s**2)
+        if not self._gps_aligned:
+            # The first fix: position and velocity start there (as EKF2 aligns), not at the origin
+            # metres away, where the first innovations would be gated or drag the barometer along.
+            self._gps_aligned = True
+            self._reset_to_gps(pos, vel_nwu, sh, sv, count=False)
+            return True
         cov = self._past_covariance(t)
         if cov is None:  # no delay to speak of (or older than the buffer): the plain update
             ok_p = self._correct(slice(0, 3), pos - p_then, r_pos, "gps_position")
@@ -492,7 +477,7 @@ class EskfEstimator(SampleFrontEnd):
                 self._gps_rejected_since = None
         return ok_p or ok_v
 
-    def _reset_to_gps(self, pos, vel, sh, sv) -> None:
+    def _reset_to_gps(self, pos, vel, sh, sv, count: bool = True) -> None:
         self.p = [float(v) for v in pos]
         self.v = [float(v) for v in vel]
         self.p_out, self.v_out = list(self.p), list(self.v)
@@ -503,9 +488,8 @@ class EskfEstimator(SampleFrontEnd):
         self._cov_history.clear()
         self._injections.clear()
         self._injection_floor = self._injected
-        self._reductions.clear()
-        self._reduction_floor = self._reduced
-        self.health.fused["gps_resets"] += 1
+        if count:
+            self.health.fused["gps_resets"] += 1
 
     def _fuse_baro(self, t: float, altitude_m: float) -> bool:
         h = np.zeros((1, N_ERROR))

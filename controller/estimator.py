@@ -91,6 +91,8 @@ class EstimatorConfig:
     # validity (the bundled board), the receiver's delay for one that stamps on sending (jMAVSim).
     gps_stamp_delay_s: float = 0.0
     baro_calibration_samples: int = 20
+    baro_calibration_sigma_m: float = 0.3  # the altitude's standard deviation below which it calibrates
+    baro_calibration_wait_s: float = 2.0  # or after this long without (no GPS)
     accel_compensation_hz: float = 1.0  # low-pass of the GPS-derived acceleration fed to the attitude filter
     gps_tilt_gain: float = 2.0  # c of the velocity-aided tilt correction (dimensionless)
     gps_tilt_bias_gain: float = 0.2  # share of each GPS tilt correction fed to the gyro bias, 1/s
@@ -161,6 +163,7 @@ class SampleFrontEnd:
         self._last = {"imu": -math.inf, "gps": -math.inf, "baro": -math.inf}
         self._baro_cal: list[float] = []
         self._baro_offset: float | None = None
+        self._baro_first_t: float | None = None
         self._home = None
         if self.cfg.home_lat_deg is not None:
             self._set_home(self.cfg.home_lat_deg, self.cfg.home_lon_deg, self.cfg.home_alt_m or 0.0)
@@ -298,6 +301,14 @@ class SampleFrontEnd:
         self._last["baro"] = t
         alt = _isa_altitude_m(pressure)
         if self._baro_offset is None:
+            # Calibrate against a settled altitude: while the first GPS fixes are still pulling z
+            # (a vehicle that powers up away from home), an offset taken now is metres off and the
+            # barometer then drags z with it. Without GPS, after baro_calibration_wait_s.
+            if self._baro_first_t is None:
+                self._baro_first_t = t
+            settled = self.position_sigma_m()[2] < self.cfg.baro_calibration_sigma_m
+            if not settled and t - self._baro_first_t < self.cfg.baro_calibration_wait_s:
+                return False
             self._baro_cal.append(alt - self.position_z())
             if len(self._baro_cal) >= self.cfg.baro_calibration_samples:
                 self._baro_offset = sum(self._baro_cal) / len(self._baro_cal)
@@ -307,6 +318,13 @@ class SampleFrontEnd:
         if ok:
             self.health.fused["baro"] += 1
         return ok
+
+    def ready(self, max_position_sigma_m: float = 0.3) -> bool:
+        """Usable to fly on: attitude initialised, a GPS fix fused and the position settled (its
+        standard deviation under ``max_position_sigma_m`` on every axis)."""
+        h = self.health
+        return (h.attitude_initialised and h.fused["gps"] >= 3 and not h.diverged
+                and max(self.position_sigma_m()) < max_position_sigma_m)  # fmt: skip
 
     def update(self, sample) -> bool:
         """Dispatch a sample by its fields (IMU, GPS or barometer)."""

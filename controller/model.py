@@ -35,6 +35,7 @@ class VehicleModel:
     command_min: float
     command_max: float
     speed_max_rad_s: float  # for the gyroscopic term of a linear actuator
+    rotor_time_constant_s: float = 0.0  # first-order lag of a rotor's response to its command
 
     @property
     def weight_n(self) -> float:
@@ -95,4 +96,5 @@ def vehicle_model_from_sim(vehicle) -> VehicleModel:
         command_min=act.command_min,
         command_max=act.command_max,
         speed_max_rad_s=act.speed_max_rad_s,
+        rotor_time_constant_s=act.time_constant_s,
     )

@@ -7,7 +7,8 @@ All in the paper's frame (world z up). ``sample(t)`` is pure.
   **[choice]** "Square continuous": every jump, the initial ones at t = 0 included,
   is a minimum-jerk quintic of ``smoothing_s`` seconds (default 2 s) starting at the
   jump time, so q̇d and q̈d are continuous and zero at both ends.
-* :class:`Hover`, :class:`Step` — constant and a single smoothed step.
+* :class:`Hover`, :class:`Step` — constant and a single smoothed step; :func:`waypoints` —
+  timed moves between points, starting at the first.
 * :class:`Circle`, :class:`Lemniscate` — smooth 3D paths with closed-form rates.
 """
 
@@ -106,6 +107,19 @@ def step(axis: int, size: float, at_s: float = 5.0, altitude_m: float = 1.0, smo
     return ScheduleReference(*scheds, StepSchedule(0.0, (), smoothing_s))
 
 
+def waypoints(points, smoothing_s: float = 0.5, yaw_rad: float = 0.0) -> ScheduleReference:
+    """Go to each point ``[t, x, y, z]`` at its time (a minimum-jerk move of ``smoothing_s``);
+    the first point is where the reference starts. A move faster than the vehicle can fly is
+    the reference governor's to slow down (:mod:`controller.governor`)."""
+    pts = [tuple(float(v) for v in p) for p in points]
+    if not pts or any(len(p) != 4 for p in pts):
+        raise TypeError("points: a list of [t, x, y, z]")
+    if any(b[0] <= a[0] for a, b in zip(pts, pts[1:])):
+        raise TypeError("points: times must increase")
+    axes = [StepSchedule(pts[0][k + 1], tuple((p[0], p[k + 1]) for p in pts[1:]), smoothing_s) for k in range(3)]
+    return ScheduleReference(*axes, StepSchedule(yaw_rad, (), smoothing_s))
+
+
 @dataclass(frozen=True)
 class Circle:
     """Climb to ``altitude_m`` over ``climb_s``, then a horizontal circle of ``radius_m``.
@@ -187,6 +201,7 @@ REFERENCES = {
     "paper-square": paper_square,
     "hover": hover,
     "step": step,
+    "waypoints": waypoints,
     "circle": Circle,
     "lemniscate": Lemniscate,
 }

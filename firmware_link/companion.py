@@ -15,11 +15,20 @@ Setpoints:
   attitude law asked for: ``ω_cmd = ω̂ + Γ/(I P)``, with ``P`` the board's rate gain
   (a parameter, ``board_rate_p``). Thrust: ``Γ1 / (4 T_max)``.
 
-Flight: HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, component 191) at 1 Hz of the sample
-clock; at the first IMU sample, ARM (COMMAND_LONG, or the armed bit of the actuator
-message in the px4-sim profile) and fly the reference from that moment; after
-``duration_s`` descend to the ground (if the reference has not) and, once the cascade's
-land detector says landed, DISARM; done when the board acknowledges it.
+Flight: HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, component 191) at 1 Hz of the wall clock
+(a lockstep simulator at 0.5× real time must still hear from us every second: jMAVSim drops a
+peer silent for 3 s). The flight phases are :class:`controller.phases.FlightDirector`'s, the
+same as the in-process runner's: idle setpoints (disarmed) until the estimator is usable
+(``estimator.ready()``: a 3D fix fused, the position settled), then ARM (COMMAND_LONG, or the
+armed bit of the actuator message in the px4-sim profile), spool-up, take-off on a thrust ramp
+with the laws in reset, the mission (the reference from lift-off) for ``duration_s``, landing,
+and DISARM once landed; done when the board acknowledges it.
+
+The loop rate: the controller is discretised for ``rate_hz``. The IMU's arrival rate is
+measured over the first 20 samples, before arming; a board that streams at another rate is
+adopted (the controller and phases rebuilt for it, counted as ``rate_adopted``) when the
+companion was given a ``rebuild`` function, else the flight is refused (``imu_rate_mismatch``).
+A rate change after arming lands the vehicle.
 
 Failsafes (the companion's own, each recorded in the report's ``failsafes``):
 
@@ -30,6 +39,8 @@ Failsafes (the companion's own, each recorded in the report's ``failsafes``):
   companion stops with its report (the board's own failsafe has the vehicle).
 * no GPS fix for ``gps_timeout_s`` (1 s of sample time) in flight: ``gps_timeout`` — land
   where the estimate is (vertical descent; the estimator dead-reckons on the IMU).
+* no usable estimate ``estimate_timeout_s`` after the first sample: ``estimate_not_ready``,
+  and the companion stops without arming.
 
 Measured per cycle (the ``loop`` report): ``cycle_us``, from the IMU message decoded to
 the setpoint written (estimator + controller + encode); ``busy_us``, the whole cycle with
@@ -53,7 +64,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from controller.cascade import CascadeController
-from controller.reference import ReferenceSample, min_jerk
+from controller.phases import FlightDirector
 from firmware_link.codec import ARM_DISARM, ARMED_FLAG, Codec, MotorSetpoint, RateSetpoint, RejectedMessage
 from firmware_link.link import Link
 
@@ -74,10 +85,9 @@ class CompanionConfig:
     lockstep: bool = False
     lockstep_imu_timeout_s: float = 0.5
     gps_timeout_s: float = 1.0
+    estimate_timeout_s: float = 60.0
     peer_lost_s: float = 2.0
     connect_timeout_s: float = 30.0
-    land_speed_m_s: float = 0.4
-    landing_timeout_s: float = 30.0
     target_system: int = 1
     target_component: int = 1
 
@@ -86,22 +96,6 @@ class CompanionConfig:
             raise ValueError(f"mode: {self.mode!r}; expected one of {', '.join(MODES)}")
         if self.profile == "px4-sim" and self.mode != "motors":
             raise ValueError("mode: the px4-sim profile takes motor setpoints only (HIL_ACTUATOR_CONTROLS)")
-
-
-class LandingReference:
-    """Hold x, y and yaw of ``start`` and bring z to the ground: a minimum-jerk descent
-    whose peak speed is ``speed_m_s``."""
-
-    def __init__(self, start: ReferenceSample, t0: float, speed_m_s: float) -> None:
-        self.start, self.t0 = start, t0
-        z0 = max(start.position_m[2], 0.0)
-        self.z0 = z0
-        self.duration = max(1.875 * z0 / speed_m_s, 0.5)
-
-    def sample(self, t: float) -> ReferenceSample:
-        z, vz, az = min_jerk(t, self.t0, self.duration, self.z0, 0.0)
-        x, y, _ = self.start.position_m
-        return ReferenceSample((x, y, z), (0.0, 0.0, vz), (0.0, 0.0, az), self.start.yaw_rad)
 
 
 @dataclass
@@ -140,15 +134,20 @@ class LoopStats:
 class Companion:
     """One flight over ``link``. ``run()`` returns the report; :attr:`record` the per-cycle data."""
 
-    def __init__(self, link: Link, controller: CascadeController, estimator, reference,
-                 config: CompanionConfig | None = None) -> None:  # fmt: skip
+    def __init__(self, link: Link, controller: CascadeController, estimator, director: FlightDirector,
+                 config: CompanionConfig | None = None, rebuild=None) -> None:  # fmt: skip
+        """``rebuild(rate_hz) -> (controller, director)``: the flight for another loop rate, used
+        when the board's IMU arrives at a rate other than ``config.rate_hz`` (None: refuse)."""
         self.link = link
         self.codec: Codec = link.codec
         self.controller = controller
         self.model = controller.model
         self.est = estimator
-        self.reference = reference
+        self.director = director
+        self.rebuild = rebuild
         self.cfg = config or CompanionConfig()
+        self.rate_hz = self.cfg.rate_hz
+        self.truth_rows: list[tuple] = []  # HIL_STATE_QUATERNION, for evaluation only
         self.phase = "connecting"
         self.failsafes: list[dict] = []
         self.loop = LoopStats()
@@ -165,14 +164,15 @@ class Companion:
         self._last_imu_t = -math.inf
         self._last_gps_t: float | None = None
         self._last_imu_wall = None
-        self._next_heartbeat = 0.0
-        self._landing: LandingReference | None = None
+        self._next_heartbeat_wall = 0.0
+        self._first_imu_t: float | None = None
         self._periods: list[float] = []
         if hasattr(estimator, "defer_covariance"):
             estimator.defer_covariance = True
         self._imu_timed_out = False
         self._arm_sent_t = None
         self._disarm_sent_wall = None
+        self._rate_checked = False
         m = self.model
         self._span = m.command_max - m.command_min
         self._thrust_full = 4.0 * m.thrust_max_n
@@ -261,6 +261,9 @@ class Companion:
             return
         if kind == "HIL_STATE_QUATERNION":
             self.truth_samples += 1  # evaluation only: never reaches the estimator
+            q = tuple(msg.attitude_quaternion)
+            if all(math.isfinite(v) for v in q):
+                self.truth_rows.append((msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, *q))
             return
         self.ignored[kind] = self.ignored.get(kind, 0) + 1
 
@@ -273,73 +276,99 @@ class Companion:
         elif self.phase == "disarming":
             self.phase = "done"
 
-    def _fail(self, reason: str, t: float | None = None) -> None:
-        self.failsafes.append({"reason": reason, "at_s": t})
+    #: Events recorded beside the failsafes that are not failures of the flight.
+    NOTICES = ("rate_adopted", "imu_recovered")
+
+    def _fail(self, reason: str, t: float | None = None, detail: str | None = None) -> None:
+        self.failsafes.append({"reason": reason, "at_s": t, **({"detail": detail} if detail else {})})
+
+    @property
+    def failures(self) -> list[str]:
+        """The failsafes that make the flight a failure (not the notices)."""
+        return [f["reason"] for f in self.failsafes if f["reason"] not in self.NOTICES]
 
     # -- the cycle ----------------------------------------------------------------------
+    def _check_rate(self, t: float) -> bool:
+        """Measure the IMU rate over the first 20 intervals; adopt another one before arming (when
+        a ``rebuild`` is given), land on one after. False: this sample is not to be flown on."""
+        if self._rate_checked or not math.isfinite(self._last_imu_t):
+            return True
+        self._periods.append(t - self._last_imu_t)
+        if len(self._periods) < 20:
+            return True
+        self._rate_checked = True
+        measured = 1.0 / sorted(self._periods)[10]
+        if abs(measured / self.rate_hz - 1.0) <= 0.1:
+            return True
+        if self.phase in ("connecting", "ready") and self.rebuild is not None:
+            rate = round(measured)
+            self.controller, self.director = self.rebuild(rate)
+            self._fail("rate_adopted", t, detail=f"{self.rate_hz:g} Hz configured, the board streams {rate} Hz")
+            self.rate_hz = float(rate)
+            return True
+        self._fail("imu_rate_mismatch", t, detail=f"{self.rate_hz:g} Hz configured, the board streams "
+                                                  f"{measured:.0f} Hz")  # fmt: skip
+        self.director.fail(t, "imu_rate_mismatch", self.est.state())
+        return True
+
     def _cycle(self, imu, read_wall: float) -> None:
         start = time.perf_counter()
         t = imu.time_s
         if t <= self._last_imu_t:
             self.link.reject("IMU.time_not_increasing")
             return
-        if math.isfinite(self._last_imu_t) and len(self._periods) < 20:
-            self._periods.append(t - self._last_imu_t)
-            if len(self._periods) == 20 and abs(sorted(self._periods)[10] * self.cfg.rate_hz - 1.0) > 0.1:
-                # The controller's discretisation assumes the configured rate: refuse to fly on another one.
-                self._fail("imu_rate_mismatch", t)
-                if self._landing is None:
-                    start = self.reference.sample(0.0)
-                    self._landing = LandingReference(start, t - self._t_arm, self.cfg.land_speed_m_s)
+        self._check_rate(t)
         self._last_imu_t = t
         self._last_imu_wall = read_wall
+        if self._first_imu_t is None:
+            self._first_imu_t = t
         if self._imu_timed_out:
             self._imu_timed_out = False
             self._fail("imu_recovered", t)
         self.loop.arrival_s.append(read_wall)
         self.est.update(imu)
         cfg = self.cfg
-        if t >= self._next_heartbeat:
+        if start >= self._next_heartbeat_wall:
             self._heartbeat()
-            self._next_heartbeat = t + 1.0
+            self._next_heartbeat_wall = start + 1.0
             if self.on_health is not None:
                 self.on_health(t, self)
             gc.collect(1)
+        state = self.est.state()
+        director = self.director
         if self.phase == "ready":
-            self._arm(True)
-            self._t_arm, self.armed_at_s, self._arm_sent_t = t, t, t
-            self.phase = "arming" if cfg.profile == "board" else "flying"
+            if director.phase == "arming":
+                self._arm(True)
+                self.armed_at_s = self._arm_sent_t = t
+                self.phase = "arming" if cfg.profile == "board" else "flying"
+            elif t - self._first_imu_t > cfg.estimate_timeout_s:
+                self._fail("estimate_not_ready", t)
+                self.phase = "done"
+            elif director.over:  # refused before arming (a rate it cannot fly)
+                self.phase = "done"
         elif self.phase == "arming" and t - self._arm_sent_t > 1.0:
             self._arm(True)  # no answer: ask again
             self._arm_sent_t = t
-        tf = t - self._t_arm
         if self.phase == "flying":
-            if self._last_gps_t is None:
-                self._last_gps_t = t
-            if self._landing is None and t - self._last_gps_t > cfg.gps_timeout_s:
+            if self._last_gps_t is None or self._last_gps_t < self.armed_at_s:
+                self._last_gps_t = max(self._last_gps_t or t, self.armed_at_s)
+            if t - self._last_gps_t > cfg.gps_timeout_s and director.phase not in ("landing", "landed", "disarmed"):
                 self._fail("gps_timeout", t)
-                p = self.est.state().position_m
-                here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                       self.reference.sample(tf).yaw_rad)  # fmt: skip
-                self._landing = LandingReference(here, tf, cfg.land_speed_m_s)
-            if self._landing is None and tf >= cfg.duration_s:
-                self._landing = LandingReference(self.reference.sample(cfg.duration_s), tf, cfg.land_speed_m_s)
-        ref = self._landing.sample(tf) if self._landing else self.reference.sample(min(tf, cfg.duration_s))
-        state = self.est.state()
-        out = self.controller.step(state, ref)
-        if self.phase == "flying" and self._landing is not None and self.controller.landed:
+                director.fail(t, "gps_timeout", state)
+        cmd = director.step(t, state, estimate_ok=self.est.ready(), armed=self.phase == "flying",
+                            landed=self.controller.landed)  # fmt: skip
+        ref = cmd.reference
+        out = self.controller.step(state, ref) if cmd.fly else self.controller.hold(cmd.thrust_n, ref)
+        if self.phase == "flying" and director.phase == "landed":
+            if director.failure == "landing_timeout":
+                self._fail("landing_timeout", t)
             self.phase = "disarming"
             self.disarmed_at_s = t
             self._disarm_sent_wall = time.perf_counter()
             self._arm(False)
+            director.disarmed(t)
             if cfg.profile == "px4-sim":
                 self.phase = "done"
-        elif self.phase == "flying" and self._landing is not None and tf > self._landing.t0 + cfg.landing_timeout_s:
-            self._fail("landing_timeout", t)
-            self.phase = "disarming"
-            self.disarmed_at_s = t
-            self._disarm_sent_wall = time.perf_counter()
-            self._arm(False)
         self._send_setpoint(t, out, state.body_rate_rad_s)
         end = time.perf_counter()
         self.loop.cycle_s.append(end - start)
@@ -413,8 +442,13 @@ class Companion:
 
     def report(self, wall_s: float) -> dict:
         h = self.est.health
+        d = self.director
         return {
             "outcome": self.phase,
+            "rate_hz": self.rate_hz,
+            "phases": {"mission_start_s": d.mission_start_s, "failure": d.failure,
+                       "transitions": [{"t_s": t, "phase": p, "why": w} for t, p, w in d.transitions]},
+            "failures": self.failures,
             "mode": self.cfg.mode,
             "profile": self.cfg.profile,
             "armed_at_s": self.armed_at_s,

@@ -38,13 +38,14 @@ def _simulate(args: argparse.Namespace) -> int:
     from hil.runner import load_scenario, run_flight
     from hil.telemetry import Telemetry
 
-    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
+    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
     out = _outputs(args, "simulate")
     cfg = _telemetry_config(args, out, f"simulate {scenario.name} {args.controller}")
     tel = Telemetry(cfg) if cfg.enabled else None
     try:
         result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
-                            estimator=args.estimator, sensors=args.sensors, telemetry=tel)  # fmt: skip
+                            estimator=args.estimator, sensors=args.sensors, telemetry=tel,
+                            gains=args.gains)  # fmt: skip
     finally:
         if tel:
             tel.close()
@@ -55,7 +56,16 @@ def _simulate(args: argparse.Namespace) -> int:
     write_json(out, m)
     print("wrote", out, *([cfg.rrd] if cfg.rrd else []))
     _hold_viewer(tel)
-    return 0 if m["finite"] else 1
+    return _verdict_status(m)
+
+
+def _verdict_status(m: dict) -> int:
+    """0 for a flight the verdict calls good; 1, with the reasons on stderr, otherwise."""
+    if m.get("flight_ok"):
+        return 0
+    reasons = m.get("verdict", {}).get("reasons") or ["flight_ok is false"]
+    print(f"ftfosmc: flight failed: {'; '.join(reasons)}", file=sys.stderr)
+    return 1
 
 
 def _compare(args: argparse.Namespace) -> int:
@@ -64,7 +74,7 @@ def _compare(args: argparse.Namespace) -> int:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
+    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
     laws = ("ftfosmc", "fosmc", "bsmc")
     from hil.telemetry import Telemetry
 
@@ -75,7 +85,7 @@ def _compare(args: argparse.Namespace) -> int:
         try:
             results.append(run_flight(scenario, law, r=args.r if law == "ftfosmc" else None,
                                       attitude_speedup=args.attitude_speedup, estimator=args.estimator,
-                                      sensors=args.sensors, telemetry=tel))  # fmt: skip
+                                      sensors=args.sensors, telemetry=tel, gains=args.gains))  # fmt: skip
         finally:
             if tel:
                 tel.close()
@@ -86,7 +96,10 @@ def _compare(args: argparse.Namespace) -> int:
     figures = write_figures(results, out, scenario.name)
     print(table)
     print("wrote", out / "metrics.json", out / "table.md", *figures)
-    return 0
+    failed = [f"{m['controller']}: {'; '.join(m['verdict']['reasons'])}" for m in metrics if not m["flight_ok"]]
+    for f in failed:
+        print(f"ftfosmc: flight failed: {f}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _fixed_time(args: argparse.Namespace) -> int:
@@ -158,6 +171,9 @@ def _scenario_data(args) -> tuple[dict, Path]:
         plant["model"] = args.model
     if getattr(args, "rate", None):
         plant["rate_hz"] = args.rate
+    if getattr(args, "vehicle", None):
+        v = args.vehicle
+        plant["vehicle"] = str(Path(v).resolve()) if v.endswith(".toml") else v
     if args.duration is not None:
         data["duration_s"] = args.duration
     if getattr(args, "seed", None) is not None:
@@ -203,13 +219,9 @@ def _fly(args: argparse.Namespace) -> int:
     from hil.runner import load_scenario
     from hil.sitl import build_companion
 
-    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
+    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
     if args.rate:
         scenario.plant.rate_hz = args.rate
-    if args.vehicle:
-        from sim.vehicle import load_vehicle
-
-        scenario.plant.vehicle = load_vehicle(args.vehicle)
     from hil.sitl import write_replay_meta
     from hil.telemetry import Telemetry, attach
 
@@ -248,7 +260,7 @@ def _sitl(args: argparse.Namespace) -> int:
     from hil.sitl import run_sitl
 
     model = args.model or "rigid-body"
-    scenario = load_scenario(args.scenario, model=model, duration_s=args.duration)
+    scenario = load_scenario(args.scenario, model=model, duration_s=args.duration, vehicle=args.vehicle)
     if args.rate:
         scenario.plant.rate_hz = args.rate
     out = _outputs(args, "sitl")
@@ -307,6 +319,9 @@ def build_parser() -> argparse.ArgumentParser:
                        help="paper-1, paper-2, hover, circle, fan-gust or a TOML path (default paper-2)")
         p.add_argument("--model", choices=("paper", "rigid-body"), help=f"dynamics model (default: {model_default})")
         p.add_argument("--duration", type=float, help="seconds of the scenario (default: the scenario's)")
+        p.add_argument("--vehicle", help="vehicle: paper, compact or a TOML path (default: the scenario's)")
+        p.add_argument("--gains", help="controller TOML: every gain, order and limit (default: "
+                                       "hil/controllers/default.toml, or the scenario's [controller])")
 
     def flight_args(p):
         scenario_args(p)
@@ -314,12 +329,12 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--estimator", default="eskf", choices=("eskf", "mahony", "truth"),
                        help="state estimator fed by the simulated sensors (default eskf); truth: the true state")
         p.add_argument("--sensors", help="sensor profile: rtk, standard or a TOML path (default: the scenario's)")
-        p.add_argument("--attitude-speedup", type=float, default=3.0,
+        p.add_argument("--attitude-speedup", type=float,
                        help="attitude gains = position gains time-scaled by this (default 3; 1 = one set for all six)")
 
     sim = sub.add_parser("simulate", help="fly a scenario in-process and print its metrics")
     flight_args(sim)
-    sim.add_argument("--controller", default="ftfosmc", choices=("ftfosmc", "fosmc", "bsmc"))
+    sim.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
     sim.add_argument("--json", help="the metrics file (default runs/simulate-<scenario>/metrics.json)")
     _telemetry_args(sim)
     sim.set_defaults(func=_simulate)
@@ -362,7 +377,6 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--mode", default="motors", choices=("rates", "motors"))
     fl.add_argument("--controller", default="ftfosmc", choices=("ftfosmc", "fosmc", "bsmc"))
     fl.add_argument("--r", type=float, help="FTFOSMC fractional order")
-    fl.add_argument("--vehicle", help="vehicle TOML (default: the scenario's)")
     fl.add_argument("--board-rate-p", type=float, nargs=3, default=[20.0, 20.0, 20.0], metavar=("ROLL", "PITCH", "YAW"),
                     help="the board's rate-loop P for rates mode (default 20 20 20)")
     fl.add_argument("--lockstep", action="store_true",

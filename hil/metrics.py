@@ -36,10 +36,13 @@ def settling_and_overshoot(t, q, q_ref_final, q_start, leg_start, leg_end, band=
     return settling, overshoot
 
 
-def flight_metrics(rec, legs: list[float], duration_s: float) -> dict:
+def flight_metrics(rec, legs: list[float], duration_s: float, settle_band_m: float = 0.02) -> dict:
     """Metrics per axis and per input from a :class:`hil.runner.FlightRecord`.
 
-    Attitude errors count only while airborne; position errors always.
+    Attitude errors count only while airborne; position errors always. ``settling_time_s`` is
+    the paper's 2 % band; ``settled`` says, per leg of a position axis, whether its RMS error over
+    the leg's last second is inside ``max(2 % of the step, settle_band_m)`` — the 2 % of a 0.3 m step (6 mm) is
+    below an estimator-fed flight's noise, so that band alone reads "never settled".
     """
     t = rec.t
     dt = float(t[1] - t[0]) if t.size > 1 else 0.0
@@ -55,7 +58,7 @@ def flight_metrics(rec, legs: list[float], duration_s: float) -> dict:
         if k >= 3 and airborne is not None and airborne.any():
             # A vehicle resting on its legs holds its touchdown attitude: not a tracking error.
             e = np.where(airborne, e, 0.0)
-        settle, over = [], []
+        settle, over, settled = [], [], []
         # Roll and pitch follow the outer loop's filtered demand, not a step schedule.
         stepped = name not in ("roll", "pitch")
         for a, b in zip(bounds[:-1], bounds[1:]) if stepped else ():
@@ -67,6 +70,14 @@ def flight_metrics(rec, legs: list[float], duration_s: float) -> dict:
             if s is not None or o is not None or abs(target - start) > 1e-9:
                 settle.append(_nan_to_none(s))
                 over.append(_nan_to_none(o))
+                if k < 3:
+                    # Settled: the RMS error over the leg's last second inside max(2 % of the step, the
+                    # band): a steady state, not one sample that happens to be in (a 12 rad/s disturbance
+                    # swings a slowed loop by ±2 cm).
+                    band = max(0.02 * abs(target - start), settle_band_m)
+                    tail = (t >= max(a, b - 1.0)) & (t < b)
+                    rms = float(np.sqrt(np.mean((states[tail, k] - target) ** 2))) if tail.any() else math.inf
+                    settled.append(rms <= band)
         axes[name] = {
             "rmse": float(np.sqrt(np.mean(e**2))),
             "iae": float(np.sum(np.abs(e)) * dt),
@@ -74,6 +85,7 @@ def flight_metrics(rec, legs: list[float], duration_s: float) -> dict:
             "max_abs_error": float(np.max(np.abs(e))),
             "settling_time_s": settle,
             "overshoot": over,
+            **({"settled": settled} if k < 3 else {}),
         }
     u = rec.inputs
     effort = {n: float(np.sum(u[:, k] ** 2) * dt) for k, n in enumerate(INPUTS)}

@@ -7,6 +7,7 @@ is fed the true state here (``estimator = "truth"``); it sees it through
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -14,14 +15,17 @@ from pathlib import Path
 import numpy as np
 
 from controller.cascade import CascadeController, StateEstimate
+from controller.config import ControllerConfig
 from controller.eskf import EskfEstimator
 from controller.estimator import EstimatorConfig, MahonyEstimator
-from controller.laws import FtfosmcGains
 from controller.model import vehicle_model_from_sim
+from controller.phases import PHASES, FlightDirector
 from controller.reference import REFERENCES
 from firmware_link.codec import Codec
+from hil.gains import config_summary, load_controller_config, parse_controller_config
 from hil.metrics import flight_metrics
 from hil.telemetry import cycle_row
+from hil.verdict import VerdictConfig, judge, parse_verdict
 from sim.config import ConfigError, Section, bundled_path, load_toml
 from sim.scenario import PlantScenario, parse_plant_scenario
 from sim.sensors import SensorSuite, load_sensor_profile
@@ -34,6 +38,8 @@ class FlightScenario:
     plant: PlantScenario
     reference_kind: str
     reference_args: dict = field(default_factory=dict)
+    verdict: VerdictConfig = field(default_factory=VerdictConfig)
+    controller: ControllerConfig | None = None  # the scenario's [controller] table, if any
 
     @property
     def name(self) -> str:
@@ -47,12 +53,16 @@ class FlightScenario:
         return REFERENCES[self.reference_kind](**self.reference_args)
 
 
-def load_scenario(name_or_path: str | Path, *, model: str | None = None, duration_s: float | None = None):
-    """A bundled scenario (``paper-1``, ``paper-2``, ``hover``, ``circle``, ``fan-gust``) or a TOML path."""
+def load_scenario(name_or_path: str | Path, *, model: str | None = None, duration_s: float | None = None,
+                  vehicle: str | None = None):  # fmt: skip
+    """A bundled scenario (``paper-1``, ``paper-2``, ``hover``, ``circle``, ``fan-gust``) or a TOML path;
+    ``vehicle``: a bundled vehicle name or a TOML path in place of the scenario's."""
     path = bundled_path(name_or_path, SCENARIO_DIR, "scenario")
     data = load_toml(path)
     if model is not None:
         data.setdefault("plant", {})["model"] = model
+    if vehicle is not None:
+        data.setdefault("plant", {})["vehicle"] = str(Path(vehicle).resolve()) if vehicle.endswith(".toml") else vehicle
     if duration_s is not None:
         data["duration_s"] = duration_s
     root = Section(data, "scenario")
@@ -60,7 +70,9 @@ def load_scenario(name_or_path: str | Path, *, model: str | None = None, duratio
     ref = root.table("reference")
     kind = ref.string("kind", choices=tuple(REFERENCES))
     args = {k: v for k, v in ref.data.items() if k != "kind"}
-    scenario = FlightScenario(plant, kind, args)
+    verdict = parse_verdict(root.table("verdict", default=None))
+    ctrl = parse_controller_config(root.table("controller")) if root.has("controller") else None
+    scenario = FlightScenario(plant, kind, args, verdict, ctrl)
     try:
         scenario.build_reference()
     except TypeError as exc:
@@ -86,6 +98,26 @@ class FlightRecord:
     velocity: np.ndarray | None = None
     quaternion: np.ndarray | None = None
     est_quaternion: np.ndarray | None = None
+    phase: np.ndarray | None = None  # index into controller.phases.PHASES
+
+    def window(self, sel) -> FlightRecord:
+        """The periods ``sel`` (a slice or a boolean mask) of every series."""
+        out = {}
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = None if v is None else v[sel]
+        return FlightRecord(**out)
+
+
+def mission_window(rec: FlightRecord, mission_start_s: float | None, duration_s: float) -> FlightRecord:
+    """The mission's periods with the mission's clock (t = 0 at its start): what the metrics see."""
+    if mission_start_s is None:
+        return rec.window(slice(0, 0))
+    tm = rec.t - mission_start_s
+    sel = (tm >= -1e-9) & (tm < duration_s - 1e-9)
+    w = rec.window(sel)
+    w.t = w.t - mission_start_s
+    return w
 
 
 @dataclass
@@ -103,9 +135,26 @@ class FlightResult:
     estimator: str = "truth"
     sensors: str | None = None
     estimator_health: dict | None = None
+    mission_start_s: float | None = 0.0
+    transitions: list = field(default_factory=list)
+    failures: list = field(default_factory=list)
+    verdict_config: VerdictConfig = field(default_factory=VerdictConfig)
+    max_tilt_deg: float = 35.0
+    controller_config: dict | None = None
+    bandwidth: dict | None = None
+    full_record: FlightRecord | None = None  # every period, the phases before and after the mission too
+
+    def verdict(self) -> dict:
+        rec = self.record
+        reached = self.mission_start_s is not None
+        return judge(rec.t, rec.position, rec.position_ref, rec.euler, rec.airborne, max_tilt_deg=self.max_tilt_deg,
+                     reached_mission=reached, failures=list(self.failures), cfg=self.verdict_config)  # fmt: skip
 
     def metrics(self) -> dict:
-        m = flight_metrics(self.record, self.legs, self.duration_s)
+        rec = self.record
+        m = flight_metrics(rec, self.legs, self.duration_s, settle_band_m=self.verdict_config.settle_band_m) \
+            if len(rec.t) else {"axes": {}, "finite": False}
+        v = self.verdict()
         return {
             "scenario": self.scenario,
             "controller": self.controller,
@@ -114,22 +163,65 @@ class FlightResult:
             "sensors": self.sensors,
             "duration_s": self.duration_s,
             "rate_hz": self.rate_hz,
+            "flight_ok": v["flight_ok"],
+            "verdict": v,
             **m,
             "wall_s": self.wall_s,
             "realtime_factor": self.duration_s / self.wall_s if self.wall_s > 0 else None,
             "controller_faults": self.controller_faults,
             "plant_commands": self.plant_commands,
-            **({"estimation": estimation_metrics(self.record), "estimator_health": self.estimator_health}
-               if self.estimator != "truth" else {}),
-        }
+            "phases": {"mission_start_s": self.mission_start_s,
+                       "transitions": [{"t_s": t, "phase": p, "why": w} for t, p, w in self.transitions]},
+            **({"bandwidth": self.bandwidth} if self.bandwidth else {}),
+            **({"controller_config": self.controller_config} if self.controller_config else {}),
+            **({"estimation": estimation_metrics(rec), "estimator_health": self.estimator_health}
+               if self.estimator != "truth" and len(rec.t) else {}),
+        }  # fmt: skip
 
 
-def make_controller(scenario: FlightScenario, law: str, r: float | None = None,
-                    attitude_speedup: float = 3.0) -> CascadeController:  # fmt: skip
-    model = vehicle_model_from_sim(scenario.plant.vehicle)
-    gains = FtfosmcGains(r=r) if (law == "ftfosmc" and r is not None) else None
-    return CascadeController(model, law, 1.0 / scenario.plant.rate_hz, position_gains=gains,
-                             attitude_speedup=attitude_speedup)  # fmt: skip
+def resolve_controller_config(scenario: FlightScenario, law: str | None = None, r: float | None = None,
+                              attitude_speedup: float | None = None, gains: str | None = None,
+                              loop_delay_s: float = 0.0) -> ControllerConfig:  # fmt: skip
+    """The controller of a flight: ``--gains FILE`` (else the scenario's ``[controller]``, else the
+    defaults), then the command line's ``--controller``, ``--r`` and ``--attitude-speedup``."""
+    if gains is not None:
+        cfg = load_controller_config(gains)
+    else:
+        cfg = scenario.controller or ControllerConfig()
+    over: dict = {}
+    if law is not None:
+        over["law"] = law
+    if r is not None:
+        over["ftfosmc"] = replace(cfg.ftfosmc, r=r)
+    if attitude_speedup is not None:
+        over["attitude_speedup"] = attitude_speedup
+    if loop_delay_s:
+        over["loop_delay_s"] = cfg.loop_delay_s + loop_delay_s
+    try:
+        return replace(cfg, **over) if over else cfg
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+
+
+def make_controller(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None,
+                    attitude_speedup: float | None = None, config: ControllerConfig | None = None,
+                    vehicle=None) -> CascadeController:  # fmt: skip
+    """The cascade for a scenario; ``vehicle``: what the controller believes (default the plant's)."""
+    cfg = config or resolve_controller_config(scenario, law, r, attitude_speedup)
+    model = vehicle_model_from_sim(vehicle or scenario.plant.vehicle)
+    return CascadeController.from_config(model, cfg, 1.0 / scenario.plant.rate_hz)
+
+
+def make_director(scenario: FlightScenario, controller: CascadeController, config: ControllerConfig,
+                  duration_s: float | None = None) -> FlightDirector:  # fmt: skip
+    m = controller.model
+    return FlightDirector(scenario.build_reference(), duration_s or scenario.duration_s, config, m.weight_n,
+                          controller.dt_s, 4.0 * m.thrust_max_n)  # fmt: skip
+
+
+def bandwidth_report(controller: CascadeController) -> dict:
+    return {"position_scale": controller.position_scale, "attitude_speedup": controller.attitude_speedup,
+            "rotor_time_constant_s": controller.model.rotor_time_constant_s}  # fmt: skip
 
 
 def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
@@ -154,11 +246,18 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
                          accel_bias_random_walk=imu.accel_bias_random_walk)  # fmt: skip
 
 
-def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None = None,
-               attitude_speedup: float = 3.0, estimator: str = "truth", sensors: str | None = None,
-               noise: bool | None = None, wire: bool = False, telemetry=None) -> FlightResult:  # fmt: skip
-    """Fly the scenario. ``estimator``: "truth", "eskf" or "mahony"; ``sensors``: a profile name
-    (default: the scenario's); the estimator never sees the truth.
+def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None = None,
+               attitude_speedup: float | None = None, estimator: str = "truth", sensors: str | None = None,
+               noise: bool | None = None, wire: bool = False, telemetry=None, gains: str | None = None,
+               controller_config: ControllerConfig | None = None, controller_vehicle=None,
+               extra_s: float = 40.0) -> FlightResult:  # fmt: skip
+    """Fly the scenario through every flight phase (:mod:`controller.phases`): wait for the
+    estimate, arm, spool up, take off, the mission (``duration_s`` of the reference), land.
+    The metrics and the verdict are over the mission, on its clock; ``full_record`` has it all.
+
+    ``estimator``: "truth", "eskf" or "mahony"; ``sensors``: a profile name (default: the
+    scenario's); the estimator never sees the truth. ``controller_vehicle``: the vehicle the
+    controller believes in (model error); default the plant's.
 
     ``wire``: hand the estimator each step's samples as the MAVLink link does — through the
     codec's bytes (HIL_GPS carries lat/lon in 1e-7° ≈ 1.1 cm steps, SCALED_PRESSURE 0.01 Pa
@@ -169,13 +268,15 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
     rows (it only stores them: the flight is the same with or without it)."""
     if estimator not in ESTIMATORS:
         raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
+    loop_delay = 2.0 / scenario.plant.rate_hz if scenario.plant.timing == "px4" else 0.0
+    cfg = controller_config or resolve_controller_config(scenario, law, r, attitude_speedup, gains, loop_delay)
     plant = scenario.plant.build_plant()
-    controller = make_controller(scenario, law, r, attitude_speedup)
-    reference = scenario.build_reference()
+    controller = make_controller(scenario, config=cfg, vehicle=controller_vehicle)
+    director = make_director(scenario, controller, cfg)
     rate = scenario.plant.rate_hz
-    n = int(round(scenario.duration_s * rate))
+    n = int(round((scenario.duration_s + extra_s) * rate))
     rec = FlightRecord(*(np.empty((n, k)) if k else np.empty(n) for k in (0, 3, 3, 3, 3, 4, 4, 6, 6)),
-                       airborne=np.empty(n, dtype=bool))  # fmt: skip
+                       airborne=np.empty(n, dtype=bool), phase=np.empty(n, dtype=np.int8))  # fmt: skip
     est = suite = None
     profile = None
     if estimator != "truth":
@@ -192,19 +293,32 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
     codec = Codec() if wire else None
     if wire and est is not None and hasattr(est, "defer_covariance"):
         est.defer_covariance = True
+    phase_index = {p: i for i, p in enumerate(PHASES)}
+    # PX4-simulator timing: the controller sees the previous step's state, its answer acts one step later.
+    px4 = scenario.plant.timing == "px4"
+    held_truth = held_samples = None
+    held_levels = [controller.model.command_min] * 4
     start = time.perf_counter()
-    for k in range(n):
+    k = 0
+    while k < n:
         t = plant.time_s
         truth = plant.truth()
+        seen = truth
+        if px4:
+            seen, held_truth = (held_truth or truth), truth
         if est is None:
-            state = StateEstimate(truth.position_m, truth.velocity_m_s, truth.euler_rad, truth.body_rate_rad_s)
+            state = StateEstimate(seen.position_m, seen.velocity_m_s, seen.euler_rad, seen.body_rate_rad_s)
+            ready = True
         else:
             samples = suite.update(truth)
+            if px4:
+                samples, held_samples = (held_samples if held_samples is not None else samples), samples
             if wire:
                 samples = wire_round_trip(codec, samples)
             for sample in samples:
                 est.update(sample)
             state = est.state()
+            ready = est.ready()
             rec.est_position[k] = state.position_m
             rec.est_velocity[k] = state.velocity_m_s
             rec.est_euler[k] = state.euler_rad
@@ -212,8 +326,9 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
             rec.quaternion[k] = truth.quaternion_wxyz
             rec.est_quaternion[k] = est.q
             # The truth is used for evaluation only: the estimator never sees it.
-        ref = reference.sample(t)
-        out = controller.step(state, ref)
+        cmd = director.step(t, state, estimate_ok=ready, armed=True, landed=controller.landed)
+        ref = cmd.reference
+        out = controller.step(state, ref) if cmd.fly else controller.hold(cmd.thrust_n, ref)
         if wire and est is not None:
             est.finish_cycle()  # the companion runs the covariance step after the setpoint
         rec.t[k] = t
@@ -225,15 +340,25 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         rec.inputs[k, 1:] = out.moments_nm
         rec.levels[k] = out.levels
         rec.sliding[k] = out.sliding
-        plant.step(out.levels.tolist())
+        rec.phase[k] = phase_index[cmd.phase]
+        levels = out.levels.tolist()
+        if px4:
+            levels, held_levels = held_levels, levels
+        plant.step(levels)
         rec.disturbance[k] = dist.last_wrench
         if telemetry is not None:
             telemetry.cycle(cycle_row(t, ref, out, state))
             telemetry.truth((t, *truth.position_m, *truth.euler_rad, *truth.velocity_m_s, *truth.quaternion_wxyz,
                              *dist.last_wrench))  # fmt: skip
         rec.airborne[k] = not truth.on_ground
+        k += 1
+        if director.over:
+            break
     wall = time.perf_counter() - start
-    legs = reference.step_times()
+    failures = [director.failure] if director.failure else []
+    if k >= n and not director.over:
+        failures.append("time_limit: the flight had not landed")
+    full = rec.window(slice(0, k))
     c = plant.counters
     health = None
     if est is not None:
@@ -241,18 +366,26 @@ def run_flight(scenario: FlightScenario, law: str = "ftfosmc", r: float | None =
         health = {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused), "diverged": h.diverged}
     return FlightResult(
         scenario=scenario.name,
-        controller=law if r is None else f"{law}(r={r})",
+        controller=cfg.law if r is None else f"{cfg.law}(r={r})",
         model=scenario.plant.model,
         rate_hz=rate,
         duration_s=scenario.duration_s,
-        record=rec,
+        record=mission_window(full, director.mission_start_s, scenario.duration_s),
         wall_s=wall,
-        legs=legs,
+        legs=scenario.build_reference().step_times(),
         controller_faults=controller.faults,
         plant_commands={"accepted": c.accepted, "rejected_non_finite": c.rejected_non_finite, "clamped": c.clamped},
         estimator=estimator,
         sensors=profile.name if profile else None,
         estimator_health=health,
+        mission_start_s=director.mission_start_s,
+        transitions=list(director.transitions),
+        failures=failures,
+        verdict_config=scenario.verdict,
+        max_tilt_deg=cfg.max_tilt_deg,
+        controller_config=config_summary(cfg),
+        bandwidth=bandwidth_report(controller),
+        full_record=full,
     )
 
 

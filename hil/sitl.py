@@ -27,7 +27,18 @@ import numpy as np
 
 from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionConfig
 from firmware_link.link import Link
-from hil.runner import FlightRecord, FlightResult, FlightScenario, make_controller, make_estimator
+from hil.gains import config_summary
+from hil.runner import (
+    FlightRecord,
+    FlightResult,
+    FlightScenario,
+    bandwidth_report,
+    make_controller,
+    make_director,
+    make_estimator,
+    mission_window,
+    resolve_controller_config,
+)
 from hil.telemetry import Telemetry, TelemetryConfig, attach, truth_rows, write_truth
 from sim.config import ConfigError
 
@@ -54,15 +65,31 @@ def endpoints(transport: str, port: int | None = None) -> tuple[str, str | None]
     raise ConfigError(f"transport: {transport!r}; expected one of {', '.join(TRANSPORTS)}")
 
 
-def build_companion(link: Link, scenario: FlightScenario, law: str, mode: str, profile: str, r: float | None = None,
-                    board_rate_p=(20.0, 20.0, 20.0), estimator: str = "eskf", lockstep: bool = True) -> Companion:
-    """The companion for a scenario: its controller, estimator (tuned for the scenario's
-    sensor profile) and reference; the vehicle model from the scenario's vehicle file."""
-    controller = make_controller(scenario, law, r)
+def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode: str, profile: str,
+                    r: float | None = None, board_rate_p=(20.0, 20.0, 20.0), estimator: str = "eskf",
+                    lockstep: bool = True, gains: str | None = None, loop_delay_s: float | None = None,
+                    attitude_speedup: float | None = None, adopt_rate: bool = True) -> Companion:  # fmt: skip
+    """The companion for a scenario: its controller (``--gains`` and overrides, the vehicle model
+    from the scenario's vehicle file), estimator (tuned for the scenario's sensor profile) and
+    flight phases. ``loop_delay_s``: the transport delay the controller is told of (default:
+    two steps with PX4-simulator timing, none otherwise). ``adopt_rate``: fly a board that
+    streams at another rate than the scenario's on its rate."""
+    if loop_delay_s is None:
+        loop_delay_s = 2.0 / scenario.plant.rate_hz if scenario.plant.timing == "px4" else 0.0
+    cfg = resolve_controller_config(scenario, law, r, attitude_speedup, gains, loop_delay_s=loop_delay_s)
+
+    def flight(rate_hz: float):
+        sc = replace(scenario, plant=replace(scenario.plant, rate_hz=rate_hz))
+        controller = make_controller(sc, config=cfg)
+        return controller, make_director(sc, controller, cfg)
+
+    controller, director = flight(scenario.plant.rate_hz)
     est = make_estimator(scenario, scenario.plant.sensors, estimator)
-    cfg = CompanionConfig(mode=mode, profile=profile, duration_s=scenario.duration_s, rate_hz=scenario.plant.rate_hz,
-                          board_rate_p=tuple(board_rate_p), lockstep=lockstep)  # fmt: skip
-    return Companion(link, controller, est, scenario.build_reference(), cfg)
+    ccfg = CompanionConfig(mode=mode, profile=profile, duration_s=scenario.duration_s, rate_hz=scenario.plant.rate_hz,
+                           board_rate_p=tuple(board_rate_p), lockstep=lockstep)  # fmt: skip
+    companion = Companion(link, controller, est, director, ccfg, rebuild=flight if adopt_rate else None)
+    companion.controller_config = cfg
+    return companion
 
 
 def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | None, duration: float | None,
@@ -134,13 +161,13 @@ def merge_records(plant: dict, companion: dict, rate_hz: float, t0: float, durat
     )  # fmt: skip
 
 
-def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc", mode: str = "motors",
+def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = None, mode: str = "motors",
              profile: str = "board", transport: str = "udp", realtime: bool = False, model: str | None = None,
              duration: float | None = None, rate: float | None = None, noise: bool | None = None,
              r: float | None = None, port: int | None = None, workdir: str | Path | None = None,
              plant_extra: list[str] | None = None, companion_hook=None,
-             telemetry: TelemetryConfig | Telemetry | None = None,
-             tlog: str | Path | None = None) -> tuple[dict, FlightResult | None]:
+             telemetry: TelemetryConfig | Telemetry | None = None, tlog: str | Path | None = None,
+             gains: str | None = None, vehicle: str | None = None) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
     whether it armed, flew the scenario, landed and disarmed with no failsafe.
 
@@ -155,17 +182,18 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
     tmp.mkdir(parents=True, exist_ok=True)
     report_path = tmp / "plant.json"
     listen, connect = endpoints(transport if profile == "board" else "tcp", port)
+    extra = list(plant_extra or []) + (["--vehicle", vehicle] if vehicle else [])
     cmd = plant_command(scenario_arg, listen, report_path, model=model, duration=duration, rate=rate,
-                        profile=profile, realtime=realtime, noise=noise, extra=plant_extra)  # fmt: skip
+                        profile=profile, realtime=realtime, noise=noise, extra=extra)  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         ready = _wait_ready(proc)
         connect = connect or ready
         link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S, tlog=tlog)
-        companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime)
+        companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime, gains=gains)
         if tlog:
-            write_replay_meta(tlog, scenario_arg, scenario, law, mode, profile, r, realtime)
+            write_replay_meta(tlog, scenario_arg, scenario, companion.controller_config.law, mode, profile, r, realtime)
         if isinstance(telemetry, Telemetry):
             tel = telemetry
         else:
@@ -197,31 +225,42 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str = "ftfosmc
         write_truth(tel, truth_rows(plant_rec))
         tel.close()
     comp_rec = companion.record()
-    rate_hz = scenario.plant.rate_hz
+    rate_hz = companion.rate_hz
+    cfg = companion.controller_config
     result = None
     metrics: dict = {}
-    t_arm = comp_report["armed_at_s"]
-    flew = (t_arm is not None and comp_report["disarmed_at_s"] is not None
-            and comp_report["disarmed_at_s"] - t_arm >= scenario.duration_s - 1e-6)  # fmt: skip
-    if t_arm is not None:
+    t0 = comp_report["phases"]["mission_start_s"]
+    failures = list(comp_report["failures"])
+    if plant_report["failsafe"] is not None:
+        failures.append(f"board failsafe: {plant_report['failsafe']['reason']}")
+    if comp_report["outcome"] != "done":
+        failures.append(f"companion: {comp_report['outcome']}")
+    if plant_report["outcome"] != "disarmed":
+        failures.append(f"board: {plant_report['outcome']}")
+    if not any(tr["why"] == "mission complete" for tr in comp_report["phases"]["transitions"]):
+        failures.append("mission_incomplete")
+    rec = None
+    if t0 is not None and len(plant_rec["t"]):
         try:
-            rec = merge_records(plant_rec, comp_rec, rate_hz, t_arm, min(scenario.duration_s,
-                                max(plant_rec["t"][-1] - t_arm, 0.0) if len(plant_rec["t"]) else 0.0))  # fmt: skip
+            rec = merge_records(plant_rec, comp_rec, rate_hz, t0,
+                                min(scenario.duration_s, max(plant_rec["t"][-1] - t0, 0.0)))  # fmt: skip
         except RuntimeError as exc:
             metrics["merge_error"] = str(exc)
-            rec = None
-        if rec is not None and len(rec.t):
-            result = FlightResult(
-                scenario=scenario.name, controller=law if r is None else f"{law}(r={r})", model=scenario.plant.model,
-                rate_hz=rate_hz, duration_s=scenario.duration_s, record=rec, wall_s=wall,
-                legs=scenario.build_reference().step_times(), controller_faults=companion.controller.faults,
-                plant_commands=plant_report["plant_commands"], estimator="eskf",
-                sensors=scenario.plant.sensors.name, estimator_health=comp_report["estimator_health"],
-            )  # fmt: skip
-            metrics.update(result.metrics())
-    ok = (flew and comp_report["outcome"] == "done" and not comp_report["failsafes"]
-          and plant_report["outcome"] == "disarmed" and plant_report["failsafe"] is None
-          and bool(metrics.get("finite", False)))  # fmt: skip
+            failures.append("records_incomplete")
+    empty = mission_window(FlightRecord(*(np.zeros((0, k)) if k else np.zeros(0) for k in (0, 3, 3, 3, 3, 4, 4, 6, 6)),
+                                        airborne=np.zeros(0, dtype=bool)), None, 0.0)  # fmt: skip
+    result = FlightResult(
+        scenario=scenario.name, controller=cfg.law if r is None else f"{cfg.law}(r={r})", model=scenario.plant.model,
+        rate_hz=rate_hz, duration_s=scenario.duration_s, record=rec if rec is not None else empty, wall_s=wall,
+        legs=scenario.build_reference().step_times(), controller_faults=companion.controller.faults,
+        plant_commands=plant_report["plant_commands"], estimator="eskf", sensors=scenario.plant.sensors.name,
+        estimator_health=comp_report["estimator_health"], mission_start_s=t0,
+        transitions=[(tr["t_s"], tr["phase"], tr["why"]) for tr in comp_report["phases"]["transitions"]],
+        failures=failures, verdict_config=scenario.verdict, max_tilt_deg=cfg.max_tilt_deg,
+        controller_config=config_summary(cfg), bandwidth=bandwidth_report(companion.controller),
+    )  # fmt: skip
+    metrics.update(result.metrics())
+    ok = metrics["flight_ok"]
     metrics.update({
         "sitl": {"mode": mode, "profile": profile, "transport": transport if profile == "board" else "tcp",
                  "clock": "realtime" if realtime else "lockstep", "plant_url": listen, "companion_url": connect},

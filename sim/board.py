@@ -113,13 +113,18 @@ class Board:
         self._motors = (0.0, 0.0, 0.0, 0.0)
         self._setpoint_times: list[float] = []
         self._last_heartbeat_s: float | None = None
+        self._last_heartbeat_wall: float | None = None
         self._integral = [0.0, 0.0, 0.0]
         self._prev_gyro = None
         self.counts = {"rates": 0, "motors": 0, "ignored_disarmed": 0}
 
     # -- inputs -------------------------------------------------------------------------
-    def heartbeat(self, now_s: float) -> None:
+    def heartbeat(self, now_s: float, wall_s: float | None = None) -> None:
+        """A companion HEARTBEAT. Liveness is judged on ``wall_s`` when given (a lockstep plant
+        at 10× real time hears a 1 Hz wall-clock heartbeat every 10 s of plant time), else on
+        the plant clock."""
         self._last_heartbeat_s = now_s
+        self._last_heartbeat_wall = wall_s
 
     def arm(self, armed: bool, now_s: float) -> bool:
         """ARM/DISARM command; False if refused (arming during a failsafe)."""
@@ -161,7 +166,7 @@ class Board:
             del times[0]
 
     # -- failsafes ----------------------------------------------------------------------
-    def check(self, now_s: float) -> None:
+    def check(self, now_s: float, wall_s: float | None = None) -> None:
         """Trip the failsafe if the setpoint stream or the companion's heartbeat is lost."""
         if not self.armed or self.failsafe is not None:
             return
@@ -170,7 +175,11 @@ class Board:
         if now_s - self._setpoint_times[0] > cfg.setpoint_timeout_s:  # fewer than 2 in the last timeout
             reason = "setpoint_lost"
         if reason is None and self._last_heartbeat_s is not None:
-            if now_s - self._last_heartbeat_s > cfg.heartbeat_timeout_s:
+            if wall_s is not None and self._last_heartbeat_wall is not None:
+                silent = wall_s - self._last_heartbeat_wall
+            else:
+                silent = now_s - self._last_heartbeat_s
+            if silent > cfg.heartbeat_timeout_s:
                 reason = "heartbeat_lost"
         if reason is not None:
             self.trip(reason, now_s)

@@ -15,6 +15,13 @@ because the companion runs its loop on it and should have fused the rest first):
   HIL_SENSOR (the barometer group flagged when fresh) out; HIL_ACTUATOR_CONTROLS in, its
   mode's armed bit arming the vehicle (no COMMAND_LONG).
 
+Timing (the scenario's ``[plant] timing``): ``ideal`` — each sensor message carries this
+step's state and its answer acts on this step; ``px4`` — as PX4's simulators do, the message
+carries the previous step's state and the answer acts one step later (two steps from state
+to effect).
+
+Heartbeats (ours, and the liveness of the companion's) are on the wall clock in both clocks.
+
 Clocks:
 
 * ``lockstep`` — the plant steps only when the answer to this step's IMU message has
@@ -123,7 +130,7 @@ class BoardServer:
         kind = msg.get_type()
         board = self.board
         if kind == "HEARTBEAT":
-            board.heartbeat(t)
+            board.heartbeat(t, time.perf_counter())
             return
         if kind == "COMMAND_LONG":
             if msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM and self.opts.profile == "board":
@@ -227,7 +234,7 @@ class BoardServer:
             for msg in self.link.receive(0.05):
                 if msg.get_type() == "HEARTBEAT":
                     self.link.peer_system = msg.get_srcSystem()
-                    self.board.heartbeat(0.0)
+                    self.board.heartbeat(0.0, time.perf_counter())
                     return True
         return False
 
@@ -253,7 +260,10 @@ class BoardServer:
         plant, board, dt = self.plant, self.board, self.dt_s
         lockstep = opts.clock == "lockstep"
         limit_s = self.scenario.duration_s + opts.extra_time_s
-        next_heartbeat = 0.0
+        next_heartbeat_wall = time.perf_counter()
+        px4_timing = self.scenario.timing == "px4"
+        held_samples = None  # px4 timing: the samples of the previous step, sent at this one
+        held_levels = [board.mixer.command_min] * 4  # px4 timing: the answer applied one step late
         truth_period = 1.0 / opts.truth_hz if opts.truth_hz > 0 else None
         next_truth = 0.0
         rows = []
@@ -265,6 +275,8 @@ class BoardServer:
             t = plant.time_s
             truth = plant.truth()
             samples = self.suite.update(truth)
+            if px4_timing:  # the message carries the previous step's state
+                samples, held_samples = (held_samples if held_samples is not None else samples), samples
             if not lockstep:
                 deadline = start + k * dt
                 while True:
@@ -273,16 +285,18 @@ class BoardServer:
                         break
                     self._drain_rt(t, deadline - now, sent_wall)
             self._drain(t)
-            board.check(t)
-            if t + 1e-9 >= next_heartbeat:
+            wall_now = time.perf_counter()
+            board.check(t, wall_now)
+            if wall_now >= next_heartbeat_wall:  # 1 Hz of the wall clock, whatever the lockstep's speed
                 self._heartbeat()
-                next_heartbeat += 1.0
+                next_heartbeat_wall = wall_now + 1.0
                 gc.collect(1)
             send_truth = truth_period is not None and t + 1e-9 >= next_truth
             if send_truth:
                 next_truth += truth_period
             self._answered = False
-            self._step_echo = int(round(t * 1e6))
+            imu_t = next((x.time_s for x in samples if isinstance(x, ImuSample)), t)
+            self._step_echo = int(round(imu_t * 1e6))
             imu = self._send_sensors(t, truth, samples, send_truth)
             sent_wall = time.perf_counter()
             if lockstep:
@@ -305,6 +319,8 @@ class BoardServer:
                 if self._answered:
                     self.rtt_s.append(time.perf_counter() - sent_wall)
             levels = board.command(truth, imu.gyro_frd_rad_s if imu else (0.0, 0.0, 0.0), t)
+            if px4_timing:  # the answer acts one step later
+                levels, held_levels = held_levels, levels
             dist = plant.disturbances
             plant.step(levels)
             rows.append(_record_row(truth, dist.last_wrench, not truth.on_ground))

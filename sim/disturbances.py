@@ -194,8 +194,16 @@ class DisturbanceSet:
     telemetry and tests).
     """
 
-    def __init__(self, vehicle: Vehicle, direct=(), air=(), turbulence=()) -> None:
+    def __init__(self, vehicle: Vehicle, direct=(), air=(), turbulence=(), clock: str = "plant") -> None:
+        if clock not in CLOCKS:
+            raise ConfigError(f"disturbances.clock: {clock!r}; expected one of {', '.join(CLOCKS)}")
         self.vehicle = vehicle
+        # The time origin of the profiles (the paper's, fans'): plant time 0, or the first
+        # lift-off (the plant sets it), so that a profile written from "t = 0, the vehicle
+        # leaves the origin" — the paper's — meets the vehicle as it does there, whatever the
+        # phases before take-off took. Before the origin, those profiles are off.
+        self.clock = clock
+        self.origin_s: float | None = 0.0 if clock == "plant" else None
         self.direct = list(direct)
         self.air = list(air)
         self.turbulence = list(turbulence)
@@ -214,6 +222,15 @@ class DisturbanceSet:
         for turb in self.turbulence:
             turb.advance(t)
 
+    def _turbulence_velocity(self) -> tuple[float, float, float]:
+        wx = wy = wz = 0.0
+        for src in self.turbulence:
+            a = src.velocity
+            wx += a[0]
+            wy += a[1]
+            wz += a[2]
+        return wx, wy, wz
+
     def air_velocity(self, t: float) -> tuple[float, float, float]:
         wx = wy = wz = 0.0
         for src in self.air:
@@ -228,11 +245,25 @@ class DisturbanceSet:
             wz += a[2]
         return wx, wy, wz
 
+    def start_clock(self, t: float) -> None:
+        """The vehicle left the ground at plant time ``t`` (first time only)."""
+        if self.origin_s is None:
+            self.origin_s = t
+
     def wrench(self, t, vx, vy, vz, r):
         m = self.vehicle.mass_kg
         ix, iy, iz = self.vehicle.inertia_kg_m2
         fx = fy = fz = tx = ty = tz = 0.0
-        for d in self.direct:
+        origin = self.origin_s
+        if origin is None:
+            if not self.turbulence:
+                self.last_wrench = (0.0,) * 6
+                return self.last_wrench
+            direct, air = (), ()
+        else:
+            direct, air = self.direct, self.air
+            t = t - origin
+        for d in direct:
             ax, ay, az, aph, ath, aps = d.acceleration(t)
             fx += m * ax
             fy += m * ay
@@ -240,8 +271,8 @@ class DisturbanceSet:
             tx += ix * aph
             ty += iy * ath
             tz += iz * aps
-        if self.air or self.turbulence:
-            wx, wy, wz = self.air_velocity(t)
+        if air or self.turbulence:
+            wx, wy, wz = self.air_velocity(t) if origin is not None else self._turbulence_velocity()
             ux, uy, uz = wx - vx, wy - vy, wz - vz
             k = self._k_drag * math.sqrt(ux * ux + uy * uy + uz * uz)
             dfx, dfy, dfz = k * ux, k * uy, k * uz
@@ -261,9 +292,13 @@ class DisturbanceSet:
         return self.last_wrench
 
 
+CLOCKS = ("plant", "liftoff")
+
+
 def parse_disturbances(section: Section, vehicle: Vehicle, seed: int) -> DisturbanceSet:
     """Build the disturbance set from a scenario's ``[disturbances]`` table.
 
+    ``clock``: "liftoff" (default: the profiles' t = 0 is the first lift-off) or "plant".
     ``paper = true`` (or a table with ``scale`` and ``axes``), ``[[disturbances.fan]]``
     entries (an :class:`AirProfile` each), ``[disturbances.wind]`` (constant air
     velocity, ``velocity_m_s = [x, y, z]``) and ``[disturbances.dryden]``.
@@ -302,7 +337,7 @@ def parse_disturbances(section: Section, vehicle: Vehicle, seed: int) -> Disturb
                 seed=seed,
             )
         )
-    return DisturbanceSet(vehicle, direct, air, turbulence)
+    return DisturbanceSet(vehicle, direct, air, turbulence, clock=section.string("clock", "liftoff", choices=CLOCKS))
 
 
 def parse_air_profile(section: Section) -> AirProfile:

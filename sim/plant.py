@@ -55,6 +55,21 @@ class CommandCounters:
     clamped: int = 0
 
 
+GROUND_KINDS = ("flat", "holding")
+
+
+@dataclass(frozen=True)
+class GroundModel:
+    """``flat``: the vehicle lifts off as soon as the thrust exceeds the weight. ``holding``: legs
+    that stick (mud, grass, a sim's contact model): the vehicle is held until the upward impulse
+    beyond its weight would have given it ``release_speed_m_s``, or for ``max_hold_s`` of excess
+    thrust, and leaves with that speed."""
+
+    kind: str = "flat"
+    release_speed_m_s: float = 0.5
+    max_hold_s: float = 1.0
+
+
 @dataclass
 class InitialState:
     position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -113,6 +128,7 @@ class Plant:
     disturbances: DisturbanceSet | None = None
     initial: InitialState = field(default_factory=InitialState)
     ground: bool = True
+    ground_model: GroundModel = field(default_factory=GroundModel)
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_NAMES:
@@ -155,6 +171,8 @@ class Plant:
         self.command = tuple(float(v) for v in levels)
         self._accel = (0.0, 0.0, 0.0)
         self._on_ground = self.ground and self.state[2] <= 0.0
+        self._held_speed = 0.0  # holding ground: the upward speed the excess thrust has built
+        self._held_s = 0.0
 
     @property
     def time_s(self) -> float:
@@ -209,6 +227,8 @@ class Plant:
             self._apply_ground(s, prev)
         self.state = s
         self.steps += 1
+        if self.disturbances.origin_s is None and not self._on_ground and s[2] > 0.0:
+            self.disturbances.start_clock(self.steps * self.dt_s)
         inv = self.rate_hz
         self._accel = ((s[3] - v0x) * inv, (s[4] - v0y) * inv, (s[5] - v0z) * inv)
 
@@ -239,7 +259,7 @@ class Plant:
         return out
 
     def _apply_ground(self, s: list, prev: list) -> None:
-        if s[2] > 0.0:
+        if s[2] > 0.0 and not (self._on_ground and self.ground_model.kind == "holding"):
             self._on_ground = False
             return
         s[2] = 0.0
@@ -249,7 +269,31 @@ class Plant:
         g1 = self.rotors.outputs(s[lv : lv + 4])[0]
         up = self._body_z_up(s)
         fz_ext = self.disturbances.last_wrench[2] if not self.disturbances.empty else 0.0
-        if g1 * up + fz_ext <= self.vehicle.weight_n:
+        lift = g1 * up + fz_ext - self.vehicle.weight_n
+        gm = self.ground_model
+        if gm.kind == "holding" and lift > 0.0 and self._on_ground:
+            self._held_speed += lift / self.vehicle.mass_kg * self.dt_s
+            self._held_s += self.dt_s
+            if self._held_speed < gm.release_speed_m_s and self._held_s < gm.max_hold_s:
+                lift = 0.0  # still stuck
+            else:
+                release = self._held_speed
+                self._held_speed = self._held_s = 0.0
+                self._on_ground = False
+                s[0], s[1] = prev[0], prev[1]
+                s[3] = s[4] = 0.0
+                s[5] = release
+                s[2] = release * self.dt_s
+                if self.model == "paper":
+                    s[6:9] = prev[6:9]
+                    s[9:12] = [0.0, 0.0, 0.0]
+                else:
+                    s[6:10] = prev[6:10]
+                    s[10:13] = [0.0, 0.0, 0.0]
+                return
+        elif lift <= 0.0:
+            self._held_speed = self._held_s = 0.0
+        if lift <= 0.0:
             # Resting on the legs: the ground carries what the rotors do not, and the
             # legs and friction hold the pose (position and attitude of the step's start).
             self._on_ground = True

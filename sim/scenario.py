@@ -32,15 +32,17 @@ A scenario TOML file (the rest of it, references and controller, is read by ``hi
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from sim.config import Section, load_toml
 from sim.disturbances import DisturbanceSet, parse_disturbances
 from sim.dynamics import INTEGRATORS, MODEL_NAMES
-from sim.plant import InitialState, Plant
-from sim.sensors import Home, SensorProfile, SensorSuite, load_sensor_profile
+from sim.plant import GROUND_KINDS, GroundModel, InitialState, Plant
+from sim.sensors import GPS_STAMPS, Home, SensorProfile, SensorSuite, load_sensor_profile
 from sim.vehicle import Vehicle, load_vehicle, parse_vehicle
+
+TIMINGS = ("ideal", "px4")
 
 
 @dataclass
@@ -56,6 +58,11 @@ class PlantScenario:
     home: Home
     disturbances: Section  # kept as data: a DisturbanceSet is built fresh per flight
     initial: InitialState
+    ground: GroundModel = field(default_factory=GroundModel)
+    # "ideal": each sensor message carries this step's state and its answer acts on this step;
+    # "px4": PX4's simulators' timing — the message carries the previous step's state and the
+    # answer acts one step later (two steps from state to effect).
+    timing: str = "ideal"
 
     def build_disturbances(self) -> DisturbanceSet:
         return parse_disturbances(self.disturbances, self.vehicle, self.seed)
@@ -68,6 +75,7 @@ class PlantScenario:
             integrator=self.integrator,
             disturbances=self.build_disturbances(),
             initial=self.initial,
+            ground_model=self.ground,
         )
 
     def build_sensors(self) -> SensorSuite:
@@ -98,10 +106,29 @@ def parse_plant_scenario(root: Section, base_dir: Path | None = None) -> PlantSc
         mag_field_ned_gauss=home_s.vector("mag_field_ned_gauss", 3, default=list(defaults.mag_field_ned_gauss)),
     )
     init_s = root.table("initial", default=None)
+    levels = init_s.data.get("actuator_levels")
     initial = InitialState(
         position_m=init_s.vector("position_m", 3, default=[0.0, 0.0, 0.0]),
+        velocity_m_s=init_s.vector("velocity_m_s", 3, default=[0.0, 0.0, 0.0]),
         euler_rad=init_s.vector("euler_rad", 3, default=[0.0, 0.0, 0.0]),
-    )
+        body_rate_rad_s=init_s.vector("body_rate_rad_s", 3, default=[0.0, 0.0, 0.0]),
+        actuator_levels=(init_s.vector("actuator_levels", 4, ge=0.0) if levels != "hover" else
+                         (vehicle.hover_level(),) * 4) if levels is not None else None,
+    )  # fmt: skip
+    ground_s = plant.table("ground", default=None)
+    ground = GroundModel(kind=ground_s.string("kind", "flat", choices=GROUND_KINDS),
+                         release_speed_m_s=ground_s.number("release_speed_m_s", 0.5, gt=0.0),
+                         max_hold_s=ground_s.number("max_hold_s", 1.0, gt=0.0))  # fmt: skip
+    profile = load_sensor_profile(profile_name, noise=noise)
+    if sensors_s.has("gps"):
+        g = sensors_s.table("gps")
+        over = {}
+        for key in ("delay_s", "fix_after_s", "rate_hz"):
+            if g.has(key):
+                over[key] = g.number(key, ge=0.0)
+        if g.has("stamp"):
+            over["stamp"] = g.string("stamp", choices=GPS_STAMPS)
+        profile = replace(profile, gps=replace(profile.gps, **over))
     scenario = PlantScenario(
         name=root.string("name"),
         duration_s=root.number("duration_s", gt=0.0),
@@ -110,10 +137,12 @@ def parse_plant_scenario(root: Section, base_dir: Path | None = None) -> PlantSc
         vehicle=vehicle,
         rate_hz=plant.number("rate_hz", 1000.0, gt=0.0),
         integrator=plant.string("integrator", "rk4", choices=tuple(INTEGRATORS)),
-        sensors=load_sensor_profile(profile_name, noise=noise),
+        sensors=profile,
         home=home,
         disturbances=root.table("disturbances", default=None),
         initial=initial,
+        ground=ground,
+        timing=plant.string("timing", "ideal", choices=TIMINGS),
     )
     scenario.build_disturbances()  # validate now, not at take-off
     return scenario

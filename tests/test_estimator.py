@@ -237,7 +237,7 @@ def test_closed_loop_on_the_estimator_flies_scenario_2():
         assert tracking < 0.02
         assert est_ref[k] < 1.5 * truth["axes"][axis]["rmse"]  # measured 1.18 / 1.38 / 1.28
         assert tracking < 1.15 * math.hypot(est_ref[k], est_err[k])  # measured 1.05 / 1.05 / 0.99
-        assert all(s is not None for s in est["axes"][axis]["settling_time_s"])  # late, but every leg
+        assert all(est["axes"][axis]["settled"])  # every leg, inside max(2 %, 2 cm) of its step
     assert sum(est["estimator_health"]["rejected"].values()) == 0
 
 

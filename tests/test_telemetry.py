@@ -34,7 +34,7 @@ def test_rrd_holds_the_flight_and_telemetry_changes_nothing(tmp_path):
     with_tel = run_flight(sc, "ftfosmc", estimator="eskf", telemetry=tel)
     tel.close()
     without = run_flight(load_scenario("hover", duration_s=4.0), "ftfosmc", estimator="eskf")
-    a, b = with_tel.record, without.record
+    a, b = with_tel.full_record, without.full_record  # every phase, take-off and landing too
     for name in ("position", "inputs", "levels", "sliding", "est_position"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name  # same seed, same flight, bit for bit
 
@@ -44,7 +44,7 @@ def test_rrd_holds_the_flight_and_telemetry_changes_nothing(tmp_path):
     for key in ("position/x/reference", "position/z/estimate", "position/z/truth", "attitude/yaw/truth",
                 "inputs/thrust_n", "inputs/rotor/3", "sliding/z", "error/roll", "disturbance/force_x_n"):  # fmt: skip
         assert len(series[key][0]) == n, key
-    for t in (0.0, 1.234, 2.5, 3.999):
+    for t in (0.0, 1.234, 2.5, 3.999, a.t[-1]):
         k = int(round(t * 1000))
         assert _at(series["position/z/truth"], t) == a.position[k, 2]
         assert _at(series["position/x/reference"], t) == a.position_ref[k, 0]
@@ -136,8 +136,10 @@ def test_replay_rebuilds_the_live_recording(sitl_flight):
     assert len(again["sensors/imu/accel_z"][0]) == m["link"]["companion"]["received"]["HIGHRES_IMU"]
     assert len(again["setpoints/thrust"][0]) == m["link"]["companion"]["sent"]["SET_ATTITUDE_TARGET"]
     tz, z = again["position/z/truth"]
-    k = np.searchsorted(result.record.t, tz[(tz > 1) & (tz < 11)])
-    assert np.max(np.abs(z[(tz > 1) & (tz < 11)] - result.record.position[k, 2])) < 0.005
+    t_plant = result.record.t + result.mission_start_s  # the record is on the mission's clock
+    sel = (tz > t_plant[0] + 1) & (tz < t_plant[-1])
+    k = np.searchsorted(t_plant, tz[sel])
+    assert sel.sum() > 100 and np.max(np.abs(z[sel] - result.record.position[k, 2])) < 0.005
 
 
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="chromium not installed (apt-get install chromium)")

@@ -1,0 +1,130 @@
+"""Every gain, order and limit of the flight controller, in one typed record.
+
+Defaults are the paper's Table 2 (FTFOSMC) and the project's documented choices (FOSMC,
+BSMC, limits, phases). ``hil.gains`` reads a controller TOML file into this record (with the
+field named on any error); ``controller/`` itself never reads files.
+
+**Bandwidth from the actuator** (``bandwidth = "auto"``). Table 2's gains, with the attitude
+loop time-scaled 3× faster than the position loop, fly the paper's ideal vehicle. They do
+not fly a vehicle whose rotors lag or whose moment authority is small: measured truth-fed on
+scenario 1 at 1 kHz, the paper vehicle with a 20 ms rotor lag crashes at any attitude
+speed-up from 1 to 3, and the ``compact`` vehicle (183 rad/s² of roll authority against the
+paper vehicle's 1143) limit-cycles at ±0.9 N·m from t = 0. Both fly when the whole cascade is
+slowed. The rule, fitted on those runs with a margin::
+
+    a = min(1, 1 / sqrt((τ / lag_margin_s)² + authority_ref / α)),   τ = max(lag + 2 delay, 3 T)
+    attitude speed-up k_att = 3 a        (the attitude loop's time scale)
+    position scale    s     = a^1.5      (slower still: the loops keep a ratio k_att/s ≥ 3)
+
+with τ the rotor time constant plus twice the loop's transport delay (a delay costs more phase
+than a lag of the same length), or three control periods T if more (at 250 Hz the rigid body
+under the paper's disturbance overshot the tilt limit with a = 1), and α the
+smaller roll/pitch
+angular acceleration one axis can have at hover. The paper vehicle with an ideal or 5 ms
+rotor gets a = 1: Table 2 exactly. The position loop drops faster than the attitude loop
+because under the paper's 12 rad/s disturbance a cascade slowed as one (ratio 3) still
+resonated on ``compact`` (tilt 60°, 5 cm RMSE) where a ratio of 4 flew it (11 mm). What this
+costs the fixed-time argument: the bound T1 of Theorem 1 grows as 1/s; it stays a fixed-time
+bound, just a longer one (figures in ``docs/robust-flight.md``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from controller.laws import BsmcGains, FosmcGains, FtfosmcGains
+
+LAW_NAMES = ("ftfosmc", "fosmc", "bsmc")
+
+
+@dataclass(frozen=True)
+class DemandLimits:
+    """What the position loop may be asked for: the reference governor's limits (world frame).
+
+    Measured on a 5 m diagonal with 2 m of climb (truth- and ESKF-fed, 250 Hz): a 2 m/s climb
+    braking while the vehicle also braked horizontally drove the collective to its floor and the
+    tilt to 38°; at 1 m/s, 13–15°."""
+
+    horizontal_speed_m_s: float = 2.0
+    horizontal_accel_m_s2: float = 2.0
+    climb_speed_m_s: float = 1.0
+    descent_speed_m_s: float = 1.0
+    vertical_accel_m_s2: float = 1.0
+    jerk_m_s3: float = 5.0
+    governor_hz: float = 0.35  # natural frequency of the governor's catch-up (critically damped)
+
+
+@dataclass(frozen=True)
+class TakeoffConfig:
+    spool_up_s: float = 0.5  # rotors at idle, laws held in reset
+    idle_thrust_fraction: float = 0.1  # of the weight, during spool-up
+    thrust_ramp_per_s: float = 1.0  # weights per second, from idle until lift-off
+    max_thrust_fraction: float = 1.8  # of the weight: the ramp stops here
+    liftoff_speed_m_s: float = 0.1  # estimated climb rate that says airborne
+    liftoff_height_m: float = 0.05  # or estimated height above the arming point
+    timeout_s: float = 5.0  # no lift-off within this after spool-up: never took off
+    climb_speed_m_s: float = 0.5  # to the reference's first altitude, if it starts above ground
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    law: str = "ftfosmc"
+    ftfosmc: FtfosmcGains = field(default_factory=FtfosmcGains)
+    fosmc: FosmcGains = field(default_factory=FosmcGains)
+    bsmc: BsmcGains = field(default_factory=BsmcGains)
+    bandwidth: str = "auto"  # "auto": from the actuator (module docstring); "fixed": the two below
+    attitude_speedup: float = 3.0  # with bandwidth = "fixed"
+    position_scale: float = 1.0  # with bandwidth = "fixed": position gains time-scaled by this
+    lag_margin_s: float = 0.01
+    authority_ref_rad_s2: float = 508.0
+    loop_delay_s: float = 0.0  # transport delay from state to effect, beyond the rotor lag
+    max_tilt_deg: float = 35.0
+    min_thrust_fraction: float = 0.2  # the least collective the position loop may ask, of the weight
+    tilt_floor_fraction: float = 0.5  # attitude targets as if the vertical demand were at least this (of g)
+    attitude_filter_hz: float = 20.0
+    land_height_m: float = 0.03
+    land_speed_m_s: float = 0.4
+    landing_timeout_s: float = 30.0
+    limits: DemandLimits = field(default_factory=DemandLimits)
+    takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
+
+    def __post_init__(self) -> None:
+        if self.law not in LAW_NAMES:
+            raise ValueError(f"controller.law: unknown law {self.law!r}; expected one of {', '.join(LAW_NAMES)}")
+        if self.bandwidth not in ("auto", "fixed"):
+            raise ValueError(f"controller.bandwidth: {self.bandwidth!r}; expected auto or fixed")
+
+    @property
+    def gains(self):
+        return {"ftfosmc": self.ftfosmc, "fosmc": self.fosmc, "bsmc": self.bsmc}[self.law]
+
+
+#: A pure delay costs more phase than a first-order lag of the same time: it counts twice. Fitted on
+#: PX4-simulator timing at 250 Hz (8 ms from state to effect): a = 0.6 flies scenario 2 (12.7 mm).
+DELAY_WEIGHT = 2.0
+#: The control period itself (sample, compute, hold): at least three periods of lag (the larger of
+#: this and the actuator's: added, they slowed a lagging vehicle at 250 Hz twice over). Fitted on the rigid
+#: body at 250 Hz under the paper's disturbance: with a = 1 the tilt overshot the 35° limit to
+#: 43° and the lockstep SITL flight was chaotic (one run crashed at 36 s after a change in its
+#: first second); a = 0.73 keeps it at 34° with 1 cm RMSE. At 1 kHz this term leaves a = 1.
+PERIOD_WEIGHT = 3.0
+
+
+def actuator_scale(rotor_time_constant_s: float, loop_delay_s: float, authority_rad_s2: float,
+                   lag_margin_s: float = 0.01, authority_ref_rad_s2: float = 508.0,
+                   period_s: float = 0.0) -> float:  # fmt: skip
+    """``a`` of the module docstring: 1 for an actuator that Table 2's gains fly, less otherwise."""
+    tau = max(max(rotor_time_constant_s, 0.0) + DELAY_WEIGHT * max(loop_delay_s, 0.0), PERIOD_WEIGHT * period_s)
+    inv2 = (tau / lag_margin_s) ** 2 + (authority_ref_rad_s2 / authority_rad_s2 if authority_rad_s2 > 0 else math.inf)
+    return min(1.0, 1.0 / math.sqrt(inv2)) if inv2 > 0 else 1.0
+
+
+def cascade_scales(cfg: ControllerConfig, rotor_time_constant_s: float, authority_rad_s2: float,
+                   period_s: float = 0.0) -> tuple[float, float]:  # fmt: skip
+    """(position scale s, attitude speed-up k_att) for this vehicle and loop."""
+    if cfg.bandwidth == "fixed":
+        return cfg.position_scale, cfg.attitude_speedup * cfg.position_scale
+    a = actuator_scale(rotor_time_constant_s, cfg.loop_delay_s, authority_rad_s2, cfg.lag_margin_s,
+                       cfg.authority_ref_rad_s2, period_s)  # fmt: skip
+    return a**1.5, cfg.attitude_speedup * a

@@ -1,0 +1,238 @@
+"""Flight phases: one state machine, apart from the control laws, for every runner.
+
+Like PX4's commander and flight tasks: this decides *what* the vehicle should do (which
+phase, which reference, whether the laws run), the cascade decides *how*. The same
+implementation runs in the in-process runner and in the companion's real-time loop.
+
+::
+
+    wait_estimate → arming → spool_up → takeoff → mission → landing → landed → disarmed
+                                            ↘ (never lifts off) ↘ failed: landed with a reason
+
+* ``wait_estimate`` — on the ground, rotors off, until the estimator says it is usable (a 3D
+  fix fused and the position covariance below a bound: the runner decides and passes
+  ``estimate_ok``). A board's GPS can take seconds to its first fix (jMAVSim's: 9.5 s).
+* ``arming`` — until the runner says the board is armed.
+* ``spool_up`` — ``spool_up_s`` at idle thrust, laws held in reset.
+* ``takeoff`` — thrust ramps from idle at ``thrust_ramp_per_s`` with zero moments and every
+  law held in reset until the estimate says airborne (climb rate or height above the arming
+  point). On the ground the legs hold the attitude, so an attitude law there only winds up
+  against them (measured: sliding variables of 50–115 and 82° of pitch at lift-off on a
+  ground that holds the vehicle for ~1 s; 0.5–0.9 N·m asked from a 2 mrad estimate error on
+  ``compact``). If the reference starts above the ground, a climb to it at ``climb_speed_m_s``
+  follows (laws active) before the mission.
+* ``mission`` — the reference, time-shifted to start at this phase, through the governor
+  (started at the vehicle's state). Its clock is what the metrics use.
+* ``landing`` — after the mission's duration: descend where the mission ended (minimum-jerk,
+  peak ``land_speed_m_s``), or where the vehicle is after a failsafe.
+* ``landed`` — the cascade's land detector says so with the reference on the ground.
+* ``disarmed`` — the runner has disarmed.
+
+Every transition is logged in :attr:`FlightDirector.transitions` as ``(t, phase, reason)``.
+Pure: ``step`` takes the time, the estimate and two booleans from the runner.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controller.config import ControllerConfig
+from controller.governor import ReferenceGovernor
+from controller.reference import ReferenceSample, min_jerk
+
+#: The longest the mission's clock is back-dated to the ramp passing the weight (a holding ground
+#: that lets go later gets its own lift-off time).
+LIFTOFF_BACKDATE_S = 0.3
+PHASES = ("wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing", "landed", "disarmed")
+
+
+@dataclass(frozen=True)
+class PhaseCommand:
+    """What the cascade is to do this period."""
+
+    phase: str
+    reference: ReferenceSample
+    fly: bool  # run the laws on ``reference``; False: ``thrust_n`` with zero moments, laws reset
+    thrust_n: float = 0.0
+    mission_time_s: float | None = None
+
+
+class DescentReference:
+    """Hold x, y and yaw of ``start`` and bring z to the ground: a minimum-jerk descent whose
+    peak speed is ``speed_m_s``."""
+
+    def __init__(self, start: ReferenceSample, t0: float, speed_m_s: float) -> None:
+        self.start, self.t0 = start, t0
+        self.z0 = max(start.position_m[2], 0.0)
+        self.duration = max(1.875 * self.z0 / speed_m_s, 0.5)
+
+    def sample(self, t: float) -> ReferenceSample:
+        z, vz, az = min_jerk(t, self.t0, self.duration, self.z0, 0.0)
+        x, y, _ = self.start.position_m
+        return ReferenceSample((x, y, z), (0.0, 0.0, vz), (0.0, 0.0, az), self.start.yaw_rad)
+
+
+class FlightDirector:
+    def __init__(self, mission, mission_duration_s: float, config: ControllerConfig, weight_n: float,
+                 dt_s: float, max_thrust_n: float) -> None:  # fmt: skip
+        self.mission = mission
+        self.duration = mission_duration_s
+        self.cfg = config
+        self.weight = weight_n
+        self.max_thrust = max_thrust_n
+        self.governor = ReferenceGovernor(config.limits, dt_s)
+        self.phase = "wait_estimate"
+        self.transitions: list[tuple[float, str, str]] = [(0.0, "wait_estimate", "start")]
+        self.failure: str | None = None
+        self.mission_start_s: float | None = None
+        self.liftoff_s: float | None = None
+        self._t_phase = 0.0
+        self._ground_z = 0.0
+        self._thrust = 0.0
+        self._climb: _Climb | None = None
+        self._descent: DescentReference | None = None
+        self._last_ref: ReferenceSample | None = None
+        self._t_weight: float | None = None  # when the take-off ramp passed the weight
+
+    # -- transitions --------------------------------------------------------------------
+    def _go(self, t: float, phase: str, reason: str) -> None:
+        self.phase = phase
+        self._t_phase = t
+        self.transitions.append((t, phase, reason))
+
+    def fail(self, t: float, reason: str, state=None) -> None:
+        """A failsafe from the runner (GPS lost, a sensor timeout): land where the vehicle is."""
+        if self.failure is None:
+            self.failure = reason
+        if self.phase in ("mission", "takeoff"):
+            self._land_here(t, state, reason)
+        elif self.phase in ("wait_estimate", "arming", "spool_up"):
+            self._go(t, "landed", reason)
+
+    def _land_here(self, t: float, state, reason: str) -> None:
+        yaw = self._last_ref.yaw_rad if self._last_ref else 0.0
+        if state is not None:
+            p = state.position_m
+            here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw)
+        else:
+            here = self._last_ref or self.mission.sample(0.0)
+        self._descent = DescentReference(here, t, self.cfg.land_speed_m_s)
+        self._go(t, "landing", reason)
+
+    def disarmed(self, t: float) -> None:
+        if self.phase != "disarmed":
+            self._go(t, "disarmed", "disarmed")
+
+    @property
+    def over(self) -> bool:
+        return self.phase in ("landed", "disarmed")
+
+    # -- the period ---------------------------------------------------------------------
+    def step(self, t: float, state, estimate_ok: bool = True, armed: bool = True,
+             landed: bool = False) -> PhaseCommand:  # fmt: skip
+        """``landed``: the cascade's land detector at the last period."""
+        cfg = self.cfg
+        to = cfg.takeoff
+        pz, vz = state.position_m[2], state.velocity_m_s[2]
+        ground = ReferenceSample((state.position_m[0], state.position_m[1], pz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                                 self.mission.sample(0.0).yaw_rad)  # fmt: skip
+        if self.phase == "wait_estimate":
+            if estimate_ok:
+                self._go(t, "arming", "estimate ready")
+            else:
+                return PhaseCommand("wait_estimate", ground, False, 0.0)
+        if self.phase == "arming":
+            if not armed:
+                return PhaseCommand("arming", ground, False, 0.0)
+            self._ground_z = pz
+            if pz > 0.5:  # armed in the air (a release, a hand launch): straight to the mission
+                self._start_mission(t, state, "armed in the air")
+            else:
+                self._go(t, "spool_up", "armed")
+        if self.phase == "spool_up":
+            if t - self._t_phase < to.spool_up_s:
+                self._thrust = to.idle_thrust_fraction * self.weight
+                return PhaseCommand("spool_up", ground, False, self._thrust)
+            self._go(t, "takeoff", "spooled up")
+        if self.phase == "takeoff":
+            if self._climb is None:
+                up = vz > to.liftoff_speed_m_s or pz - self._ground_z > to.liftoff_height_m
+                if up and self._thrust > 0.5 * self.weight:
+                    # On flat ground the vehicle left when the ramp passed its weight, a few periods
+                    # before the estimate could tell: the mission's clock starts there, so that it
+                    # keeps step with anything timed from the physical lift-off (the plant starts the
+                    # paper's disturbance then).
+                    cross = self._t_weight
+                    self.liftoff_s = cross if cross is not None and t - cross < LIFTOFF_BACKDATE_S else t
+                    start = self.mission.sample(0.0)
+                    if start.position_m[2] > pz + to.liftoff_height_m:
+                        self._climb = _Climb(state, start, t, to.climb_speed_m_s)
+                        self.transitions.append((t, "takeoff", "lift-off; climbing to the reference's start"))
+                    else:
+                        self._start_mission(t, state, "lift-off", clock_s=self.liftoff_s)
+                else:
+                    if t - self._t_phase > to.timeout_s:
+                        self.failure = self.failure or "never_took_off"
+                        self._go(t, "landed", "never_took_off")
+                        return PhaseCommand("landed", ground, False, 0.0)
+                    cap = min(to.max_thrust_fraction * self.weight, self.max_thrust)
+                    self._thrust = min(self._thrust + to.thrust_ramp_per_s * self.weight * self.governor.dt, cap)
+                    if self._t_weight is None and self._thrust > self.weight:
+                        self._t_weight = t
+                    return PhaseCommand("takeoff", ground, False, self._thrust)
+            if self._climb is not None and self.phase == "takeoff":
+                ref = self._climb.sample(t)
+                if t >= self._climb.t_end:
+                    self._start_mission(t, state, "at the reference's start")
+                else:
+                    self._last_ref = ref
+                    return PhaseCommand("takeoff", ref, True)
+        if self.phase == "mission":
+            tm = t - self.mission_start_s
+            if tm >= self.duration:
+                end = self.governor.sample(self.mission.sample(self.duration))
+                self._descent = DescentReference(end, t, cfg.land_speed_m_s)
+                self._go(t, "landing", "mission complete")
+            else:
+                ref = self.governor.sample(self.mission.sample(tm))
+                self._last_ref = ref
+                return PhaseCommand("mission", ref, True, mission_time_s=tm)
+        if self.phase == "landing":
+            ref = self._descent.sample(t)
+            self._last_ref = ref
+            if landed and t > self._descent.t0:
+                self._go(t, "landed", "touchdown")
+                return PhaseCommand("landed", ref, False, 0.0)
+            if t - self._descent.t0 > cfg.landing_timeout_s:
+                self.failure = self.failure or "landing_timeout"
+                self._go(t, "landed", "landing_timeout")
+                return PhaseCommand("landed", ref, False, 0.0)
+            return PhaseCommand("landing", ref, True)
+        return PhaseCommand(self.phase, ground, False, 0.0)
+
+    def _start_mission(self, t: float, state, reason: str, clock_s: float | None = None) -> None:
+        """The mission from now; its clock from ``clock_s`` (default now)."""
+        self.mission_start_s = t if clock_s is None else clock_s
+        self.governor.start(state.position_m, state.velocity_m_s)
+        self._go(t, "mission", reason)
+
+
+class _Climb:
+    """From the lift-off point to the reference's start: minimum-jerk, peak ``speed_m_s``."""
+
+    def __init__(self, state, start: ReferenceSample, t0: float, speed_m_s: float) -> None:
+        self.p0 = state.position_m
+        self.target = start
+        self.t0 = t0
+        dz = max(start.position_m[2] - self.p0[2], 0.0)
+        self.duration = max(1.875 * dz / speed_m_s, 0.5)
+        self.t_end = t0 + self.duration
+
+    def sample(self, t: float) -> ReferenceSample:
+        pos, vel, acc = [], [], []
+        for k in range(3):
+            p, v, a = min_jerk(t, self.t0, self.duration, self.p0[k], self.target.position_m[k])
+            pos.append(p)
+            vel.append(v)
+            acc.append(a)
+        return ReferenceSample(tuple(pos), tuple(vel), tuple(acc), self.target.yaw_rad)

@@ -1,0 +1,276 @@
+"""Flying what the controller was not tuned on (issue 11), in-process, ESKF-fed on the rtk
+sensors unless a test says otherwise: other airframes, rotor lag, PX4-simulator timing, a
+sticky ground, model error, large steps; and the verdict on flights that fail."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.signal import welch
+
+from controller.config import ControllerConfig, DemandLimits, TakeoffConfig, actuator_scale
+from controller.governor import ReferenceGovernor
+from controller.reference import ReferenceSample, paper_square
+from hil.cli import main as cli
+from hil.gains import load_controller_config
+from hil.runner import load_scenario, run_flight
+from hil.verdict import tilt_deg
+from sim.config import ConfigError
+from sim.plant import GroundModel
+from sim.vehicle import load_vehicle
+
+
+def _scenario(name="paper-2", rate_hz=250.0, vehicle=None, lag_s=None, duration_s=None, **plant):
+    sc = load_scenario(name, duration_s=duration_s, vehicle=vehicle)
+    sc.plant.rate_hz = rate_hz
+    if lag_s is not None:
+        v = sc.plant.vehicle
+        sc.plant.vehicle = replace(v, actuator=replace(v.actuator, time_constant_s=lag_s))
+    for k, v in plant.items():
+        setattr(sc.plant, k, v)
+    return sc
+
+
+def _fly(sc, estimator="eskf", **kw):
+    result = run_flight(sc, estimator=estimator, **kw)
+    return result, result.metrics()
+
+
+def _rmse(m):
+    return np.array([m["axes"][a]["rmse"] for a in "xyz"])
+
+
+def _settled(m):
+    return all(all(m["axes"][a]["settled"]) for a in "xyz")
+
+
+def _steps(points, duration_s=25.0):
+    sc = _scenario("hover", duration_s=duration_s)
+    sc.reference_kind, sc.reference_args = "waypoints", {"points": points, "smoothing_s": 0.5}
+    return sc
+
+
+# -- the defaults reproduce the paper; the bundled file is the defaults ---------------------------
+
+
+def test_the_bundled_controller_file_is_the_defaults():
+    assert load_controller_config("default") == ControllerConfig()
+
+
+def test_a_bad_controller_file_names_the_field(tmp_path):
+    bad = tmp_path / "g.toml"
+    bad.write_text("[ftfosmc]\np2 = -1.0\n")
+    with pytest.raises(ConfigError, match=r"controller\.ftfosmc\.p2"):
+        load_controller_config(bad)
+    bad.write_text("[limits]\nhorizontal_speed = 2.0\n")
+    with pytest.raises(ConfigError, match=r"controller\.limits: unknown key"):
+        load_controller_config(bad)
+
+
+def test_the_bandwidth_rule_leaves_the_paper_vehicle_at_table_2_and_slows_a_weak_one():
+    assert actuator_scale(0.0, 0.0, 1143.0, period_s=1e-3) == 1.0  # the paper's vehicle at 1 kHz
+    assert actuator_scale(0.005, 0.0, 1143.0, period_s=1e-3) == 1.0
+    a20 = actuator_scale(0.02, 0.0, 1143.0, period_s=1e-3)
+    a50 = actuator_scale(0.05, 0.0, 1143.0, period_s=1e-3)
+    assert 0.4 < a20 < 0.5 and a50 < 0.5 * a20  # the closed form: 1/sqrt((τ/0.01)² + 508/α)
+    assert actuator_scale(0.005, 0.0, 183.0, period_s=1e-3) == pytest.approx(1 / math.sqrt(0.25 + 508 / 183))
+
+
+def test_the_governor_passes_a_feasible_reference_bit_for_bit_and_bounds_a_step():
+    ref, gov = paper_square(), ReferenceGovernor(DemandLimits(), 1e-3)
+    for k in range(60000):
+        raw = ref.sample(k * 1e-3)
+        assert gov.sample(raw) == raw
+    assert gov.engaged_steps == 0
+    lim = DemandLimits()
+    gov = ReferenceGovernor(lim, 1e-3)
+    step = [ReferenceSample((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)] + \
+           [ReferenceSample((10.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)] * 20000  # fmt: skip
+    out = [gov.sample(r) for r in step]
+    v = np.array([o.velocity_m_s for o in out])
+    a = np.array([o.accel_m_s2 for o in out])
+    assert np.max(np.abs(v[:, 0])) <= lim.horizontal_speed_m_s + 1e-9
+    assert np.max(np.abs(a[:, 0])) <= lim.horizontal_accel_m_s2 + 1e-9
+    assert np.max(np.abs(np.diff(a[:, 0]))) <= lim.jerk_m_s3 * 1e-3 + 1e-9  # continuous acceleration
+    assert out[-1] == step[-1] and gov.passing  # caught up, then the raw reference again
+
+
+# -- other airframes ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("vehicle, rate_hz", [("compact", 250.0), ("compact", 1000.0), ("paper-linear", 250.0)])
+def test_other_airframes_fly_scenario_2(vehicle, rate_hz):
+    """``compact`` (0.8 kg, 4 N linear rotors, 5 ms lag, a sixth of the paper vehicle's roll
+    authority) and the paper vehicle with a linear actuator. Measured: compact 17/16/13 mm at
+    250 Hz, 12/11/11 mm at 1 kHz; paper-linear 10/11/10 mm."""
+    result, m = _fly(_scenario(vehicle=vehicle, rate_hz=rate_hz))
+    assert m["flight_ok"], m["verdict"]["reasons"]
+    assert np.all(_rmse(m) < 0.025)
+    assert m["verdict"]["tilt_max_deg"] < 35.0 + 5.0
+    if vehicle == "compact":
+        assert m["bandwidth"]["position_scale"] < 0.5  # the rule slowed it
+    if rate_hz == 1000.0 or vehicle == "paper-linear":
+        assert _settled(m)
+
+
+# -- delays and lags ----------------------------------------------------------------------------
+
+
+def test_px4_simulator_timing_flies_scenario_2_without_a_limit_cycle():
+    """Two steps from state to effect at 250 Hz (PX4's simulators): flies, and the attitude
+    error's spectrum has no peak the ideal-timing flight does not have."""
+    clean, mc = _fly(_scenario())
+    late, ml = _fly(_scenario(timing="px4"))
+    assert ml["flight_ok"], ml["verdict"]["reasons"]
+    assert _settled(ml) and np.all(_rmse(ml) < 2.0 * _rmse(mc))  # measured 14/13/12 against 10/11/10 mm
+
+    def spectrum(result):
+        rec = result.record
+        e = rec.euler[:, 0] - rec.attitude_ref[:, 0]
+        return welch(e[rec.airborne], fs=250.0, nperseg=1024)
+
+    f, p_clean = spectrum(clean)
+    _, p_late = spectrum(late)
+    band = f > 2.0  # above the reference's and the disturbance's own frequencies
+    assert np.max(p_late[band]) < 3.0 * np.max(p_clean[band])
+
+
+@pytest.mark.parametrize("lag_s", [0.005, 0.02, 0.05])
+def test_rotor_lag_on_the_paper_vehicle(lag_s):
+    """5 ms: as the ideal rotor. 20 ms: within 3× of the ideal tracking (measured 18/16/15 mm
+    against 10/11/10). 50 ms: flies, no crash, tilt within the limit; the tracking (measured
+    9/8/8 cm) is reported, not bounded."""
+    _, ideal = _fly(_scenario())
+    result, m = _fly(_scenario(lag_s=lag_s))
+    assert m["finite"] and m["verdict"]["tilt_max_deg"] < 35.0
+    assert m["verdict"]["position_max_error_m"] < 1.0 and m["verdict"]["altitude_max_error_m"] < 0.5
+    if lag_s <= 0.02:
+        assert m["flight_ok"], m["verdict"]["reasons"]
+        assert np.all(_rmse(m) < 3.0 * _rmse(ideal))
+    if lag_s == 0.005:
+        assert _settled(m)
+
+
+# -- a sticky ground ----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("model", ["paper", "rigid-body"])
+def test_take_off_from_a_ground_that_holds_the_vehicle(model):
+    """Held until the excess thrust would have given it 0.5 m/s, then let go at that speed: the
+    laws wait in reset on the ground, so nothing winds up (measured before the phases: 82°)."""
+    sc = _scenario("paper-1", ground=GroundModel("holding", 0.5, 1.0))
+    sc.plant.model = model
+    result, m = _fly(sc)
+    assert m["flight_ok"], m["verdict"]["reasons"]
+    assert m["verdict"]["tilt_max_deg"] <= 10.0  # measured 8.3 deg
+    assert _settled(m)
+    phases = [p for _, p, _ in result.transitions]
+    assert phases[:6] == ["wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing"]
+    full = result.full_record
+    held = (full.phase == 3) & ~full.airborne
+    assert held.sum() > 0.2 * 250  # it did stick
+    assert np.all(np.abs(full.sliding[held]) == 0.0)  # and the laws waited
+
+
+# -- model error --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("error", [{"mass": 1.3}, {"mass": 0.7}, {"inertia": 1.5}, {"inertia": 0.5},
+                                   {"kf": 1.2}, {"kf": 0.8}, {"mass": 1.3, "inertia": 0.5, "kf": 0.8}])  # fmt: skip
+def test_model_error(error):
+    """The plant differs from what the controller believes: mass ±30 %, inertia ±50 %, thrust
+    constant ±20 %, and the corner (heavy, light inertia, weak rotors)."""
+    sc = _scenario()
+    believed = sc.plant.vehicle
+    v = replace(believed, mass_kg=believed.mass_kg * error.get("mass", 1.0),
+                inertia_kg_m2=tuple(i * error.get("inertia", 1.0) for i in believed.inertia_kg_m2))  # fmt: skip
+    kf = v.actuator.thrust_coefficient * error.get("kf", 1.0)
+    v = replace(v, actuator=replace(v.actuator, thrust_coefficient=kf))
+    sc.plant.vehicle = v
+    result, m = _fly(sc, controller_vehicle=believed)
+    assert m["flight_ok"], m["verdict"]["reasons"]
+    assert np.all(_rmse(m) < 0.03)
+
+
+# -- large steps --------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("points", [[[0, 0, 0, 1], [5, 3, 0, 1]], [[0, 0, 0, 1], [5, 5, 0, 1]],
+                                    [[0, 0, 0, 1], [5, 10, 0, 1]],
+                                    [[0, 0, 0, 1], [5, 3.5355, 3.5355, 3]]],
+                         ids=["3m", "5m", "10m", "diagonal-5m-climb-2m"])  # fmt: skip
+def test_large_steps_are_flown_within_the_limits(points):
+    """Steps over 0.5 s that no quadrotor can follow (10 m: 230 m/s² peak): the governor bounds
+    them; no crash, tilt within the limit, settled to 2 cm at the end."""
+    result, m = _fly(_steps(points))
+    assert m["flight_ok"], m["verdict"]["reasons"]
+    assert m["verdict"]["tilt_max_deg"] < 35.0
+    rec = result.record
+    assert np.all(np.abs(rec.position[-1] - np.array(points[-1][1:])) < 0.02)
+    assert np.all(np.linalg.norm(rec.position[-250:] - np.array(points[-1][1:]), axis=1) < 0.02)
+
+
+# -- the verdict --------------------------------------------------------------------------------
+
+
+def test_a_vehicle_that_cannot_lift_off_never_took_off():
+    sc = _scenario("paper-1", duration_s=10.0)
+    cfg = replace(ControllerConfig(), takeoff=replace(TakeoffConfig(), max_thrust_fraction=0.9, timeout_s=2.0))
+    result, m = _fly(sc, estimator="truth", controller_config=cfg)
+    assert not m["flight_ok"] and "never_took_off" in m["verdict"]["reasons"]
+
+
+def test_a_lag_the_fixed_gains_cannot_fly_fails_with_its_reasons():
+    """Table 2 with the attitude 3× faster, forced (``bandwidth = "fixed"``), on a 20 ms rotor:
+    it flips or flies away, and the verdict says so."""
+    cfg = replace(ControllerConfig(), bandwidth="fixed")
+    result, m = _fly(_scenario("paper-1", rate_hz=1000.0, lag_s=0.02, duration_s=20.0), estimator="truth",
+                     controller_config=cfg)  # fmt: skip
+    assert not m["flight_ok"]
+    reasons = " ".join(m["verdict"]["reasons"])
+    assert "tilt" in reasons or "flipped" in reasons or "excursion" in reasons
+
+
+def test_a_gps_that_fails_in_flight_is_a_failure_that_lands():
+    """The companion's GPS timeout, planted through the phases: the vehicle lands where it is."""
+    from controller.cascade import StateEstimate
+    from controller.phases import FlightDirector
+
+    d = FlightDirector(paper_square(), 60.0, ControllerConfig(), 7.26, 1e-3, 32.0)
+    s = StateEstimate((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for k in range(3000):
+        t = k * 1e-3
+        up = StateEstimate((0.0, 0.0, 0.2), (0.0, 0.0, 0.3), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) if t > 1.3 else s
+        d.step(t, up)
+    assert d.phase == "mission"
+    d.fail(3.0, "gps_timeout", StateEstimate((0.1, 0.2, 0.5), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
+    cmd = d.step(3.001, s)
+    assert d.phase == "landing" and d.failure == "gps_timeout"
+    assert cmd.reference.position_m[:2] == (0.1, 0.2)
+
+
+def test_simulate_exits_non_zero_with_the_reason(tmp_path, capsys):
+    gains = tmp_path / "g.toml"
+    gains.write_text('bandwidth = "fixed"\n')
+    args = ["simulate", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
+            "--vehicle", str(tmp_path / "v.toml"), "--gains", str(gains), "--json", str(tmp_path / "m.json"),
+            "--no-rrd"]  # fmt: skip
+    v = load_vehicle("paper")
+    (tmp_path / "v.toml").write_text((load_vehicle.__globals__["VEHICLE_DIR"] / "paper.toml").read_text()
+                                     .replace("time_constant_s = 0.0", "time_constant_s = 0.02"))  # fmt: skip
+    assert v.actuator.time_constant_s == 0.0
+    assert cli(args) == 1
+    assert "flight failed" in capsys.readouterr().err
+    args = ["simulate", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
+            "--json", str(tmp_path / "ok.json"), "--no-rrd"]  # fmt: skip
+    assert cli(args) == 0
+
+
+def test_tilt_is_the_angle_between_body_and_world_z():
+    r30, r40 = math.radians(30), math.radians(40)
+    e = np.array([[r30, 0.0, 1.0], [0.0, math.radians(-20), 0.0], [r30, r40, 2]])
+    expected = [30.0, 20.0, math.degrees(math.acos(math.cos(math.radians(30)) * math.cos(math.radians(40))))]
+    np.testing.assert_allclose(tilt_deg(e), expected)
