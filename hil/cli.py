@@ -40,7 +40,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
     out = _outputs(args, "simulate")
-    cfg = _telemetry_config(args, out, f"simulate {scenario.name} {args.controller}")
+    cfg = _telemetry_config(args, out, f"simulate {scenario.name} {args.controller or 'ftfosmc'}")
     tel = Telemetry(cfg) if cfg.enabled else None
     try:
         result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
@@ -231,9 +231,10 @@ def _fly(args: argparse.Namespace) -> int:
     link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
                 tlog=tlog)  # fmt: skip
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
-                                board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep)  # fmt: skip
-    write_replay_meta(tlog, args.scenario, scenario, args.controller, args.mode, args.profile, args.r,
-                      not args.lockstep)  # fmt: skip
+                                board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
+                                loop_delay_s=args.loop_delay)  # fmt: skip
+    write_replay_meta(tlog, args.scenario, scenario, companion.controller_config.law, args.mode, args.profile,
+                      args.r, not args.lockstep)  # fmt: skip
     cfg = _telemetry_config(args, out, f"fly {scenario.name}")
     tel = Telemetry(cfg) if cfg.enabled else None
     if tel:
@@ -247,11 +248,16 @@ def _fly(args: argparse.Namespace) -> int:
     if tel:
         report["telemetry"] = tel.report()
     report["tlog"] = tlog
-    text = json.dumps(report, indent=2)
-    out.write_text(text)
-    print(text)
+    from hil.reports import write_json
+    from hil.sitl import fly_result
+
+    m = fly_result(companion, report, scenario).metrics()
+    m.pop("estimator", None)
+    report = {"flight_ok": m["flight_ok"], "verdict": m["verdict"], **report, "metrics": m}
+    write_json(out, report)
+    print(json.dumps({k: report[k] for k in ("flight_ok", "verdict", "outcome", "failsafes")}, indent=2))
     _hold_viewer(tel)
-    return 0 if report["outcome"] == "done" and not report["failsafes"] else 1
+    return _verdict_status(report)
 
 
 def _sitl(args: argparse.Namespace) -> int:
@@ -273,7 +279,7 @@ def _sitl(args: argparse.Namespace) -> int:
     metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,
                           transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
                           rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=tel,
-                          tlog=tlog)  # fmt: skip
+                          tlog=tlog, gains=args.gains, vehicle=args.vehicle)  # fmt: skip
     if "rmse_m" in metrics or "finite" in metrics:
         print(print_table(metrics))
     loop = metrics["loop"]
@@ -284,7 +290,7 @@ def _sitl(args: argparse.Namespace) -> int:
     write_json(out, metrics)
     print("wrote", out, tlog, *([cfg.rrd] if cfg.rrd else []))
     _hold_viewer(tel)
-    return 0 if metrics["flight_ok"] else 1
+    return _verdict_status(metrics)
 
 
 def _replay(args: argparse.Namespace) -> int:
@@ -375,10 +381,13 @@ def build_parser() -> argparse.ArgumentParser:
     link_args(fl)
     fl.add_argument("--connect", required=True, help="pymavlink URL: udpout:/udpin:/tcp:/tcpin: or DEVICE[,BAUD]")
     fl.add_argument("--mode", default="motors", choices=("rates", "motors"))
-    fl.add_argument("--controller", default="ftfosmc", choices=("ftfosmc", "fosmc", "bsmc"))
+    fl.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
     fl.add_argument("--r", type=float, help="FTFOSMC fractional order")
     fl.add_argument("--board-rate-p", type=float, nargs=3, default=[20.0, 20.0, 20.0], metavar=("ROLL", "PITCH", "YAW"),
                     help="the board's rate-loop P for rates mode (default 20 20 20)")
+    fl.add_argument("--loop-delay", type=float, metavar="S",
+                    help="transport delay from state to effect the controller is told of (default: none; the "
+                         "scenario's px4 timing: two steps)")
     fl.add_argument("--lockstep", action="store_true",
                     help="the board is a lockstep simulator: a stall under 0.5 s is not a sensor timeout")
     fl.add_argument("--json", help="the report (default runs/fly-<scenario>/metrics.json; tlog and rrd beside)")
@@ -393,7 +402,7 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--transport", default="udp", choices=("udp", "tcp", "serial"),
                     help="udp loopback (default), tcp, or serial: a pty pair at 921600 baud")
     st.add_argument("--realtime", action="store_true", help="real-time clock (default: lockstep)")
-    st.add_argument("--controller", default="ftfosmc", choices=("ftfosmc", "fosmc", "bsmc"))
+    st.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
     st.add_argument("--r", type=float, help="FTFOSMC fractional order")
     st.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
     st.add_argument("--json", help="the metrics (default runs/sitl-<scenario>/metrics.json; tlog and rrd beside)")

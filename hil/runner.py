@@ -143,12 +143,14 @@ class FlightResult:
     controller_config: dict | None = None
     bandwidth: dict | None = None
     full_record: FlightRecord | None = None  # every period, the phases before and after the mission too
+    verdict_source: str = "truth"  # what the verdict's figures come from ("estimate" on a real board)
 
     def verdict(self) -> dict:
         rec = self.record
         reached = self.mission_start_s is not None
         return judge(rec.t, rec.position, rec.position_ref, rec.euler, rec.airborne, max_tilt_deg=self.max_tilt_deg,
-                     reached_mission=reached, failures=list(self.failures), cfg=self.verdict_config)  # fmt: skip
+                     reached_mission=reached, failures=list(self.failures), cfg=self.verdict_config,
+                     source=self.verdict_source)  # fmt: skip
 
     def metrics(self) -> dict:
         rec = self.record
@@ -175,7 +177,7 @@ class FlightResult:
             **({"bandwidth": self.bandwidth} if self.bandwidth else {}),
             **({"controller_config": self.controller_config} if self.controller_config else {}),
             **({"estimation": estimation_metrics(rec), "estimator_health": self.estimator_health}
-               if self.estimator != "truth" and len(rec.t) else {}),
+               if self.estimator != "truth" and len(rec.t) and rec.quaternion is not None else {}),
         }  # fmt: skip
 
 
@@ -311,8 +313,8 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
             ready = True
         else:
             samples = suite.update(truth)
-            if px4:
-                samples, held_samples = (held_samples if held_samples is not None else samples), samples
+            if px4:  # the previous step's samples (none at the first step)
+                samples, held_samples = (held_samples if held_samples is not None else []), samples
             if wire:
                 samples = wire_round_trip(codec, samples)
             for sample in samples:

@@ -161,6 +161,54 @@ def merge_records(plant: dict, companion: dict, rate_hz: float, t0: float, durat
     )  # fmt: skip
 
 
+def fly_result(companion: Companion, report: dict, scenario: FlightScenario) -> FlightResult:
+    """The metrics and verdict of a ``fly`` flight from the companion's own records: the truth
+    from HIL_STATE_QUATERNION when the board (a simulator) sends it, else the estimate. The
+    truth is used here, after the flight, for evaluation only."""
+    comp = companion.record()
+    n = len(comp["t"])
+    source = "estimate"
+    position, euler = comp["est_position"], comp["est_euler"]
+    home = getattr(companion.est, "_home", None)
+    if companion.truth_rows and home is not None and n:
+        tr = np.array(companion.truth_rows)
+        lat0, lon0, alt0, r_m, r_e = home
+        north = np.radians(tr[:, 1] - lat0) * r_m
+        west = -np.radians(tr[:, 2] - lon0) * r_e
+        up = tr[:, 3] - alt0
+        w, x, y, z = tr[:, 4], tr[:, 5], tr[:, 6], tr[:, 7]  # NED/FRD → Euler, then y and z flipped
+        roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+        yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        k = np.clip(np.searchsorted(tr[:, 0], comp["t"] - 1e-9), 0, len(tr) - 1)
+        position = np.column_stack([north, west, up])[k]
+        euler = np.column_stack([roll, -pitch, -yaw])[k]
+        source = "truth (HIL_STATE_QUATERNION)"
+    cfg = companion.controller_config
+    full = FlightRecord(t=comp["t"], position=position, position_ref=comp["position_ref"], euler=euler,
+                        attitude_ref=comp["attitude_ref"], inputs=comp["inputs"], levels=comp["levels"],
+                        sliding=comp["sliding"], disturbance=np.zeros((n, 6)), airborne=position[:, 2] > 0.05,
+                        est_position=comp["est_position"], est_velocity=comp["est_velocity"],
+                        est_euler=comp["est_euler"])  # fmt: skip
+    t0 = report["phases"]["mission_start_s"]
+    failures = list(report["failures"])
+    if report["outcome"] != "done":
+        failures.append(f"companion: {report['outcome']}")
+    if not any(tr["why"] == "mission complete" for tr in report["phases"]["transitions"]):
+        failures.append("mission_incomplete")
+    result = FlightResult(
+        scenario=scenario.name, controller=cfg.law, model=scenario.plant.model, rate_hz=companion.rate_hz,
+        duration_s=scenario.duration_s, record=mission_window(full, t0, scenario.duration_s), wall_s=report["wall_s"],
+        legs=scenario.build_reference().step_times(), controller_faults=companion.controller.faults,
+        plant_commands={}, estimator="eskf", mission_start_s=t0,
+        transitions=[(tr["t_s"], tr["phase"], tr["why"]) for tr in report["phases"]["transitions"]],
+        failures=failures, verdict_config=scenario.verdict, max_tilt_deg=cfg.max_tilt_deg,
+        controller_config=config_summary(cfg), bandwidth=bandwidth_report(companion.controller),
+    )  # fmt: skip
+    result.verdict_source = source
+    return result
+
+
 def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = None, mode: str = "motors",
              profile: str = "board", transport: str = "udp", realtime: bool = False, model: str | None = None,
              duration: float | None = None, rate: float | None = None, noise: bool | None = None,

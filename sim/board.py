@@ -185,7 +185,9 @@ class Board:
             self.trip(reason, now_s)
 
     def trip(self, reason: str, now_s: float) -> None:
-        if self.failsafe is not None:
+        """Enter the failsafe. Disarmed, there is nothing to save: a lost stream before arming
+        (a companion still starting) must not refuse every arming after it."""
+        if self.failsafe is not None or not self.armed:
             return
         self.failsafe = {"reason": reason, "at_s": now_s, "action": self.config.failsafe_action}
         if self.config.failsafe_action == "cut":

@@ -275,8 +275,8 @@ class BoardServer:
             t = plant.time_s
             truth = plant.truth()
             samples = self.suite.update(truth)
-            if px4_timing:  # the message carries the previous step's state
-                samples, held_samples = (held_samples if held_samples is not None else samples), samples
+            if px4_timing:  # the message carries the previous step's state (none at the first step)
+                samples, held_samples = (held_samples if held_samples is not None else []), samples
             if not lockstep:
                 deadline = start + k * dt
                 while True:
@@ -299,7 +299,7 @@ class BoardServer:
             self._step_echo = int(round(imu_t * 1e6))
             imu = self._send_sensors(t, truth, samples, send_truth)
             sent_wall = time.perf_counter()
-            if lockstep:
+            if lockstep and imu is not None:
                 waited = 0.0
                 resent = sent_wall
                 while not self._answered:
