@@ -36,8 +36,11 @@ from controller.reference import ReferenceSample
 CAUGHT_UP_M = 1e-3
 CAUGHT_UP_M_S = 1e-3
 CAUGHT_UP_M_S2 = 0.05
-FF_RANGE_M = 0.1  # the raw acceleration is fed forward with weight 1/(1 + (Δp/this)² + (Δv/FF_RANGE_M_S)²)
-FF_RANGE_M_S = 0.1
+# The raw acceleration is fed forward with weight 1/(1 + (Δp/FF_RANGE_M)² + (Δv/FF_RANGE_M_S)²): whole
+# near the raw reference (0.1 and 0.1 made the governed start of the paper's square lag and overshoot
+# its first leg by 8.5 %), nothing far behind a step.
+FF_RANGE_M = 1.0
+FF_RANGE_M_S = 1.0
 SPEED_GAIN = 2.0  # 1/s: how the acceleration gives way as the speed nears its limit
 
 

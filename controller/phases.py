@@ -43,6 +43,7 @@ from controller.reference import ReferenceSample, min_jerk
 #: The longest the mission's clock is back-dated to the ramp passing the weight (a holding ground
 #: that lets go later gets its own lift-off time).
 LIFTOFF_BACKDATE_S = 0.3
+
 PHASES = ("wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing", "landed", "disarmed")
 
 
@@ -211,7 +212,11 @@ class FlightDirector:
         return PhaseCommand(self.phase, ground, False, 0.0)
 
     def _start_mission(self, t: float, state, reason: str, clock_s: float | None = None) -> None:
-        """The mission from now; its clock from ``clock_s`` (default now)."""
+        """The mission from now, its clock from ``clock_s`` (default now), the governor started at
+        the vehicle's state: its acceleration then builds from zero at the jerk limit, where the
+        reference's own (0.5 m/s² a few periods after a back-dated lift-off) would be a step into
+        the attitude filter (measured: the rigid body's attitude law saturated at once and the
+        vehicle shot 1 m up)."""
         self.mission_start_s = t if clock_s is None else clock_s
         self.governor.start(state.position_m, state.velocity_m_s)
         self._go(t, "mission", reason)

@@ -410,7 +410,12 @@ class Companion:
         last_hold = 0.0
         imu_timeout = max(cfg.imu_timeout_s, cfg.lockstep_imu_timeout_s) if cfg.lockstep else cfg.imu_timeout_s
         while self.phase != "done":
-            msgs = link.receive(cfg.imu_timeout_s)
+            try:
+                msgs = link.receive(cfg.imu_timeout_s)
+            except OSError as exc:  # the peer closed or reset the connection (TCP), a device vanished
+                self._fail("link_lost", self._last_imu_t if math.isfinite(self._last_imu_t) else None,
+                           detail=f"{type(exc).__name__}: {exc}")  # fmt: skip
+                break
             now = time.perf_counter()
             for msg in msgs:
                 self._handle(msg, now)

@@ -232,14 +232,9 @@ class DisturbanceSet:
         return wx, wy, wz
 
     def air_velocity(self, t: float) -> tuple[float, float, float]:
-        wx = wy = wz = 0.0
+        wx, wy, wz = self._turbulence_velocity()
         for src in self.air:
             a = src.air_velocity(t)
-            wx += a[0]
-            wy += a[1]
-            wz += a[2]
-        for src in self.turbulence:
-            a = src.velocity
             wx += a[0]
             wy += a[1]
             wz += a[2]

@@ -284,12 +284,7 @@ class Plant:
                 s[3] = s[4] = 0.0
                 s[5] = release
                 s[2] = release * self.dt_s
-                if self.model == "paper":
-                    s[6:9] = prev[6:9]
-                    s[9:12] = [0.0, 0.0, 0.0]
-                else:
-                    s[6:10] = prev[6:10]
-                    s[10:13] = [0.0, 0.0, 0.0]
+                self._hold_attitude(s, prev)
                 return
         elif lift <= 0.0:
             self._held_speed = self._held_s = 0.0
@@ -299,14 +294,18 @@ class Plant:
             self._on_ground = True
             s[0], s[1] = prev[0], prev[1]
             s[3] = s[4] = s[5] = 0.0
-            if self.model == "paper":
-                s[6:9] = prev[6:9]
-                s[9:12] = [0.0, 0.0, 0.0]
-            else:
-                s[6:10] = prev[6:10]
-                s[10:13] = [0.0, 0.0, 0.0]
+            self._hold_attitude(s, prev)
         else:
             self._on_ground = False
+
+    def _hold_attitude(self, s: list, prev: list) -> None:
+        """The legs hold the attitude of the step's start, with no rotation."""
+        if self.model == "paper":
+            s[6:9] = prev[6:9]
+            s[9:12] = [0.0, 0.0, 0.0]
+        else:
+            s[6:10] = prev[6:10]
+            s[10:13] = [0.0, 0.0, 0.0]
 
     def _body_z_up(self, s) -> float:
         if self.model == "paper":
