@@ -454,6 +454,10 @@ class EskfEstimator(SampleFrontEnd):
             # metres away, where the first innovations would be gated or drag the barometer along.
             self._gps_aligned = True
             self._reset_to_gps(pos, vel_nwu, sh, sv, count=False)
+            # The barometer's offset was taken against the dead-reckoned altitude (a board whose GPS
+            # takes 9.5 s to a fix — jMAVSim's — drifts metres by then): take it again against GPS.
+            self._baro_offset, self._baro_cal, self._baro_first_t = None, [], None
+            self.baro_bias = 0.0
             return True
         cov = self._past_covariance(t)
         if cov is None:  # no delay to speak of (or older than the buffer): the plain update

@@ -310,3 +310,15 @@ def test_a_source_that_stamps_gps_on_sending_is_told_its_delay(monkeypatch):
     monkeypatch.setattr(hil.runner, "make_estimator", lambda sc, prof, kind="eskf": make(sc, rtk, kind))
     untold, _ = _tracking(scenario, arrival)  # the filter believes the stamps
     assert np.max(untold) > 1.5 * np.max(told), (untold, told)
+
+
+def test_a_late_first_fix_recalibrates_the_barometer_against_gps():
+    """No fix for 9.5 s (jMAVSim's cold start) with a 0.1 m/s² accelerometer bias: the barometer's
+    offset was taken against a dead-reckoned altitude; at the first fix it is taken again against
+    GPS. Measured: baro bias 0.010 m after 30 s, −0.195 m without the recalibration."""
+    prof = load_sensor_profile("rtk")
+    prof = replace(prof, gps=replace(prof.gps, fix_after_s=9.5), imu=replace(prof.imu, accel_bias_initial=(0, 0, 0.1)))
+    est, log = fly_open_loop(prof, hover((0.0, 0.0, 1.0), 0.0), 30.0)
+    assert est.health.rejected["gps_no_3d_fix"] > 50
+    assert abs(est.baro_bias) < 0.05
+    assert abs(float(np.mean(log["pos"][log["t"] > 20.0, 2]))) < 0.01

@@ -1,0 +1,66 @@
+"""The companion against PX4's own simulator, jMAVSim, headless in lockstep at 250 Hz.
+
+Runs when ``JMAVSIM_JAR`` points at a jar built by ``tools/build_jmavsim.sh`` (and ``java`` is on
+the PATH); skipped with that reason otherwise. jMAVSim is the TCP server on 4560, the companion
+connects with the px4-sim profile, told of jMAVSim's GPS (200 ms late, stamped when sent, no fix
+for the first seconds: ``sim/sensor_profiles/jmavsim.toml``) and its two-step timing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+JAR = os.environ.get("JMAVSIM_JAR")
+pytestmark = [
+    pytest.mark.jmavsim,
+    pytest.mark.skipif(not JAR or not Path(JAR).is_file() or shutil.which("java") is None,
+                       reason="JMAVSIM_JAR not set to a built jMAVSim jar (tools/build_jmavsim.sh), or no java"),
+]
+
+SCENARIO = """name = "jmavsim-hover"
+duration_s = 15.0
+seed = 1
+[plant]
+model = "rigid-body"
+vehicle = "compact"
+rate_hz = 250.0
+timing = "px4"
+[sensors]
+profile = "jmavsim"
+[reference]
+kind = "hover"
+position_m = [0.0, 0.0, 1.0]
+[disturbances]
+"""
+
+
+@pytest.mark.xfail(reason="issue 11, measured 2026-12-16: the companion waits for the fix, arms, flies, lands "
+                          "and disarms, but tracks at 1-3 m RMSE on its own estimate with up to 53 deg of tilt")
+def test_hover_against_jmavsim(tmp_path):
+    scenario = tmp_path / "hover.toml"
+    scenario.write_text(SCENARIO)
+    jar = Path(JAR).resolve()
+    sim = subprocess.Popen(["java", "-Djava.awt.headless=true", "-jar", str(jar), "-tcp", "127.0.0.1:4560",
+                            "-lockstep", "-r", "250", "-no-gui"], cwd=jar.parents[2],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    try:
+        time.sleep(4.0)
+        out = tmp_path / "fly.json"
+        fly = subprocess.run([sys.executable, "-m", "hil.cli", "fly", "--connect", "tcp:127.0.0.1:4560",
+                              "--profile", "px4-sim", "--mode", "motors", "--scenario", str(scenario), "--lockstep",
+                              "--json", str(out), "--no-rrd"], capture_output=True, text=True, timeout=300)  # fmt: skip
+    finally:
+        sim.kill()
+        sim.wait(10)
+    r = json.loads(out.read_text())
+    assert [t["phase"] for t in r["phases"]["transitions"]][:3] == ["wait_estimate", "arming", "spool_up"]
+    assert fly.returncode == 0 and r["flight_ok"], r["verdict"]["reasons"]
+    assert r["metrics"]["verdict"]["position_rmse_m"] < 0.03
