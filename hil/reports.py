@@ -81,6 +81,10 @@ def print_table(m: dict) -> str:
     else:
         lines.append("controller fed the true state (--estimator truth)")
     lines.append(f"wall {m['wall_s']:.2f} s, {m['realtime_factor']:.1f}x real time, finite: {m['finite']}")
+    if "verdict" in m:
+        v = m["verdict"]
+        lines.append(f"verdict ({v.get('source', 'truth')}): " + ("flight_ok" if v["flight_ok"] else
+                     "FAILED — " + "; ".join(v["reasons"])))  # fmt: skip
     return "\n".join(lines)
 
 
