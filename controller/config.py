@@ -63,6 +63,10 @@ class TakeoffConfig:
     max_thrust_fraction: float = 1.8  # of the weight: the ramp stops here
     liftoff_speed_m_s: float = 0.1  # estimated climb rate that says airborne
     liftoff_height_m: float = 0.05  # or estimated height above the arming point
+    # ... and only with the ramp past this share of the weight: below it the vehicle cannot have
+    # left, whatever a noisy estimate says (jMAVSim's: a "lift-off" at 0.73 of the weight started the
+    # mission on the ground, the laws wound up and the vehicle shot 2 m up, measured).
+    liftoff_thrust_fraction: float = 0.9
     timeout_s: float = 5.0  # no lift-off within this after spool-up: never took off
     climb_speed_m_s: float = 0.5  # to the reference's first altitude, if it starts above ground
 

@@ -158,7 +158,7 @@ class FlightDirector:
         if self.phase == "takeoff":
             if self._climb is None:
                 up = vz > to.liftoff_speed_m_s or pz - self._ground_z > to.liftoff_height_m
-                if up and self._thrust > 0.5 * self.weight:
+                if up and self._thrust > to.liftoff_thrust_fraction * self.weight:
                     # On flat ground the vehicle left when the ramp passed its weight, a few periods
                     # before the estimate could tell: the mission's clock starts there, so that it
                     # keeps step with anything timed from the physical lift-off (the plant starts the

@@ -61,9 +61,9 @@ def _fly_against_jmavsim(tmp_path, reference: str) -> tuple[int, dict]:
     return fly.returncode, json.loads(out.read_text())
 
 
-@pytest.mark.xfail(reason="issue 11, measured 2026-12-16: 1 of 3 runs flew (5.2 cm RMSE on its estimate, tilt "
-                          "0.6 deg); in the others the estimate's altitude jumped by tens of metres mid-flight and the "
-                          "flight was lost (jMAVSim's noise is not seeded: runs differ)")
+@pytest.mark.xfail(reason="issue 11, measured 2026-12-16: 4 of 9 runs flew (5.2 cm RMSE on its estimate, tilt "
+                          "0.6 deg); in the others the estimate and the vehicle parted by 2-34 m after lift-off "
+                          "(jMAVSim's noise is not seeded: runs differ)")
 def test_hover_against_jmavsim(tmp_path):
     """Waits for jMAVSim's fix (9.5 s), arms, takes off, hovers at 1 m, lands, disarms."""
     code, r = _fly_against_jmavsim(tmp_path, 'kind = "hover"\nposition_m = [0.0, 0.0, 1.0]')
@@ -74,8 +74,8 @@ def test_hover_against_jmavsim(tmp_path):
     assert code == 0 and r["flight_ok"], r["verdict"]["reasons"]
 
 
-@pytest.mark.xfail(reason="issue 11, measured 2026-12-16: with the square's 0.5 rad yaw the estimate's altitude "
-                          "jumps by 25 m at 13.5 s and the flight is lost; not yet understood")
+@pytest.mark.xfail(reason="issue 11, measured 2026-12-16: the square climbed away (490 m on its estimate); "
+                          "as for the hovers that fail, not yet understood")
 def test_scenario_1_against_jmavsim(tmp_path):
     code, r = _fly_against_jmavsim(tmp_path, 'kind = "paper-square"\nsmoothing_s = 2.0')
     assert code == 0 and r["flight_ok"], r["verdict"]["reasons"]
