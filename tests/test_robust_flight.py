@@ -142,7 +142,7 @@ def test_px4_simulator_timing_flies_scenario_2_without_a_limit_cycle():
 def test_rotor_lag_on_the_paper_vehicle(lag_s):
     """5 ms: as the ideal rotor. 20 ms: within 3× of the ideal tracking (measured 18/16/15 mm
     against 10/11/10). 50 ms: flies, no crash, tilt within the limit; the tracking (measured
-    9/8/8 cm) is reported, not bounded."""
+    9/9/8 cm) is reported, not bounded."""
     _, ideal = _fly(_scenario())
     result, m = _fly(_scenario(lag_s=lag_s))
     assert m["finite"] and m["verdict"]["tilt_max_deg"] < 35.0
@@ -165,7 +165,7 @@ def test_take_off_from_a_ground_that_holds_the_vehicle(model):
     sc.plant.model = model
     result, m = _fly(sc)
     assert m["flight_ok"], m["verdict"]["reasons"]
-    assert m["verdict"]["tilt_max_deg"] <= 10.0  # measured 8.3 deg
+    assert m["verdict"]["tilt_max_deg"] <= 10.0  # measured 8.5 deg
     assert _settled(m)
     phases = [p for _, p, _ in result.transitions]
     assert phases[:6] == ["wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing"]
