@@ -32,8 +32,10 @@ nominal state at every IMU sample and, at every covariance step, P and that step
 fix valid at ``t_v`` is compared with the nominal state buffered at ``t_v``; its gate and
 innovation covariance use ``P_v`` (the covariance then), and the correction reaches the
 present through ``M = Π Φ`` over the steps since ``t_v``: ``K = M P_v Hᵀ S⁻¹``,
-``P ← P − K S Kᵀ``. Exact for the linearised filter up to the process noise over the
-delay. The earlier shortcut (the current P's gain applied to the past innovation) is right
+``P ← P − K S Kᵀ``; the buffered covariances after ``t_v`` take the correction too, and a
+buffered P used as ``P_v`` first takes every present-time reduction made since it was
+buffered (barometer, magnetometer, fixes fused without history). Exact for the linearised
+filter up to the process noise over the delay. The earlier shortcut (the current P's gain applied to the past innovation) is right
 only while the cross-covariances do not change over the delay: with a 200 ms delay (a
 standard receiver's, jMAVSim's) the take-off's changing specific force turned the tilt
 corrections around and the flight crashed (rtk noise, scenario 2 at 250 Hz: 82 m RMSE,
@@ -162,6 +164,11 @@ class EskfEstimator(SampleFrontEnd):
         # (t, Φ of the covariance step that ended at t, P after it), over history_s: delayed fusion.
         self._cov_history: deque = deque()
         self._t_last = 0.0
+        # Σ of the covariance reductions by present-time corrections (barometer, magnetometer, a GPS
+        # fix fused without history), and (t, Σ after) per correction: what a buffered P lacks.
+        self._reduced = np.zeros((N_ERROR, N_ERROR))
+        self._reductions: deque = deque()
+        self._reduction_floor = self._reduced
         # Σ of the (p, v) corrections injected, and (t, Σ after) per injection over history_s.
         self._injected = (0.0,) * 6
         self._injections: deque = deque()
@@ -322,10 +329,16 @@ class EskfEstimator(SampleFrontEnd):
         if self._inhibited:
             k[self._inhibited, :] = 0.0  # states no measurement here can observe: not learned
         dx = k @ innovation
-        P = P - k @ ph.T
+        reduction = k @ ph.T
+        P = P - reduction
         P += P.T
         P *= 0.5
         self.P = P
+        self._reduced = self._reduced + reduction
+        red = self._reductions
+        red.append((self._t_last, self._reduced))
+        while red[0][0] < self._t_last - self._history_s:
+            self._reduction_floor = red.popleft()[1]
         self._inject(dx)
         return True
 
@@ -374,10 +387,22 @@ class EskfEstimator(SampleFrontEnd):
         for entry in reversed(hist):
             if entry[0] <= t + 1e-9:
                 later.reverse()
-                return [entry[2], m, later]
+                return [entry[2] - self._reduced_since(entry[0]), m, later]
             later.append(entry)
             m = entry[1] if m is None else m @ entry[1]
         return None
+
+    def _reduced_since(self, t: float) -> np.ndarray:
+        """Σ of the present-time covariance reductions made after ``t``: what a P buffered at ``t``
+        lacks. Without it, after the first-fix alignment (the history restarts) the next fixes were
+        fused without history, a later one then took its gain from a buffered P that had none of
+        them, and P collapsed to zero and below (jMAVSim's 19 Hz GPS, 200 ms late; measured)."""
+        then = self._reduction_floor
+        for t_red, total in reversed(self._reductions):
+            if t_red < t:
+                then = total
+                break
+        return self._reduced - then
 
     def _correct_delayed(self, rows: slice, innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
                          past: list) -> np.ndarray | None:  # fmt: skip
@@ -492,6 +517,8 @@ class EskfEstimator(SampleFrontEnd):
         self._cov_history.clear()
         self._injections.clear()
         self._injection_floor = self._injected
+        self._reductions.clear()
+        self._reduction_floor = self._reduced
         if count:
             self.health.fused["gps_resets"] += 1
 

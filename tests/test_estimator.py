@@ -322,3 +322,17 @@ def test_a_late_first_fix_recalibrates_the_barometer_against_gps():
     assert est.health.rejected["gps_no_3d_fix"] > 50
     assert abs(est.baro_bias) < 0.05
     assert abs(float(np.mean(log["pos"][log["t"] > 20.0, 2]))) < 0.01
+
+
+def test_a_fast_late_gps_keeps_the_covariance_positive_after_the_first_fix():
+    """19 Hz fixes 200 ms late (jMAVSim's), the first after 2 s: four fixes are in flight at once
+    and the first ones after the alignment are fused without history. The buffered covariances
+    must take those reductions, or a later fix's gain comes from a P that lacks them: measured,
+    the position σ collapsed to 0 (and the jMAVSim flights ran off by tens of metres); 0.084 m now."""
+    prof = load_sensor_profile("rtk")
+    prof = replace(prof, gps=replace(prof.gps, rate_hz=19.0, delay_s=0.2, fix_after_s=2.0, horizontal_noise_m=1.0,
+                                     vertical_noise_m=1.5))  # fmt: skip
+    est, log = fly_open_loop(prof, hover((0.0, 0.0, 1.0), 0.0), 8.0)
+    sigma = log["sigma_pos"][log["t"] > 2.5]
+    assert np.min(sigma) > 0.02
+    assert np.all(np.linalg.eigvalsh(est.P) > -1e-9)

@@ -61,9 +61,8 @@ def _fly_against_jmavsim(tmp_path, reference: str) -> tuple[int, dict]:
     return fly.returncode, json.loads(out.read_text())
 
 
-@pytest.mark.xfail(reason="issue 11, measured 2026-12-16: 4 of 9 runs flew (5.2 cm RMSE on its estimate, tilt "
-                          "0.6 deg); in the others the estimate and the vehicle parted by 2-34 m after lift-off "
-                          "(jMAVSim's noise is not seeded: runs differ)")
+@pytest.mark.xfail(strict=False, reason="measured 2026-12-16: 4 of 5 runs flew (1.6-2.8 cm RMSE on the estimate, "
+                                        "tilt < 0.6 deg); one lost its estimate (jMAVSim is not seeded: runs differ)")
 def test_hover_against_jmavsim(tmp_path):
     """Waits for jMAVSim's fix (9.5 s), arms, takes off, hovers at 1 m, lands, disarms."""
     code, r = _fly_against_jmavsim(tmp_path, 'kind = "hover"\nposition_m = [0.0, 0.0, 1.0]')
@@ -72,10 +71,11 @@ def test_hover_against_jmavsim(tmp_path):
     assert phases == ["wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing", "landed", "disarmed"]
     assert r["estimator_health"]["rejected"].get("gps_no_3d_fix", 0) > 0  # it did wait for the fix
     assert code == 0 and r["flight_ok"], r["verdict"]["reasons"]
+    assert r["verdict"]["position_rmse_m"] < 0.05
 
 
-@pytest.mark.xfail(reason="issue 11, measured 2026-12-16: the square climbed away (490 m on its estimate); "
-                          "as for the hovers that fail, not yet understood")
+@pytest.mark.xfail(strict=False, reason="measured 2026-12-16: flew once of once (14/20/41 mm RMSE on the "
+                                        "estimate, tilt 11.7 deg); as flaky as the hover")
 def test_scenario_1_against_jmavsim(tmp_path):
     code, r = _fly_against_jmavsim(tmp_path, 'kind = "paper-square"\nsmoothing_s = 2.0')
     assert code == 0 and r["flight_ok"], r["verdict"]["reasons"]
