@@ -35,10 +35,10 @@ present through ``M = Π Φ`` over the steps since ``t_v``: ``K = M P_v Hᵀ S�
 ``P ← P − K S Kᵀ``; the buffered covariances after ``t_v`` take the correction too, and a
 buffered P used as ``P_v`` first takes every present-time reduction made since it was
 buffered (barometer, magnetometer, fixes fused without history). Exact for the linearised
-filter up to the process noise over the delay. The earlier shortcut (the current P's gain applied to the past innovation) is right
-only while the cross-covariances do not change over the delay: with a 200 ms delay (a
-standard receiver's, jMAVSim's) the take-off's changing specific force turned the tilt
-corrections around and the flight crashed (rtk noise, scenario 2 at 250 Hz: 82 m RMSE,
+filter up to the process noise over the delay. The earlier shortcut (the current P's gain
+applied to the past innovation) is right only while the cross-covariances do not change over
+the delay: with a 200 ms delay (a standard receiver's, jMAVSim's) the take-off's changing
+specific force turned the tilt corrections around and the flight crashed (rtk noise, scenario 2 at 250 Hz: 82 m RMSE,
 measured; now within 2× of the 50 ms flight, tested).
 
 Output predictor: the controller is not given the filter's state, whose position and
