@@ -18,8 +18,7 @@ slowed. The rule, fitted on those runs with a margin::
 
 with τ the rotor time constant plus twice the loop's transport delay (a delay costs more phase
 than a lag of the same length), or three control periods T if more (at 250 Hz the rigid body
-under the paper's disturbance overshot the tilt limit with a = 1), and α the
-smaller roll/pitch
+under the paper's disturbance overshot the tilt limit with a = 1), and α the smaller roll/pitch
 angular acceleration one axis can have at hover. The paper vehicle with an ideal or 5 ms
 rotor gets a = 1: Table 2 exactly. The position loop drops faster than the attitude loop
 because under the paper's 12 rad/s disturbance a cascade slowed as one (ratio 3) still
@@ -44,7 +43,7 @@ class DemandLimits:
 
     Measured on a 5 m diagonal with 2 m of climb (truth- and ESKF-fed, 250 Hz): a 2 m/s climb
     braking while the vehicle also braked horizontally drove the collective to its floor and the
-    tilt to 38°; at 1 m/s, 13–15°."""
+    tilt to 38°; at 1 m/s, 12–15°."""
 
     horizontal_speed_m_s: float = 2.0
     horizontal_accel_m_s2: float = 2.0
@@ -64,8 +63,8 @@ class TakeoffConfig:
     liftoff_speed_m_s: float = 0.1  # estimated climb rate that says airborne
     liftoff_height_m: float = 0.05  # or estimated height above the arming point
     # ... and only with the ramp past this share of the weight: below it the vehicle cannot have
-    # left, whatever a noisy estimate says (jMAVSim's: a "lift-off" at 0.73 of the weight started the
-    # mission on the ground, the laws wound up and the vehicle shot 2 m up, measured).
+    # left, whatever a noisy estimate says (one jMAVSim run "lifted off" at 0.73 of the weight and
+    # its mission strayed 2 m).
     liftoff_thrust_fraction: float = 0.9
     timeout_s: float = 5.0  # no lift-off within this after spool-up: never took off
     climb_speed_m_s: float = 0.5  # to the reference's first altitude, if it starts above ground

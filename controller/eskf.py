@@ -111,6 +111,38 @@ def _inverse_spd(s: np.ndarray) -> np.ndarray:
     return np.array(((c00, c01, c02), (c01, c11, c12), (c02, c12, c22))) * inv_det
 
 
+class _TimedSum:
+    """A running sum of corrections with the time of each, kept over ``horizon_s``: what was added
+    after a given time, for a state or covariance buffered then (:meth:`since`)."""
+
+    def __init__(self, zero, horizon_s: float) -> None:
+        self.total = zero
+        self._log: deque = deque()  # (t, total after the addition at t)
+        self._floor = zero  # the total before the oldest kept addition
+        self._horizon = horizon_s
+
+    def add(self, t: float, delta) -> None:
+        self.total = self.total + delta
+        log = self._log
+        log.append((t, self.total))
+        while log[0][0] < t - self._horizon:
+            self._floor = log.popleft()[1]
+
+    def since(self, t: float):
+        """What was added after time ``t`` (additions stamped exactly ``t`` came after a sample
+        buffered at ``t``: the buffer is written before a sample's corrections)."""
+        then = self._floor
+        for t_add, total in reversed(self._log):
+            if t_add < t:
+                then = total
+                break
+        return self.total - then
+
+    def restart(self) -> None:
+        self._log.clear()
+        self._floor = self.total
+
+
 class EskfEstimator(SampleFrontEnd):
     def __init__(self, config: EstimatorConfig | None = None, *, gyro_noise_density: float = 1e-4,
                  gyro_bias_random_walk: float = 2e-5, accel_noise_density: float = 2e-3,
@@ -164,15 +196,11 @@ class EskfEstimator(SampleFrontEnd):
         # (t, Φ of the covariance step that ended at t, P after it), over history_s: delayed fusion.
         self._cov_history: deque = deque()
         self._t_last = 0.0
-        # Σ of the covariance reductions by present-time corrections (barometer, magnetometer, a GPS
-        # fix fused without history), and (t, Σ after) per correction: what a buffered P lacks.
-        self._reduced = np.zeros((N_ERROR, N_ERROR))
-        self._reductions: deque = deque()
-        self._reduction_floor = self._reduced
-        # Σ of the (p, v) corrections injected, and (t, Σ after) per injection over history_s.
-        self._injected = (0.0,) * 6
-        self._injections: deque = deque()
-        self._injection_floor = (0.0,) * 6  # Σ before the oldest kept injection
+        # Present-time covariance reductions (barometer, magnetometer, a GPS fix fused without
+        # history) and injected (p, v) corrections, each with its time: what a P or a nominal state
+        # buffered earlier lacks.
+        self._reductions = _TimedSum(np.zeros((N_ERROR, N_ERROR)), self._history_s)
+        self._injections = _TimedSum(np.zeros(6), self._history_s)
 
     def _rotation(self):
         w, x, y, z = self.q
@@ -334,21 +362,12 @@ class EskfEstimator(SampleFrontEnd):
         P += P.T
         P *= 0.5
         self.P = P
-        self._reduced = self._reduced + reduction
-        red = self._reductions
-        red.append((self._t_last, self._reduced))
-        while red[0][0] < self._t_last - self._history_s:
-            self._reduction_floor = red.popleft()[1]
+        self._reductions.add(self._t_last, reduction)
         self._inject(dx)
         return True
 
     def _inject(self, dx) -> None:
-        c = self._injected
-        self._injected = tuple(c[k] + float(dx[k]) for k in range(6))
-        inj = self._injections
-        inj.append((self._t_last, self._injected))
-        while inj[0][0] < self._t_last - self._history_s:
-            self._injection_floor = inj.popleft()[1]
+        self._injections.add(self._t_last, np.asarray(dx[0:6], dtype=float))
         for i in (0, 1, 2):
             self.p[i] += float(dx[i])
             self.v[i] += float(dx[3 + i])
@@ -387,30 +406,22 @@ class EskfEstimator(SampleFrontEnd):
         for entry in reversed(hist):
             if entry[0] <= t + 1e-9:
                 later.reverse()
-                return [entry[2] - self._reduced_since(entry[0]), m, later]
+                # Without the present-time reductions since, after the first-fix alignment (the
+                # history restarts) the next fixes were fused without history, a later one took its
+                # gain from a buffered P that had none of them, and P collapsed to zero and below
+                # (jMAVSim's 19 Hz GPS, 200 ms late; measured, tested).
+                return [entry[2] - self._reductions.since(entry[0]), m, later]
             later.append(entry)
             m = entry[1] if m is None else m @ entry[1]
         return None
-
-    def _reduced_since(self, t: float) -> np.ndarray:
-        """Σ of the present-time covariance reductions made after ``t``: what a P buffered at ``t``
-        lacks. Without it, after the first-fix alignment (the history restarts) the next fixes were
-        fused without history, a later one then took its gain from a buffered P that had none of
-        them, and P collapsed to zero and below (jMAVSim's 19 Hz GPS, 200 ms late; measured)."""
-        then = self._reduction_floor
-        for t_red, total in reversed(self._reductions):
-            if t_red < t:
-                then = total
-                break
-        return self._reduced - then
 
     def _correct_delayed(self, rows: slice, innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
                          past: list) -> np.ndarray | None:  # fmt: skip
         """Kalman update of the present state by a measurement of the ``rows`` of δx at a past
         time (``past`` from :meth:`_past_covariance`). The buffered covariances after that time
         take the correction too: a fix that arrives after the next one's time of validity (a
-        200 ms delay at 10 Hz) must not be fused as if the earlier fix had never been (its gain
-        would be twice too large). ``past`` is updated in place, so a second measurement of
+        200 ms delay at 10 Hz) must not be fused as if the earlier fix had never been. ``past``
+        is updated in place, so a second measurement of
         the same time uses the first's result. Returns the past-frame correction
         ``P_v Hᵀ S⁻¹ ν`` (None: gated)."""
         p_v, m, later = past
@@ -455,15 +466,8 @@ class EskfEstimator(SampleFrontEnd):
         if entry is None:
             return self._snapshot()
         t_i, snap = entry
-        c_then = (0.0,) * 6
-        for t_inj, c in reversed(self._injections):
-            if t_inj < t_i:
-                c_then = c
-                break
-        else:
-            c_then = self._injection_floor
-        c_now = self._injected
-        return tuple(snap[k] + c_now[k] - c_then[k] for k in range(6))
+        c = self._injections.since(t_i)
+        return tuple(snap[k] + float(c[k]) for k in range(6))
 
     def _fuse_gps(self, t: float, local, vel) -> bool:
         pos = np.array(local)
@@ -481,7 +485,7 @@ class EskfEstimator(SampleFrontEnd):
             self._reset_to_gps(pos, vel_nwu, sh, sv, count=False)
             # The barometer's offset was taken against the dead-reckoned altitude (a board whose GPS
             # takes 9.5 s to a fix — jMAVSim's — drifts metres by then): take it again against GPS.
-            self._baro_offset, self._baro_cal, self._baro_first_t = None, [], None
+            self._restart_baro_calibration()
             self.baro_bias = 0.0
             return True
         cov = self._past_covariance(t)
@@ -489,13 +493,11 @@ class EskfEstimator(SampleFrontEnd):
             ok_p = self._correct(slice(0, 3), pos - p_then, r_pos, "gps_position")
             ok_v = self._correct(slice(3, 6), vel_nwu - v_then, r_vel, "gps_velocity")
         else:
-            past = cov
-            dx_v = self._correct_delayed(slice(0, 3), pos - p_then, r_pos, "gps_position", past)
+            dx_v = self._correct_delayed(slice(0, 3), pos - p_then, r_pos, "gps_position", cov)
             ok_p = dx_v is not None
             if ok_p:
                 v_then = v_then + dx_v[3:6]  # the velocity at validity, as the position fix corrected it
-            dx_v2 = self._correct_delayed(slice(3, 6), vel_nwu - v_then, r_vel, "gps_velocity", past)
-            ok_v = dx_v2 is not None
+            ok_v = self._correct_delayed(slice(3, 6), vel_nwu - v_then, r_vel, "gps_velocity", cov) is not None
         if ok_p:
             self._gps_rejected_since = None
         else:
@@ -515,10 +517,8 @@ class EskfEstimator(SampleFrontEnd):
         self.P[0:6, 0:6] = np.diag([sh * sh, sh * sh, sv * sv] + [max(self.cfg.gps_vel_sigma_m_s, 0.1) ** 2] * 3)
         self._history.clear()
         self._cov_history.clear()
-        self._injections.clear()
-        self._injection_floor = self._injected
-        self._reductions.clear()
-        self._reduction_floor = self._reduced
+        self._injections.restart()
+        self._reductions.restart()
         if count:
             self.health.fused["gps_resets"] += 1
 

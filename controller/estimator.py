@@ -326,6 +326,10 @@ class SampleFrontEnd:
         return (h.attitude_initialised and h.fused["gps"] >= 3 and not h.diverged
                 and max(self.position_sigma_m()) < max_position_sigma_m)  # fmt: skip
 
+    def _restart_baro_calibration(self) -> None:
+        """Take the barometer's offset again, from the next samples."""
+        self._baro_offset, self._baro_cal, self._baro_first_t = None, [], None
+
     def update(self, sample) -> bool:
         """Dispatch a sample by its fields (IMU, GPS or barometer)."""
         if hasattr(sample, "gyro_frd_rad_s"):

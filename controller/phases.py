@@ -58,19 +58,30 @@ class PhaseCommand:
     mission_time_s: float | None = None
 
 
-class DescentReference:
-    """Hold x, y and yaw of ``start`` and bring z to the ground: a minimum-jerk descent whose
-    peak speed is ``speed_m_s``."""
+class MinJerkMove:
+    """From ``p0`` to ``p1`` (m) from ``t0``: a minimum-jerk move on every axis whose vertical peak
+    speed is ``speed_m_s`` (at least 0.5 s), yaw held. The take-off's climb to the reference's
+    start and every descent to land."""
 
-    def __init__(self, start: ReferenceSample, t0: float, speed_m_s: float) -> None:
-        self.start, self.t0 = start, t0
-        self.z0 = max(start.position_m[2], 0.0)
-        self.duration = max(1.875 * self.z0 / speed_m_s, 0.5)
+    def __init__(self, p0, p1, yaw_rad: float, t0: float, speed_m_s: float) -> None:
+        self.p0, self.p1, self.yaw, self.t0 = tuple(p0), tuple(p1), yaw_rad, t0
+        self.duration = max(1.875 * abs(self.p1[2] - self.p0[2]) / speed_m_s, 0.5)
+        self.t_end = t0 + self.duration
+
+    @classmethod
+    def descent(cls, start: ReferenceSample, t0: float, speed_m_s: float) -> MinJerkMove:
+        """Hold x, y and yaw of ``start`` and bring z to the ground."""
+        x, y, z = start.position_m
+        return cls((x, y, max(z, 0.0)), (x, y, 0.0), start.yaw_rad, t0, speed_m_s)
 
     def sample(self, t: float) -> ReferenceSample:
-        z, vz, az = min_jerk(t, self.t0, self.duration, self.z0, 0.0)
-        x, y, _ = self.start.position_m
-        return ReferenceSample((x, y, z), (0.0, 0.0, vz), (0.0, 0.0, az), self.start.yaw_rad)
+        pos, vel, acc = [], [], []
+        for k in range(3):
+            p, v, a = min_jerk(t, self.t0, self.duration, self.p0[k], self.p1[k])
+            pos.append(p)
+            vel.append(v)
+            acc.append(a)
+        return ReferenceSample(tuple(pos), tuple(vel), tuple(acc), self.yaw)
 
 
 class FlightDirector:
@@ -90,8 +101,8 @@ class FlightDirector:
         self._t_phase = 0.0
         self._ground_z = 0.0
         self._thrust = 0.0
-        self._climb: _Climb | None = None
-        self._descent: DescentReference | None = None
+        self._climb: MinJerkMove | None = None
+        self._descent: MinJerkMove | None = None
         self._last_ref: ReferenceSample | None = None
         self._t_weight: float | None = None  # when the take-off ramp passed the weight
 
@@ -117,7 +128,7 @@ class FlightDirector:
             here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw)
         else:
             here = self._last_ref or self.mission.sample(0.0)
-        self._descent = DescentReference(here, t, self.cfg.land_speed_m_s)
+        self._descent = MinJerkMove.descent(here, t, self.cfg.land_speed_m_s)
         self._go(t, "landing", reason)
 
     def disarmed(self, t: float) -> None:
@@ -167,7 +178,8 @@ class FlightDirector:
                     self.liftoff_s = cross if cross is not None and t - cross < LIFTOFF_BACKDATE_S else t
                     start = self.mission.sample(0.0)
                     if start.position_m[2] > pz + to.liftoff_height_m:
-                        self._climb = _Climb(state, start, t, to.climb_speed_m_s)
+                        self._climb = MinJerkMove(state.position_m, start.position_m, start.yaw_rad, t,
+                                                  to.climb_speed_m_s)  # fmt: skip
                         self.transitions.append((t, "takeoff", "lift-off; climbing to the reference's start"))
                     else:
                         self._start_mission(t, state, "lift-off", clock_s=self.liftoff_s)
@@ -192,7 +204,7 @@ class FlightDirector:
             tm = t - self.mission_start_s
             if tm >= self.duration:
                 end = self.governor.sample(self.mission.sample(self.duration))
-                self._descent = DescentReference(end, t, cfg.land_speed_m_s)
+                self._descent = MinJerkMove.descent(end, t, cfg.land_speed_m_s)
                 self._go(t, "landing", "mission complete")
             else:
                 ref = self.governor.sample(self.mission.sample(tm))
@@ -220,24 +232,3 @@ class FlightDirector:
         self.mission_start_s = t if clock_s is None else clock_s
         self.governor.start(state.position_m, state.velocity_m_s)
         self._go(t, "mission", reason)
-
-
-class _Climb:
-    """From the lift-off point to the reference's start: minimum-jerk, peak ``speed_m_s``."""
-
-    def __init__(self, state, start: ReferenceSample, t0: float, speed_m_s: float) -> None:
-        self.p0 = state.position_m
-        self.target = start
-        self.t0 = t0
-        dz = max(start.position_m[2] - self.p0[2], 0.0)
-        self.duration = max(1.875 * dz / speed_m_s, 0.5)
-        self.t_end = t0 + self.duration
-
-    def sample(self, t: float) -> ReferenceSample:
-        pos, vel, acc = [], [], []
-        for k in range(3):
-            p, v, a = min_jerk(t, self.t0, self.duration, self.p0[k], self.target.position_m[k])
-            pos.append(p)
-            vel.append(v)
-            acc.append(a)
-        return ReferenceSample(tuple(pos), tuple(vel), tuple(acc), self.target.yaw_rad)

@@ -281,8 +281,8 @@ def _tracking(scenario, sensors):
 
 def test_a_200_ms_gps_delay_tracks_scenario_2_within_twice_the_50_ms_flight():
     """Delayed fusion (Larsen's extrapolation, with the corrections made over the delay carried
-    to the buffered states): measured 9.4/8.3/9.5 mm against 8.2/7.7/8.3 at 50 ms (250 Hz);
-    the shortcut it replaced crashed (82 m RMSE)."""
+    to the buffered states): measured 11.2/12.0/10.9 mm against 10.1/10.9/10.2 at 50 ms (250 Hz,
+    tools/robust_flight.py); the shortcut it replaced crashed (82 m RMSE)."""
     scenario = load_scenario("paper-2")
     scenario.plant.rate_hz = 250.0
     rtk = scenario.plant.sensors

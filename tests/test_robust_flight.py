@@ -20,7 +20,7 @@ from hil.runner import load_scenario, run_flight
 from hil.verdict import tilt_deg
 from sim.config import ConfigError
 from sim.plant import GroundModel
-from sim.vehicle import load_vehicle
+from sim.vehicle import VEHICLE_DIR
 
 
 def _scenario(name="paper-2", rate_hz=250.0, vehicle=None, lag_s=None, duration_s=None, **plant):
@@ -258,10 +258,8 @@ def test_simulate_exits_non_zero_with_the_reason(tmp_path, capsys):
     args = ["simulate", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
             "--vehicle", str(tmp_path / "v.toml"), "--gains", str(gains), "--json", str(tmp_path / "m.json"),
             "--no-rrd"]  # fmt: skip
-    v = load_vehicle("paper")
-    (tmp_path / "v.toml").write_text((load_vehicle.__globals__["VEHICLE_DIR"] / "paper.toml").read_text()
+    (tmp_path / "v.toml").write_text((VEHICLE_DIR / "paper.toml").read_text()
                                      .replace("time_constant_s = 0.0", "time_constant_s = 0.02"))  # fmt: skip
-    assert v.actuator.time_constant_s == 0.0
     assert cli(args) == 1
     assert "flight failed" in capsys.readouterr().err
     args = ["simulate", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
