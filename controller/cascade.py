@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller.config import RecoveryConfig
 from controller.laws import LAWS, BsmcGains, FosmcGains, FtfosmcGains
 from controller.mixer import Mixer
 from controller.model import VehicleModel
@@ -126,10 +127,10 @@ class SecondOrderFilter:
         self.state = None
 
 
-def make_law(name: str, axes: int, dt_s: float, gains=None):
+def make_law(name: str, axes: int, dt_s: float, gains=None, kernel: str = "python"):
     if name not in LAWS:
         raise ValueError(f"controller: unknown law {name!r}; expected one of {', '.join(LAWS)}")
-    return LAWS[name](axes, dt_s, gains)
+    return LAWS[name](axes, dt_s, gains, kernel=kernel)
 
 
 DEFAULT_GAINS = {"ftfosmc": FtfosmcGains, "fosmc": FosmcGains, "bsmc": BsmcGains}
@@ -150,6 +151,7 @@ class CascadeController:
         position_scale: float = 1.0,
         min_thrust_fraction: float = 0.2,
         tilt_floor_fraction: float = 0.5,
+        kernel: str = "python",
     ) -> None:
         self.land_height_m = land_height_m
         self.landed = False
@@ -165,8 +167,9 @@ class CascadeController:
         self.attitude_speedup = attitude_speedup
         self.position_scale = position_scale
         self.position_gains, self.attitude_gains = position_gains, attitude_gains
-        self.position_law = make_law(law, 3, dt_s, position_gains)
-        self.attitude_law = make_law(law, 3, dt_s, attitude_gains)
+        self.kernel = kernel
+        self.position_law = make_law(law, 3, dt_s, position_gains, kernel)
+        self.attitude_law = make_law(law, 3, dt_s, attitude_gains, kernel)
         self.mixer = Mixer(model)
         self.max_tilt_rad = max_tilt_rad
         self.filter = SecondOrderFilter(2, attitude_filter_hz, dt_s)
@@ -213,7 +216,7 @@ class CascadeController:
                    attitude_filter_hz=cfg.attitude_filter_hz, land_height_m=cfg.land_height_m,
                    attitude_speedup=k_att, position_scale=s_pos,
                    min_thrust_fraction=cfg.min_thrust_fraction,
-                   tilt_floor_fraction=cfg.tilt_floor_fraction)  # fmt: skip
+                   tilt_floor_fraction=cfg.tilt_floor_fraction, kernel=cfg.kernel)  # fmt: skip
 
     def hold(self, thrust_n: float, ref: ReferenceSample) -> ControlOutput:
         """On the ground (spool-up, take-off ramp): ``thrust_n`` with zero moments, every law
@@ -228,6 +231,67 @@ class CascadeController:
         z3, z6 = np.zeros(3), np.zeros(6)
         return ControlOutput(thrust, z3, mix.levels, mix.achieved, np.array([0.0, 0.0, ref.yaw_rad]), z3, z6, z6,
                              z3, True)  # fmt: skip
+
+    def recover(self, state: StateEstimate, cfg: RecoveryConfig | None = None) -> ControlOutput:
+        """Upset recovery (a release, a throw, a gust past the tilt limit): level the vehicle and
+        hold its heading; the position is left to drift and the mission restarts from it.
+
+        Not the sliding-mode laws: their memories, charged by the upset, kept the moments
+        saturated for seconds after a release at 60° and 3 rad/s (measured, 250 Hz: the vehicle
+        drifted 2 m), and with their memory held in reset they are an overdamped PD whose slow
+        pole (δ2 k²/(γ k) = 3 s⁻¹ at 250 Hz) took 0.8 s to level, long enough to gain 3.6 m/s
+        sideways. Instead, as flight stacks level: a rate demand proportional to the tilt error
+        (a body-frame rotation vector, defined past 90° where Euler angles are not), limited,
+        and a moment proportional to the rate error, both gains from the attitude loop's own
+        time scale (γ of Table 2 × the attitude speed-up: the rate bandwidth the bandwidth rule
+        found flyable for this actuator). The collective holds ``m (g − k ż)`` vertically but
+        gives at most ``max_lateral_accel`` sideways (``T ≤ m a / sin tilt``): at 60° a
+        weight-holding thrust would push 1.7 g sideways. Position law and attitude filter are
+        held in reset. ``cfg``: a :class:`controller.config.RecoveryConfig` (default one)."""
+        cfg = cfg or RecoveryConfig()
+        values = (*state.position_m, *state.velocity_m_s, *state.euler_rad, *state.body_rate_rad_s)
+        if not all(math.isfinite(v) for v in values):
+            self.faults += 1
+            return self._safe_output()
+        self.landed = False
+        m = self.model
+        phi, theta, psi = (float(a) for a in state.euler_rad)
+        rates = [float(w) for w in state.body_rate_rad_s]
+        # World up in the body frame is (−sθ, cθ sφ, cθ cφ); the rotation taking body z there is
+        # about (−cθ sφ, −sθ, 0): the error is minus that rotation vector.
+        ex, ey = math.cos(theta) * math.sin(phi), math.sin(theta)
+        c_tilt = math.cos(theta) * math.cos(phi)
+        angle = math.acos(min(max(c_tilt, -1.0), 1.0))
+        norm = math.hypot(ex, ey)
+        if norm > 1e-9:
+            ex, ey = ex * angle / norm, ey * angle / norm
+        else:  # level (angle 0) or exactly inverted (angle π, any axis does): roll
+            ex, ey = angle, 0.0
+        self.position_law.reset()
+        self.attitude_law.reset()
+        self.filter.reset()
+        k_rate = cfg.rate_gain_per_s * self.attitude_speedup
+        k_angle = k_rate / cfg.rate_to_angle_gain_ratio
+        lim = cfg.rate_limit_rad_s
+        wanted = [min(max(-k_angle * e, -lim), lim) for e in (ex, ey, 0.0)]
+        axes = zip(m.inertia_kg_m2, wanted, rates, self._mom_lo, self._mom_hi)
+        moments = [min(max(i * k_rate * (w_d - w), lo), hi) for i, w_d, w, lo, hi in axes]
+        w = m.weight_n
+        top = min(self._thrust_max, cfg.max_thrust_fraction * w)
+        floor = self._gz_floor * m.mass_kg
+        want = m.mass_kg * (m.gravity_m_s2 - cfg.climb_gain_per_s * float(state.velocity_m_s[2]))
+        s_tilt = math.sin(angle)
+        thrust = want / c_tilt if c_tilt > 1e-3 else floor
+        if s_tilt > 1e-6:
+            thrust = min(thrust, m.mass_kg * cfg.max_lateral_accel_m_s2 / s_tilt)
+        thrust = min(max(thrust, floor), top)
+        mix = self.mixer.mix(thrust, moments)
+        self._levels = mix.levels
+        self._last_thrust = thrust
+        z3 = np.zeros(3)
+        errors = np.array([0.0, 0.0, 0.0, ex, ey, 0.0])
+        return ControlOutput(thrust, np.array(moments), mix.levels, mix.achieved, np.array([0.0, 0.0, psi]),
+                             np.array(wanted), np.zeros(6), errors, z3, True)  # fmt: skip
 
     def _safe_output(self) -> ControlOutput:
         mix = self.mixer.mix(self._last_thrust, (0.0, 0.0, 0.0))

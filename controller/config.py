@@ -71,8 +71,33 @@ class TakeoffConfig:
 
 
 @dataclass(frozen=True)
+class RecoveryConfig:
+    """Upset recovery (``controller.phases``): level the vehicle first, then go back to the mission.
+
+    Entered when the tilt passes the controller's limit plus ``enter_margin_deg`` (a release or a
+    throw, a gust, a collision); left when the tilt is under ``exit_tilt_deg`` and every body rate
+    under ``exit_rate_rad_s``, with the vertical speed under ``exit_vertical_speed_m_s``, for
+    ``exit_hold_s`` (a vehicle that levels while falling at 4 m/s, 0.8 m up, is not recovered: the
+    mission's 1 m/s² would not stop it in time — measured, a knock that flipped it at 3 m)."""
+
+    enter_margin_deg: float = 15.0
+    exit_tilt_deg: float = 10.0
+    exit_rate_rad_s: float = 0.5
+    exit_hold_s: float = 0.1
+    exit_vertical_speed_m_s: float = 0.5  # ... and falling or climbing slower than this
+    climb_gain_per_s: float = 4.0  # the collective's vertical-speed feedback while levelling
+    max_thrust_fraction: float = 2.0  # of the weight
+    max_lateral_accel_m_s2: float = 3.0  # the most the collective may push sideways while tilted
+    rate_gain_per_s: float = 12.0  # × the attitude speed-up: the moment per rate error (× inertia)
+    rate_to_angle_gain_ratio: float = 3.0  # the angle gain is the rate gain over this
+    rate_limit_rad_s: float = 8.0  # the most body rate asked while levelling
+    timeout_s: float = 5.0  # not level by then: a failure (the recovery goes on)
+
+
+@dataclass(frozen=True)
 class ControllerConfig:
     law: str = "ftfosmc"
+    kernel: str = "python"  # "numba": the compiled kernels (controller/kernels.py) where there are some
     ftfosmc: FtfosmcGains = field(default_factory=FtfosmcGains)
     fosmc: FosmcGains = field(default_factory=FosmcGains)
     bsmc: BsmcGains = field(default_factory=BsmcGains)
@@ -91,10 +116,13 @@ class ControllerConfig:
     landing_timeout_s: float = 30.0
     limits: DemandLimits = field(default_factory=DemandLimits)
     takeoff: TakeoffConfig = field(default_factory=TakeoffConfig)
+    recovery: RecoveryConfig = field(default_factory=RecoveryConfig)
 
     def __post_init__(self) -> None:
         if self.law not in LAW_NAMES:
             raise ValueError(f"controller.law: unknown law {self.law!r}; expected one of {', '.join(LAW_NAMES)}")
+        if self.kernel not in ("python", "numba"):
+            raise ValueError(f"controller.kernel: {self.kernel!r}; expected python or numba")
         if self.bandwidth not in ("auto", "fixed"):
             raise ValueError(f"controller.bandwidth: {self.bandwidth!r}; expected auto or fixed")
 

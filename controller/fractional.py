@@ -49,6 +49,8 @@ import math
 import numpy as np
 from scipy.special import gamma, roots_jacobi, roots_legendre
 
+from controller import kernels
+
 DEFAULT_HORIZON_S = 3600.0
 _FLUSH = 1e-100
 
@@ -83,7 +85,12 @@ class FractionalIntegralBank:
     ``commit(f)``.
     """
 
-    def __init__(self, orders, dt_s: float, horizon_s: float = DEFAULT_HORIZON_S) -> None:
+    def __init__(self, orders, dt_s: float, horizon_s: float = DEFAULT_HORIZON_S, kernel: str = "python") -> None:
+        if kernel not in kernels.KERNELS:
+            raise ValueError(f"kernel: {kernel!r}; expected one of {', '.join(kernels.KERNELS)}")
+        if kernel == "numba" and not kernels.available():
+            raise ValueError("kernel: numba is not installed")
+        self.kernel = kernel
         self.orders = np.atleast_1d(np.asarray(orders, dtype=float))
         if not (np.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s: must be a positive number, got {dt_s}")
@@ -143,6 +150,10 @@ class FractionalIntegralBank:
 
     def predict(self) -> np.ndarray:
         """This step's output less ``local_now * f_now`` (zero for channels not started)."""
+        if self.kernel == "numba":
+            base = np.empty(self.channels)
+            kernels.bank_predict(self._y, self._wa, self.local_prev, self._f_prev, self._started, base)
+            return base
         base = np.vecdot(self._y, self._wa)
         base += self.local_prev * self._f_prev
         if not self._all_started:
@@ -152,6 +163,14 @@ class FractionalIntegralBank:
     def commit(self, f) -> None:
         """Take this step's input and advance the modes."""
         f = np.asarray(f, dtype=float)
+        if self.kernel == "numba":
+            if f.shape != (self.channels,):  # the kernel does not check its bounds
+                raise ValueError(f"f: expected {self.channels} values, got shape {f.shape}")
+            self._steps += 1
+            kernels.bank_commit(self._y, self._a, self._b0, self._b1, self._f_prev, f, self._started,
+                                self._steps & 7 == 0)  # fmt: skip
+            self._all_started = True
+            return
         y, tmp = self._y, self._tmp
         y *= self._a
         np.multiply(self._b0, self._f_prev[:, None], out=tmp)

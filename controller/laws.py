@@ -176,7 +176,8 @@ class FtfosmcLaw(_Law):
 
     name = "ftfosmc"
 
-    def __init__(self, axes: int, dt_s: float, gains: FtfosmcGains | None = None, horizon_s: float = 3600.0) -> None:
+    def __init__(self, axes: int, dt_s: float, gains: FtfosmcGains | None = None, horizon_s: float = 3600.0,
+                 kernel: str = "python") -> None:  # fmt: skip
         self.axes = axes
         self.dt_s = dt_s
         self._inv_dt = 1.0 / dt_s
@@ -186,7 +187,7 @@ class FtfosmcLaw(_Law):
             raise ValueError(f"gains.r: fractional order must be in (0, 1), got {g.r}")
         # Channels: [I^r g | I^r ė | I^r ë | I^(1−r) switching], each block one entry per axis.
         orders = np.concatenate([np.full(3 * axes, g.r), np.full(axes, 1.0 - g.r)])
-        self.bank = FractionalIntegralBank(orders, dt_s, horizon_s)
+        self.bank = FractionalIntegralBank(orders, dt_s, horizon_s, kernel=kernel)
         self._ln = self.bank.local_now.tolist()
         cols = [g.delta1, g.delta2, g.delta3, g.delta4, g.p1, g.p2, g.p3, g.p4, g.gamma, g.lam, g.p3_clip()]
         self._axis_gains = list(zip(*(_per_axis(c, axes) for c in cols)))
@@ -266,7 +267,8 @@ class FtfosmcLaw(_Law):
 class FosmcLaw(_Law):
     name = "fosmc"
 
-    def __init__(self, axes: int, dt_s: float, gains: FosmcGains | None = None, horizon_s: float = 3600.0) -> None:
+    def __init__(self, axes: int, dt_s: float, gains: FosmcGains | None = None, horizon_s: float = 3600.0,
+                 kernel: str = "python") -> None:  # fmt: skip
         self.axes = axes
         self.dt_s = dt_s
         self.gains = gains or FosmcGains()
@@ -274,7 +276,7 @@ class FosmcLaw(_Law):
         if not 0.0 < a < 1.0:
             raise ValueError(f"gains.alpha: fractional order must be in (0, 1), got {a}")
         # D^α e = I^(1−α) ė and D^α ė = I^(1−α) ë.
-        self.bank = FractionalIntegralBank(np.full(2 * axes, 1.0 - a), dt_s, horizon_s)
+        self.bank = FractionalIntegralBank(np.full(2 * axes, 1.0 - a), dt_s, horizon_s, kernel=kernel)
         self.reset()
 
     def reset(self) -> None:
@@ -302,7 +304,8 @@ class FosmcLaw(_Law):
 class BsmcLaw(_Law):
     name = "bsmc"
 
-    def __init__(self, axes: int, dt_s: float, gains: BsmcGains | None = None, horizon_s: float = 3600.0) -> None:
+    def __init__(self, axes: int, dt_s: float, gains: BsmcGains | None = None, horizon_s: float = 3600.0,
+                 kernel: str = "python") -> None:  # fmt: skip
         self.axes = axes
         self.gains = gains or BsmcGains()
 

@@ -25,6 +25,12 @@ implementation runs in the in-process runner and in the companion's real-time lo
   (started at the vehicle's state). Its clock is what the metrics use.
 * ``landing`` — after the mission's duration: descend where the mission ended (minimum-jerk,
   peak ``land_speed_m_s``), or where the vehicle is after a failsafe.
+* ``recover`` — from take-off's climb, the mission or landing (or straight after arming in
+  the air) when the tilt passes the limit plus ``recovery.enter_margin_deg``: the cascade
+  levels the vehicle and stops its vertical speed (:meth:`CascadeController.recover`), then
+  the interrupted phase resumes from the vehicle's state (the mission's clock runs on; a
+  vehicle released in the air starts its mission here). Every upset is in :attr:`upsets`; one
+  after the start is a failure of the flight (it recovered, but something upset it).
 * ``landed`` — the cascade's land detector says so with the reference on the ground.
 * ``disarmed`` — the runner has disarmed.
 
@@ -34,6 +40,7 @@ Pure: ``step`` takes the time, the estimate and two booleans from the runner.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from controller.config import ControllerConfig
@@ -44,7 +51,7 @@ from controller.reference import ReferenceSample, min_jerk
 #: that lets go later gets its own lift-off time).
 LIFTOFF_BACKDATE_S = 0.3
 
-PHASES = ("wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing", "landed", "disarmed")
+PHASES = ("wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing", "landed", "disarmed", "recover")
 
 
 @dataclass(frozen=True)
@@ -56,6 +63,23 @@ class PhaseCommand:
     fly: bool  # run the laws on ``reference``; False: ``thrust_n`` with zero moments, laws reset
     thrust_n: float = 0.0
     mission_time_s: float | None = None
+    recover: bool = False  # level the vehicle first (the cascade's recovery), ``reference`` unused
+
+
+@dataclass
+class Upset:
+    """One recovery: when it began and ended (s, the director's clock), the tilt then (deg), and
+    whether it was the vehicle's state at arming (a release: expected, not a failure)."""
+
+    start_s: float
+    tilt_deg: float
+    at_arming: bool
+    end_s: float | None = None
+    resumed: str = ""
+
+    def summary(self) -> dict:
+        return {"start_s": self.start_s, "end_s": self.end_s, "tilt_deg": self.tilt_deg, "at_arming": self.at_arming,
+                "duration_s": None if self.end_s is None else self.end_s - self.start_s, "resumed": self.resumed}
 
 
 class MinJerkMove:
@@ -105,6 +129,9 @@ class FlightDirector:
         self._descent: MinJerkMove | None = None
         self._last_ref: ReferenceSample | None = None
         self._t_weight: float | None = None  # when the take-off ramp passed the weight
+        self.upsets: list[Upset] = []
+        self._resume = ""  # the phase a recovery interrupted
+        self._level_since: float | None = None
 
     # -- transitions --------------------------------------------------------------------
     def _go(self, t: float, phase: str, reason: str) -> None:
@@ -148,6 +175,13 @@ class FlightDirector:
         pz, vz = state.position_m[2], state.velocity_m_s[2]
         ground = ReferenceSample((state.position_m[0], state.position_m[1], pz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
                                  self.mission.sample(0.0).yaw_rad)  # fmt: skip
+        rc = cfg.recovery
+        tilt = _tilt_deg(state.euler_rad)
+        airborne_phase = self.phase in ("mission", "landing") or (self.phase == "takeoff" and self._climb is not None)
+        if airborne_phase and tilt > cfg.max_tilt_deg + rc.enter_margin_deg:
+            self._begin_recovery(t, tilt, at_arming=False)
+        if self.phase == "recover":
+            return self._recovering(t, state, tilt)
         if self.phase == "wait_estimate":
             if estimate_ok:
                 self._go(t, "arming", "estimate ready")
@@ -157,7 +191,10 @@ class FlightDirector:
             if not armed:
                 return PhaseCommand("arming", ground, False, 0.0)
             self._ground_z = pz
-            if pz > 0.5:  # armed in the air (a release, a hand launch): straight to the mission
+            if pz > 0.5:  # armed in the air (a release, a hand launch): level first, then the mission
+                if tilt > cfg.max_tilt_deg + rc.enter_margin_deg:
+                    self._begin_recovery(t, tilt, at_arming=True)
+                    return self._recovering(t, state, tilt)
                 self._start_mission(t, state, "armed in the air")
             else:
                 self._go(t, "spool_up", "armed")
@@ -223,6 +260,68 @@ class FlightDirector:
             return PhaseCommand("landing", ref, True)
         return PhaseCommand(self.phase, ground, False, 0.0)
 
+    # -- upsets --------------------------------------------------------------------------
+    def _begin_recovery(self, t: float, tilt: float, at_arming: bool) -> None:
+        self._resume = "mission" if at_arming else self.phase
+        self.upsets.append(Upset(t, tilt, at_arming))
+        self._level_since = None
+        self._go(t, "recover", f"upset: tilt {tilt:.0f} deg")
+
+    def _recovering(self, t: float, state, tilt: float) -> PhaseCommand:
+        rc = self.cfg.recovery
+        upset = self.upsets[-1]
+        upset.tilt_deg = max(upset.tilt_deg, tilt)
+        level = (tilt < rc.exit_tilt_deg and max(abs(w) for w in state.body_rate_rad_s) < rc.exit_rate_rad_s
+                 and abs(state.velocity_m_s[2]) < rc.exit_vertical_speed_m_s)  # fmt: skip
+        if level:
+            self._level_since = t if self._level_since is None else self._level_since
+        else:
+            self._level_since = None
+        if t - upset.start_s > rc.timeout_s and self.failure is None:
+            self.failure = f"upset_not_recovered: still {tilt:.0f} deg after {rc.timeout_s:g} s"
+        if level and t - self._level_since >= rc.exit_hold_s:
+            upset.end_s = t
+            upset.resumed = self._resume
+            self._resume_after_recovery(t, state)
+            return self.step(t, state)
+        p = state.position_m
+        here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
+        return PhaseCommand("recover", here, True, recover=True)
+
+    def _resume_after_recovery(self, t: float, state) -> None:
+        """Back to the interrupted phase from where the vehicle is now."""
+        phase = self._resume
+        if phase == "mission" and self.mission_start_s is None:
+            self._start_mission(t, state, "level after the upset")
+        elif phase == "mission":
+            self.governor.start(state.position_m, state.velocity_m_s)
+            self._go(t, "mission", "level after the upset")
+        elif phase == "takeoff":
+            start = self.mission.sample(0.0)
+            speed = self.cfg.takeoff.climb_speed_m_s
+            self._climb = MinJerkMove(state.position_m, start.position_m, start.yaw_rad, t, speed)
+            self._go(t, "takeoff", "level after the upset")
+        else:
+            self._land_here(t, state, "level after the upset")
+
+    def upset_failures(self) -> list[str]:
+        """An upset after arming is a failure of the flight, recovered or not."""
+        out = []
+        for u in self.upsets:
+            if u.at_arming:
+                continue
+            how = f"recovered in {u.end_s - u.start_s:.2f} s" if u.end_s is not None else "not recovered"
+            out.append(f"upset: tilt {u.tilt_deg:.0f} deg at t = {u.start_s:.1f} s, {how}")
+        return out
+
+    def run(self, controller, cmd: PhaseCommand, state):
+        """The cascade's answer to this period's command: recover, fly the reference, or hold."""
+        if cmd.recover:
+            return controller.recover(state, self.cfg.recovery)
+        if cmd.fly:
+            return controller.step(state, cmd.reference)
+        return controller.hold(cmd.thrust_n, cmd.reference)
+
     def _start_mission(self, t: float, state, reason: str, clock_s: float | None = None) -> None:
         """The mission from now, its clock from ``clock_s`` (default now), the governor started at
         the vehicle's state: its acceleration then builds from zero at the jerk limit, where the
@@ -232,3 +331,9 @@ class FlightDirector:
         self.mission_start_s = t if clock_s is None else clock_s
         self.governor.start(state.position_m, state.velocity_m_s)
         self._go(t, "mission", reason)
+
+
+def _tilt_deg(euler) -> float:
+    """The angle between body z and world z (deg), from ZYX Euler angles (rad)."""
+    c = math.cos(euler[0]) * math.cos(euler[1])
+    return math.degrees(math.acos(min(max(c, -1.0), 1.0)))

@@ -358,7 +358,7 @@ class Companion:
         cmd = director.step(t, state, estimate_ok=self.est.ready(), armed=self.phase == "flying",
                             landed=self.controller.landed)  # fmt: skip
         ref = cmd.reference
-        out = self.controller.step(state, ref) if cmd.fly else self.controller.hold(cmd.thrust_n, ref)
+        out = director.run(self.controller, cmd, state)
         if self.phase == "flying" and director.phase == "landed":
             if director.failure == "landing_timeout":
                 self._fail("landing_timeout", t)
@@ -452,8 +452,9 @@ class Companion:
             "outcome": self.phase,
             "rate_hz": self.rate_hz,
             "phases": {"mission_start_s": d.mission_start_s, "failure": d.failure,
-                       "transitions": [{"t_s": t, "phase": p, "why": w} for t, p, w in d.transitions]},
-            "failures": self.failures,
+                       "transitions": [{"t_s": t, "phase": p, "why": w} for t, p, w in d.transitions],
+                       "upsets": [u.summary() for u in d.upsets]},
+            "failures": self.failures + [f for f in [d.failure, *d.upset_failures()] if f and f not in self.failures],
             "mode": self.cfg.mode,
             "profile": self.cfg.profile,
             "armed_at_s": self.armed_at_s,

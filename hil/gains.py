@@ -10,13 +10,13 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
-from controller.config import LAW_NAMES, ControllerConfig, DemandLimits, TakeoffConfig
+from controller.config import LAW_NAMES, ControllerConfig, DemandLimits, RecoveryConfig, TakeoffConfig
 from controller.laws import BsmcGains, FosmcGains, FtfosmcGains
 from sim.config import ConfigError, Section, bundled_path, load_toml
 
 CONTROLLER_DIR = Path(__file__).parent / "controllers"
 _TABLES = {"ftfosmc": FtfosmcGains, "fosmc": FosmcGains, "bsmc": BsmcGains, "limits": DemandLimits,
-           "takeoff": TakeoffConfig}  # fmt: skip
+           "takeoff": TakeoffConfig, "recovery": RecoveryConfig}  # fmt: skip
 #: Lower bounds per field (``gt`` 0 unless listed): orders in (0, 1) are checked by the laws too.
 _GE_ZERO = {"delta1", "delta3", "lam", "lam_p", "eta", "k", "idle_thrust_fraction", "spool_up_s", "loop_delay_s",
             "liftoff_height_m", "liftoff_speed_m_s"}  # fmt: skip
@@ -55,6 +55,8 @@ def parse_controller_config(root: Section, base: ControllerConfig | None = None)
     for name in scalars & set(root.data):
         if name == "law":
             kw[name] = root.string("law", choices=LAW_NAMES)
+        elif name == "kernel":
+            kw[name] = root.string("kernel", choices=("python", "numba"))
         elif name == "bandwidth":
             kw[name] = root.string("bandwidth", choices=("auto", "fixed"))
         elif name == "max_tilt_deg":

@@ -137,6 +137,7 @@ class FlightResult:
     estimator_health: dict | None = None
     mission_start_s: float | None = 0.0
     transitions: list = field(default_factory=list)
+    upsets: list = field(default_factory=list)  # controller.phases.Upset summaries
     failures: list = field(default_factory=list)
     verdict_config: VerdictConfig = field(default_factory=VerdictConfig)
     max_tilt_deg: float = 35.0
@@ -173,7 +174,8 @@ class FlightResult:
             "controller_faults": self.controller_faults,
             "plant_commands": self.plant_commands,
             "phases": {"mission_start_s": self.mission_start_s,
-                       "transitions": [{"t_s": t, "phase": p, "why": w} for t, p, w in self.transitions]},
+                       "transitions": [{"t_s": t, "phase": p, "why": w} for t, p, w in self.transitions],
+                       "upsets": list(self.upsets)},
             **({"bandwidth": self.bandwidth} if self.bandwidth else {}),
             **({"controller_config": self.controller_config} if self.controller_config else {}),
             **({"estimation": estimation_metrics(rec), "estimator_health": self.estimator_health}
@@ -330,7 +332,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
             # The truth is used for evaluation only: the estimator never sees it.
         cmd = director.step(t, state, estimate_ok=ready, armed=True, landed=controller.landed)
         ref = cmd.reference
-        out = controller.step(state, ref) if cmd.fly else controller.hold(cmd.thrust_n, ref)
+        out = director.run(controller, cmd, state)
         if wire and est is not None:
             est.finish_cycle()  # the companion runs the covariance step after the setpoint
         rec.t[k] = t
@@ -357,7 +359,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
         if director.over:
             break
     wall = time.perf_counter() - start
-    failures = [director.failure] if director.failure else []
+    failures = ([director.failure] if director.failure else []) + director.upset_failures()
     if k >= n and not director.over:
         failures.append("time_limit: the flight had not landed")
     full = rec.window(slice(0, k))
@@ -382,6 +384,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
         estimator_health=health,
         mission_start_s=director.mission_start_s,
         transitions=list(director.transitions),
+        upsets=[u.summary() for u in director.upsets],
         failures=failures,
         verdict_config=scenario.verdict,
         max_tilt_deg=cfg.max_tilt_deg,

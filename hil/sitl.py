@@ -202,6 +202,7 @@ def fly_result(companion: Companion, report: dict, scenario: FlightScenario) -> 
         legs=scenario.build_reference().step_times(), controller_faults=companion.controller.faults,
         plant_commands={}, estimator="eskf", mission_start_s=t0,
         transitions=[(tr["t_s"], tr["phase"], tr["why"]) for tr in report["phases"]["transitions"]],
+        upsets=report["phases"].get("upsets", []),
         failures=failures, verdict_config=scenario.verdict, max_tilt_deg=cfg.max_tilt_deg,
         controller_config=config_summary(cfg), bandwidth=bandwidth_report(companion.controller),
     )  # fmt: skip
@@ -304,6 +305,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         plant_commands=plant_report["plant_commands"], estimator="eskf", sensors=scenario.plant.sensors.name,
         estimator_health=comp_report["estimator_health"], mission_start_s=t0,
         transitions=[(tr["t_s"], tr["phase"], tr["why"]) for tr in comp_report["phases"]["transitions"]],
+        upsets=comp_report["phases"].get("upsets", []),
         failures=failures, verdict_config=scenario.verdict, max_tilt_deg=cfg.max_tilt_deg,
         controller_config=config_summary(cfg), bandwidth=bandwidth_report(companion.controller),
     )  # fmt: skip

@@ -49,6 +49,22 @@ class PaperDisturbance:
         return tuple(d if on else 0.0 for on in self.axes)
 
 
+@dataclass
+class Knock:
+    """A short push from ``start_s`` for ``duration_s``: a collision, a bird, a hand — what upsets
+    a flying vehicle. Accelerations as the paper's profile gives them (x y z in m/s², roll pitch
+    yaw in rad/s²), constant over the pulse."""
+
+    start_s: float
+    duration_s: float
+    accel: tuple[float, float, float, float, float, float]
+
+    def acceleration(self, t: float) -> tuple[float, ...]:
+        if self.start_s <= t < self.start_s + self.duration_s:
+            return self.accel
+        return (0.0,) * 6
+
+
 PROFILE_SHAPES = ("step", "ramp", "gust", "sinusoid")
 
 
@@ -294,7 +310,8 @@ def parse_disturbances(section: Section, vehicle: Vehicle, seed: int) -> Disturb
     """Build the disturbance set from a scenario's ``[disturbances]`` table.
 
     ``clock``: "liftoff" (default: the profiles' t = 0 is the first lift-off) or "plant".
-    ``paper = true`` (or a table with ``scale`` and ``axes``), ``[[disturbances.fan]]``
+    ``paper = true`` (or a table with ``scale`` and ``axes``), ``[[disturbances.knock]]`` entries
+    (:class:`Knock`: ``start_s``, ``duration_s``, ``accel_m_s2``, ``angular_accel_rad_s2``), ``[[disturbances.fan]]``
     entries (an :class:`AirProfile` each), ``[disturbances.wind]`` (constant air
     velocity, ``velocity_m_s = [x, y, z]``) and ``[disturbances.dryden]``.
     """
@@ -312,6 +329,10 @@ def parse_disturbances(section: Section, vehicle: Vehicle, seed: int) -> Disturb
             if not (isinstance(axes, list) and len(axes) == 6 and all(isinstance(a, bool) for a in axes)):
                 raise ConfigError(f"{ps.path}.axes: must be six booleans (x y z roll pitch yaw)")
             direct.append(PaperDisturbance(scale=ps.number("scale", 1.0), axes=tuple(axes)))
+    for ks in section.tables("knock"):
+        lin = ks.vector("accel_m_s2", 3, default=[0.0, 0.0, 0.0])
+        ang = ks.vector("angular_accel_rad_s2", 3, default=[0.0, 0.0, 0.0])
+        direct.append(Knock(ks.number("start_s", ge=0.0), ks.number("duration_s", gt=0.0), (*lin, *ang)))
     for fs in section.tables("fan"):
         air.append(parse_air_profile(fs))
     if section.has("wind"):

@@ -272,3 +272,117 @@ def test_tilt_is_the_angle_between_body_and_world_z():
     e = np.array([[r30, 0.0, 1.0], [0.0, math.radians(-20), 0.0], [r30, r40, 2]])
     expected = [30.0, 20.0, math.degrees(math.acos(math.cos(math.radians(30)) * math.cos(math.radians(40))))]
     np.testing.assert_allclose(tilt_deg(e), expected)
+
+
+# -- upsets -------------------------------------------------------------------------------------
+
+
+def _released(rate_hz, model, roll_deg=60.0, rate_rad_s=3.0):
+    from sim.plant import InitialState
+
+    sc = _scenario("hover", rate_hz=rate_hz, duration_s=10.0)
+    sc.plant.model = model
+    sc.reference_kind, sc.reference_args = "waypoints", {"points": [[0, 0, 0, 5]], "smoothing_s": 0.5}
+    sc.plant.initial = InitialState(position_m=(0, 0, 5), euler_rad=(math.radians(roll_deg), 0, 0),
+                                    body_rate_rad_s=(rate_rad_s, 0, 0),
+                                    actuator_levels=(sc.plant.vehicle.hover_level(),) * 4)  # fmt: skip
+    return sc
+
+
+@pytest.mark.parametrize("rate_hz, model", [(250.0, "paper"), (250.0, "rigid-body"), (1000.0, "rigid-body")])
+def test_released_at_60_degrees_and_3_rad_s_it_is_back_in_hover_within_3_s(rate_hz, model):
+    """Armed in the air at 60° of roll, rolling on at 3 rad/s, 5 m up (truth-fed: the estimator
+    would have been running in the hand). "Back in hover": within 0.2 m of the hover point at
+    under 0.3 m/s from then on; the vertical stays above 1 m throughout; the release is the
+    vehicle's state at arming, so the flight is still a success."""
+    from controller.phases import PHASES
+
+    result, m = _fly(_released(rate_hz, model), estimator="truth")
+    assert m["flight_ok"], m["verdict"]["reasons"]
+    (upset,) = result.upsets
+    assert upset["at_arming"] and upset["tilt_deg"] > 60.0 and upset["duration_s"] < 0.6
+    f = result.full_record
+    flying = slice(0, int(np.argmax(f.phase == PHASES.index("landing"))))
+    pos, vel, t = f.position[flying], f.velocity, f.t[flying]
+    if vel is None:
+        vel = np.gradient(pos, t, axis=0)
+    else:
+        vel = vel[flying]
+    away = (np.linalg.norm(pos - [0.0, 0.0, 5.0], axis=1) > 0.2) | (np.linalg.norm(vel, axis=1) > 0.3)
+    back_s = t[np.nonzero(away)[0][-1] + 1]
+    assert back_s < 3.0
+    assert pos[:, 2].min() > 1.0 and pos[:, 2].min() > 4.0  # measured: 4.48 m at 250 Hz, 4.56 m at 1 kHz
+
+
+def _knocked(tmp_path, roll_accel_rad_s2):
+    path = tmp_path / "knock.toml"
+    path.write_text(f"""name = "knock"
+duration_s = 12.0
+[plant]
+model = "rigid-body"
+vehicle = "paper"
+[sensors]
+profile = "rtk"
+[reference]
+kind = "hover"
+position_m = [0.0, 0.0, 3.0]
+[[disturbances.knock]]
+start_s = 6.0
+duration_s = 0.1
+angular_accel_rad_s2 = [{roll_accel_rad_s2}, 0.0, 0.0]
+""")
+    sc = load_scenario(path)
+    sc.plant.rate_hz = 250.0
+    return sc
+
+
+def test_a_knock_that_flips_the_vehicle_in_flight_is_recovered_and_is_a_failure(tmp_path):
+    """1600 rad/s² of roll for 0.1 s at 3 m (more than the rotors can answer): the vehicle goes
+    past 170°, the director levels it and resumes the mission, and the flight is reported as
+    upset — never a success. A knock the laws absorb (1000 rad/s²: 44°) starts no recovery."""
+    result, m = _fly(_knocked(tmp_path, 1600.0), estimator="truth")
+    (upset,) = result.upsets
+    assert not upset["at_arming"] and upset["tilt_deg"] > 170.0 and upset["resumed"] == "mission"
+    assert upset["duration_s"] < 1.0
+    assert not m["flight_ok"] and m["verdict"]["reasons"][0].startswith("upset: tilt")
+    f = result.full_record
+    after = (f.t > upset["start_s"]) & (f.t < upset["start_s"] + 5.0)
+    assert f.position[after, 2].min() > 1.5  # measured 2.29 m
+    assert np.linalg.norm(f.position[f.t > upset["end_s"] + 4.0][0] - [0.0, 0.0, 3.0]) < 0.1
+    result, m = _fly(_knocked(tmp_path, 1000.0), estimator="truth")
+    assert not result.upsets and m["flight_ok"], m["verdict"]["reasons"]
+    assert 35.0 < m["verdict"]["tilt_max_deg"] < 50.0
+
+
+def test_the_recovery_levels_about_the_right_axis_and_bounds_the_sideways_push():
+    from controller.cascade import CascadeController, StateEstimate
+    from controller.config import RecoveryConfig
+    from controller.model import vehicle_model_from_sim
+    from sim.vehicle import load_vehicle
+
+    model = vehicle_model_from_sim(load_vehicle("paper"))
+    c = CascadeController(model, dt_s=0.004)
+    cfg = RecoveryConfig()
+
+    def at(roll, pitch, rates=(0.0, 0.0, 0.0), vz=0.0):
+        return c.recover(StateEstimate((0, 0, 5), (0, 0, vz), (roll, pitch, 0.3), rates), cfg)
+
+    right, nose_up = at(math.radians(40), 0.0), at(0.0, math.radians(40))
+    assert right.moments_nm[0] < 0 and abs(right.moments_nm[1]) < 1e-12  # roll back, nothing else
+    assert nose_up.moments_nm[1] < 0 and abs(nose_up.moments_nm[0]) < 1e-12
+    np.testing.assert_allclose(right.attitude_ref_rad, [0.0, 0.0, 0.3])  # the heading is held
+    # The rate demand is the tilt's rotation vector times the angle gain, limited.
+    k_angle = cfg.rate_gain_per_s * c.attitude_speedup / cfg.rate_to_angle_gain_ratio
+    small = at(math.radians(5), 0.0)
+    assert small.attitude_rate_ref_rad_s[0] == pytest.approx(-k_angle * math.radians(5))
+    assert at(math.radians(120), 0.0).attitude_rate_ref_rad_s[0] == -cfg.rate_limit_rad_s
+    # Level and still: the weight, plus the vertical-speed feedback when falling.
+    assert at(0.0, 0.0).thrust_n == pytest.approx(model.weight_n)
+    assert at(0.0, 0.0, vz=-1.0).thrust_n == pytest.approx(model.mass_kg * (model.gravity_m_s2 + cfg.climb_gain_per_s))
+    # Tilted: never more than max_lateral_accel sideways; inverted: the floor, and finite.
+    for deg in (20.0, 45.0, 60.0, 85.0):
+        out = at(math.radians(deg), 0.0)
+        assert out.thrust_n * math.sin(math.radians(deg)) / model.mass_kg <= cfg.max_lateral_accel_m_s2 + 1e-9
+    upside_down = at(math.pi, 0.0)
+    assert upside_down.thrust_n == pytest.approx(0.2 * model.weight_n) and np.isfinite(upside_down.levels).all()
+    assert abs(upside_down.moments_nm[0]) > 0

@@ -4,7 +4,9 @@
 
 Every row is one flight through every phase (take-off, mission, landing) with the rtk sensors;
 the columns are the verdict, its first reason, the mission's RMSE per axis (mm), the largest
-tilt and whether every leg settled (RMS over a leg's last second within max(2 %, 2 cm)).
+tilt and whether every leg settled (RMS over a leg's last second within max(2 %, 2 cm)), and the
+upsets the phases recovered from (a release's is the vehicle's state at arming, not a failure).
+The mission (and so its RMSE and tilt) starts once a released vehicle is level.
 """
 
 from __future__ import annotations
@@ -95,8 +97,11 @@ def row(name: str, law: str, m: dict) -> str:
     rmse = " / ".join(f"{1000 * ax[a]['rmse']:.1f}" for a in "xyz") if ax else "-"
     settled = all(all(ax[a]["settled"]) for a in "xyz") if ax else False
     why = v["reasons"][0] if v["reasons"] else ""
+    ups = m["phases"].get("upsets") or []
+    upsets = ", ".join(f"{u['tilt_deg']:.0f}° → level in {u['duration_s']:.2f} s" if u["duration_s"] is not None
+                       else f"{u['tilt_deg']:.0f}° (not level)" for u in ups) or "-"  # fmt: skip
     return (f"| {name} | {law} | {'ok' if v['flight_ok'] else 'FAIL'} | {rmse} | {v.get('tilt_max_deg', math.nan):.1f} "
-            f"| {'yes' if settled else 'no'} | {why} |")  # fmt: skip
+            f"| {'yes' if settled else 'no'} | {upsets} | {why} |")  # fmt: skip
 
 
 def main() -> int:
@@ -106,8 +111,8 @@ def main() -> int:
     p.add_argument("--laws", default="ftfosmc,fosmc,bsmc")
     p.add_argument("--only", help="one case (a substring of its name)")
     args = p.parse_args()
-    print("| case | law | verdict | RMSE x / y / z (mm) | max tilt (deg) | legs settled | first reason |")
-    print("|---|---|---|---|---|---|---|")
+    print("| case | law | verdict | RMSE x / y / z (mm) | max tilt (deg) | legs settled | upsets | first reason |")
+    print("|---|---|---|---|---|---|---|---|")
     start = time.perf_counter()
     for name in CASES:
         if args.only and args.only not in name:
