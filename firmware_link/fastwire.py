@@ -1,0 +1,199 @@
+"""The wire's hot messages framed and parsed without pymavlink objects.
+
+The companion's cycle reads one IMU message and writes one setpoint per period; through
+pymavlink each costs a message object, a dict of attributes and a CRC object. Here each hot
+message is one precomputed :class:`struct.Struct` and a table-driven CRC-16/MCRF4XX (the
+MAVLink checksum, seeded with the message's CRC_EXTRA), for MAVLink 2 and 1. The layouts are
+taken from pymavlink's own generated classes at import (wire order, array lengths, CRC_EXTRA;
+MAVLink 1 from the v1.0 dialect, which has no extension fields), so the definitions cannot
+drift apart; the tests hold the bytes and the decoded values to pymavlink's on 10⁵ random
+messages of each type.
+
+What it does not do: signed frames (incompat flag 0x01) and every other message id are left
+to pymavlink — :func:`parse_frame` answers ``None`` for them — and nothing here validates
+ranges: :mod:`firmware_link.codec` does that on the values, for both paths alike.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+from pymavlink.dialects.v10 import common as mavlink1
+from pymavlink.dialects.v20 import common as mavlink2
+
+HOT_MESSAGES = ("HIGHRES_IMU", "HIL_SENSOR", "HIL_GPS", "SCALED_PRESSURE", "HIL_ACTUATOR_CONTROLS",
+                "SET_ATTITUDE_TARGET")  # fmt: skip
+STX_V2, STX_V1 = 0xFD, 0xFE
+SIGNED = 0x01  # MAVLink 2 incompat flag: a 13-byte signature follows the checksum
+
+
+def _crc_table() -> tuple[int, ...]:
+    """CRC-16/MCRF4XX (reflected 0x8408), one entry per byte value."""
+    table = []
+    for b in range(256):
+        crc = b
+        for _ in range(8):
+            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
+        table.append(crc)
+    return tuple(table)
+
+
+_TABLE = _crc_table()
+
+
+def crc16(data: bytes, crc: int = 0xFFFF) -> int:
+    """The MAVLink checksum of ``data`` (X.25 / MCRF4XX), continuing from ``crc``."""
+    table = _TABLE
+    for b in data:
+        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
+    return crc
+
+
+class FrameError(ValueError):
+    """A frame of a hot message that cannot be used; ``reason`` is the counter's name."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class Layout:
+    """One message in one protocol version: its id, CRC_EXTRA and payload layout."""
+
+    name: str
+    msg_id: int
+    crc_extra: int
+    packer: struct.Struct  # the whole payload, arrays flattened, wire order
+    fields: tuple[str, ...]  # wire order
+    lengths: tuple[int, ...]  # array length per field (0: a scalar)
+
+    @property
+    def size(self) -> int:
+        return self.packer.size
+
+    def flatten(self, values: dict) -> list:
+        """Field values (by name; arrays as sequences) in the packer's order."""
+        flat: list = []
+        for name, n in zip(self.fields, self.lengths):
+            v = values[name]
+            if n:
+                flat.extend(v)
+            else:
+                flat.append(v)
+        return flat
+
+    def group(self, flat) -> dict:
+        """The packer's flat tuple back into named fields (arrays as lists, as pymavlink gives)."""
+        out, i = {}, 0
+        for name, n in zip(self.fields, self.lengths):
+            if n:
+                out[name] = list(flat[i : i + n])
+                i += n
+            else:
+                out[name] = flat[i]
+                i += 1
+        return out
+
+
+def _layout(module, name: str) -> Layout:
+    cls = module.mavlink_map[getattr(module, "MAVLINK_MSG_ID_" + name)]
+    return Layout(name, cls.id, cls.crc_extra, struct.Struct(cls.unpacker.format), tuple(cls.ordered_fieldnames),
+                  tuple(cls.array_lengths))  # fmt: skip
+
+
+V2 = {n: _layout(mavlink2, n) for n in HOT_MESSAGES}
+V1 = {n: _layout(mavlink1, n) for n in HOT_MESSAGES}
+_BY_ID_V2 = {lay.msg_id: lay for lay in V2.values()}
+_BY_ID_V1 = {lay.msg_id: lay for lay in V1.values()}
+_HEADER_V2 = struct.Struct("<BBBBBBBHB")  # stx len incompat compat seq sys comp msgid(low 16, high 8)
+_HEADER_V1 = struct.Struct("<BBBBBB")
+
+
+def encode(name: str, values: dict, seq: int, system_id: int, component_id: int, version: int = 2) -> bytes:
+    """One frame of a hot message (``values`` by field name), as pymavlink would send it: MAVLink 2
+    drops the payload's trailing zero bytes (keeping one); MAVLink 1 has no extension fields."""
+    lay = (V2 if version == 2 else V1)[name]
+    return encode_flat(lay, lay.flatten(values), seq, system_id, component_id, version)
+
+
+def encode_flat(lay: Layout, flat, seq: int, system_id: int, component_id: int, version: int = 2) -> bytes:
+    """:func:`encode` from values already in the packer's order (the hot path: no dict)."""
+    payload = lay.packer.pack(*flat)
+    if version == 2:
+        n = len(payload)
+        while n > 1 and payload[n - 1] == 0:
+            n -= 1
+        payload = payload[:n]
+        mid = lay.msg_id
+        head = _HEADER_V2.pack(STX_V2, n, 0, 0, seq & 0xFF, system_id, component_id, mid & 0xFFFF, mid >> 16)
+    else:
+        head = _HEADER_V1.pack(STX_V1, len(payload), seq & 0xFF, system_id, component_id, lay.msg_id)
+    body = head[1:] + payload
+    crc = crc16(bytes((lay.crc_extra,)), crc16(body))
+    return head + payload + struct.pack("<H", crc)
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A parsed hot frame: the message's layout, header fields and the flat payload values."""
+
+    layout: Layout
+    seq: int
+    system_id: int
+    component_id: int
+    version: int
+    values: tuple  # the packer's order
+
+    def fields(self) -> dict:
+        return self.layout.group(self.values)
+
+
+def parse_frame(data: bytes) -> Frame | None:
+    """One whole frame (``data`` exactly one frame) of a hot message, checked.
+
+    ``None``: not a hot message, or a signed one — the caller hands it to pymavlink. A hot frame
+    that is short, long, or fails its checksum raises :class:`FrameError` (``truncated``,
+    ``bad_length``, ``bad_crc``) and yields nothing."""
+    n = len(data)
+    if n < 8:
+        raise FrameError("truncated", f"{n} bytes")
+    stx = data[0]
+    if stx == STX_V2:
+        if n < 12:
+            raise FrameError("truncated", f"{n} bytes")
+        plen, incompat = data[1], data[2]
+        if incompat & SIGNED:
+            return None
+        mid = data[7] | (data[8] << 8) | (data[9] << 16)
+        lay = _BY_ID_V2.get(mid)
+        if lay is None:
+            return None
+        start, version = 10, 2
+    elif stx == STX_V1:
+        plen, mid = data[1], data[5]
+        lay = _BY_ID_V1.get(mid)
+        if lay is None:
+            return None
+        start, version = 6, 1
+    else:
+        raise FrameError("bad_magic", f"0x{stx:02x}")
+    end = start + plen
+    if n < end + 2:
+        raise FrameError("truncated", f"{lay.name}: {n} bytes, {end + 2} expected")
+    if n > end + 2:
+        raise FrameError("bad_length", f"{lay.name}: {n} bytes, {end + 2} expected")
+    if plen > lay.size or (version == 1 and plen != lay.size):
+        raise FrameError("bad_length", f"{lay.name}: payload {plen} bytes, at most {lay.size}")
+    crc = crc16(bytes((lay.crc_extra,)), crc16(data[1:end]))
+    if crc != data[end] | (data[end + 1] << 8):
+        raise FrameError("bad_crc", lay.name)
+    payload = data[start:end]
+    if plen < lay.size:
+        payload = payload + bytes(lay.size - plen)
+    if version == 2:
+        seq, sysid, compid = data[4], data[5], data[6]
+    else:
+        seq, sysid, compid = data[2], data[3], data[4]
+    return Frame(lay, seq, sysid, compid, version, lay.packer.unpack(payload))
