@@ -489,7 +489,18 @@ class EskfEstimator(SampleFrontEnd):
             self.baro_bias = 0.0
             return True
         cov = self._past_covariance(t)
-        if cov is None:  # no delay to speak of (or older than the buffer): the plain update
+        hist = self._cov_history
+        if cov is None and hist and t < hist[0][0] - 1e-9:
+            # Valid before every buffered covariance: the history restarted (the first-fix alignment,
+            # a reset to GPS) less than the delay ago. Not fused: the plain update would apply the
+            # present gain to a past innovation, and its reduction, subtracted later from a P
+            # buffered before it (``_past_covariance``), corrupted the tilt–velocity block — over
+            # 150 ms of δv̇ = −R[f]× δθ that block is not the identity. Measured on a jMAVSim tlog
+            # (19 Hz GPS, 200 ms late): the tilt estimate then grew 0.8° → 101° within 0.7 s of the
+            # fix, on the ground. Counted; a delay's worth of fixes after each restart.
+            self.health.reject("gps_before_history")
+            return False
+        if cov is None:  # no delay to speak of: the plain update
             ok_p = self._correct(slice(0, 3), pos - p_then, r_pos, "gps_position")
             ok_v = self._correct(slice(3, 6), vel_nwu - v_then, r_vel, "gps_velocity")
         else:
