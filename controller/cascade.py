@@ -47,6 +47,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controller import kernels
 from controller.config import RecoveryConfig
 from controller.laws import LAWS, BsmcGains, FosmcGains, FtfosmcGains
 from controller.mixer import Mixer
@@ -189,16 +190,61 @@ class CascadeController:
         self._tan_tilt = math.tan(max_tilt_rad)
         self._thrust_max = 4.0 * self.mixer.t_max
         self.faults = 0
+        self._fast = kernel == "numba" and law == "ftfosmc"  # the fused kernel: FTFOSMC only, so far
+        if self._fast:
+            self._kernel_setup()
         self.reset()
 
     @property
     def fractional_channels(self) -> int:
         return self.position_law.fractional_channels + self.attitude_law.fractional_channels
 
-    def reset(self) -> None:
+    def _reset_laws(self) -> None:
         self.position_law.reset()
         self.attitude_law.reset()
         self.filter.reset()
+        if self._fast:
+            self._kst[: kernels.ST_LEVELS] = 0.0
+            self._ky[:] = 0.0
+
+    def _kernel_setup(self) -> None:
+        """The fused kernel's parameters and state (layouts in :mod:`controller.kernels`)."""
+        if not kernels.available():
+            raise ValueError("kernel: numba is not installed")
+        m, mx = self.model, self.mixer
+        p = np.zeros(kernels.P_SIZE)
+        for law_i, law in enumerate((self.position_law, self.attitude_law)):
+            for axis, gains in enumerate(law._axis_gains):
+                start = kernels.P_GAINS + 33 * law_i + 11 * axis
+                p[start : start + 11] = gains
+        f = self.filter
+        scalars = [1.0 / self.dt_s, m.mass_kg, m.gravity_m_s2, self._tan_tilt, self._gz_floor, self._gz_tilt_floor,
+                   self._thrust_max, *self._j, *self._b_att, *self._pos_lo, *self._pos_hi, *self._mom_lo,
+                   *self._mom_hi, f._a11, f._a12, f._a21, f._a22, f._b1, f._b2, f._w2, f._2w,
+                   1.0 if m.actuator == "linear" else 0.0, m.speed_max_rad_s, *m.rotor_spin,
+                   *mx.inverse.ravel(), *mx.allocation.ravel(), mx.t_min, mx.t_max, m.thrust_coefficient,
+                   m.command_min, m.command_max]  # fmt: skip
+        p[kernels.P_SCALARS : kernels.P_SCALARS + len(scalars)] = scalars
+        assert kernels.P_SCALARS + len(scalars) == kernels.P_LAND
+        p[kernels.P_LAND] = self.land_height_m
+        self._kp = p
+        banks = (self.position_law.bank, self.attitude_law.bank)
+        self._kcoef = tuple(np.ascontiguousarray(np.stack([getattr(b, name) for b in banks]))
+                            for name in ("_a", "_b0", "_b1", "_wa", "local_prev", "local_now"))  # fmt: skip
+        self._ky = np.zeros((2, *banks[0]._y.shape))
+        self._kst = np.zeros(kernels.STATE_SIZE)
+        self._kin = np.zeros(kernels.IN_SIZE)
+        self._kout = np.zeros(kernels.OUT_SIZE)
+        # One step on copies (hover at 1 m): compiled, or loaded from numba's cache, now — never at
+        # the first step in flight.
+        x = np.zeros(kernels.IN_SIZE)
+        x[2] = x[14] = 1.0
+        st = self._kst.copy()
+        st[kernels.ST_LEVELS : kernels.ST_LEVELS + 4] = self.mixer.hover_levels()
+        kernels.cascade_step(self._kp, st, self._ky.copy(), *self._kcoef, x, self._kout.copy())
+
+    def reset(self) -> None:
+        self._reset_laws()
         self._levels = self.mixer.hover_levels()
         self._last_thrust = self.model.weight_n
 
@@ -221,9 +267,7 @@ class CascadeController:
     def hold(self, thrust_n: float, ref: ReferenceSample) -> ControlOutput:
         """On the ground (spool-up, take-off ramp): ``thrust_n`` with zero moments, every law
         and filter held in reset so nothing winds up against the legs."""
-        self.position_law.reset()
-        self.attitude_law.reset()
-        self.filter.reset()
+        self._reset_laws()
         thrust = min(max(float(thrust_n), 0.0), self._thrust_max)
         mix = self.mixer.mix(thrust, (0.0, 0.0, 0.0))
         self._levels = mix.levels
@@ -231,6 +275,39 @@ class CascadeController:
         z3, z6 = np.zeros(3), np.zeros(6)
         return ControlOutput(thrust, z3, mix.levels, mix.achieved, np.array([0.0, 0.0, ref.yaw_rad]), z3, z6, z6,
                              z3, True)  # fmt: skip
+
+    def _step_kernel(self, state: StateEstimate, ref: ReferenceSample) -> ControlOutput:
+        """The same step in one compiled call (:func:`controller.kernels.cascade_step`)."""
+        x, st, out = self._kin, self._kst, self._kout
+        acc = state.accel_m_s2
+        x[:] = (*state.position_m, *state.velocity_m_s, *state.euler_rad, *state.body_rate_rad_s, *ref.position_m,
+                *ref.velocity_m_s, *ref.accel_m_s2, ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_accel_rad_s2,
+                *(acc if acc is not None else (0.0, 0.0, 0.0)), 0.0 if acc is None else 1.0)  # fmt: skip
+        st[kernels.ST_LEVELS : kernels.ST_LEVELS + 4] = self._levels
+        st[kernels.ST_LANDED] = 1.0 if self.landed else 0.0
+        status = kernels.cascade_step(self._kp, st, self._ky, *self._kcoef, x, out)
+        if status == kernels.STEP_REFUSED:
+            self.faults += 1
+            return self._safe_output()
+        if status == kernels.STEP_LANDED:
+            if not self.landed:
+                self.position_law.reset()
+                self.attitude_law.reset()
+                self.filter.reset()
+                self.landed = True
+            return self._landed_output(ref.yaw_rad)
+        self.landed = False
+        o = out.copy()
+        self._levels = o[4:8]
+        self._last_thrust = float(o[0])
+        return ControlOutput(self._last_thrust, o[1:4], self._levels, o[8:12], o[12:15], o[15:18], o[18:24],
+                             o[24:30], o[30:33], True)  # fmt: skip
+
+    def _landed_output(self, yaw_rad: float) -> ControlOutput:
+        idle = np.full(4, self.model.command_min)
+        z3, z6 = np.zeros(3), np.zeros(6)
+        self._levels = idle
+        return ControlOutput(0.0, z3, idle, np.zeros(4), np.array([0.0, 0.0, yaw_rad]), z3, z6, z6, z3, True)
 
     def recover(self, state: StateEstimate, cfg: RecoveryConfig | None = None) -> ControlOutput:
         """Upset recovery (a release, a throw, a gust past the tilt limit): level the vehicle and
@@ -267,9 +344,7 @@ class CascadeController:
             ex, ey = ex * angle / norm, ey * angle / norm
         else:  # level (angle 0) or exactly inverted (angle π, any axis does): roll
             ex, ey = angle, 0.0
-        self.position_law.reset()
-        self.attitude_law.reset()
-        self.filter.reset()
+        self._reset_laws()
         k_rate = cfg.rate_gain_per_s * self.attitude_speedup
         k_angle = k_rate / cfg.rate_to_angle_gain_ratio
         lim = cfg.rate_limit_rad_s
@@ -300,6 +375,8 @@ class CascadeController:
         return ControlOutput(self._last_thrust, z, mix.levels, mix.achieved, z, z, nan6, nan6, z, False)
 
     def step(self, state: StateEstimate, ref: ReferenceSample) -> ControlOutput:
+        if self._fast:
+            return self._step_kernel(state, ref)
         px, py, pz = state.position_m
         vx, vy, vz = state.velocity_m_s
         eul = state.euler_rad
@@ -317,14 +394,9 @@ class CascadeController:
         h = self.land_height_m
         if pd[2] <= h and vd[2] <= 1e-9 and (self.landed or (pz <= h and abs(vz) < 0.3)):
             if not self.landed:
-                self.position_law.reset()
-                self.attitude_law.reset()
-                self.filter.reset()
+                self._reset_laws()
                 self.landed = True
-            idle = np.full(4, m.command_min)
-            z3, z6 = np.zeros(3), np.zeros(6)
-            self._levels = idle
-            return ControlOutput(0.0, z3, idle, np.zeros(4), np.array([0.0, 0.0, ref.yaw_rad]), z3, z6, z6, z3, True)
+            return self._landed_output(ref.yaw_rad)
         self.landed = False
 
         # Outer loop → virtual accelerations.

@@ -97,7 +97,7 @@ class RecoveryConfig:
 @dataclass(frozen=True)
 class ControllerConfig:
     law: str = "ftfosmc"
-    kernel: str = "python"  # "numba": the compiled kernels (controller/kernels.py) where there are some
+    kernel: str = "numba"  # the compiled control step (controller/kernels.py); "python": the reference
     ftfosmc: FtfosmcGains = field(default_factory=FtfosmcGains)
     fosmc: FosmcGains = field(default_factory=FosmcGains)
     bsmc: BsmcGains = field(default_factory=BsmcGains)

@@ -88,8 +88,10 @@ class FractionalIntegralBank:
     def __init__(self, orders, dt_s: float, horizon_s: float = DEFAULT_HORIZON_S, kernel: str = "python") -> None:
         if kernel not in kernels.KERNELS:
             raise ValueError(f"kernel: {kernel!r}; expected one of {', '.join(kernels.KERNELS)}")
-        if kernel == "numba" and not kernels.available():
-            raise ValueError("kernel: numba is not installed")
+        if kernel == "numba":
+            if not kernels.available():
+                raise ValueError("kernel: numba is not installed")
+            kernels.warmup()  # compiled now, never at the first step in flight
         self.kernel = kernel
         self.orders = np.atleast_1d(np.asarray(orders, dtype=float))
         if not (np.isfinite(dt_s) and dt_s > 0):

@@ -10,6 +10,7 @@ functions on first call and keeps them in its on-disk cache (``NUMBA_CACHE_DIR``
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -61,19 +62,310 @@ if njit is not None:
             f_prev[c] = fn
 
 
+# -- the FTFOSMC cascade, one fused step ---------------------------------------------------------
+# Layouts shared by the kernel and controller.cascade (the one place they are written down).
+#: Inputs: position (3), velocity (3), Euler (3), body rates (3), reference position, velocity,
+#: acceleration (3 each), yaw, yaw rate, yaw acceleration, world acceleration (3), has-acceleration.
+IN_SIZE = 28
+#: Outputs: thrust, moments (3), levels (4), achieved (4), attitude ref (3), attitude rate ref (3),
+#: sliding (6), errors (6), virtual acceleration (3).
+OUT_SIZE = 33
+#: State: per law (position 0, attitude 1) at 24·law: bank steps, bank started, de_prev valid,
+#: de_prev (3), sat_hi (3), sat_lo (3), f_prev (12); then the filter (x, ẋ per channel, valid) at
+#: 48, the last levels (4) at 53, the last thrust at 57, landed at 58.
+STATE_SIZE = 59
+ST_FILTER, ST_LEVELS, ST_THRUST, ST_LANDED = 48, 53, 57, 58
+#: What :func:`cascade_step` answers.
+STEP_OK, STEP_REFUSED, STEP_LANDED = 0, 1, 2
+#: Parameters (controller.cascade.CascadeController._kernel_params writes them): at 0, per law and
+#: axis, δ1 δ2 δ3 δ4 p1 p2 p3 p4 γ λ clip (66); at 66: 1/dt, mass, g, tan(max tilt), the two Γz
+#: floors, the thrust ceiling, j1…j11, 1/I (3), the position and moment limits (4 × 3), the filter's
+#: a11 a12 a21 a22 b1 b2 ω² 2ω, linear actuator flag, top speed, rotor spins (4); at 113, the
+#: mixer: inverse and allocation (16 each, row-major), thrust min/max, kf, command min/max.
+P_GAINS = 0
+P_SCALARS = 66
+P_LAND = 150  # land_height_m
+P_SIZE = 151
+#: The bank coefficients per law (a, b0, b1, wa: law × channel × node; local_prev, local_now:
+#: law × channel) are the laws' own FractionalIntegralBank arrays, stacked.
+
+
+if njit is not None:
+
+    @njit(cache=True)
+    def _law_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, bb, lo, hi, dde, use_dde, u, sig):
+        """FtfosmcLaw.step for three axes (the reference: controller.laws), its bank inline."""
+        s0 = 24 * law
+        started = st[s0 + 1] != 0.0
+        base = np.zeros(12)
+        lnow = np.zeros(12)
+        if started:
+            for c in range(12):
+                acc = 0.0
+                for j in range(y.shape[2]):
+                    acc += y[law, c, j] * wa[law, c, j]
+                base[c] = acc + lp[law, c] * st[s0 + 12 + c]
+                lnow[c] = ln[law, c]
+        prev_ok = st[s0 + 2] != 0.0
+        f = np.empty(12)
+        new_hi = np.zeros(3)
+        new_lo = np.zeros(3)
+        g0 = P_GAINS + 33 * law
+        for i in range(3):
+            gi = g0 + 11 * i
+            d1, d2, d3, d4 = p[gi], p[gi + 1], p[gi + 2], p[gi + 3]
+            p1, p2, p3, p4 = p[gi + 4], p[gi + 5], p[gi + 6], p[gi + 7]
+            gm, lm, clip = p[gi + 8], p[gi + 9], p[gi + 10]
+            ei, dei = e[i], de[i]
+            if use_dde:
+                ddei = dde[i]
+            elif prev_ok:
+                ddei = (dei - st[s0 + 3 + i]) * p[P_SCALARS]
+            else:
+                ddei = 0.0
+            ae = abs(ei)
+            sh = math.copysign(d1 * ae**p1 + d2 * ae**p2, ei)
+            sgm = base[i] + lnow[i] * sh + gm * (base[3 + i] + lnow[3 + i] * dei) + base[6 + i] + lnow[6 + i] * ddei
+            if sgm != 0.0:
+                aa = abs(sgm)
+                a3 = aa if aa < clip else clip
+                sw = math.copysign(d3 * a3**p3 + d4 * aa**p4 + lm, sgm)
+            else:
+                sw = 0.0
+            if st[s0 + 6 + i] != 0.0 and sw < 0.0:
+                sw = 0.0
+            elif st[s0 + 9 + i] != 0.0 and sw > 0.0:
+                sw = 0.0
+            isw = base[9 + i] + lnow[9 + i] * sw
+            ui = (-sh - gm * dei - fk[i] - 0.0 + qdd[i] - isw) / bb[i]
+            if ui > hi[i]:
+                new_hi[i] = 1.0
+                ui = hi[i]
+            elif ui < lo[i]:
+                new_lo[i] = 1.0
+                ui = lo[i]
+            u[i] = ui
+            sig[i] = sgm
+            f[i] = sh
+            f[3 + i] = dei
+            f[6 + i] = ddei
+            f[9 + i] = sw
+        for i in range(3):
+            st[s0 + 3 + i] = de[i]
+            st[s0 + 6 + i] = new_hi[i]
+            st[s0 + 9 + i] = new_lo[i]
+        st[s0 + 2] = 1.0
+        # The bank's commit (FractionalIntegralBank.commit; its flush every 8th step).
+        steps = st[s0] + 1.0
+        st[s0] = steps
+        do_flush = int(steps) % 8 == 0
+        for c in range(12):
+            fp, fn = st[s0 + 12 + c], f[c]
+            if not started:
+                for j in range(y.shape[2]):
+                    y[law, c, j] = 0.0
+            else:
+                for j in range(y.shape[2]):
+                    v = a[law, c, j] * y[law, c, j] + b0[law, c, j] * fp + b1[law, c, j] * fn
+                    if do_flush:
+                        v = (v + 1e-100) - 1e-100
+                    y[law, c, j] = v
+            st[s0 + 12 + c] = fn
+        st[s0 + 1] = 1.0
+
+    @njit(cache=True)
+    def cascade_step(p, st, y, a, b0, b1, wa, lp, ln, x, out):  # pragma: no cover - compiled
+        """CascadeController.step for FTFOSMC (the reference: controller.cascade): STEP_REFUSED for a
+        non-finite input or a pitch at ±90° (nothing changed), STEP_LANDED when the land detector
+        holds (the laws reset), else STEP_OK with ``out`` (OUT_SIZE) written."""
+        n_in = 27 if x[27] != 0.0 else 24
+        for i in range(n_in):
+            if not math.isfinite(x[i]):
+                return STEP_REFUSED
+        if abs(x[7]) >= 0.5 * math.pi - 1e-6:
+            return STEP_REFUSED
+        h = p[P_LAND]
+        if x[14] <= h and x[17] <= 1e-9 and (st[ST_LANDED] != 0.0 or (x[2] <= h and abs(x[5]) < 0.3)):
+            if st[ST_LANDED] == 0.0:
+                st[:ST_LEVELS] = 0.0
+                y[:] = 0.0
+                st[ST_LANDED] = 1.0
+            return STEP_LANDED
+        st[ST_LANDED] = 0.0
+        k = P_SCALARS
+        mass, g, tan_tilt = p[k + 1], p[k + 2], p[k + 3]
+        gz_floor, gz_tilt_floor, thrust_max = p[k + 4], p[k + 5], p[k + 6]
+        j = p[k + 7 : k + 18]
+        px, py, pz, vx, vy, vz = x[0], x[1], x[2], x[3], x[4], x[5]
+        phi, theta, psi = x[6], x[7], x[8]
+        pr, qr, rr = x[9], x[10], x[11]
+        has_acc = x[27] != 0.0
+        e_pos = np.array([px - x[12], py - x[13], pz - x[14]])
+        de_pos = np.array([vx - x[15], vy - x[16], vz - x[17]])
+        ad = np.array([x[18], x[19], x[20]])
+        f_pos = np.array([j[8] * vx, j[9] * vy, j[10] * vz])
+        dde = np.array([x[24] - x[18], x[25] - x[19], x[26] - x[20]])
+        b_pos = np.ones(3)
+        pos_lo, pos_hi = p[k + 21 : k + 24], p[k + 24 : k + 27]
+        mom_lo, mom_hi = p[k + 27 : k + 30], p[k + 30 : k + 33]
+        u = np.empty(3)
+        sig_pos = np.empty(3)
+        _law_step(0, p, st, y, a, b0, b1, wa, lp, ln, e_pos, de_pos, ad, f_pos, b_pos, pos_lo, pos_hi, dde, has_acc,
+                  u, sig_pos)
+        gx, gy, gz = u[0], u[1], u[2]
+        gz_g = max(gz + g, gz_floor)
+        gz_t = max(gz_g, gz_tilt_floor)
+        horizontal = math.hypot(gx, gy)
+        room = tan_tilt * gz_t
+        if horizontal > room:
+            scale = room / horizontal
+            if gx > 0:
+                st[6] = 1.0
+            if gy > 0:
+                st[7] = 1.0
+            if gx < 0:
+                st[9] = 1.0
+            if gy < 0:
+                st[10] = 1.0
+            gx, gy = gx * scale, gy * scale
+        psi_d = x[21]
+        cpsi, spsi = math.cos(psi_d), math.sin(psi_d)
+        thrust = mass * math.sqrt(gx * gx + gy * gy + gz_g * gz_g)
+        theta_d = math.atan((gx * cpsi + gy * spsi) / gz_t)
+        phi_d = math.atan(math.cos(theta_d) * (gx * spsi - gy * cpsi) / gz_t)
+        thrust = min(max(thrust, 0.0), thrust_max)
+        st[ST_THRUST] = thrust
+        # The attitude reference filter (SecondOrderFilter), started at the vehicle's attitude.
+        f0 = ST_FILTER
+        if st[f0 + 4] == 0.0:
+            st[f0], st[f0 + 1], st[f0 + 2], st[f0 + 3] = phi, 0.0, theta, 0.0
+            st[f0 + 4] = 1.0
+        a11, a12, a21, a22, fb1, fb2, w2, w2x = p[k + 33], p[k + 34], p[k + 35], p[k + 36], p[k + 37], p[k + 38], \
+            p[k + 39], p[k + 40]
+        refs = np.empty(6)
+        for c in range(2):
+            ui = phi_d if c == 0 else theta_d
+            xf, dxf = st[f0 + 2 * c], st[f0 + 2 * c + 1]
+            xf, dxf = a11 * xf + a12 * dxf + fb1 * ui, a21 * xf + a22 * dxf + fb2 * ui
+            st[f0 + 2 * c], st[f0 + 2 * c + 1] = xf, dxf
+            refs[c], refs[2 + c], refs[4 + c] = xf, dxf, w2 * (ui - xf) - w2x * dxf
+        phi_r, theta_r, dphi_r, dtheta_r, ddphi_r, ddtheta_r = refs[0], refs[1], refs[2], refs[3], refs[4], refs[5]
+        # Euler rates (controller.cascade.euler_rates).
+        cph, sph, cth, tth = math.cos(phi), math.sin(phi), math.cos(theta), math.tan(theta)
+        dph = pr + sph * tth * qr + cph * tth * rr
+        dth = cph * qr - sph * rr
+        dps = (sph * qr + cph * rr) / cth
+        lv = st[ST_LEVELS : ST_LEVELS + 4]
+        om = 0.0
+        linear = p[k + 41] != 0.0
+        for i in range(4):
+            spin = p[k + 43 + i]
+            if linear:
+                om += spin * (p[k + 42] * math.sqrt(max(lv[i], 0.0)))
+            else:
+                om += spin * lv[i]
+        f_att = np.array([j[0] * dth * dps + j[1] * om * dth + j[2] * dph,
+                          j[3] * dph * dps + j[4] * om * dph + j[5] * dth,
+                          j[6] * dph * dth + j[7] * dps])
+        e_yaw = (psi - psi_d + math.pi) % (2 * math.pi) - math.pi
+        e_att = np.array([phi - phi_r, theta - theta_r, e_yaw])
+        de_att = np.array([dph - dphi_r, dth - dtheta_r, dps - x[22]])
+        dd_ref = np.array([ddphi_r, ddtheta_r, x[23]])
+        b_att = p[k + 18 : k + 21]
+        mom = np.empty(3)
+        sig_att = np.empty(3)
+        _law_step(1, p, st, y, a, b0, b1, wa, lp, ln, e_att, de_att, dd_ref, f_att, b_att, mom_lo, mom_hi, dde, False,
+                  mom, sig_att)
+        _mix(p, thrust, mom, st, out)
+        out[0] = thrust
+        out[1], out[2], out[3] = mom[0], mom[1], mom[2]
+        out[12], out[13], out[14] = phi_r, theta_r, psi_d
+        out[15], out[16], out[17] = dphi_r, dtheta_r, x[22]
+        for i in range(3):
+            out[18 + i] = sig_pos[i]
+            out[21 + i] = sig_att[i]
+            out[24 + i] = e_pos[i]
+            out[27 + i] = e_att[i]
+        out[30], out[31], out[32] = gx, gy, gz
+        return STEP_OK
+
+    @njit(cache=True)
+    def _mix(p, thrust_n, m, st, out):
+        """Mixer.mix (the reference: controller.mixer): levels at out[4:8], achieved at out[8:12]."""
+        k = P_SCALARS + 47
+        inv = p[k : k + 16]
+        alloc = p[k + 16 : k + 32]
+        t_min, t_max, kf, c_lo, c_hi = p[k + 32], p[k + 33], p[k + 34], p[k + 35], p[k + 36]
+        linear = p[P_SCALARS + 41] != 0.0
+        rp = np.empty(4)
+        yaw = np.empty(4)
+        for r in range(4):
+            rp[r] = inv[4 * r + 1] * m[0] + inv[4 * r + 2] * m[1]
+            yaw[r] = inv[4 * r + 3] * m[2]
+        span = t_max - t_min
+        spread = rp.max() - rp.min()
+        if spread > span:
+            kk = span / spread
+            for r in range(4):
+                rp[r] = rp[r] * kk
+                yaw[r] = 0.0
+        else:
+            both = rp + yaw
+            if both.max() - both.min() > span:
+                lo, hi = 0.0, 1.0
+                for _ in range(30):
+                    mid = 0.5 * (lo + hi)
+                    bb = np.empty(4)
+                    for r in range(4):
+                        bb[r] = rp[r] + mid * yaw[r]
+                    if bb.max() - bb.min() <= span:
+                        lo = mid
+                    else:
+                        hi = mid
+                for r in range(4):
+                    yaw[r] = yaw[r] * lo
+        diff = np.empty(4)
+        for r in range(4):
+            diff[r] = rp[r] + yaw[r]
+        collective = thrust_n / 4.0
+        shift_lo = t_min - diff.min()
+        shift_hi = t_max - diff.max()
+        if collective < shift_lo:
+            collective = shift_lo
+        elif collective > shift_hi:
+            collective = shift_hi
+        th = np.empty(4)
+        for r in range(4):
+            th[r] = min(max(collective + diff[r], t_min), t_max)
+            if linear:
+                lev = min(max(th[r] / kf, c_lo), c_hi)
+            else:
+                lev = min(max(math.sqrt(th[r] / kf), c_lo), c_hi)
+            out[4 + r] = lev
+            st[ST_LEVELS + r] = lev
+        for r in range(4):
+            out[8 + r] = alloc[4 * r] * th[0] + alloc[4 * r + 1] * th[1] + alloc[4 * r + 2] * th[2] + \
+                alloc[4 * r + 3] * th[3]
+
+
+_WARM: dict = {}
+
+
 def warmup() -> dict:
-    """Compile (or load from the cache) every kernel and run each once: seconds spent, by kernel."""
-    if njit is None:
+    """Compile (or load from the cache) the bank kernels and run each once, the first time in a
+    process: seconds spent, by kernel (empty later, or without numba). The fused cascade step is
+    warmed by each numba :class:`controller.cascade.CascadeController` as it is built (it needs a
+    real parameter set): nothing compiles in flight."""
+    if njit is None or _WARM:
         return {}
-    out = {}
     y = np.zeros((2, 3))
     w = np.ones((2, 3))
     v = np.ones(2)
     started = np.zeros(2, dtype=np.bool_)
     t0 = time.perf_counter()
     bank_commit(y, w, w, w, v.copy(), v, started, True)
-    out["bank_commit"] = time.perf_counter() - t0
+    _WARM["bank_commit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     bank_predict(y, w, v, v, started, np.empty(2))
-    out["bank_predict"] = time.perf_counter() - t0
-    return out
+    _WARM["bank_predict"] = time.perf_counter() - t0
+    return dict(_WARM)

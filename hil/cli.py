@@ -9,6 +9,31 @@ from pathlib import Path
 from sim.config import ConfigError
 
 
+def _warmup(args: argparse.Namespace) -> int:
+    """Compile every kernel (or load it from numba's cache) and say how long that took."""
+    import os
+    import time
+
+    from controller import kernels
+    from controller.cascade import CascadeController
+    from controller.model import vehicle_model_from_sim
+    from sim.vehicle import load_vehicle
+
+    if not kernels.available():
+        print("ftfosmc: numba is not installed: the Python reference runs (--kernel python)", file=sys.stderr)
+        return 1
+    t0 = time.perf_counter()
+    spent = kernels.warmup()
+    t1 = time.perf_counter()
+    CascadeController(vehicle_model_from_sim(load_vehicle("paper")), "ftfosmc", 1e-3, kernel="numba")
+    t2 = time.perf_counter()
+    where = os.environ.get("NUMBA_CACHE_DIR") or "beside the modules (__pycache__)"
+    print(f"fractional bank kernels: {t1 - t0:.2f} s ({', '.join(spent) or 'already loaded'})")
+    print(f"FTFOSMC cascade kernel: {t2 - t1:.2f} s")
+    print(f"numba cache: {where}")
+    return 0
+
+
 def _plant_demo(args: argparse.Namespace) -> int:
     from hil.plant_demo import run_plant_demo
 
@@ -45,7 +70,7 @@ def _simulate(args: argparse.Namespace) -> int:
     try:
         result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
                             estimator=args.estimator, sensors=args.sensors, telemetry=tel,
-                            gains=args.gains)  # fmt: skip
+                            gains=args.gains, kernel=args.kernel)  # fmt: skip
     finally:
         if tel:
             tel.close()
@@ -85,7 +110,8 @@ def _compare(args: argparse.Namespace) -> int:
         try:
             results.append(run_flight(scenario, law, r=args.r if law == "ftfosmc" else None,
                                       attitude_speedup=args.attitude_speedup, estimator=args.estimator,
-                                      sensors=args.sensors, telemetry=tel, gains=args.gains))  # fmt: skip
+                                      sensors=args.sensors, telemetry=tel, gains=args.gains,
+                                      kernel=args.kernel))  # fmt: skip
         finally:
             if tel:
                 tel.close()
@@ -232,7 +258,7 @@ def _fly(args: argparse.Namespace) -> int:
                 tlog=tlog)  # fmt: skip
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
-                                loop_delay_s=args.loop_delay)  # fmt: skip
+                                loop_delay_s=args.loop_delay, kernel=args.kernel)  # fmt: skip
     write_replay_meta(tlog, args.scenario, scenario, companion.controller_config.law, args.mode, args.profile,
                       args.r, not args.lockstep)  # fmt: skip
     cfg = _telemetry_config(args, out, f"fly {scenario.name}")
@@ -279,7 +305,7 @@ def _sitl(args: argparse.Namespace) -> int:
     metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,
                           transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
                           rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=tel,
-                          tlog=tlog, gains=args.gains, vehicle=args.vehicle)  # fmt: skip
+                          tlog=tlog, gains=args.gains, vehicle=args.vehicle, kernel=args.kernel)  # fmt: skip
     if "rmse_m" in metrics or "finite" in metrics:
         print(print_table(metrics))
     loop = metrics["loop"]
@@ -308,6 +334,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="ftfosmc", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
 
+    wu = sub.add_parser("warmup", help="compile every kernel into numba's cache (a flight never compiles in the air)")
+    wu.set_defaults(func=_warmup)
+
     demo = sub.add_parser(
         "plant-demo",
         help="fly the plant open loop (take-off and hover) and print what it simulated",
@@ -328,6 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--vehicle", help="vehicle: paper, compact or a TOML path (default: the scenario's)")
         p.add_argument("--gains", help="controller TOML: every gain, order and limit (default: "
                                        "hil/controllers/default.toml, or the scenario's [controller])")
+        p.add_argument("--kernel", choices=("python", "numba"),
+                       help="the control step: compiled (numba) or the pure-Python reference (default: the gains "
+                            "file's, numba)")
 
     def flight_args(p):
         scenario_args(p)

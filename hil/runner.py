@@ -185,9 +185,10 @@ class FlightResult:
 
 def resolve_controller_config(scenario: FlightScenario, law: str | None = None, r: float | None = None,
                               attitude_speedup: float | None = None, gains: str | None = None,
-                              loop_delay_s: float = 0.0) -> ControllerConfig:  # fmt: skip
+                              loop_delay_s: float = 0.0, kernel: str | None = None) -> ControllerConfig:  # fmt: skip
     """The controller of a flight: ``--gains FILE`` (else the scenario's ``[controller]``, else the
-    defaults), then the command line's ``--controller``, ``--r`` and ``--attitude-speedup``."""
+    defaults), then the command line's ``--controller``, ``--r``, ``--attitude-speedup`` and
+    ``--kernel``."""
     if gains is not None:
         cfg = load_controller_config(gains)
     else:
@@ -199,6 +200,8 @@ def resolve_controller_config(scenario: FlightScenario, law: str | None = None, 
         over["ftfosmc"] = replace(cfg.ftfosmc, r=r)
     if attitude_speedup is not None:
         over["attitude_speedup"] = attitude_speedup
+    if kernel is not None:
+        over["kernel"] = kernel
     if loop_delay_s:
         over["loop_delay_s"] = cfg.loop_delay_s + loop_delay_s
     try:
@@ -254,7 +257,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
                attitude_speedup: float | None = None, estimator: str = "truth", sensors: str | None = None,
                noise: bool | None = None, wire: bool = False, telemetry=None, gains: str | None = None,
                controller_config: ControllerConfig | None = None, controller_vehicle=None,
-               extra_s: float = 40.0) -> FlightResult:  # fmt: skip
+               extra_s: float = 40.0, kernel: str | None = None) -> FlightResult:  # fmt: skip
     """Fly the scenario through every flight phase (:mod:`controller.phases`): wait for the
     estimate, arm, spool up, take off, the mission (``duration_s`` of the reference), land.
     The metrics and the verdict are over the mission, on its clock; ``full_record`` has it all.
@@ -273,7 +276,8 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     if estimator not in ESTIMATORS:
         raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
     loop_delay = 2.0 / scenario.plant.rate_hz if scenario.plant.timing == "px4" else 0.0
-    cfg = controller_config or resolve_controller_config(scenario, law, r, attitude_speedup, gains, loop_delay)
+    cfg = controller_config or resolve_controller_config(scenario, law, r, attitude_speedup, gains, loop_delay,
+                                                         kernel)  # fmt: skip
     plant = scenario.plant.build_plant()
     controller = make_controller(scenario, config=cfg, vehicle=controller_vehicle)
     director = make_director(scenario, controller, cfg)

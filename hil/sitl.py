@@ -68,7 +68,8 @@ def endpoints(transport: str, port: int | None = None) -> tuple[str, str | None]
 def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode: str, profile: str,
                     r: float | None = None, board_rate_p=(20.0, 20.0, 20.0), estimator: str = "eskf",
                     lockstep: bool = True, gains: str | None = None, loop_delay_s: float | None = None,
-                    attitude_speedup: float | None = None, adopt_rate: bool = True) -> Companion:  # fmt: skip
+                    attitude_speedup: float | None = None, adopt_rate: bool = True,
+                    kernel: str | None = None) -> Companion:  # fmt: skip
     """The companion for a scenario: its controller (``--gains`` and overrides, the vehicle model
     from the scenario's vehicle file), estimator (tuned for the scenario's sensor profile) and
     flight phases. ``loop_delay_s``: the transport delay the controller is told of (default:
@@ -76,7 +77,8 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
     streams at another rate than the scenario's on its rate."""
     if loop_delay_s is None:
         loop_delay_s = 2.0 / scenario.plant.rate_hz if scenario.plant.timing == "px4" else 0.0
-    cfg = resolve_controller_config(scenario, law, r, attitude_speedup, gains, loop_delay_s=loop_delay_s)
+    cfg = resolve_controller_config(scenario, law, r, attitude_speedup, gains, loop_delay_s=loop_delay_s,
+                                    kernel=kernel)  # fmt: skip
 
     def flight(rate_hz: float):
         sc = replace(scenario, plant=replace(scenario.plant, rate_hz=rate_hz))
@@ -216,7 +218,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
              r: float | None = None, port: int | None = None, workdir: str | Path | None = None,
              plant_extra: list[str] | None = None, companion_hook=None,
              telemetry: TelemetryConfig | Telemetry | None = None, tlog: str | Path | None = None,
-             gains: str | None = None, vehicle: str | None = None) -> tuple[dict, FlightResult | None]:
+             gains: str | None = None, vehicle: str | None = None,
+             kernel: str | None = None) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
     whether it armed, flew the scenario, landed and disarmed with no failsafe.
 
@@ -240,7 +243,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         ready = _wait_ready(proc)
         connect = connect or ready
         link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S, tlog=tlog)
-        companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime, gains=gains)
+        companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime, gains=gains,
+                                    kernel=kernel)  # fmt: skip
         if tlog:
             write_replay_meta(tlog, scenario_arg, scenario, companion.controller_config.law, mode, profile, r, realtime)
         if isinstance(telemetry, Telemetry):

@@ -51,24 +51,117 @@ def test_the_kernel_refuses_an_input_of_the_wrong_size():
         FractionalIntegralBank([0.5], 1e-3, kernel="fortran")
 
 
-def test_warmup_compiles_every_kernel():
-    spent = kernels.warmup()
-    assert set(spent) == {"bank_commit", "bank_predict"} and all(s >= 0 for s in spent.values())
+def test_the_kernels_are_compiled_before_the_first_step():
+    """A numba bank or cascade compiles (or loads) its kernels when it is built: the first step in
+    flight costs what every other one does."""
+    FractionalIntegralBank([0.5], 1e-3, kernel="numba")
+    assert set(kernels._WARM) == {"bank_commit", "bank_predict"}
+    assert kernels.warmup() == {}  # once a process
+    _cascades()
+    assert len(kernels.cascade_step.signatures) == 1  # built by the cascade's construction
 
 
-@pytest.mark.parametrize("estimator", ["truth", "eskf"])
-def test_a_whole_flight_with_the_compiled_fractional_memories_matches_the_reference(estimator):
-    """Scenario 2 through every phase at 1 kHz, FTFOSMC, the compiled fractional memories against
-    the Python ones: positions within 1e-9 m and rotor commands within 1e-9 of their range at every
-    step (only the bank's row sums differ, by rounding; on the ESKF the closed loop carries that
-    rounding to ~2e-7 rad/s of a 600 rad/s rotor command, 4e-10 of it)."""
+def _cascades(vehicle="paper", dt_s=1e-3):
+    from controller.cascade import CascadeController
+    from controller.model import vehicle_model_from_sim
+    from sim.vehicle import load_vehicle
+
+    model = vehicle_model_from_sim(load_vehicle(vehicle))
+    return [CascadeController(model, "ftfosmc", dt_s, kernel=k) for k in ("python", "numba")]
+
+
+OUTPUTS = ("thrust_n", "moments_nm", "levels", "achieved", "attitude_ref_rad", "attitude_rate_ref_rad_s", "sliding",
+           "errors", "virtual_accel", "valid")  # fmt: skip
+
+
+@pytest.mark.parametrize("vehicle", ["paper", "compact", "paper-linear"])
+def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle):
+    """Random states and references, small and large (the tilt limit, moment and mixer saturation
+    with its yaw bisection, the conditional integration), with and without a measured
+    acceleration, non-finite inputs and a pitch at 90° (refused and counted, nothing fed), the
+    land detector, and hold/recover between steps: every output within 1e-9 (relative above 1)
+    of the Python cascade, faults and landed flags equal."""
+    from controller.cascade import StateEstimate
+    from controller.reference import ReferenceSample
+
+    ref_c, fast_c = _cascades(vehicle)
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for k in range(6000):
+        big = 10.0 if k % 50 < 10 else 0.3
+        pos = tuple(rng.normal(size=3) * big)
+        r3 = rng.normal(size=(3, 3)) * [[0.5], [0.2], [0.2]]
+        ref = ReferenceSample(tuple(r3[0]), tuple(r3[1]), tuple(r3[2]), float(rng.normal()), float(rng.normal() * 0.1))
+        euler = tuple(rng.normal(size=3) * (0.6 if big > 1 else 0.05))
+        state = StateEstimate(pos, tuple(rng.normal(size=3) * big * 0.3), euler, tuple(rng.normal(size=3) * big * 0.1),
+                              accel_m_s2=tuple(rng.normal(size=3)) if k % 3 else None)  # fmt: skip
+        if k % 97 == 5:
+            state = StateEstimate((np.nan, 0.0, 1.0), state.velocity_m_s, euler, state.body_rate_rad_s)
+        elif k % 97 == 6:
+            state = StateEstimate(pos, state.velocity_m_s, (0.0, 0.5 * np.pi, 0.0), state.body_rate_rad_s)
+        elif 300 <= k % 1000 < 330:  # on the ground with the reference there: landed, and latched
+            ref = ReferenceSample((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+            state = StateEstimate((0.0, 0.0, 0.01 if k % 1000 < 310 else 0.2), (0.0, 0.0, 0.1), euler,
+                                  state.body_rate_rad_s)  # fmt: skip
+        if k % 500 == 499:
+            outs = [c.hold(3.0, ref) for c in (ref_c, fast_c)]
+        elif k % 700 == 699:
+            outs = [c.recover(state) for c in (ref_c, fast_c)]
+        else:
+            outs = [c.step(state, ref) for c in (ref_c, fast_c)]
+        for name in OUTPUTS:
+            a, b = np.asarray(getattr(outs[0], name), dtype=float), np.asarray(getattr(outs[1], name), dtype=float)
+            assert a.shape == b.shape
+            finite = np.isfinite(a)
+            assert np.array_equal(finite, np.isfinite(b)), (k, name)
+            d = float(np.max(np.abs(a[finite] - b[finite]) / np.maximum(1.0, np.abs(a[finite])), initial=0.0))
+            worst = max(worst, d)
+            assert d < 1e-9, (k, name, a, b)
+        assert (ref_c.faults, ref_c.landed) == (fast_c.faults, fast_c.landed)
+    assert ref_c.faults > 100 and worst < 1e-9
+
+
+@pytest.mark.parametrize("vehicle", ["paper", "compact", "paper-linear"])
+def test_the_mixer_kernel_follows_the_reference_through_its_saturations(vehicle):
+    """Collectives from nothing to past the ceiling and moments up to 3× one axis's limit: the
+    roll/pitch spread cut, the yaw bisection and the collective shift all taken (counted), levels
+    and achieved wrench equal to the Python mixer's."""
+    from controller import kernels
+
+    _, fast_c = _cascades(vehicle)
+    mixer = fast_c.mixer
+    lim = mixer.moment_limits()
+    rng = np.random.default_rng(2)
+    span = mixer.t_max - mixer.t_min
+    paths = {"spread": 0, "yaw": 0, "none": 0}
+    st, out = np.zeros(kernels.STATE_SIZE), np.zeros(kernels.OUT_SIZE)
+    for _ in range(5000):
+        thrust = float(rng.uniform(0.0, 1.3 * 4 * mixer.t_max))
+        moments = rng.uniform(-1.0, 1.0, 3) * lim * rng.choice([0.3, 1.0, 3.0])
+        ref = mixer.mix(thrust, moments)
+        kernels._mix(fast_c._kp, thrust, moments, st, out)
+        np.testing.assert_allclose(out[4:8], ref.levels, rtol=1e-14, atol=1e-14)
+        np.testing.assert_allclose(out[8:12], ref.achieved, rtol=1e-13, atol=1e-13)
+        rp = mixer.inverse[:, 1:3] @ moments[:2]
+        both = rp + mixer.inverse[:, 3] * moments[2]
+        paths["spread" if np.ptp(rp) > span else "yaw" if np.ptp(both) > span else "none"] += 1
+    assert min(paths.values()) > 100, paths
+
+
+@pytest.mark.parametrize("model, estimator", [("paper", "truth"), ("rigid-body", "eskf")])
+def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estimator):
+    """Scenario 2 through every phase at 1 kHz on the compiled cascade against the Python one:
+    positions within 1e-9 m and rotor commands within 1e-9 of their range at every step. Not bit
+    for bit: the fractional memories' row sums run in another order than numpy's (1e-16), and the
+    ESKF-fed loop carries that rounding to ~1e-7 rad/s of a 600 rad/s rotor command.
+    ``tools/bench_kernels.py --verify`` flies the issue's full set (60 s, both models, both feeds)."""
     from dataclasses import replace
 
     from hil.runner import load_scenario, resolve_controller_config, run_flight
 
     runs = []
     for kernel in ("python", "numba"):
-        sc = load_scenario("paper-2", duration_s=20.0)
+        sc = load_scenario("paper-2", duration_s=20.0, model=model)
         cfg = replace(resolve_controller_config(sc, "ftfosmc"), kernel=kernel)
         runs.append(run_flight(sc, estimator=estimator, controller_config=cfg).full_record)
     ref, fast = runs
