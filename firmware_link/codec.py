@@ -75,6 +75,9 @@ def ned_from_nwu(v):
     return (v[0], -v[1], -v[2])
 
 
+_ZEROS_12 = (0.0,) * 12
+
+
 def _usec(t_s: float) -> int:
     return int(round(t_s * 1e6))
 
@@ -180,6 +183,20 @@ class Codec:
         mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if sp.armed else 0
         flags = HIL_ACTUATOR_LOCKSTEP if sp.lockstep else 0
         return self.mav.hil_actuator_controls_encode(_usec(sp.time_s), controls, mode, flags)
+
+    # The same two setpoints as flat values in wire order, for :mod:`firmware_link.fastwire` (the
+    # link frames them without a pymavlink object; the bytes are pymavlink's, tested).
+    @staticmethod
+    def rates_flat(sp: RateSetpoint, target_system: int = 1, target_component: int = 1) -> tuple:
+        p, q, r = sp.rates_frd_rad_s
+        return (int(round(sp.time_s * 1000)) & 0xFFFFFFFF, 1.0, 0.0, 0.0, 0.0, p, q, r, sp.thrust, target_system,
+                target_component, ATTITUDE_IGNORE)  # fmt: skip
+
+    @staticmethod
+    def motors_flat(sp: MotorSetpoint) -> tuple:
+        mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if sp.armed else 0
+        flags = HIL_ACTUATOR_LOCKSTEP if sp.lockstep else 0
+        return (_usec(sp.time_s), flags, *sp.controls, *_ZEROS_12, mode)
 
     # -- bytes --------------------------------------------------------------------------
     def pack(self, msg) -> bytes:

@@ -65,6 +65,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from controller.cascade import CascadeController
 from controller.phases import FlightDirector
+from firmware_link import realtime
 from firmware_link.codec import ARM_DISARM, ARMED_FLAG, Codec, MotorSetpoint, RateSetpoint, RejectedMessage
 from firmware_link.link import Link
 
@@ -90,10 +91,17 @@ class CompanionConfig:
     connect_timeout_s: float = 30.0
     target_system: int = 1
     target_component: int = 1
+    # Real-time scheduling of the loop (firmware_link.realtime), real-time flights only: SCHED_FIFO
+    # at this priority (0: off), memory locked, pinned to rt_cpu if given.
+    rt_priority: int = 50
+    rt_cpu: int | None = None
+    rt_lock_memory: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: {self.mode!r}; expected one of {', '.join(MODES)}")
+        if not 0 <= self.rt_priority <= 99:
+            raise ValueError(f"rt_priority: {self.rt_priority}; expected 1..99 (SCHED_FIFO) or 0 (off)")
         if self.profile == "px4-sim" and self.mode != "motors":
             raise ValueError("mode: the px4-sim profile takes motor setpoints only (HIL_ACTUATOR_CONTROLS)")
 
@@ -199,15 +207,15 @@ class Companion:
         cfg = self.cfg
         if cfg.mode == "motors":
             armed = self.phase in ("arming", "flying")
-            msg = self.codec.motors(MotorSetpoint(t, self._controls(out.levels.tolist()), armed, True))
+            sp = MotorSetpoint(t, self._controls(out.levels.tolist()), armed, True)
+            self.link.send_hot("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(sp))
         else:
             inertia, kp = self.model.inertia_kg_m2, cfg.board_rate_p
             m = out.moments_nm
             w = [rates_flu[k] + m[k] / (inertia[k] * kp[k]) for k in range(3)]
             thrust = min(max(out.thrust_n / self._thrust_full, 0.0), 1.0)
-            msg = self.codec.rates(RateSetpoint(t, (w[0], -w[1], -w[2]), thrust),
-                                   cfg.target_system, cfg.target_component)  # fmt: skip
-        self.link.send(msg)
+            sp = RateSetpoint(t, (w[0], -w[1], -w[2]), thrust)
+            self.link.send_hot("SET_ATTITUDE_TARGET", Codec.rates_flat(sp, cfg.target_system, cfg.target_component))
 
     def _send_hold(self) -> None:
         t = self._last_imu_t if math.isfinite(self._last_imu_t) else 0.0
@@ -391,6 +399,18 @@ class Companion:
         and collects the young generations once a second at the heartbeat instead: a full
         collection in the middle of a cycle was the largest single cause of deadline misses
         (measured, 20 s at 1 kHz real time: 707 misses with it on, 331 off)."""
+        cfg = self.cfg
+        if cfg.lockstep:
+            self.realtime = {"scheduler": "SCHED_OTHER", "why": "lockstep: the board waits for each answer"}
+        else:
+            self.realtime = realtime.apply(cfg.rt_priority, cfg.rt_cpu, cfg.rt_lock_memory)
+        spin = getattr(self.link, "spin_s", 0.0)
+        if self.realtime.get("scheduler", "").startswith("SCHED_FIFO") and spin:
+            # No busy-polling under SCHED_FIFO: a spinning real-time task uses its whole RT budget
+            # and the kernel's throttling (kernel.sched_rt_runtime_us, 950 ms a second) then stops it
+            # for 50 ms — measured, a 52 ms cycle and a crash; a FIFO task wakes from select() at once.
+            self.link.spin_s = 0.0
+            self.realtime["busy_poll"] = "off (SCHED_FIFO)"
         gc.collect()
         gc.freeze()
         was_enabled = gc.isenabled()
@@ -398,6 +418,10 @@ class Companion:
         try:
             return self._run()
         finally:
+            if not cfg.lockstep:
+                realtime.release()
+            if spin:
+                self.link.spin_s = spin
             gc.unfreeze()
             if was_enabled:
                 gc.enable()
@@ -468,6 +492,7 @@ class Companion:
             "estimator_health": {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused),
                                  "diverged": h.diverged},  # fmt: skip
             "controller_faults": self.controller.faults,
+            "realtime": getattr(self, "realtime", None),
         }
 
     def record(self) -> dict:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import struct
 from dataclasses import dataclass
 
+import numpy as np
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -42,12 +43,33 @@ def _crc_table() -> tuple[int, ...]:
 _TABLE = _crc_table()
 
 
-def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-    """The MAVLink checksum of ``data`` (X.25 / MCRF4XX), continuing from ``crc``."""
+def crc16_reference(data: bytes, crc: int = 0xFFFF) -> int:
+    """The MAVLink checksum of ``data`` (X.25 / MCRF4XX), continuing from ``crc``: the table-driven
+    Python reference :func:`crc16` is held to."""
     table = _TABLE
     for b in data:
         crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
     return crc
+
+
+try:
+    from numba import njit
+
+    _TABLE_NP = np.array(_TABLE, dtype=np.uint16)
+
+    @njit(cache=True)
+    def _crc16_kernel(buf, crc, table):  # pragma: no cover - compiled
+        for b in buf:
+            crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
+        return crc
+
+    def crc16(data: bytes, crc: int = 0xFFFF) -> int:
+        """The MAVLink checksum of ``data``, continuing from ``crc`` (compiled: ~4 µs a frame in Python)."""
+        return int(_crc16_kernel(np.frombuffer(data, dtype=np.uint8), np.uint16(crc), _TABLE_NP))
+
+    crc16(b"\x00")  # compiled (or loaded from the cache) at import, not in a cycle
+except ImportError:  # numba is a dependency; without it the reference runs
+    crc16 = crc16_reference
 
 
 class FrameError(ValueError):
@@ -72,6 +94,10 @@ class Layout:
     @property
     def size(self) -> int:
         return self.packer.size
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "extra_byte", bytes((self.crc_extra,)))
+        object.__setattr__(self, "scalar", not any(self.lengths))
 
     def flatten(self, values: dict) -> list:
         """Field values (by name; arrays as sequences) in the packer's order."""
@@ -130,21 +156,20 @@ def encode_flat(lay: Layout, flat, seq: int, system_id: int, component_id: int, 
         head = _HEADER_V2.pack(STX_V2, n, 0, 0, seq & 0xFF, system_id, component_id, mid & 0xFFFF, mid >> 16)
     else:
         head = _HEADER_V1.pack(STX_V1, len(payload), seq & 0xFF, system_id, component_id, lay.msg_id)
-    body = head[1:] + payload
-    crc = crc16(bytes((lay.crc_extra,)), crc16(body))
+    crc = crc16(head[1:] + payload + lay.extra_byte)
     return head + payload + struct.pack("<H", crc)
 
 
-@dataclass(frozen=True)
 class Frame:
-    """A parsed hot frame: the message's layout, header fields and the flat payload values."""
+    """A parsed hot frame: the message's layout, header fields and the flat payload values (the
+    packer's order). A plain slotted class: a frozen dataclass costs a microsecond to build."""
 
-    layout: Layout
-    seq: int
-    system_id: int
-    component_id: int
-    version: int
-    values: tuple  # the packer's order
+    __slots__ = ("layout", "seq", "system_id", "component_id", "version", "values")
+
+    def __init__(self, layout: Layout, seq: int, system_id: int, component_id: int, version: int,
+                 values: tuple) -> None:  # fmt: skip
+        self.layout, self.seq, self.system_id, self.component_id = layout, seq, system_id, component_id
+        self.version, self.values = version, values
 
     def fields(self) -> dict:
         return self.layout.group(self.values)
@@ -186,7 +211,7 @@ def parse_frame(data: bytes) -> Frame | None:
         raise FrameError("bad_length", f"{lay.name}: {n} bytes, {end + 2} expected")
     if plen > lay.size or (version == 1 and plen != lay.size):
         raise FrameError("bad_length", f"{lay.name}: payload {plen} bytes, at most {lay.size}")
-    crc = crc16(bytes((lay.crc_extra,)), crc16(data[1:end]))
+    crc = crc16(data[1:end] + lay.extra_byte)
     if crc != data[end] | (data[end + 1] << 8):
         raise FrameError("bad_crc", lay.name)
     payload = data[start:end]
@@ -197,3 +222,48 @@ def parse_frame(data: bytes) -> Frame | None:
     else:
         seq, sysid, compid = data[2], data[3], data[4]
     return Frame(lay, seq, sysid, compid, version, lay.packer.unpack(payload))
+
+
+class FastMessage:
+    """A hot message as the link hands it on: the fields as attributes (arrays as lists), and the
+    part of pymavlink's message interface the project uses (``get_type``, ``get_srcSystem``,
+    ``get_srcComponent``, ``get_seq``, ``get_msgbuf``) — a drop-in where a pymavlink message went."""
+
+    def __init__(self, frame: Frame, data: bytes) -> None:
+        lay = frame.layout
+        if lay.scalar:
+            self.__dict__.update(zip(lay.fields, frame.values))
+        else:
+            self.__dict__.update(lay.group(frame.values))
+        self._type, self._src, self._seq, self._buf = lay.name, (frame.system_id, frame.component_id), frame.seq, data
+
+    def get_type(self) -> str:
+        return self._type
+
+    def get_srcSystem(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._src[0]
+
+    def get_srcComponent(self) -> int:  # noqa: N802 - pymavlink's name
+        return self._src[1]
+
+    def get_seq(self) -> int:
+        return self._seq
+
+    def get_msgbuf(self) -> bytes:
+        return self._buf
+
+
+def hot_datagram(data: bytes) -> FastMessage | None:
+    """``data`` as one hot message if it is exactly one unsigned hot frame (what a UDP datagram from
+    a board is); None for anything else, which the caller gives to pymavlink. A hot frame with a bad
+    length or checksum raises :class:`FrameError`."""
+    if len(data) < 8 or data[0] not in (STX_V2, STX_V1):
+        return None
+    plen = data[1]
+    whole = plen + (12 if data[0] == STX_V2 else 8)
+    if data[0] == STX_V2 and data[2] & SIGNED:
+        return None
+    if len(data) != whole:  # several frames, or a cut one: the general parser sorts it out
+        return None
+    frame = parse_frame(data)
+    return None if frame is None else FastMessage(frame, data)

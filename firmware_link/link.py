@@ -36,6 +36,7 @@ from dataclasses import dataclass, field
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
+from firmware_link import fastwire
 from firmware_link.codec import Codec
 
 TLOG_FLUSH_S = 0.1
@@ -146,6 +147,17 @@ class Link:
         if self.tlog:
             self.tlog.write(data)
 
+    def send_hot(self, name: str, flat) -> None:
+        """A hot message (:mod:`firmware_link.fastwire`) from its values in wire order: the bytes
+        ``send`` would write for the same message, without building it."""
+        mav = self._mav
+        data = fastwire.encode_flat(fastwire.V2[name], flat, mav.seq, mav.srcSystem, mav.srcComponent)
+        mav.seq = (mav.seq + 1) % 256
+        self.write(data)
+        self.stats.sent[name] += 1
+        if self.tlog:
+            self.tlog.write(data)
+
     def write(self, data: bytes) -> None:
         """Raw bytes onto the wire (the tests use it for garbage)."""
         self.conn.write(data)
@@ -185,6 +197,16 @@ class Link:
             if isinstance(data, str):
                 data = data.encode("latin-1")
             self.stats.bytes_received += len(data)
+            if self._datagrams and not self._mav.buf_len():
+                # A board's datagram is one frame: a hot one is parsed without pymavlink (fastwire).
+                try:
+                    fast = fastwire.hot_datagram(data)
+                except fastwire.FrameError:
+                    self.stats.malformed += 1
+                    continue
+                if fast is not None:
+                    out.extend(self._accept((fast,)))
+                    continue
             out.extend(self._accept(self._mav.parse_buffer(data) or []))
             if self._datagrams and self._mav.buf_len():
                 # A datagram holds whole frames: what is left is a truncated frame. Drop it here so

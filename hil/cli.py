@@ -9,6 +9,16 @@ from pathlib import Path
 from sim.config import ConfigError
 
 
+def _rt_priority(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value <= 99:
+        raise argparse.ArgumentTypeError(f"{value}: expected 1..99 (SCHED_FIFO) or 0 (off)")
+    return value
+
+
 def _warmup(args: argparse.Namespace) -> int:
     """Compile every kernel (or load it from numba's cache) and say how long that took."""
     import os
@@ -258,7 +268,8 @@ def _fly(args: argparse.Namespace) -> int:
                 tlog=tlog)  # fmt: skip
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
-                                loop_delay_s=args.loop_delay, kernel=args.kernel)  # fmt: skip
+                                loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
+                                rt_cpu=args.cpu, rt_lock_memory=not args.no_mlock)  # fmt: skip
     write_replay_meta(tlog, args.scenario, scenario, companion.controller_config.law, args.mode, args.profile,
                       args.r, not args.lockstep)  # fmt: skip
     cfg = _telemetry_config(args, out, f"fly {scenario.name}")
@@ -422,6 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "scenario's px4 timing: two steps)")
     fl.add_argument("--lockstep", action="store_true",
                     help="the board is a lockstep simulator: a stall under 0.5 s is not a sensor timeout")
+    fl.add_argument("--rt-priority", type=_rt_priority, default=50, metavar="N",
+                    help="real-time flights: SCHED_FIFO priority of the loop, 1-99, 0 off (default 50; without "
+                         "permission the report says so and the loop runs as before)")
+    fl.add_argument("--cpu", type=int, metavar="K", help="pin the loop to this core")
+    fl.add_argument("--no-mlock", action="store_true", help="do not lock the process memory (mlockall)")
     fl.add_argument("--json", help="the report (default runs/fly-<scenario>/metrics.json; tlog and rrd beside)")
     _telemetry_args(fl, connect_alias=False)  # --connect is the MAVLink link here
     fl.set_defaults(func=_fly)

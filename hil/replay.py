@@ -25,7 +25,9 @@ from pathlib import Path
 
 import numpy as np
 from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
 
+from firmware_link import fastwire
 from firmware_link.codec import Codec, q_ned_frd_from_nwu_flu
 from firmware_link.companion import COMPANION_COMPONENT
 from firmware_link.link import LinkStats
@@ -45,6 +47,13 @@ class ReplayLink:
     def send(self, msg) -> None:
         self.stats.sent[msg.get_type()] += 1
         self.sent.append(msg)
+
+    def send_hot(self, name: str, flat) -> None:
+        """What :meth:`firmware_link.link.Link.send_hot` would send, as the pymavlink message."""
+        lay = fastwire.V2[name]
+        cls = mavlink2.mavlink_map[lay.msg_id]
+        fields = lay.group(list(flat))
+        self.send(cls(*(fields[n] for n in cls.fieldnames)))
 
     def reject(self, what: str) -> None:
         self.stats.rejected[what] += 1

@@ -69,7 +69,8 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
                     r: float | None = None, board_rate_p=(20.0, 20.0, 20.0), estimator: str = "eskf",
                     lockstep: bool = True, gains: str | None = None, loop_delay_s: float | None = None,
                     attitude_speedup: float | None = None, adopt_rate: bool = True,
-                    kernel: str | None = None) -> Companion:  # fmt: skip
+                    kernel: str | None = None, rt_priority: int = 50, rt_cpu: int | None = None,
+                    rt_lock_memory: bool = True) -> Companion:  # fmt: skip
     """The companion for a scenario: its controller (``--gains`` and overrides, the vehicle model
     from the scenario's vehicle file), estimator (tuned for the scenario's sensor profile) and
     flight phases. ``loop_delay_s``: the transport delay the controller is told of (default:
@@ -88,7 +89,8 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
     controller, director = flight(scenario.plant.rate_hz)
     est = make_estimator(scenario, scenario.plant.sensors, estimator)
     ccfg = CompanionConfig(mode=mode, profile=profile, duration_s=scenario.duration_s, rate_hz=scenario.plant.rate_hz,
-                           board_rate_p=tuple(board_rate_p), lockstep=lockstep)  # fmt: skip
+                           board_rate_p=tuple(board_rate_p), lockstep=lockstep, rt_priority=rt_priority,
+                           rt_cpu=rt_cpu, rt_lock_memory=rt_lock_memory)  # fmt: skip
     companion = Companion(link, controller, est, director, ccfg, rebuild=flight if adopt_rate else None)
     companion.controller_config = cfg
     return companion
@@ -219,7 +221,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
              plant_extra: list[str] | None = None, companion_hook=None,
              telemetry: TelemetryConfig | Telemetry | None = None, tlog: str | Path | None = None,
              gains: str | None = None, vehicle: str | None = None,
-             kernel: str | None = None) -> tuple[dict, FlightResult | None]:
+             kernel: str | None = None, rt_priority: int = 50) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
     whether it armed, flew the scenario, landed and disarmed with no failsafe.
 
@@ -244,7 +246,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         connect = connect or ready
         link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S, tlog=tlog)
         companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime, gains=gains,
-                                    kernel=kernel)  # fmt: skip
+                                    kernel=kernel, rt_priority=rt_priority)  # fmt: skip
         if tlog:
             write_replay_meta(tlog, scenario_arg, scenario, companion.controller_config.law, mode, profile, r, realtime)
         if isinstance(telemetry, Telemetry):

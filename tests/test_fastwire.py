@@ -143,3 +143,53 @@ def test_other_messages_and_signed_frames_are_left_to_pymavlink():
     with pytest.raises(FrameError, match="bad_magic"):
         parse_frame(b"\x55" + bytes(20))
     assert struct.calcsize("<QfffffffffffffHB") == fastwire.V2["HIGHRES_IMU"].size
+
+
+def test_the_link_takes_hot_datagrams_on_the_fast_path_and_the_rest_through_pymavlink():
+    """Over a real UDP socket pair: setpoints sent with ``send_hot`` arrive as pymavlink would decode
+    them (every field), a sensor datagram arrives as a FastMessage with pymavlink's values, a bad
+    checksum is counted as malformed and yields nothing, and a datagram of two frames (or a
+    heartbeat) still goes through pymavlink."""
+    from firmware_link.codec import Codec, MotorSetpoint, RateSetpoint
+    from firmware_link.fastwire import FastMessage
+    from firmware_link.link import Link
+
+    rx = Link("udpin:127.0.0.1:0", system_id=1, component_id=1)
+    port = rx.conn.port.getsockname()[1]
+    tx = Link(f"udpout:127.0.0.1:{port}", system_id=1, component_id=191)
+    try:
+        tx.send_hot("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(MotorSetpoint(1.25, (0.1, 0.2, 0.3, 0.4), True, True)))
+        tx.send_hot("SET_ATTITUDE_TARGET", Codec.rates_flat(RateSetpoint(2.5, (0.1, -0.2, 0.3), 0.55), 1, 1))
+        imu = tx.codec.hil_sensor(_imu_sample())
+        tx.send(imu)
+        good = bytearray(imu.pack(tx.codec.mav))
+        good[-1] ^= 0xFF
+        tx.write(bytes(good))
+        both = tx.codec.pack(tx.codec.heartbeat(2, False)) + tx.codec.pack(imu)
+        tx.write(both)
+        got = []
+        for _ in range(50):
+            got += rx.receive(0.05)
+            if len(got) >= 5:
+                break
+        kinds = [m.get_type() for m in got]
+        assert kinds == ["HIL_ACTUATOR_CONTROLS", "SET_ATTITUDE_TARGET", "HIL_SENSOR", "HEARTBEAT", "HIL_SENSOR"]
+        assert [isinstance(m, FastMessage) for m in got] == [True, True, True, False, False]
+        assert rx.stats.malformed == 1
+        act = Codec.decode(got[0])
+        assert act.controls == tuple(np.float32([0.1, 0.2, 0.3, 0.4]).tolist()) and act.armed and act.lockstep
+        att = Codec.decode(got[1])
+        assert att.time_s == 2.5 and att.thrust == pytest.approx(0.55) and att.rates_frd_rad_s[1] == pytest.approx(-0.2)
+        fast, slow = Codec.decode(got[2]), Codec.decode(got[4])
+        assert fast == slow  # the same sample whichever path it took
+        assert got[2].get_srcComponent() == 191 and got[2].get_msgbuf()[:1] == b"\xfd"
+        assert parse_frame(got[2].get_msgbuf()).values == parse_frame(got[4].get_msgbuf()).values
+    finally:
+        rx.close()
+        tx.close()
+
+
+def _imu_sample():
+    from firmware_link.samples import ImuSample
+
+    return ImuSample(3.0, (0.1, -0.2, -9.8), (0.01, 0.02, -0.03), (0.2, 0.01, 0.4))

@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import multiprocessing as mp
 import platform
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -53,14 +55,17 @@ def ping_pong(n: int = 5000) -> dict:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "n": len(a)}
 
 
-def sitl(rate_hz: float, seconds: float, realtime: bool, mode: str = "motors") -> dict:
+def sitl(rate_hz: float, seconds: float, realtime: bool, mode: str = "motors", rt_priority: int = 50) -> dict:
     from hil.runner import load_scenario
     from hil.sitl import run_sitl
 
     sc = load_scenario("paper-2", model="rigid-body", duration_s=seconds)
-    m, _ = run_sitl(sc, "paper-2", model="rigid-body", duration=seconds, rate=rate_hz, realtime=realtime, mode=mode)
+    m, _ = run_sitl(sc, "paper-2", model="rigid-body", duration=seconds, rate=rate_hz, realtime=realtime, mode=mode,
+                    rt_priority=rt_priority)  # fmt: skip
     loop = m["loop"]
+    sched = (m.get("companion", {}).get("realtime") or {}).get("scheduler", "?")
     return {"ok": m["flight_ok"], "rtf": m["plant"]["realtime_factor"], "cycles": loop["cycles"],
+            "rmse_mm": 1000 * m["verdict"].get("position_rmse_m", float("nan")), "sched": sched,
             "misses": loop["deadline_misses"], "cycle_p50": loop["cycle_us_p50"], "cycle_p99": loop["cycle_us_p99"],
             "lat_p50": loop["latency_us_p50"], "lat_p99": loop["latency_us_p99"],
             "rtt_p50": loop["plant_rtt_us"]["p50"], "rtt_p99": loop["plant_rtt_us"]["p99"],
@@ -71,22 +76,36 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--seconds", type=float, default=30.0, help="lockstep flight length (s)")
     ap.add_argument("--realtime-seconds", type=float, default=60.0, help="real-time flight length (s)")
+    ap.add_argument("--hogs", type=int, default=0,
+                    help="also fly real time with this many busy CPU hogs beside it, with and without SCHED_FIFO")
     args = ap.parse_args()
     print(f"machine: {platform.machine()}, {mp.cpu_count()} cores, Python {platform.python_version()}")
     pp = ping_pong()
     print(f"anchor: bare pymavlink UDP ping-pong, two processes: p50 {pp['p50']:.0f} us, p99 {pp['p99']:.0f} us "
           f"({pp['n']} round trips)")  # fmt: skip
-    print("| run | flight ok | real-time factor | cycles | deadline misses | cycle p50/p99 us | "
-          "latency p50/p99 us | plant RTT p50/p99 us | jitter std us |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|")
-    runs = [("lockstep 250 Hz", 250.0, args.seconds, False), ("lockstep 1 kHz", 1000.0, args.seconds, False),
-            ("real time 1 kHz", 1000.0, args.realtime_seconds, True)]  # fmt: skip
-    for name, rate, secs, rt in runs:
-        r = sitl(rate, secs, rt)
-        print(f"| {name}, {secs:.0f} s | {r['ok']} | {r['rtf']:.2f}x | {r['cycles']} | {r['misses']} "
-              f"({100 * r['misses'] / max(r['cycles'], 1):.2f} %) | {r['cycle_p50']:.0f}/{r['cycle_p99']:.0f} | "
-              f"{r['lat_p50']:.0f}/{r['lat_p99']:.0f} | {r['rtt_p50']:.0f}/{r['rtt_p99']:.0f} | "
-              f"{r['jitter']:.0f} |")  # fmt: skip
+    print("| run | flight ok | RMSE (mm) | scheduler | real-time factor | cycles | deadline misses | "
+          "cycle p50/p99 us | latency p50/p99 us | plant RTT p50/p99 us | jitter std us |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    runs = [("lockstep 250 Hz", 250.0, args.seconds, False, 50, 0),
+            ("lockstep 1 kHz", 1000.0, args.seconds, False, 50, 0),
+            ("real time 1 kHz", 1000.0, args.realtime_seconds, True, 50, 0),
+            ("real time 1 kHz, no SCHED_FIFO", 1000.0, args.realtime_seconds, True, 0, 0)]  # fmt: skip
+    if args.hogs:
+        runs += [(f"real time 1 kHz, {args.hogs} CPU hogs", 1000.0, args.realtime_seconds, True, 50, args.hogs),
+                 (f"real time 1 kHz, {args.hogs} CPU hogs, no SCHED_FIFO", 1000.0, args.realtime_seconds, True, 0,
+                  args.hogs)]  # fmt: skip
+    for name, rate, secs, rt, prio, hogs in runs:
+        procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
+        try:
+            r = sitl(rate, secs, rt, rt_priority=prio)
+        finally:
+            for pr in procs:
+                pr.kill()
+                pr.wait()
+        print(f"| {name}, {secs:.0f} s | {r['ok']} | {r['rmse_mm']:.1f} | {r['sched']} | {r['rtf']:.2f}x "
+              f"| {r['cycles']} | {r['misses']} ({100 * r['misses'] / max(r['cycles'], 1):.2f} %) | "
+              f"{r['cycle_p50']:.0f}/{r['cycle_p99']:.0f} | {r['lat_p50']:.0f}/{r['lat_p99']:.0f} | "
+              f"{r['rtt_p50']:.0f}/{r['rtt_p99']:.0f} | {r['jitter']:.0f} |", flush=True)  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -1,0 +1,72 @@
+"""Real-time scheduling for the companion's loop, as flight stacks on Linux take it.
+
+PX4 on Linux runs its control tasks under ``SCHED_FIFO`` with the process memory locked; the
+companion does the same when asked and permitted: ``SCHED_FIFO`` at ``priority`` (1–99), memory
+locked (``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page fault in a cycle), pinned to ``cpu`` if
+given. Each step is tried on its own; what was got, and why not, is returned for the report.
+Without permission (no root, no ``CAP_SYS_NICE``/``CAP_IPC_LOCK``, an ``RLIMIT_RTPRIO`` of 0) the
+loop runs as before, under the default scheduler, and the report says so.
+
+Only for a real-time flight: in lockstep the board waits for each answer, and a ``SCHED_FIFO``
+process busy-polling its socket would only take the core the simulator needs. Linux's RT
+throttling (``kernel.sched_rt_runtime_us``, 95 % by default) keeps a runaway loop from
+locking the machine.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+def _mlockall() -> tuple[bool, str]:
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False, "no libc"
+    libc = ctypes.CDLL(name, use_errno=True)
+    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+        err = ctypes.get_errno()
+        return False, os.strerror(err)
+    return True, ""
+
+
+def apply(priority: int | None = 50, cpu: int | None = None, lock_memory: bool = True) -> dict:
+    """Ask for real-time scheduling for this process; returns what it got, step by step."""
+    got: dict = {"requested": {"priority": priority, "cpu": cpu, "lock_memory": lock_memory}}
+    if cpu is not None:
+        try:
+            os.sched_setaffinity(0, {cpu})
+            got["cpu"] = sorted(os.sched_getaffinity(0))
+        except (OSError, ValueError) as exc:
+            got["cpu"] = None
+            got["cpu_error"] = str(exc)
+    if priority:
+        if not 1 <= priority <= 99:
+            raise ValueError(f"rt priority: {priority}; expected 1..99 (SCHED_FIFO) or 0 (off)")
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            got["scheduler"] = f"SCHED_FIFO {priority}"
+        except (OSError, AttributeError) as exc:
+            got["scheduler"] = "SCHED_OTHER"
+            got["scheduler_error"] = str(exc)
+    else:
+        got["scheduler"] = "SCHED_OTHER"
+    if lock_memory:
+        ok, why = _mlockall()
+        got["memory_locked"] = ok
+        if not ok:
+            got["memory_lock_error"] = why
+    else:
+        got["memory_locked"] = False
+    return got
+
+
+def release() -> None:
+    """Back to the default scheduler (the loop is over: writing reports needs no priority)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        pass
