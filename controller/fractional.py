@@ -194,6 +194,15 @@ class FractionalIntegralBank:
 
     def step(self, f) -> np.ndarray:
         f = np.asarray(f, dtype=float)
+        if self.kernel == "numba":
+            if f.shape != (self.channels,):  # the kernel does not check its bounds
+                raise ValueError(f"f: expected {self.channels} values, got shape {f.shape}")
+            out = np.empty(self.channels)
+            self._steps += 1
+            kernels.bank_step(self._y, self._a, self._b0, self._b1, self._wa, self.local_prev, self.local_now,
+                              self._f_prev, f, self._started, self._steps & 7 == 0, out)  # fmt: skip
+            self._all_started = True
+            return out
         out = self.predict()
         if self._all_started:
             out += self.local_now * f

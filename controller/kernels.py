@@ -351,6 +351,33 @@ if njit is not None:
 _WARM: dict = {}
 
 
+if njit is not None:
+
+    @njit(cache=True)
+    def bank_step(y, a, b0, b1, wa, local_prev, local_now, f_prev, f, started, flush, out):  # pragma: no cover
+        """``FractionalIntegralBank.step`` in one call: this step's output (``predict`` plus the local
+        term; 0 for a channel at its first sample), then ``commit``."""
+        channels, nodes = y.shape
+        for c in range(channels):
+            fp, fn = f_prev[c], f[c]
+            if not started[c]:
+                out[c] = 0.0
+                for j in range(nodes):
+                    y[c, j] = 0.0
+                started[c] = True
+            else:
+                acc = 0.0
+                for j in range(nodes):
+                    acc += y[c, j] * wa[c, j]
+                out[c] = acc + local_prev[c] * fp + local_now[c] * fn
+                for j in range(nodes):
+                    v = a[c, j] * y[c, j] + b0[c, j] * fp + b1[c, j] * fn
+                    if flush:
+                        v = (v + 1e-100) - 1e-100
+                    y[c, j] = v
+            f_prev[c] = fn
+
+
 def warmup() -> dict:
     """Compile (or load from the cache) the bank kernels and run each once, the first time in a
     process: seconds spent, by kernel (empty later, or without numba). The fused cascade step is
@@ -368,4 +395,7 @@ def warmup() -> dict:
     t0 = time.perf_counter()
     bank_predict(y, w, v, v, started, np.empty(2))
     _WARM["bank_predict"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    bank_step(y, w, w, w, w, v, v, v.copy(), v, started, False, np.empty(2))
+    _WARM["bank_step"] = time.perf_counter() - t0
     return dict(_WARM)

@@ -55,7 +55,7 @@ def test_the_kernels_are_compiled_before_the_first_step():
     """A numba bank or cascade compiles (or loads) its kernels when it is built: the first step in
     flight costs what every other one does."""
     FractionalIntegralBank([0.5], 1e-3, kernel="numba")
-    assert set(kernels._WARM) == {"bank_commit", "bank_predict"}
+    assert set(kernels._WARM) == {"bank_commit", "bank_predict", "bank_step"}
     assert kernels.warmup() == {}  # once a process
     _cascades()
     assert len(kernels.cascade_step.signatures) == 1  # built by the cascade's construction
