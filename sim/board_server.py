@@ -257,6 +257,9 @@ class BoardServer:
         if not self._wait_for_companion():
             self.outcome = "no_companion"
             return self._report(0.0, time.perf_counter() - wall0)
+        # The flight's wall clock starts with the companion: its start-up (a cold numba cache
+        # compiles for seconds) is not the plant's time.
+        wall0 = time.perf_counter()
         plant, board, dt = self.plant, self.board, self.dt_s
         lockstep = opts.clock == "lockstep"
         limit_s = self.scenario.duration_s + opts.extra_time_s

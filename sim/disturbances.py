@@ -46,7 +46,9 @@ class PaperDisturbance:
 
     def acceleration(self, t: float) -> tuple[float, ...]:
         d = self.scale * paper_profile(t)
-        return tuple(d if on else 0.0 for on in self.axes)
+        a = self.axes
+        return (d if a[0] else 0.0, d if a[1] else 0.0, d if a[2] else 0.0, d if a[3] else 0.0,
+                d if a[4] else 0.0, d if a[5] else 0.0)  # fmt: skip
 
 
 @dataclass
@@ -260,6 +262,34 @@ class DisturbanceSet:
         """The vehicle left the ground at plant time ``t`` (first time only)."""
         if self.origin_s is None:
             self.origin_s = t
+
+    def stage_inputs(self, t: float, row) -> None:
+        """The time-only part of :meth:`wrench` at time ``t`` into ``row`` (the compiled plant's stage
+        input, :mod:`sim.kernels`): the direct force (world) and torque (body), the air velocity and
+        whether there is drag — in :meth:`wrench`'s order of operations."""
+        m = self.vehicle.mass_kg
+        ix, iy, iz = self.vehicle.inertia_kg_m2
+        fx = fy = fz = tx = ty = tz = 0.0
+        origin = self.origin_s
+        if origin is None:
+            direct, air = (), ()
+        else:
+            direct, air = self.direct, self.air
+            t = t - origin
+        for d in direct:
+            ax, ay, az, aph, ath, aps = d.acceleration(t)
+            fx += m * ax
+            fy += m * ay
+            fz += m * az
+            tx += ix * aph
+            ty += iy * ath
+            tz += iz * aps
+        row[0], row[1], row[2], row[3], row[4], row[5] = fx, fy, fz, tx, ty, tz
+        if air or self.turbulence:
+            row[6], row[7], row[8] = self.air_velocity(t) if origin is not None else self._turbulence_velocity()
+            row[9] = 1.0
+        else:
+            row[9] = 0.0
 
     def wrench(self, t, vx, vy, vz, r):
         m = self.vehicle.mass_kg

@@ -23,9 +23,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from sim import kernels as sim_kernels
 from sim.config import ConfigError
 from sim.disturbances import DisturbanceSet
-from sim.dynamics import INTEGRATORS, LEVELS_START, MODEL_NAMES, STATE_SIZE, RotorModel, make_derivative
+from sim.dynamics import (
+    INTEGRATORS,
+    LEVELS_START,
+    MODEL_NAMES,
+    STATE_SIZE,
+    RotorModel,
+    _rotor_constants,
+    make_derivative,
+)
 from sim.vehicle import Vehicle
 
 
@@ -129,6 +140,9 @@ class Plant:
     initial: InitialState = field(default_factory=InitialState)
     ground: bool = True
     ground_model: GroundModel = field(default_factory=GroundModel)
+    # "numba": the RK4 step compiled (sim.kernels); "python": the reference (sim.dynamics). An
+    # Euler integrator always runs the reference.
+    kernel: str = "numba"
 
     def __post_init__(self) -> None:
         if self.model not in MODEL_NAMES:
@@ -153,6 +167,22 @@ class Plant:
             self.disturbances = DisturbanceSet(self.vehicle)
         self._ext = None if self.disturbances.empty else self.disturbances.wrench
         self._quaternion = self.model == "rigid-body"
+        if self.kernel not in ("python", "numba"):
+            raise ConfigError(f"kernel: {self.kernel!r}; expected python or numba")
+        self._fast = self.kernel == "numba" and self.integrator == "rk4" and sim_kernels.available()
+        if self._fast:
+            dist = self.disturbances
+            self._kp = sim_kernels.params(self.vehicle, _rotor_constants(self.vehicle), dist._k_drag, dist._cop)
+            self._kstages = np.zeros((3, sim_kernels.STAGE_COLS))
+            self._kwrench = np.zeros(6)
+            self._kcmd = np.zeros(4)
+            self._kout = np.zeros(STATE_SIZE[self.model])
+            self._inv_lag = 1.0 / tau if tau > 0.0 else 0.0
+            self._kstage_key = None
+            # Compiled (or loaded from the cache) now, not at the first step.
+            sim_kernels.rk4_step(self._quaternion, self._kp, np.zeros(STATE_SIZE[self.model]) + 0.5, self._kcmd,
+                                 0.0, self.dt_s, self._kstages, False, False, 0.0, self._kout.copy(),
+                                 np.zeros(6))  # fmt: skip
         self.reset(self.initial)
 
     # -- state -------------------------------------------------------------------------
@@ -215,7 +245,9 @@ class Plant:
             s[lv], s[lv + 1], s[lv + 2], s[lv + 3] = cmd
         prev = s
         v0x, v0y, v0z = s[3], s[4], s[5]
-        if self._ideal_actuator:
+        if self._fast:
+            s = self._kernel_step(t, s, cmd, ext)
+        elif self._ideal_actuator:
             s = self._step(self._f, t, s, cmd, ext, self.dt_s)
         else:
             s = self._lagged_step(t, s, cmd, ext)
@@ -231,6 +263,35 @@ class Plant:
             self.disturbances.start_clock(self.steps * self.dt_s)
         inv = self.rate_hz
         self._accel = ((s[3] - v0x) * inv, (s[4] - v0y) * inv, (s[5] - v0z) * inv)
+
+    def _kernel_step(self, t: float, s: list, cmd, ext) -> list:
+        """The same step compiled (:func:`sim.kernels.rk4_step`), the wrench's time-only part here."""
+        stages = self._kstages
+        dist = self.disturbances
+        has_ext = ext is not None
+        if has_ext:
+            h = self.dt_s
+            # The last stage of the step before was at this step's start when t_prev + h == t to the
+            # bit and the disturbances' clock has not moved (turbulence moves at every advance()):
+            # its inputs are this one's first.
+            if self._kstage_key == (t, dist.origin_s) and not dist.turbulence:
+                stages[0] = stages[2]
+            else:
+                dist.stage_inputs(t, stages[0])
+            dist.stage_inputs(t + 0.5 * h, stages[1])
+            dist.stage_inputs(t + h, stages[2])
+            self._kstage_key = (t + h, dist.origin_s)
+        c = self._kcmd
+        c[0], c[1], c[2], c[3] = cmd
+        out = self._kout
+        w = self._kwrench
+        sim_kernels.rk4_step(self._quaternion, self._kp, np.array(s), c, t, self.dt_s, stages, has_ext,
+                             not self._ideal_actuator, self._inv_lag, out, w)  # fmt: skip
+        if has_ext:
+            dist.last_wrench = (float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(w[4]), float(w[5]))
+            if stages[2, 9]:
+                dist.last_air_velocity = (float(stages[2, 6]), float(stages[2, 7]), float(stages[2, 8]))
+        return out.tolist()
 
     def _lagged_step(self, t0: float, s: list, cmd, ext) -> list:
         """One step with the rotor lag solved exactly: with the command held, each level is

@@ -63,6 +63,7 @@ class PlantScenario:
     # "px4": PX4's simulators' timing — the message carries the previous step's state and the
     # answer acts one step later (two steps from state to effect).
     timing: str = "ideal"
+    kernel: str = "numba"  # the plant's RK4 step: compiled (sim.kernels) or the Python reference
 
     def build_disturbances(self) -> DisturbanceSet:
         return parse_disturbances(self.disturbances, self.vehicle, self.seed)
@@ -76,6 +77,7 @@ class PlantScenario:
             disturbances=self.build_disturbances(),
             initial=self.initial,
             ground_model=self.ground,
+            kernel=self.kernel,
         )
 
     def build_sensors(self) -> SensorSuite:
@@ -143,6 +145,7 @@ def parse_plant_scenario(root: Section, base_dir: Path | None = None) -> PlantSc
         initial=initial,
         ground=ground,
         timing=plant.string("timing", "ideal", choices=TIMINGS),
+        kernel=plant.string("kernel", "numba", choices=("python", "numba")),
     )
     scenario.build_disturbances()  # validate now, not at take-off
     return scenario

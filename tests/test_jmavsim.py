@@ -61,8 +61,6 @@ def _fly_against_jmavsim(tmp_path, reference: str) -> tuple[int, dict]:
     return fly.returncode, json.loads(out.read_text())
 
 
-@pytest.mark.xfail(strict=False, reason="measured 2026-12-16: 4 of 5 runs flew (1.6-2.8 cm RMSE on the estimate, "
-                                        "tilt < 0.6 deg); one lost its estimate (jMAVSim is not seeded: runs differ)")
 def test_hover_against_jmavsim(tmp_path):
     """Waits for jMAVSim's fix (9.5 s), arms, takes off, hovers at 1 m, lands, disarms."""
     code, r = _fly_against_jmavsim(tmp_path, 'kind = "hover"\nposition_m = [0.0, 0.0, 1.0]')
@@ -74,8 +72,6 @@ def test_hover_against_jmavsim(tmp_path):
     assert r["verdict"]["position_rmse_m"] < 0.05
 
 
-@pytest.mark.xfail(strict=False, reason="measured 2026-12-16: flew once of once (14/20/41 mm RMSE on the "
-                                        "estimate, tilt 11.7 deg); as flaky as the hover")
 def test_scenario_1_against_jmavsim(tmp_path):
     code, r = _fly_against_jmavsim(tmp_path, 'kind = "paper-square"\nsmoothing_s = 2.0')
     assert code == 0 and r["flight_ok"], r["verdict"]["reasons"]

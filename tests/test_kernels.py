@@ -168,3 +168,47 @@ def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estima
     assert len(ref.t) == len(fast.t) > 20000
     assert np.max(np.abs(ref.position - fast.position)) < 1e-9
     assert np.max(np.abs(ref.levels - fast.levels)) < 1e-9 * np.max(np.abs(ref.levels))
+
+
+@pytest.mark.parametrize("scenario", ["paper-2", "fan-gust"])
+@pytest.mark.parametrize("model", ["paper", "rigid-body"])
+@pytest.mark.parametrize("lag_s, ground", [(0.0, "flat"), (0.02, "holding")])
+def test_the_compiled_plant_step_is_the_reference_bit_for_bit(scenario, model, lag_s, ground):
+    """The plant's RK4 step compiled against sim.dynamics: 8 s of commands that lift the vehicle
+    off the ground (flat, or holding it), fly it through the paper's disturbance or the fan bench
+    (fans and Dryden turbulence: drag on the stage's own velocity and attitude), and set it down
+    again, with a non-finite and an out-of-range command on the way: every state, every external
+    wrench and every counter bit for bit the same (same operations in the same order)."""
+    from dataclasses import replace
+
+    from hil.runner import load_scenario
+    from sim.plant import GroundModel
+
+    runs = []
+    for kernel in ("python", "numba"):
+        sc = load_scenario(scenario, model=model)
+        v = sc.plant.vehicle
+        sc.plant.vehicle = replace(v, actuator=replace(v.actuator, time_constant_s=lag_s))
+        sc.plant.ground = GroundModel(ground)
+        plant = sc.plant.build_plant()
+        plant.kernel = kernel
+        plant.__post_init__()
+        assert plant._fast == (kernel == "numba")
+        hover = plant.vehicle.hover_level()
+        states, wrenches = [], []
+        for k in range(8000):
+            lift = 1.15 if k < 3000 else 0.999 if k < 6000 else 0.9
+            cmd = [hover * lift * (1.0 + 0.02 * np.sin(0.013 * k + i)) for i in range(4)]
+            if k == 4000:
+                cmd[2] = float("nan")
+            elif k == 4500:
+                cmd[1] = 1e9
+            plant.step(cmd)
+            states.append(list(plant.state))
+            wrenches.append(plant.disturbances.last_wrench)
+        runs.append((np.array(states), np.array(wrenches), plant.counters, plant.truth()))
+    (s_ref, w_ref, c_ref, t_ref), (s_fast, w_fast, c_fast, t_fast) = runs
+    assert s_ref[:, 2].max() > 0.5 and s_ref[-1, 2] == 0.0  # it flew and came down
+    assert np.array_equal(s_ref, s_fast) and np.array_equal(w_ref, w_fast)
+    assert c_ref == c_fast and c_ref.rejected_non_finite == 1 and c_ref.clamped == 1
+    assert t_ref == t_fast

@@ -124,7 +124,7 @@ class _Attacker:
         from sim.sensors import ImuSample
 
         imu = ImuSample(0.001, (0.0, 0.0, -9.81), (0.0, 0.0, 0.0), (0.2, 0.0, 0.4))
-        while not self.stop.wait(0.02):
+        while not self.stop.wait(0.005):  # wall time: the lockstep flight runs at ~15x real time
             board.write(bytes(rng.integers(0, 256, 200, dtype=np.uint8)))
             self.sent["garbage"] += 1
             board.write(c.pack(c.imu(imu))[:20])

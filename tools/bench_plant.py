@@ -29,11 +29,11 @@ from sim.sensors import SensorSuite, load_sensor_profile
 from sim.vehicle import load_vehicle
 
 
-def bench_case(model: str, sensors: bool, seconds: float, rate_hz: float) -> dict:
+def bench_case(model: str, sensors: bool, seconds: float, rate_hz: float, kernel: str = "numba") -> dict:
     vehicle = load_vehicle("paper")
     h = vehicle.hover_level()
     dist = DisturbanceSet(vehicle, direct=[PaperDisturbance(scale=0.01)])
-    plant = Plant(vehicle, model=model, rate_hz=rate_hz, disturbances=dist,
+    plant = Plant(vehicle, model=model, rate_hz=rate_hz, disturbances=dist, kernel=kernel,
                   initial=InitialState(position_m=(0, 0, 10), actuator_levels=(h,) * 4))  # fmt: skip
     suite = SensorSuite(load_sensor_profile("rtk"), vehicle.gravity_m_s2, seed=1) if sensors else None
     cmd = (h, h, h, h)
@@ -54,7 +54,7 @@ def bench_case(model: str, sensors: bool, seconds: float, rate_hz: float) -> dic
     wall = time.perf_counter() - start
     per_step_us.sort()
     return {
-        "case": f"{model}{' + sensors' if sensors else ''}",
+        "case": f"{model}{' + sensors' if sensors else ''} ({kernel})",
         "us_per_step_p50": statistics.median(per_step_us),
         "us_per_step_p90": per_step_us[int(0.9 * len(per_step_us))],
         "realtime_factor": seconds / wall,
@@ -100,7 +100,8 @@ def main() -> None:
     parser.add_argument("--rotorpy", help="python interpreter with rotorpy 3.0 installed")
     parser.add_argument("--rotorpy-seconds", type=float, default=10.0, help="flight length for rotorpy (it is slow)")
     args = parser.parse_args()
-    rows = [bench_case(m, s, args.seconds, args.rate) for m in ("paper", "rigid-body") for s in (False, True)]
+    rows = [bench_case(m, s, args.seconds, args.rate, k) for m in ("paper", "rigid-body") for s in (False, True)
+            for k in ("python", "numba")]  # fmt: skip
     if args.rotorpy:
         for rate in (100.0, args.rate):
             row = bench_rotorpy(args.rotorpy, args.rotorpy_seconds, rate)
