@@ -263,10 +263,9 @@ class DisturbanceSet:
         if self.origin_s is None:
             self.origin_s = t
 
-    def stage_inputs(self, t: float, row) -> None:
-        """The time-only part of :meth:`wrench` at time ``t`` into ``row`` (the compiled plant's stage
-        input, :mod:`sim.kernels`): the direct force (world) and torque (body), the air velocity and
-        whether there is drag — in :meth:`wrench`'s order of operations."""
+    def _time_part(self, t: float):
+        """What of the wrench depends on time alone: the direct profiles' force (world) and torque
+        (body) at ``t``, and the air velocity (None: no drag)."""
         m = self.vehicle.mass_kg
         ix, iy, iz = self.vehicle.inertia_kg_m2
         fx = fy = fz = tx = ty = tz = 0.0
@@ -284,36 +283,26 @@ class DisturbanceSet:
             tx += ix * aph
             ty += iy * ath
             tz += iz * aps
-        row[0], row[1], row[2], row[3], row[4], row[5] = fx, fy, fz, tx, ty, tz
+        wind = None
         if air or self.turbulence:
-            row[6], row[7], row[8] = self.air_velocity(t) if origin is not None else self._turbulence_velocity()
-            row[9] = 1.0
-        else:
+            wind = self.air_velocity(t) if origin is not None else self._turbulence_velocity()
+        return fx, fy, fz, tx, ty, tz, wind
+
+    def stage_inputs(self, t: float, row) -> None:
+        """The time-only part of :meth:`wrench` at ``t`` into ``row`` (the compiled plant's stage
+        input, :mod:`sim.kernels`): direct force and torque, air velocity, whether there is drag."""
+        fx, fy, fz, tx, ty, tz, wind = self._time_part(t)
+        row[0], row[1], row[2], row[3], row[4], row[5] = fx, fy, fz, tx, ty, tz
+        if wind is None:
             row[9] = 0.0
+        else:
+            row[6], row[7], row[8] = wind
+            row[9] = 1.0
 
     def wrench(self, t, vx, vy, vz, r):
-        m = self.vehicle.mass_kg
-        ix, iy, iz = self.vehicle.inertia_kg_m2
-        fx = fy = fz = tx = ty = tz = 0.0
-        origin = self.origin_s
-        if origin is None:
-            if not self.turbulence:
-                self.last_wrench = (0.0,) * 6
-                return self.last_wrench
-            direct, air = (), ()
-        else:
-            direct, air = self.direct, self.air
-            t = t - origin
-        for d in direct:
-            ax, ay, az, aph, ath, aps = d.acceleration(t)
-            fx += m * ax
-            fy += m * ay
-            fz += m * az
-            tx += ix * aph
-            ty += iy * ath
-            tz += iz * aps
-        if air or self.turbulence:
-            wx, wy, wz = self.air_velocity(t) if origin is not None else self._turbulence_velocity()
+        fx, fy, fz, tx, ty, tz, wind = self._time_part(t)
+        if wind is not None:
+            wx, wy, wz = wind
             ux, uy, uz = wx - vx, wy - vy, wz - vz
             k = self._k_drag * math.sqrt(ux * ux + uy * uy + uz * uz)
             dfx, dfy, dfz = k * ux, k * uy, k * uz

@@ -6,8 +6,9 @@ whole flights held to the reference.
 Costs (median of 10 blocks, µs per call from Python): the FTFOSMC cascade step (paper vehicle,
 1 kHz, hovering on the square's first point), the FOSMC and BSMC cascades (Python laws, numba
 banks), and 24 fractional channels in one bank. ``--verify``: scenario 2 for ``--seconds`` at
-1 kHz on both dynamics models, truth- and ESKF-fed, with each kernel: the largest position
-difference (m) and rotor-command difference (relative to the largest command) over every step.
+1 kHz on both dynamics models, truth- and ESKF-fed, all compiled (cascade and plant) against all
+Python: the largest position difference (m) and rotor-command difference (relative to the
+largest command) over every step, and each run's wall time.
 """
 
 from __future__ import annotations
@@ -70,6 +71,7 @@ def verify(seconds: float) -> list[tuple]:
             recs, walls = [], []
             for kernel in ("python", "numba"):
                 sc = load_scenario("paper-2", duration_s=seconds, model=model)
+                sc.plant.kernel = kernel  # the plant's step too: "python" is the whole reference
                 cfg = replace(resolve_controller_config(sc, "ftfosmc"), kernel=kernel)
                 result = run_flight(sc, estimator=estimator, controller_config=cfg)
                 recs.append(result.full_record)
