@@ -92,10 +92,11 @@ class CompanionConfig:
     target_system: int = 1
     target_component: int = 1
     # Real-time scheduling of the loop (firmware_link.realtime), real-time flights only: SCHED_FIFO
-    # at this priority (0: off), memory locked, pinned to rt_cpu if given.
+    # at this priority (0: off), pinned to rt_cpu if given, memory locked if asked (off by default:
+    # measured, mlockall made a real-time hover miss 485 deadlines instead of 46 and fail).
     rt_priority: int = 50
     rt_cpu: int | None = None
-    rt_lock_memory: bool = True
+    rt_lock_memory: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

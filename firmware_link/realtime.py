@@ -1,11 +1,13 @@
 """Real-time scheduling for the companion's loop, as flight stacks on Linux take it.
 
 PX4 on Linux runs its control tasks under ``SCHED_FIFO`` with the process memory locked; the
-companion does the same when asked and permitted: ``SCHED_FIFO`` at ``priority`` (1–99), memory
-locked (``mlockall(MCL_CURRENT | MCL_FUTURE)``: no page fault in a cycle), pinned to ``cpu`` if
-given. Each step is tried on its own; what was got, and why not, is returned for the report.
-Without permission (no root, no ``CAP_SYS_NICE``/``CAP_IPC_LOCK``, an ``RLIMIT_RTPRIO`` of 0) the
-loop runs as before, under the default scheduler, and the report says so.
+companion does the same when permitted: ``SCHED_FIFO`` at ``priority`` (1–99), pinned to ``cpu``
+if given, and memory locked (``mlockall(MCL_CURRENT | MCL_FUTURE)``) only when asked — measured
+here, a Python loop allocates pages all the time and ``MCL_FUTURE`` pre-faults every one: a
+real-time hover missed 485 deadlines instead of 46 and failed its tracking. Each step is tried
+on its own; what was got, and why not, is returned for the report. Without permission (no
+root, no ``CAP_SYS_NICE``/``CAP_IPC_LOCK``, an ``RLIMIT_RTPRIO`` of 0) the loop runs as before,
+under the default scheduler, and the report says so.
 
 Only for a real-time flight: in lockstep the board waits for each answer, and a ``SCHED_FIFO``
 process busy-polling its socket would only take the core the simulator needs. Linux's RT
@@ -33,7 +35,7 @@ def _mlockall() -> tuple[bool, str]:
     return True, ""
 
 
-def apply(priority: int | None = 50, cpu: int | None = None, lock_memory: bool = True) -> dict:
+def apply(priority: int | None = 50, cpu: int | None = None, lock_memory: bool = False) -> dict:
     """Ask for real-time scheduling for this process; returns what it got, step by step."""
     got: dict = {"requested": {"priority": priority, "cpu": cpu, "lock_memory": lock_memory}}
     if cpu is not None:

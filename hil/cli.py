@@ -229,6 +229,8 @@ def _plant(args: argparse.Namespace) -> int:
 
     data, path = _scenario_data(args)
     scenario = parse_plant_scenario(Section(data, "scenario"), base_dir=path.parent)
+    if args.kernel:
+        scenario.kernel = args.kernel
     listen = args.listen or ("tcpin:0.0.0.0:4560" if args.profile == "px4-sim" else "udpin:127.0.0.1:14560")
     opts = ServeOptions(listen=listen, profile=args.profile, clock="realtime" if args.realtime else "lockstep",
                         truth_hz=args.truth_hz, wait_s=args.wait, baud=args.baud, tlog=args.tlog,
@@ -269,7 +271,7 @@ def _fly(args: argparse.Namespace) -> int:
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
                                 loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
-                                rt_cpu=args.cpu, rt_lock_memory=not args.no_mlock)  # fmt: skip
+                                rt_cpu=args.cpu, rt_lock_memory=args.mlock)  # fmt: skip
     write_replay_meta(tlog, args.scenario, scenario, companion.controller_config.law, args.mode, args.profile,
                       args.r, not args.lockstep)  # fmt: skip
     cfg = _telemetry_config(args, out, f"fly {scenario.name}")
@@ -369,8 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--gains", help="controller TOML: every gain, order and limit (default: "
                                        "hil/controllers/default.toml, or the scenario's [controller])")
         p.add_argument("--kernel", choices=("python", "numba"),
-                       help="the control step: compiled (numba) or the pure-Python reference (default: the gains "
-                            "file's, numba)")
+                       help="compiled kernels (numba) or the pure-Python reference, for the control step and the "
+                            "bundled plant's step (default: numba, or the gains file's / the scenario's)")
 
     def flight_args(p):
         scenario_args(p)
@@ -437,7 +439,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="real-time flights: SCHED_FIFO priority of the loop, 1-99, 0 off (default 50; without "
                          "permission the report says so and the loop runs as before)")
     fl.add_argument("--cpu", type=int, metavar="K", help="pin the loop to this core")
-    fl.add_argument("--no-mlock", action="store_true", help="do not lock the process memory (mlockall)")
+    fl.add_argument("--mlock", action="store_true",
+                    help="lock the process memory (mlockall); off by default: Python allocates pages all the "
+                         "time, and pre-faulting each one cost deadlines here (docs/hot-path.md)")
     fl.add_argument("--json", help="the report (default runs/fly-<scenario>/metrics.json; tlog and rrd beside)")
     _telemetry_args(fl, connect_alias=False)  # --connect is the MAVLink link here
     fl.set_defaults(func=_fly)

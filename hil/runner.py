@@ -278,6 +278,8 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     loop_delay = 2.0 / scenario.plant.rate_hz if scenario.plant.timing == "px4" else 0.0
     cfg = controller_config or resolve_controller_config(scenario, law, r, attitude_speedup, gains, loop_delay,
                                                          kernel)  # fmt: skip
+    if kernel is not None:
+        scenario.plant.kernel = kernel
     plant = scenario.plant.build_plant()
     controller = make_controller(scenario, config=cfg, vehicle=controller_vehicle)
     director = make_director(scenario, controller, cfg)

@@ -70,7 +70,7 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
                     lockstep: bool = True, gains: str | None = None, loop_delay_s: float | None = None,
                     attitude_speedup: float | None = None, adopt_rate: bool = True,
                     kernel: str | None = None, rt_priority: int = 50, rt_cpu: int | None = None,
-                    rt_lock_memory: bool = True) -> Companion:  # fmt: skip
+                    rt_lock_memory: bool = False) -> Companion:  # fmt: skip
     """The companion for a scenario: its controller (``--gains`` and overrides, the vehicle model
     from the scenario's vehicle file), estimator (tuned for the scenario's sensor profile) and
     flight phases. ``loop_delay_s``: the transport delay the controller is told of (default:
@@ -98,9 +98,11 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
 
 def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | None, duration: float | None,
                   rate: float | None, profile: str, realtime: bool, noise: bool | None,
-                  extra: list[str] | None = None) -> list[str]:
+                  extra: list[str] | None = None, kernel: str | None = None) -> list[str]:
     cmd = [sys.executable, "-m", "hil.cli", "plant", "--listen", listen, "--scenario", scenario_arg,
            "--profile", profile, "--report", str(report)]  # fmt: skip
+    if kernel:
+        cmd += ["--kernel", kernel]
     if model:
         cmd += ["--model", model]
     if duration is not None:
@@ -238,7 +240,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
     listen, connect = endpoints(transport if profile == "board" else "tcp", port)
     extra = list(plant_extra or []) + (["--vehicle", vehicle] if vehicle else [])
     cmd = plant_command(scenario_arg, listen, report_path, model=model, duration=duration, rate=rate,
-                        profile=profile, realtime=realtime, noise=noise, extra=extra)  # fmt: skip
+                        profile=profile, realtime=realtime, noise=noise, extra=extra, kernel=kernel)  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:

@@ -212,3 +212,24 @@ def test_the_compiled_plant_step_is_the_reference_bit_for_bit(scenario, model, l
     assert np.array_equal(s_ref, s_fast) and np.array_equal(w_ref, w_fast)
     assert c_ref == c_fast and c_ref.rejected_non_finite == 1 and c_ref.clamped == 1
     assert t_ref == t_fast
+
+
+def test_the_kernel_flag_selects_the_reference_for_the_controller_and_the_plant(tmp_path):
+    """``ftfosmc simulate --kernel python`` flies the whole Python reference (cascade and plant),
+    ``--kernel numba`` the compiled one; the flights agree and each says which it flew."""
+    import json
+
+    from hil.cli import main as cli
+
+    out = {}
+    for kernel in ("python", "numba"):
+        path = tmp_path / f"{kernel}.json"
+        assert cli(["simulate", "--scenario", "hover", "--duration", "6", "--estimator", "truth", "--kernel", kernel,
+                    "--json", str(path), "--no-rrd"]) == 0  # fmt: skip
+        out[kernel] = json.loads(path.read_text())
+    assert out["python"]["controller_config"]["kernel"] == "python"
+    assert out["numba"]["controller_config"]["kernel"] == "numba"
+    for axis in "xyz":
+        a, b = out["python"]["axes"][axis]["rmse"], out["numba"]["axes"][axis]["rmse"]
+        assert abs(a - b) < 1e-9
+    assert out["python"]["axes"]["z"]["rmse"] > 0  # it flew (the take-off's climb)

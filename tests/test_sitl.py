@@ -99,7 +99,7 @@ def test_px4_sim_profile_and_tcp():
 
 def test_realtime_sitl_reports_its_timing():
     m, result = run_sitl(load_scenario("hover", duration_s=6.0), "hover", duration=6.0, realtime=True)
-    assert m["flight_ok"], m["companion"]["failsafes"]
+    assert m["flight_ok"], (m["verdict"]["reasons"], m["companion"]["failsafes"], m["companion"].get("realtime"))
     loop = m["loop"]
     assert loop["cycles"] >= 6000
     assert 900 < loop["imu_interval_us_p50"] < 1100  # the plant steps on the wall clock
