@@ -162,6 +162,7 @@ class Companion:
         self.loop = LoopStats()
         self.rows: list[tuple] = []
         self.truth_samples = 0
+        self.realtime: dict | None = None  # what the scheduler gave the loop (set by run)
         # Observers (telemetry): called after each cycle's setpoint is out, and once a second.
         self.on_cycle = None  # f(t, reference, control output, state estimate, cycle_s, latency_s)
         self.on_health = None  # f(t, companion)
@@ -493,7 +494,7 @@ class Companion:
             "estimator_health": {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused),
                                  "diverged": h.diverged},  # fmt: skip
             "controller_faults": self.controller.faults,
-            "realtime": getattr(self, "realtime", None),
+            "realtime": self.realtime,
         }
 
     def record(self) -> dict:

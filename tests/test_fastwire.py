@@ -71,12 +71,16 @@ def _same(a, b):
 
 
 def test_the_crc_is_mavlinks():
+    """The compiled CRC, its table-driven Python reference and pymavlink's agree."""
     from pymavlink.generator.mavcrc import x25crc_slow
+
+    from firmware_link.fastwire import crc16_reference
 
     rng = np.random.default_rng(5)
     for n in (0, 1, 7, 64, 280):
         data = bytes(rng.integers(0, 256, n, dtype=np.uint8))
-        assert crc16(data) == x25crc_slow(data).crc
+        assert crc16(data) == crc16_reference(data) == x25crc_slow(data).crc
+        assert crc16(data, 0x1234) == crc16_reference(data, 0x1234)
     assert crc16(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
 
 

@@ -311,7 +311,7 @@ def test_released_at_60_degrees_and_3_rad_s_it_is_back_in_hover_within_3_s(rate_
     away = (np.linalg.norm(pos - [0.0, 0.0, 5.0], axis=1) > 0.2) | (np.linalg.norm(vel, axis=1) > 0.3)
     back_s = t[np.nonzero(away)[0][-1] + 1]
     assert back_s < 3.0
-    assert pos[:, 2].min() > 1.0 and pos[:, 2].min() > 4.0  # measured: 4.48 m at 250 Hz, 4.56 m at 1 kHz
+    assert pos[:, 2].min() > 1.0 and pos[:, 2].min() > 4.0  # measured: 4.60 m at 250 Hz, 4.68 m at 1 kHz
 
 
 def _knocked(tmp_path, roll_accel_rad_s2):

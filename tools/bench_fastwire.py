@@ -20,7 +20,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-from firmware_link.fastwire import HOT_MESSAGES, V2, encode_flat, parse_frame  # noqa: E402
+from firmware_link.codec import Codec  # noqa: E402
+from firmware_link.fastwire import HOT_MESSAGES, V2, encode_flat, hot_datagram, parse_frame  # noqa: E402
 
 
 def _median_us(n: int, fn, *a) -> float:
@@ -61,7 +62,23 @@ def main() -> int:
         dec_py = _median_us(args.n, mav.decode, bytearray(wire))
         dec_fast = _median_us(args.n, parse_frame, wire)
         print(f"| {name} | {enc_py:.1f} | {enc_fast:.1f} | {dec_py:.1f} | {dec_fast:.1f} |", flush=True)
+    # The link's whole receive path for one datagram: bytes -> message -> typed sample.
+    wire = bytes(mavlink2.MAVLink_hil_sensor_message(123456789, *([0.25] * 13), 0x1FF, 0).pack(mav))
+    rx = mavlink2.MAVLink(None)
+    slow = _median_us(args.n, _via_pymavlink, rx, wire)
+    fast = _median_us(args.n, _via_fastwire, wire)
+    print(f"\nHIL_SENSOR datagram -> ImuSample: pymavlink parse_buffer + decode {slow:.1f} us, "
+          f"fastwire hot_datagram + decode {fast:.1f} us")
     return 0
+
+
+def _via_pymavlink(rx, wire):
+    (m,) = rx.parse_buffer(wire)
+    return Codec.decode(m)
+
+
+def _via_fastwire(wire):
+    return Codec.decode(hot_datagram(wire))
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 """Issue 11's conditions, each flown by FTFOSMC, FOSMC and BSMC, in-process: a Markdown table.
 
     python tools/robust_flight.py [--rate 250] [--estimator eskf] [--laws ftfosmc,fosmc,bsmc] [--only NAME]
+    python tools/robust_flight.py --release     # the release's level / back-in-hover / lowest-height figures
 
 Every row is one flight through every phase (take-off, mission, landing) with the rtk sensors;
 the columns are the verdict, its first reason, the mission's RMSE per axis (mm), the largest
@@ -104,13 +105,47 @@ def row(name: str, law: str, m: dict) -> str:
             f"| {'yes' if settled else 'no'} | {upsets} | {why} |")  # fmt: skip
 
 
+def release_figures(rate_hz: float, model: str, law: str = "ftfosmc") -> dict:
+    """The release case truth-fed: time to level, time back in hover (within 0.2 m of the hover
+    point at under 0.3 m/s from then on, before landing) and the lowest height."""
+    import numpy as np
+
+    from controller.phases import PHASES
+
+    sc = load_scenario("hover", model=model)
+    sc.plant.rate_hz = rate_hz
+    _release(sc)
+    result = run_flight(sc, law, estimator="truth")
+    f = result.full_record
+    flying = slice(0, int(np.argmax(f.phase == PHASES.index("landing"))))
+    pos, t = f.position[flying], f.t[flying]
+    vel = np.gradient(pos, t, axis=0)
+    away = (np.linalg.norm(pos - [0.0, 0.0, 5.0], axis=1) > 0.2) | (np.linalg.norm(vel, axis=1) > 0.3)
+    upset = result.upsets[0] if result.upsets else {}
+    last_away = np.nonzero(away)[0]
+    back = 0.0 if not len(last_away) else None if last_away[-1] + 1 >= len(t) else float(t[last_away[-1] + 1])
+    return {"level_s": upset.get("duration_s"), "back_s": back,
+            "lowest_z_m": float(pos[:, 2].min()), "flight_ok": result.metrics()["flight_ok"]}
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--rate", type=float, default=250.0)
     p.add_argument("--estimator", default="eskf")
     p.add_argument("--laws", default="ftfosmc,fosmc,bsmc")
     p.add_argument("--only", help="one case (a substring of its name)")
+    p.add_argument("--release", action="store_true", help="only the release figures (docs/robust-flight.md)")
     args = p.parse_args()
+    if args.release:
+        print("| release at 60 deg, 3 rad/s, 5 m | law | level after (s) | back in hover (s) | lowest z (m) | ok |")
+        print("|---|---|---|---|---|---|")
+        for model, rate in (("paper", 250.0), ("rigid-body", 250.0), ("rigid-body", 1000.0)):
+            for law in args.laws.split(","):
+                r = release_figures(rate, model, law)
+                back = "never" if r["back_s"] is None else f"{r['back_s']:.2f}"
+                print(f"| {model}, {rate:.0f} Hz | {law} | {r['level_s']:.2f} | {back} | "
+                      f"{r['lowest_z_m']:.2f} | {r['flight_ok']} |", flush=True)
+        return 0
     print("| case | law | verdict | RMSE x / y / z (mm) | max tilt (deg) | legs settled | upsets | first reason |")
     print("|---|---|---|---|---|---|---|---|")
     start = time.perf_counter()
