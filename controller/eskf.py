@@ -143,11 +143,79 @@ class _TimedSum:
         self._floor = self.total
 
 
+class _CovarianceRing:
+    """The buffered covariance steps of the compiled filter, over ``horizon_s``: time, Φ and P
+    of each in preallocated arrays (a ring; it doubles when full), oldest at ``start``."""
+
+    def __init__(self, n: int, horizon_s: float, capacity: int = 128) -> None:
+        self.n, self.horizon_s = n, horizon_s
+        self.t = np.empty(capacity)
+        self.phi = np.empty((capacity, n, n))
+        self.P = np.empty((capacity, n, n))
+        self.start = self.count = 0
+
+    def clear(self) -> None:
+        self.start = self.count = 0
+
+    def slots(self, begin: int, end: int | None = None) -> np.ndarray:
+        """The ring slots of the logical entries ``begin .. end − 1`` (oldest first)."""
+        end = self.count if end is None else end
+        return (self.start + np.arange(begin, end)) % len(self.t)
+
+    def append(self, t: float, phi: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """Buffer a step; drop those older than the horizon; return the buffered P (a view)."""
+        cap = len(self.t)
+        if self.count == cap:
+            order = self.slots(0)
+            self.t = np.concatenate([self.t[order], np.empty(cap)])
+            self.phi = np.concatenate([self.phi[order], np.empty((cap, self.n, self.n))])
+            self.P = np.concatenate([self.P[order], np.empty((cap, self.n, self.n))])
+            self.start, cap = 0, 2 * cap
+        s = (self.start + self.count) % cap
+        self.t[s] = t
+        self.phi[s] = phi
+        self.P[s] = P
+        self.count += 1
+        oldest = t - self.horizon_s
+        while self.t[self.start] < oldest:
+            self.start = (self.start + 1) % cap
+            self.count -= 1
+        return self.P[s]
+
+
+_WARM = False
+
+
+def warmup() -> None:
+    """Compile (or load from numba's cache) the ESKF kernels and run each once per process."""
+    global _WARM
+    if _WARM:
+        return
+    from controller import eskf_kernels as k
+
+    n = N_ERROR
+    P, phi = np.eye(n), np.eye(n)
+    mask = np.zeros(n, dtype=np.bool_)
+    k.covariance_step(P, phi, np.full(7, 1e-3), np.eye(3), np.ones(n))
+    for m in (1, 3):
+        k.correct(P, np.eye(n)[:m], np.zeros(m), np.ones(m), 9.0, mask)
+    ring_phi, ring_p = np.stack([phi, phi]), np.stack([P, P])
+    slots = np.array([1, 0])
+    k.past_index(np.zeros(2), 0, 2, 0.0)
+    k.correct_delayed(P, P.copy(), ring_phi, ring_p, slots, 0, np.zeros(3), np.ones(3), 9.0, mask)
+    _WARM = True
+
+
 class EskfEstimator(SampleFrontEnd):
     def __init__(self, config: EstimatorConfig | None = None, *, gyro_noise_density: float = 1e-4,
                  gyro_bias_random_walk: float = 2e-5, accel_noise_density: float = 2e-3,
                  covariance_batch: int = 5, gps_reset_s: float = 2.0, output_tau_s: float = 0.25,
-                 baro_bias_random_walk: float = 1e-2, accel_bias_random_walk: float = 3e-4) -> None:  # fmt: skip
+                 baro_bias_random_walk: float = 1e-2, accel_bias_random_walk: float = 3e-4,
+                 kernel: str = "python") -> None:  # fmt: skip
+        """``kernel``: "numba" runs the matrix work (covariance step, updates, delayed fusion) in
+        :mod:`controller.eskf_kernels`; "python" (numpy) is the reference they are held to."""
+        if kernel not in ("python", "numba"):
+            raise ValueError(f"kernel: expected 'python' or 'numba', got {kernel!r}")
         super().__init__(config)
         self.health.gated["mag"] = 0
         self.health.fused["mag"] = 0
@@ -201,6 +269,22 @@ class EskfEstimator(SampleFrontEnd):
         # buffered earlier lacks.
         self._reductions = _TimedSum(np.zeros((N_ERROR, N_ERROR)), self._history_s)
         self._injections = _TimedSum(np.zeros(6), self._history_s)
+        self.kernel = kernel
+        if kernel == "numba":
+            from controller import eskf_kernels
+
+            if eskf_kernels.njit is None:
+                raise ValueError("kernel: 'numba' asked for, but numba is not installed")
+            self._k = eskf_kernels
+            self._ring = _CovarianceRing(N_ERROR, self._history_s)
+            self._inhibited_mask = np.zeros(N_ERROR, dtype=np.bool_)
+            self._inhibited_mask[self._inhibited] = True
+            self._h_rows = {3: np.zeros((3, N_ERROR)), 1: np.zeros((1, N_ERROR))}
+            self._propagate_covariance = self._propagate_covariance_kernel
+            self._correct = self._correct_kernel
+            self._past_covariance = self._past_covariance_kernel
+            self._correct_delayed = self._correct_delayed_kernel
+            warmup()
 
     def _rotation(self):
         w, x, y, z = self.q
@@ -303,10 +387,6 @@ class EskfEstimator(SampleFrontEnd):
         for i in (3, 4, 5):
             self.P[i, i] += sigma * sigma
 
-    def _rotate_body(self, rx, ry, rz) -> None:
-        """q ← q ⊗ exp(r), r a body-frame rotation vector (rad)."""
-        self.q = quat_times_exp(*self.q, rx, ry, rz)
-
     def _propagate_covariance(self) -> None:
         """P ← Φ P Φᵀ + Q over the batch: F = Σ f dt and W = Σ ω dt, so F Δt's blocks are
         −R[F]× (row i: F × r_i) and −[W]×; Φ's constant parts live in a kept array."""
@@ -338,6 +418,62 @@ class EskfEstimator(SampleFrontEnd):
     def _snapshot(self):
         return (*self.p, *self.v)
 
+    def _valid_before_history(self, t: float) -> bool:
+        """Whether a time is before every buffered covariance (there being any)."""
+        if self.kernel == "numba":
+            ring = self._ring
+            return ring.count > 0 and t < ring.t[ring.start] - 1e-9
+        hist = self._cov_history
+        return bool(hist) and t < hist[0][0] - 1e-9
+
+    # -- the same, compiled (kernel = "numba"): controller.eskf_kernels ------------------
+    def _propagate_covariance_kernel(self) -> None:
+        acc = np.array(self._acc)
+        self._acc = [0.0] * 7
+        self._acc_n = 0
+        P = self._k.covariance_step(self.P, self._phi, acc, np.array(self._rotation()), self._q_density)
+        # Like the reference, the present P *is* the newest buffered one until a correction replaces it.
+        self.P = self._ring.append(self._t_last, self._phi, P)
+
+    def _correct_kernel(self, rows, innovation, r_diag, gate_key, h_rows=None) -> bool:
+        if h_rows is None:
+            h_rows = self._h_rows[rows.stop - rows.start]
+            h_rows[:] = 0.0
+            for j in range(rows.stop - rows.start):
+                h_rows[j, rows.start + j] = 1.0
+        ok, P, dx, reduction = self._k.correct(self.P, h_rows, innovation, r_diag, self.cfg.gate_sigma**2,
+                                               self._inhibited_mask)  # fmt: skip
+        if not ok:
+            self.health.gated[gate_key] = self.health.gated.get(gate_key, 0) + 1
+            return False
+        self.P = P
+        self._reductions.add(self._t_last, reduction)
+        self._inject(dx)
+        return True
+
+    def _past_covariance_kernel(self, t: float):
+        ring = self._ring
+        j = self._k.past_index(ring.t, ring.start, ring.count, t)
+        if j < 0:
+            return None
+        later = ring.slots(j + 1)
+        slot = (ring.start + j) % len(ring.t)
+        return [ring.P[slot] - self._reductions.since(float(ring.t[slot])), None, later]
+
+    def _correct_delayed_kernel(self, rows, innovation, r_diag, gate_key, past):
+        p_v, _, later = past
+        ring = self._ring
+        ok, P, pv_new, dx, dx_v = self._k.correct_delayed(
+            self.P, p_v, ring.phi, ring.P, later, rows.start, innovation, r_diag, self.cfg.gate_sigma**2,
+            self._inhibited_mask)  # fmt: skip
+        if not ok:
+            self.health.gated[gate_key] = self.health.gated.get(gate_key, 0) + 1
+            return None
+        self.P = P
+        self._inject(dx)
+        past[0] = pv_new
+        return dx_v
+
     # -- corrections --------------------------------------------------------------------
     def _correct(self, rows: slice | None, innovation: np.ndarray, r_diag: np.ndarray, gate_key: str,
                  h_rows: np.ndarray | None = None) -> bool:  # fmt: skip
@@ -367,14 +503,16 @@ class EskfEstimator(SampleFrontEnd):
         return True
 
     def _inject(self, dx) -> None:
-        self._injections.add(self._t_last, np.asarray(dx[0:6], dtype=float))
+        self._injections.add(self._t_last, np.array(dx[0:6], dtype=float))
+        d = dx.tolist()
+        p, v, b = self.p, self.v, self.bias
         for i in (0, 1, 2):
-            self.p[i] += float(dx[i])
-            self.v[i] += float(dx[3 + i])
-            self.bias[i] += float(dx[9 + i])
-        self.baro_bias += float(dx[12])
-        self.accel_bias_z += float(dx[13])
-        self._rotate_body(float(dx[6]), float(dx[7]), float(dx[8]))
+            p[i] += d[i]
+            v[i] += d[3 + i]
+            b[i] += d[9 + i]
+        self.baro_bias += d[12]
+        self.accel_bias_z += d[13]
+        self.q = quat_times_exp(*self.q, d[6], d[7], d[8])
 
     def _fuse_mag(self, mag) -> None:
         # Fused at 50 Hz (every MAG_DECIMATION-th sample, update_imu decides) with a 0.05 rad
@@ -489,8 +627,7 @@ class EskfEstimator(SampleFrontEnd):
             self.baro_bias = 0.0
             return True
         cov = self._past_covariance(t)
-        hist = self._cov_history
-        if cov is None and hist and t < hist[0][0] - 1e-9:
+        if cov is None and self._valid_before_history(t):
             # Valid before every buffered covariance: the history restarted (the first-fix alignment,
             # a reset to GPS) less than the delay ago. Not fused: the plain update would apply the
             # present gain to a past innovation, and its reduction, subtracted later from a P
@@ -528,6 +665,8 @@ class EskfEstimator(SampleFrontEnd):
         self.P[0:6, 0:6] = np.diag([sh * sh, sh * sh, sv * sv] + [max(self.cfg.gps_vel_sigma_m_s, 0.1) ** 2] * 3)
         self._history.clear()
         self._cov_history.clear()
+        if self.kernel == "numba":
+            self._ring.clear()
         self._injections.restart()
         self._reductions.restart()
         if count:

@@ -24,7 +24,7 @@ def _warmup(args: argparse.Namespace) -> int:
     import os
     import time
 
-    from controller import kernels
+    from controller import eskf, kernels
     from controller.cascade import CascadeController
     from controller.model import vehicle_model_from_sim
     from sim.vehicle import load_vehicle
@@ -37,9 +37,12 @@ def _warmup(args: argparse.Namespace) -> int:
     t1 = time.perf_counter()
     CascadeController(vehicle_model_from_sim(load_vehicle("paper")), "ftfosmc", 1e-3, kernel="numba")
     t2 = time.perf_counter()
+    eskf.warmup()
+    t3 = time.perf_counter()
     where = os.environ.get("NUMBA_CACHE_DIR") or "beside the modules (__pycache__)"
     print(f"fractional bank kernels: {t1 - t0:.2f} s ({', '.join(spent) or 'already loaded'})")
     print(f"FTFOSMC cascade kernel: {t2 - t1:.2f} s")
+    print(f"ESKF kernels: {t3 - t2:.2f} s")
     print(f"numba cache: {where}")
     return 0
 

@@ -231,7 +231,7 @@ def bandwidth_report(controller: CascadeController) -> dict:
             "rotor_time_constant_s": controller.model.rotor_time_constant_s}  # fmt: skip
 
 
-def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
+def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel: str = "python"):
     home = scenario.plant.home
     sh = max(profile.gps.horizontal_noise_m, 0.01)
     sv = max(profile.gps.vertical_noise_m, 0.01)
@@ -250,7 +250,7 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf"):
     return EskfEstimator(cfg, gyro_noise_density=imu.gyro_noise_density,
                          gyro_bias_random_walk=imu.gyro_bias_random_walk,
                          accel_noise_density=imu.accel_noise_density,
-                         accel_bias_random_walk=imu.accel_bias_random_walk)  # fmt: skip
+                         accel_bias_random_walk=imu.accel_bias_random_walk, kernel=kernel)  # fmt: skip
 
 
 def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None = None,
@@ -294,7 +294,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
         if noise is not None and not sensors:
             profile = replace(profile, noise=noise)
         suite = SensorSuite(profile, scenario.plant.vehicle.gravity_m_s2, scenario.plant.home, scenario.plant.seed)
-        est = make_estimator(scenario, profile, estimator)
+        est = make_estimator(scenario, profile, estimator, cfg.kernel)
         for name in ("est_position", "est_velocity", "est_euler", "velocity"):
             setattr(rec, name, np.empty((n, 3)))
         rec.quaternion = np.empty((n, 4))

@@ -87,7 +87,7 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
         return controller, make_director(sc, controller, cfg)
 
     controller, director = flight(scenario.plant.rate_hz)
-    est = make_estimator(scenario, scenario.plant.sensors, estimator)
+    est = make_estimator(scenario, scenario.plant.sensors, estimator, cfg.kernel)
     ccfg = CompanionConfig(mode=mode, profile=profile, duration_s=scenario.duration_s, rate_hz=scenario.plant.rate_hz,
                            board_rate_p=tuple(board_rate_p), lockstep=lockstep, rt_priority=rt_priority,
                            rt_cpu=rt_cpu, rt_lock_memory=rt_lock_memory)  # fmt: skip

@@ -307,7 +307,8 @@ def test_a_source_that_stamps_gps_on_sending_is_told_its_delay(monkeypatch):
     import hil.runner
 
     make = hil.runner.make_estimator
-    monkeypatch.setattr(hil.runner, "make_estimator", lambda sc, prof, kind="eskf": make(sc, rtk, kind))
+    monkeypatch.setattr(hil.runner, "make_estimator",
+                        lambda sc, prof, kind="eskf", kernel="python": make(sc, rtk, kind, kernel))
     untold, _ = _tracking(scenario, arrival)  # the filter believes the stamps
     assert np.max(untold) > 1.5 * np.max(told), (untold, told)
 

@@ -1,12 +1,13 @@
 """Benchmark: estimator cost per update and attitude accuracy, side by side with ahrs 0.4.
 
-    python tools/bench_estimator.py [--seconds 30] [--profile rtk]
+    python tools/bench_estimator.py [--seconds 30] [--profile rtk] [--gps-delay S]
 
 One sensor stream is recorded from a flight of the paper's square (true state in the
 loop, rigid-body plant, the profile's noise and a constant gyro bias of
 (0.01, −0.02, 0.008) rad/s FRD, as a real board has), then replayed into each filter:
 
-* this project's ESKF (IMU, GPS, baro, magnetometer) and Mahony variant;
+* this project's ESKF (IMU, GPS, baro, magnetometer), its numpy reference and its compiled
+  kernels (:mod:`controller.eskf_kernels`), and the Mahony variant;
 * ahrs 0.4 ``Madgwick.updateIMU``, ``Mahony.updateIMU`` and ``EKF.update`` (gyro +
   accelerometer, all three), fed body FLU data (z up, reads +g at rest).
 
@@ -40,9 +41,11 @@ from sim.vehicle import load_vehicle
 BIAS_FRD = (0.01, -0.02, 0.008)
 
 
-def record(seconds: float, profile_name: str):
+def record(seconds: float, profile_name: str, gps_delay_s: float | None = None):
     vehicle = load_vehicle("paper")
     prof = load_sensor_profile(profile_name)
+    if gps_delay_s is not None:
+        prof = replace(prof, gps=replace(prof.gps, delay_s=gps_delay_s))
     prof = replace(prof, imu=replace(prof.imu, gyro_bias_initial=BIAS_FRD))
     home = Home()
     suite = SensorSuite(prof, vehicle.gravity_m_s2, home, seed=3)
@@ -74,7 +77,8 @@ def tilt_deg(a, b) -> float:
 def run_ours(cls, stream, prof, home):
     cfg = EstimatorConfig(home_lat_deg=home.lat_deg, home_lon_deg=home.lon_deg, home_alt_m=home.alt_m,
                           gps_pos_sigma_m=(prof.gps.horizontal_noise_m, prof.gps.vertical_noise_m),
-                          gps_vel_sigma_m_s=prof.gps.velocity_noise_m_s)  # fmt: skip
+                          gps_vel_sigma_m_s=prof.gps.velocity_noise_m_s,
+                          history_s=max(0.5, prof.gps.delay_s + 0.3))  # fmt: skip
     est = cls(cfg)
     cost = {"imu": [], "gps": [], "baro": []}
     tilt, full = [], []
@@ -165,14 +169,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--profile", default="rtk")
+    parser.add_argument("--gps-delay", type=float, help="s: the GPS's delay (default: the profile's)")
     args = parser.parse_args()
-    stream, prof, home = record(args.seconds, args.profile)
+    stream, prof, home = record(args.seconds, args.profile, args.gps_delay)
     print(f"machine: {platform.machine()}, CPython {platform.python_version()}; {args.seconds:.0f} s of the square, "
           f"profile {args.profile}, gyro bias {BIAS_FRD} rad/s")  # fmt: skip
     print("\n| filter | µs per IMU update (median) | (mean) | µs per GPS | µs per baro | tilt RMSE (deg) "
           "| attitude RMSE (deg) |")  # fmt: skip
     print("|---|---:|---:|---:|---:|---:|---:|")
-    for name, cls in (("ESKF (this project)", EskfEstimator), ("Mahony + KF (this project)", MahonyEstimator)):
+    filters = (("ESKF (this project), Python/numpy reference", EskfEstimator),
+               ("ESKF (this project), compiled (numba)", lambda cfg: EskfEstimator(cfg, kernel="numba")),
+               ("Mahony + KF (this project)", MahonyEstimator))
+    for name, cls in filters:
         cost, tilt, full, _ = run_ours(cls, stream, prof, home)
         med = {k: statistics.median(v) if v else float("nan") for k, v in cost.items()}
         rms_t = math.sqrt(np.mean(np.square(tilt)))
