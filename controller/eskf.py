@@ -680,10 +680,15 @@ class EskfEstimator(SampleFrontEnd):
 
     # -- output -------------------------------------------------------------------------
     def state(self) -> StateEstimate:
-        self.health.diverged = not (np.isfinite(self.P).all() and float(np.trace(self.P[0:3, 0:3])) < 1e6
-                                    and all(math.isfinite(v) for v in (*self.p, *self.v, *self.q)))  # fmt: skip
+        # Every step: one sum finds a NaN or an infinity anywhere in P (or in the state), cheaper than
+        # an element-wise test; a sum that overflows is a diverged filter too.
+        P, p, v, q = self.P, self.p, self.v, self.q
+        d = P.diagonal()
+        self.health.diverged = not (math.isfinite(float(P.sum())) and float(d[0] + d[1] + d[2]) < 1e6
+                                    and math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2] + q[0] + q[1] + q[2]
+                                                      + q[3]))  # fmt: skip
         return StateEstimate(tuple(self.p_out), tuple(self.v_out), self.euler(), self.rate, self.accel)
 
     def position_sigma_m(self) -> tuple[float, float, float]:
-        d = np.diag(self.P)[0:3]
-        return tuple(float(math.sqrt(max(v, 0.0))) for v in d)  # type: ignore[return-value]
+        a, b, c = self.P.diagonal()[0:3].tolist()
+        return (math.sqrt(a if a > 0.0 else 0.0), math.sqrt(b if b > 0.0 else 0.0), math.sqrt(c if c > 0.0 else 0.0))

@@ -337,3 +337,25 @@ def test_a_fast_late_gps_keeps_the_covariance_positive_after_the_first_fix():
     sigma = log["sigma_pos"][log["t"] > 2.5]
     assert np.min(sigma) > 0.02
     assert np.all(np.linalg.eigvalsh(est.P) > -1e-9)
+
+
+@pytest.mark.parametrize("spoil", ["nan in P", "inf in P", "huge position variance", "nan position", "inf velocity",
+                                   "nan attitude"])  # fmt: skip
+def test_a_diverged_filter_is_flagged_by_its_state(spoil):
+    est = EskfEstimator(_config(load_sensor_profile("rtk")))
+    est.state()
+    assert not est.health.diverged
+    if spoil == "nan in P":
+        est.P[7, 11] = math.nan
+    elif spoil == "inf in P":
+        est.P[13, 13] = math.inf
+    elif spoil == "huge position variance":
+        est.P[1, 1] = 2e6
+    elif spoil == "nan position":
+        est.p[2] = math.nan
+    elif spoil == "inf velocity":
+        est.v[0] = -math.inf
+    else:
+        est.q = (math.nan, 0.0, 0.0, 1.0)
+    est.state()
+    assert est.health.diverged
