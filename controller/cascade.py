@@ -15,8 +15,13 @@ Pure: ``step(state, reference)`` once per control period, no clock, no I/O.
   to ``max_tilt_rad`` with vertical priority: (Γx, Γy) is scaled down to fit, and the
   position law is told (its switching integrals stop growing into the limit).
 * φd and θd have no closed-form rates: a critically damped second-order filter
-  (natural frequency ``attitude_filter_hz``, default 20 Hz) gives the filtered
-  reference and its first two derivatives, which are what the attitude loop tracks.
+  (natural frequency ``attitude_filter_hz``, default 15 Hz) gives the filtered
+  reference and its first two derivatives, which are what the attitude loop tracks. Its
+  second derivative is ω²(u − x) − 2ω ẋ: the position law's chatter reaches the attitude law
+  through ω². At 20 Hz the 1 kHz square burst into a 14 Hz outer-loop limit cycle on 4 seeds
+  of 24 (z RMSE 14–37 mm against 8–12); at 15 Hz on none of 29, and 250 Hz tracking was the
+  same or 0.1 mm better on 12 seeds of 12; at 10 Hz one of 5 burst and at 7 Hz the lag
+  destabilised the loop (measured, ESKF-fed rtk, the paper square).
 * Inner loop: φ, θ, ψ with ``b = 1/I`` and ``F`` from Eq. 1 (Euler rates from the
   body rates; Ω_r from the last rotor command). Moments are limited to what one axis
   can have at the hover collective. **[choice]** Its gains are the position gains
@@ -146,15 +151,17 @@ class CascadeController:
         position_gains=None,
         attitude_gains=None,
         max_tilt_rad: float = math.radians(35.0),
-        attitude_filter_hz: float = 20.0,
+        attitude_filter_hz: float = 15.0,
         land_height_m: float = 0.03,
         attitude_speedup: float = 3.0,
         position_scale: float = 1.0,
         min_thrust_fraction: float = 0.2,
         tilt_floor_fraction: float = 0.5,
         kernel: str = "python",
+        measured_accel: bool = False,
     ) -> None:
         self.land_height_m = land_height_m
+        self.measured_accel = measured_accel  # the position law's ë from state.accel_m_s2 (config.py)
         self.landed = False
         self.model = model
         self.law_name = law
@@ -262,7 +269,8 @@ class CascadeController:
                    attitude_filter_hz=cfg.attitude_filter_hz, land_height_m=cfg.land_height_m,
                    attitude_speedup=k_att, position_scale=s_pos,
                    min_thrust_fraction=cfg.min_thrust_fraction,
-                   tilt_floor_fraction=cfg.tilt_floor_fraction, kernel=cfg.kernel)  # fmt: skip
+                   tilt_floor_fraction=cfg.tilt_floor_fraction, kernel=cfg.kernel,
+                   measured_accel=cfg.measured_accel)  # fmt: skip
 
     def hold(self, thrust_n: float, ref: ReferenceSample) -> ControlOutput:
         """On the ground (spool-up, take-off ramp): ``thrust_n`` with zero moments, every law
@@ -279,7 +287,7 @@ class CascadeController:
     def _step_kernel(self, state: StateEstimate, ref: ReferenceSample) -> ControlOutput:
         """The same step in one compiled call (:func:`controller.kernels.cascade_step`)."""
         x, st, out = self._kin, self._kst, self._kout
-        acc = state.accel_m_s2
+        acc = state.accel_m_s2 if self.measured_accel else None
         x[:] = (*state.position_m, *state.velocity_m_s, *state.euler_rad, *state.body_rate_rad_s, *ref.position_m,
                 *ref.velocity_m_s, *ref.accel_m_s2, ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_accel_rad_s2,
                 *(acc if acc is not None else (0.0, 0.0, 0.0)), 0.0 if acc is None else 1.0)  # fmt: skip
@@ -403,7 +411,7 @@ class CascadeController:
         e_pos = [px - pd[0], py - pd[1], pz - pd[2]]
         de_pos = [vx - vd[0], vy - vd[1], vz - vd[2]]
         f_pos = [j[8] * vx, j[9] * vy, j[10] * vz]
-        acc = state.accel_m_s2
+        acc = state.accel_m_s2 if self.measured_accel else None
         dde_pos = None if acc is None else [acc[0] - ad[0], acc[1] - ad[1], acc[2] - ad[2]]
         outer = self.position_law.step(e_pos, de_pos, ad, f_pos, self._b_pos, self._pos_lo, self._pos_hi,
                                        dde=dde_pos)  # fmt: skip

@@ -110,7 +110,13 @@ class ControllerConfig:
     max_tilt_deg: float = 35.0
     min_thrust_fraction: float = 0.2  # the least collective the position loop may ask, of the weight
     tilt_floor_fraction: float = 0.5  # attitude targets as if the vertical demand were at least this (of g)
-    attitude_filter_hz: float = 20.0
+    attitude_filter_hz: float = 15.0  # the attitude reference filter (cascade.py: why not 20)
+    # The position law's ë from the accelerometer (True) or differenced from the velocity error, as
+    # the attitude law's (False, the default): the measured one closes a loop through the attitude
+    # loop (tilt demand → attitude → g·tilt → σ) that burst into a 14 Hz limit cycle at 1 kHz
+    # (z RMSE 27 mm against 12 on a seed; 3 of 49 noise-free flights a millisecond apart), and at
+    # 250 Hz it was 1-5 % worse on every case of tools/robust_flight.py (measured).
+    measured_accel: bool = False
     land_height_m: float = 0.03
     land_speed_m_s: float = 0.4
     landing_timeout_s: float = 30.0

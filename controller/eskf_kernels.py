@@ -1,14 +1,12 @@
-"""The ESKF's matrix work compiled (numba): the covariance step, the Kalman update and the
-delayed-fusion update over the buffered covariances (:mod:`controller.eskf`).
+"""The ESKF's matrix work compiled (numba): the covariance step and the Kalman update
+(:mod:`controller.eskf`).
 
 Each kernel does what one method of :class:`controller.eskf.EskfEstimator` does with numpy
 (``kernel = "python"``, the reference the tests hold these to), on the same float64 arrays:
 
 * :func:`covariance_step` — Φ from the batch's Σ f dt, Σ ω dt, Σ dt and the rotation, then
   ``P ← Φ P Φᵀ + Q dt`` symmetrised (``_propagate_covariance``);
-* :func:`correct` — a χ²-gated update with an explicit H of 1 or 3 rows (``_correct``);
-* :func:`correct_delayed` — the update of a measurement valid in the past: the buffered
-  covariances after it and the present one take it (``_correct_delayed``).
+* :func:`correct` — a χ²-gated update with an explicit H of 1 or 3 rows (``_correct``).
 
 Φ is the identity plus a few blocks (35 non-zeros of 196): the products skip its zeros, and so
 sum in another order than numpy's BLAS: each result differs from the reference by rounding
@@ -63,37 +61,6 @@ def _phi_left(phi, a, out):
             if f != 0.0:
                 for j in range(k):
                     out[i, j] += f * a[m, j]
-
-
-@_jit
-def _phi_left_eskf(phi, a, out):
-    """out = Φ a for this filter's Φ (the identity, ∂p/∂v, ∂v/∂θ, ∂v/∂a_z, ∂θ/∂θ, ∂θ/∂b: the
-    blocks :func:`covariance_step` writes), its 35 non-zeros in index order."""
-    k = a.shape[1]
-    for j in range(k):
-        for i in range(3):
-            out[i, j] = a[i, j] + phi[i, 3 + i] * a[3 + i, j]
-            out[3 + i, j] = (a[3 + i, j] + phi[3 + i, 6] * a[6, j] + phi[3 + i, 7] * a[7, j]
-                             + phi[3 + i, 8] * a[8, j] + phi[3 + i, 13] * a[13, j])
-            out[6 + i, j] = (phi[6 + i, 6] * a[6, j] + phi[6 + i, 7] * a[7, j] + phi[6 + i, 8] * a[8, j]
-                             + phi[6 + i, 9 + i] * a[9 + i, j])
-        for i in range(9, 14):
-            out[i, j] = a[i, j]
-
-
-@_jit
-def past_index(ring_t, start, count, t):
-    """The logical index of the last buffered step at or before ``t`` that has a later one, or
-    −1 (``t`` before the first, or at or after the last): see ``_past_covariance``."""
-    if count == 0:
-        return -1
-    cap = ring_t.shape[0]
-    if t < ring_t[start] - 1e-9 or t >= ring_t[(start + count - 1) % cap] - 1e-9:
-        return -1
-    for j in range(count - 2, -1, -1):
-        if ring_t[(start + j) % cap] <= t + 1e-9:
-            return j
-    return -1
 
 
 @_jit
@@ -221,94 +188,3 @@ def _mat(a, b):
     return out
 
 
-@_jit
-def _reduce_symmetric(p, k, c):
-    """p ← sym(p − k cᵀ) in place: each (i, j) pair from both old values, as the reference's
-    ``P − K Cᵀ`` followed by ``(P + Pᵀ)/2`` computes it."""
-    n, m = k.shape
-    for i in range(n):
-        s = 0.0
-        for a in range(m):
-            s += k[i, a] * c[i, a]
-        p[i, i] = ((p[i, i] - s) + (p[i, i] - s)) * 0.5
-        for j in range(i + 1, n):
-            s_ij = 0.0
-            s_ji = 0.0
-            for a in range(m):
-                s_ij += k[i, a] * c[j, a]
-                s_ji += k[j, a] * c[i, a]
-            v = ((p[i, j] - s_ij) + (p[j, i] - s_ji)) * 0.5
-            p[i, j] = v
-            p[j, i] = v
-
-
-@_jit
-def correct_delayed(P, p_v, ring_phi, ring_P, later, row0, innovation, r_diag, gate2, inhibited):
-    """A measurement of δx[row0 : row0 + 3] valid when the covariance was ``p_v``: gated on
-    ``p_v``; the buffered covariances ``ring_P[later]`` (oldest first, the newest last) take the
-    correction with the gain carried to each through their Φ, and the present P with the
-    newest's. (The reference carries the present's with M = Π Φ multiplied out first, the same
-    product in another order: equal up to rounding, and M's 13 matrix products are saved.)
-    Returns ``(accepted, P_new, p_v_new, dx_present, dx_past)``; ``ring_P`` is written in place."""
-    n = P.shape[0]
-    m = innovation.shape[0]
-    P = P.copy()  # the present P may be a view of the newest buffered one, which the loop rewrites
-    ph_v = np.empty((n, m))
-    for i in range(n):
-        for j in range(m):
-            ph_v[i, j] = p_v[i, row0 + j]
-    s_mat = np.empty((m, m))
-    for a in range(m):
-        for b in range(m):
-            s_mat[a, b] = p_v[row0 + a, row0 + b]
-        s_mat[a, a] += r_diag[a]
-    s_inv = _inverse_spd(s_mat)
-    chi2 = 0.0
-    for a in range(m):
-        row = 0.0
-        for b in range(m):
-            row += innovation[b] * s_inv[b, a]
-        chi2 += row * innovation[a]
-    if chi2 > gate2 * m:
-        return False, P, p_v, np.zeros(n), np.zeros(n)
-    k_v = _mat(ph_v, s_inv)
-    cross = ph_v.copy()
-    nxt = np.empty((n, m))
-    for e in later:
-        _phi_left_eskf(ring_phi[e], cross, nxt)
-        cross, nxt = nxt, cross
-        kj = _mat(cross, s_inv)
-        for i in range(n):
-            if inhibited[i]:
-                for j in range(m):
-                    kj[i, j] = 0.0
-        _reduce_symmetric(ring_P[e], kj, cross)
-    k = _mat(cross, s_inv)
-    for i in range(n):
-        if inhibited[i]:
-            for j in range(m):
-                k[i, j] = 0.0
-                k_v[i, j] = 0.0
-    p_new = np.empty((n, n))
-    pv_new = np.empty((n, n))
-    for i in range(n):
-        for j in range(n):
-            s = 0.0
-            sv = 0.0
-            for a in range(m):
-                s += k[i, a] * cross[j, a]
-                sv += k_v[i, a] * ph_v[j, a]
-            p_new[i, j] = P[i, j] - s
-            pv_new[i, j] = p_v[i, j] - sv
-    _symmetrise(p_new)
-    dx = np.zeros(n)
-    dx_v = np.zeros(n)
-    for i in range(n):
-        s = 0.0
-        sv = 0.0
-        for j in range(m):
-            s += k[i, j] * innovation[j]
-            sv += k_v[i, j] * innovation[j]
-        dx[i] = s
-        dx_v[i] = sv
-    return True, p_new, pv_new, dx, dx_v

@@ -60,8 +60,11 @@ from controller.cascade import StateEstimate
 WGS84_A_M = 6378137.0
 WGS84_E2 = 6.69437999014e-3
 ACCEL_LIMIT_M_S2 = 16 * 9.80665
-#: A reading this close to the range is clipped (a touchdown's impact is one): not a measurement.
+#: A reading this close to the range is clipped (a touchdown's impact is one): the acceleration
+#: was at least this, by how much more is unknown.
 ACCEL_CLIP_M_S2 = 0.999 * ACCEL_LIMIT_M_S2
+#: Beyond the range a real accelerometer cannot read: bad data, refused.
+ACCEL_REJECT_M_S2 = 1.001 * ACCEL_LIMIT_M_S2
 GYRO_LIMIT_RAD_S = 35.0
 
 
@@ -86,7 +89,11 @@ class EstimatorConfig:
     gps_vel_sigma_m_s: float = 0.02
     baro_sigma_m: float = 0.15
     gate_sigma: float = 5.0  # innovation gate, in standard deviations
-    history_s: float = 0.5  # longest GPS delay handled
+    history_s: float = 0.5  # longest GPS delay handled (the complementary filter's state history)
+    # The ESKF's fusion horizon: it runs this far behind the newest IMU sample, so that every
+    # measurement arrives before the filter reaches its time of validity (the longest delay of a
+    # source, plus a margin); the output predictor carries its state to the present.
+    fusion_horizon_s: float = 0.06
     # How long before its stamp a GPS fix was valid: 0 for a source that stamps the time of
     # validity (the bundled board), the receiver's delay for one that stamps on sending (jMAVSim).
     gps_stamp_delay_s: float = 0.0
@@ -106,6 +113,7 @@ class EstimatorHealth:
     attitude_initialised: bool = False
     diverged: bool = False
     rejected: dict = field(default_factory=dict)
+    clipped: int = 0  # IMU samples with an accelerometer axis at its range (integrated, covariance widened)
     gated: dict = field(default_factory=lambda: {"gps_position": 0, "gps_velocity": 0, "baro": 0})
     fused: dict = field(default_factory=lambda: {"imu": 0, "gps": 0, "baro": 0})
 
@@ -156,6 +164,10 @@ class SampleFrontEnd:
     ``update_imu``, ``_fuse_gps(t, position_nwu, velocity_nwu)``,
     ``_fuse_baro(t, altitude_m)``, ``position_z()`` and ``state()``.
     """
+
+    #: Whether a measurement counts as fused when it arrives (its update is then made at once);
+    #: a filter that fuses later (the ESKF's delayed horizon) counts it then, itself.
+    COUNTS_AT_ARRIVAL = True
 
     def __init__(self, config: EstimatorConfig | None = None) -> None:
         self.cfg = config or EstimatorConfig()
@@ -223,11 +235,12 @@ class SampleFrontEnd:
             self.health.reject("non_finite")
             return None
         lim = ACCEL_CLIP_M_S2
-        if not (-lim < ax < lim and -lim < ay < lim and -lim < az < lim):
-            self.health.reject("accel_out_of_range")
-            if math.isfinite(self._last["imu"]):
-                self._accel_clipped(min(t - self._last["imu"], 0.1))
-            return None
+        clipped = not (-lim < ax < lim and -lim < ay < lim and -lim < az < lim)
+        if clipped:
+            lim = ACCEL_REJECT_M_S2
+            if not (-lim <= ax <= lim and -lim <= ay <= lim and -lim <= az <= lim):
+                self.health.reject("accel_out_of_range")
+                return None
         lim = GYRO_LIMIT_RAD_S
         if not (-lim <= gx <= lim and -lim <= gy <= lim and -lim <= gz <= lim):
             self.health.reject("gyro_out_of_range")
@@ -243,6 +256,13 @@ class SampleFrontEnd:
             mx, my, mz = m_frd
             if math.isfinite(mx + my + mz):
                 mag = (mx, -my, -mz)
+        if clipped and math.isfinite(prev):
+            # A saturated reading (the sensor's range, as a real one reports an impact): integrated
+            # as read — it is the least the acceleration was — and the filter told how much
+            # velocity change it may have missed (``_accel_clipped``). Dropping the sample, as this
+            # did before, lost the whole impulse: a touchdown's 0.67 m/s (measured).
+            self.health.clipped += 1
+            self._accel_clipped(t, min(t - prev, 0.1))
         last["imu"] = t
         h = self.health
         h.imu_fresh = True
@@ -255,9 +275,9 @@ class SampleFrontEnd:
         # A gap: integrate no further than 0.1 s at once.
         return t, (dt if dt < 0.1 else 0.1), ax, -ay, -az, gx, -gy, -gz, mag
 
-    def _accel_clipped(self, dt: float) -> None:
-        """A clipped (or out-of-range) accelerometer sample was dropped: ``dt`` s of specific
-        force are unknown. Nothing here; the ESKF widens its velocity covariance."""
+    def _accel_clipped(self, t: float, dt: float) -> None:
+        """The accelerometer sample at ``t`` was at its range: over its ``dt`` s the specific force
+        was larger by an unknown amount. Nothing here; the ESKF widens its velocity covariance."""
 
     def finish_cycle(self) -> None:
         """Work deferred off the control path (see :attr:`defer_covariance` in the ESKF); a no-op here."""
@@ -284,7 +304,7 @@ class SampleFrontEnd:
         east = math.radians(sample.lon_deg - lon0) * r_e
         self.health.gps_fresh = True
         fused = self._fuse_gps(t, (north, -east, sample.alt_m - alt0), (vel[0], -vel[1], -vel[2]))
-        if fused:
+        if fused and self.COUNTS_AT_ARRIVAL:
             self.health.fused["gps"] += 1
         return fused
 
@@ -315,7 +335,7 @@ class SampleFrontEnd:
             return False
         self.health.baro_fresh = True
         ok = self._fuse_baro(t, alt - self._baro_offset)
-        if ok:
+        if ok and self.COUNTS_AT_ARRIVAL:
             self.health.fused["baro"] += 1
         return ok
 

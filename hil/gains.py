@@ -59,6 +59,8 @@ def parse_controller_config(root: Section, base: ControllerConfig | None = None)
             kw[name] = root.string("kernel", choices=("python", "numba"))
         elif name == "bandwidth":
             kw[name] = root.string("bandwidth", choices=("auto", "fixed"))
+        elif name == "measured_accel":
+            kw[name] = root.boolean(name)
         elif name == "max_tilt_deg":
             kw[name] = root.number(name, gt=0.0, lt=80.0)
         else:

@@ -243,6 +243,11 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel
         baro_sigma_m=max(profile.baro.noise_pa / 12.0, 0.05),
         gps_stamp_delay_s=profile.gps.stamp_delay_s,
         history_s=max(0.5, profile.gps.delay_s + 0.3),
+        # The ESKF runs behind the newest IMU sample by the GPS's delay and 1.5 loop steps (a fix
+        # arrives with the first step after its delay has passed). Each step more costs accuracy:
+        # the output predictor dead-reckons over the horizon (hover RMSE +7 % at 63 ms against the
+        # earlier present-time filter's, +20 % at 200 ms; measured on a 5 m step at 250 Hz).
+        fusion_horizon_s=profile.gps.delay_s + 1.5 / scenario.plant.rate_hz,
     )  # fmt: skip
     if kind == "mahony":
         return MahonyEstimator(cfg)

@@ -35,6 +35,7 @@ def fly_open_loop(profile, reference, seconds, estimator_cls=EskfEstimator, conf
     suite = SensorSuite(profile, vehicle.gravity_m_s2, HOME, seed=1)
     est = estimator_cls(_config(profile, **(config_kw or {})))
     log = {"att": [], "pos": [], "vel": [], "t": [], "bias": [], "yaw": [], "filter_pos": [], "sigma_pos": []}
+    truths = {}
     for _ in range(int(seconds * 1000)):
         truth = plant.truth()
         for sample in suite.update(truth):
@@ -50,8 +51,9 @@ def fly_open_loop(profile, reference, seconds, estimator_cls=EskfEstimator, conf
         log["yaw"].append((state.euler_rad[2] - truth.euler_rad[2] + math.pi) % (2 * math.pi) - math.pi)
         log["t"].append(truth.time_s)
         log["bias"].append(list(est.bias))
-        if isinstance(est, EskfEstimator):
-            log["filter_pos"].append(np.subtract(est.p, truth.position_m))
+        if isinstance(est, EskfEstimator):  # the filter runs at its fusion horizon: the truth then
+            truths[truth.time_s] = truth.position_m
+            log["filter_pos"].append(np.subtract(est.p, truths.get(est.t_filter, truth.position_m)))
             log["sigma_pos"].append(est.position_sigma_m())
         out = controller.step(StateEstimate(truth.position_m, truth.velocity_m_s, truth.euler_rad,
                                             truth.body_rate_rad_s), reference.sample(truth.time_s))  # fmt: skip
@@ -88,16 +90,27 @@ def test_the_position_error_is_what_the_filters_own_covariance_says():
     assert np.all(sigma > 0.004)  # 2 cm GPS at 10 Hz with this IMU: about 6 mm per axis
 
 
-def test_a_clipped_accelerometer_sample_is_dropped_and_widens_the_velocity_covariance():
-    est = EskfEstimator(_config(load_sensor_profile("rtk")))
+def test_a_clipped_accelerometer_sample_is_integrated_and_widens_the_velocity_covariance():
+    """A touchdown's impact at the accelerometer's range (16 g) against a twin that read 0.2 % less
+    (under the clip threshold): both integrate it — the velocity takes the impulse, as the plant's
+    touchdown does — and once the fusion horizon has passed it the clipped one's velocity variance
+    is wider by (2 × 16 g × dt)². Beyond the range a reading is refused (another test)."""
+    est, twin = (EskfEstimator(_config(load_sensor_profile("rtk"))) for _ in range(2))
     g = 9.80665
-    for k in range(200):
-        est.update(ImuSample(k * 1e-3, (0.0, 0.0, -g), (0.0, 0.0, 0.0), None))
-    v, p_vv = list(est.v), np.diag(est.P)[3:6].copy()
-    assert not est.update(ImuSample(0.2, (0.0, 0.0, -16 * g), (0.0, 0.0, 0.0), None))  # a touchdown's impact
-    assert est.health.rejected == {"accel_out_of_range": 1}
-    assert est.v == v
-    np.testing.assert_allclose(np.diag(est.P)[3:6] - p_vv, (2 * 16 * g * 1e-3) ** 2, rtol=1e-9)
+    for k in range(400):
+        s = ImuSample(k * 1e-3, (0.0, 0.0, -g), (0.0, 0.0, 0.0), None)
+        if k == 200:
+            assert est.update(replace(s, accel_frd_m_s2=(0.0, 0.0, -16 * g)))
+            assert twin.update(replace(s, accel_frd_m_s2=(0.0, 0.0, -0.998 * 16 * g)))
+            continue
+        est.update(s)
+        twin.update(s)
+        if k == 201:
+            assert np.array_equal(est.P, twin.P)  # the horizon (60 ms) has not reached it yet
+    assert est.health.clipped == 1 and twin.health.clipped == 0 and not est.health.rejected
+    assert est.v_out[2] == pytest.approx(15 * g * 1e-3, rel=0.01)  # the impulse, in the output at once
+    assert est.v[2] == pytest.approx(twin.v[2], rel=0.003)
+    np.testing.assert_allclose(np.diag(est.P)[3:6] - np.diag(twin.P)[3:6], (2 * 16 * g * 1e-3) ** 2, rtol=1e-4)
 
 
 def test_standard_gps_position_is_clearly_below_the_gps_noise():
@@ -170,7 +183,11 @@ def test_a_barometer_offset_is_estimated_and_leaves_the_altitude_on_gps():
 
     est, log = fly_open_loop(prof, hover((0.0, 0.0, 1.0), 0.5), 30.0, sample_map=shifted)
     late = log["t"] > 20.0
-    assert est.baro_bias == pytest.approx(offset_m, abs=0.04)
+    # What the filter believes the barometer reads at z = 0 (the front end's offset plus the bias
+    # state) is the home altitude plus the shift: how it splits between them depends on the
+    # altitude the offset was taken against (1 cm apart between filter designs, measured).
+    assert est._baro_offset + est.baro_bias == pytest.approx(HOME.alt_m + offset_m, abs=0.03)  # measured 1.4 cm
+    assert est.baro_bias == pytest.approx(offset_m, abs=0.06)
     # Without the state, the baro's share of the altitude (about 1/5 against 3 cm RTK at 10 Hz)
     # would move z by about 8 cm.
     assert abs(float(np.mean(log["pos"][late, 2]))) < 0.01

@@ -41,6 +41,7 @@ def test_the_first_fix_of_a_delayed_gps_leaves_the_tilt_estimate_alone(tmp_path)
     companion = build_companion(ReplayLink(), load_scenario(tmp_path / "s.toml"), "ftfosmc", "motors", "px4-sim")
     est = companion.est
     t0 = t_fix = None
+    aligned = False
     tilt_after_fix, speed_after_fix = [], []
     for m in read_tlog(tlog):
         companion._handle(m, m._timestamp)
@@ -48,13 +49,15 @@ def test_the_first_fix_of_a_delayed_gps_leaves_the_tilt_estimate_alone(tmp_path)
             t_fix = m.time_usec * 1e-6
         if m.get_type() == "HIL_SENSOR":
             t0 = t0 or m.time_usec * 1e-6
-            if t_fix is not None:
+            if aligned:  # the filter has reached the fix at its horizon, and the output has followed
                 s = est.state()
                 tilt_after_fix.append(math.degrees(math.acos(math.cos(s.euler_rad[0]) * math.cos(s.euler_rad[1]))))
                 speed_after_fix.append(float(np.linalg.norm(s.velocity_m_s)))
+            aligned = t_fix is not None and est.health.fused["gps"] > 0
     assert t_fix is not None and t_fix - t0 > 9.0  # jMAVSim's cold start
     assert len(tilt_after_fix) > 500  # 2.5 s after the fix
     assert max(tilt_after_fix) < 1.0  # measured 0.5 deg; was 101 deg
     assert max(speed_after_fix) < 0.1  # on the ground; was 3.8 m/s
-    assert est.health.rejected["gps_before_history"] >= 3  # a delay's worth after the alignment
+    assert est.health.fused["gps"] > 40 and "gps_too_old" not in est.health.rejected
+    assert est.health.fused["gps_late"] == 0  # every fix before the horizon (jMAVSim's 200 ms, told)
     assert est.health.gated["gps_velocity"] == 0 and not est.health.diverged

@@ -61,21 +61,22 @@ def test_the_kernels_are_compiled_before_the_first_step():
     assert len(kernels.cascade_step.signatures) == 1  # built by the cascade's construction
 
 
-def _cascades(vehicle="paper", dt_s=1e-3):
+def _cascades(vehicle="paper", dt_s=1e-3, measured_accel=False):
     from controller.cascade import CascadeController
     from controller.model import vehicle_model_from_sim
     from sim.vehicle import load_vehicle
 
     model = vehicle_model_from_sim(load_vehicle(vehicle))
-    return [CascadeController(model, "ftfosmc", dt_s, kernel=k) for k in ("python", "numba")]
+    return [CascadeController(model, "ftfosmc", dt_s, kernel=k, measured_accel=measured_accel)
+            for k in ("python", "numba")]  # fmt: skip
 
 
 OUTPUTS = ("thrust_n", "moments_nm", "levels", "achieved", "attitude_ref_rad", "attitude_rate_ref_rad_s", "sliding",
            "errors", "virtual_accel", "valid")  # fmt: skip
 
 
-@pytest.mark.parametrize("vehicle", ["paper", "compact", "paper-linear"])
-def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle):
+@pytest.mark.parametrize("vehicle, measured_accel", [("paper", True), ("compact", False), ("paper-linear", True)])
+def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle, measured_accel):
     """Random states and references, small and large (the tilt limit, moment and mixer saturation
     with its yaw bisection, the conditional integration), with and without a measured
     acceleration, non-finite inputs and a pitch at 90° (refused and counted, nothing fed), the
@@ -84,7 +85,7 @@ def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle):
     from controller.cascade import StateEstimate
     from controller.reference import ReferenceSample
 
-    ref_c, fast_c = _cascades(vehicle)
+    ref_c, fast_c = _cascades(vehicle, measured_accel=measured_accel)
     rng = np.random.default_rng(7)
     worst = 0.0
     for k in range(6000):

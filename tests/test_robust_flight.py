@@ -114,6 +114,15 @@ def test_other_airframes_fly_scenario_2(vehicle, rate_hz):
         assert m["bandwidth"]["position_scale"] < 0.5  # the rule slowed it
     if rate_hz == 1000.0 or vehicle == "paper-linear":
         assert _settled(m)
+    # Scenario 2 touches down at ~53 s: the impact (an accelerometer sample at its range) does not
+    # throw the estimate. Measured 2.6 cm / 0.13 m/s at 250 Hz, 6.4 cm / 0.56 m/s at 1 kHz; before the
+    # delayed horizon and the integrated clip, 0.72 m and 1.75 m/s on compact at 250 Hz.
+    f = result.full_record
+    td = f.t[np.argmax((f.t > 40.0) & (f.position[:, 2] < 0.005))]
+    near = (f.t > td - 0.5) & (f.t < td + 3.0)
+    z_bound, vz_bound = (0.05, 0.3) if rate_hz == 250.0 else (0.1, 0.8)
+    assert np.abs(f.est_position[near, 2] - f.position[near, 2]).max() < z_bound
+    assert np.abs(f.est_velocity[near, 2] - f.velocity[near, 2]).max() < vz_bound
 
 
 # -- delays and lags ----------------------------------------------------------------------------
@@ -210,7 +219,10 @@ def test_large_steps_are_flown_within_the_limits(points):
     assert m["verdict"]["tilt_max_deg"] < 35.0
     rec = result.record
     assert np.all(np.abs(rec.position[-1] - np.array(points[-1][1:])) < 0.02)
-    assert np.all(np.linalg.norm(rec.position[-250:] - np.array(points[-1][1:]), axis=1) < 0.02)
+    # Settled as everywhere here: RMS over the last second within 2 cm (its largest sample is the
+    # rtk estimate's noise, 1.8–2.0 cm of 3D error at worst).
+    last_second = np.linalg.norm(rec.position[-250:] - np.array(points[-1][1:]), axis=1)
+    assert math.sqrt(np.mean(last_second**2)) < 0.02 and last_second.max() < 0.03
 
 
 # -- the verdict --------------------------------------------------------------------------------
@@ -352,6 +364,23 @@ def test_a_knock_that_flips_the_vehicle_in_flight_is_recovered_and_is_a_failure(
     result, m = _fly(_knocked(tmp_path, 1000.0), estimator="truth")
     assert not result.upsets and m["flight_ok"], m["verdict"]["reasons"]
     assert 35.0 < m["verdict"]["tilt_max_deg"] < 50.0
+
+
+def test_an_upset_is_recovered_on_the_estimate_too(tmp_path):
+    """ESKF-fed (rtk sensors): a knock of 1200 rad/s² for 0.1 s at 3 m flips the vehicle past
+    130° at up to ~30 rad/s (inside the gyro's 35 rad/s range, so the attitude estimate follows
+    it); levelled within 1.5 s on the estimate, the estimate within 5 cm of the truth throughout,
+    never below 0.8 m, back at the hover point, and reported as an upset."""
+    result, m = _fly(_knocked(tmp_path, 1200.0), estimator="eskf")
+    (upset,) = result.upsets
+    assert upset["tilt_deg"] > 120.0 and upset["resumed"] == "mission"
+    assert upset["duration_s"] < 1.5  # measured 1.07 s (truth-fed 1.02 s)
+    assert not m["flight_ok"] and m["verdict"]["reasons"][0].startswith("upset: tilt")
+    f = result.full_record
+    after = (f.t > upset["start_s"]) & (f.t < upset["start_s"] + 5.0)
+    assert np.linalg.norm(f.est_position - f.position, axis=1)[after].max() < 0.05  # measured 1.7 cm
+    assert f.position[after, 2].min() > 0.8  # measured 1.02 m
+    assert np.linalg.norm(f.position[f.t > upset["end_s"] + 4.0][0] - [0.0, 0.0, 3.0]) < 0.1
 
 
 def test_the_recovery_levels_about_the_right_axis_and_bounds_the_sideways_push():

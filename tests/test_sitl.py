@@ -61,7 +61,7 @@ def _assert_flew_the_square(m, result, tol_m=0.03):
 
 def test_lockstep_sitl_flies_the_in_process_flight_with_noise_off():
     """Same scenario, sensor noise off, 1 kHz: the lockstep two-process flight and the
-    in-process one agree. The in-process run hands the estimator the samples through the
+    in-process one agree, within what a two-step later arming does to the in-process one. The in-process run hands the estimator the samples through the
     codec (``wire=True``), as the link does; without that, HIL_GPS's 1e-7° lat/lon steps
     (1.1 cm) are the one difference (tracking 2.56 → 3.25 mm on x, measured)."""
     duration = 30.0
@@ -70,7 +70,10 @@ def test_lockstep_sitl_flies_the_in_process_flight_with_noise_off():
     ref = run_flight(sc, "ftfosmc", estimator="eskf", noise=False, wire=True).metrics()
     assert m["flight_ok"]
     sitl, inproc = _rmse(m), _rmse(ref)
-    assert np.all(np.abs(sitl / inproc - 1.0) < 0.10), (sitl, inproc)
+    # The two-process flight arms two steps later (the ARM command's acknowledgement): that alone
+    # moves these ~3 mm figures by up to ±11 % (in-process, 31 spool-ups a millisecond apart:
+    # x 2.87–3.56, y 2.71–2.99, z 3.22–3.55 mm; measured).
+    assert np.all(np.abs(sitl / inproc - 1.0) < 0.15), (sitl, inproc)
     assert m["loop"]["cycles"] > duration * 1000
     assert m["plant"]["setpoint_handling"]["late"] == 0
 
