@@ -61,9 +61,10 @@ def _assert_flew_the_square(m, result, tol_m=0.03):
 
 def test_lockstep_sitl_flies_the_in_process_flight_with_noise_off():
     """Same scenario, sensor noise off, 1 kHz: the lockstep two-process flight and the
-    in-process one agree, within what a two-step later arming does to the in-process one. The in-process run hands the estimator the samples through the
-    codec (``wire=True``), as the link does; without that, HIL_GPS's 1e-7° lat/lon steps
-    (1.1 cm) are the one difference (tracking 2.56 → 3.25 mm on x, measured)."""
+    in-process one agree, within what a two-step later arming does to the in-process one.
+    The in-process run hands the estimator the samples through the codec (``wire=True``), as
+    the link does; without that, HIL_GPS's 1e-7° lat/lon steps (1.1 cm) are the one difference
+    (tracking 2.56 → 3.25 mm on x, measured)."""
     duration = 30.0
     m, result = run_sitl(_square(1000.0, duration), "paper-2", model="rigid-body", duration=duration, noise=False)
     sc = _square(1000.0, duration)

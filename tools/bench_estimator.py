@@ -78,15 +78,22 @@ def run_ours(cls, stream, prof, home):
     cfg = EstimatorConfig(home_lat_deg=home.lat_deg, home_lon_deg=home.lon_deg, home_alt_m=home.alt_m,
                           gps_pos_sigma_m=(prof.gps.horizontal_noise_m, prof.gps.vertical_noise_m),
                           gps_vel_sigma_m_s=prof.gps.velocity_noise_m_s,
-                          history_s=max(0.5, prof.gps.delay_s + 0.3))  # fmt: skip
+                          history_s=max(0.5, prof.gps.delay_s + 0.3),
+                          fusion_horizon_s=prof.gps.delay_s + 0.0015)  # fmt: skip
     est = cls(cfg)
-    cost = {"imu": [], "gps": [], "baro": []}
+    cost = {"imu": [], "gps": [], "baro": [], "gps_fused": []}
     tilt, full = [], []
     for s, q_true in stream:
         kind = "imu" if isinstance(s, ImuSample) else "gps" if hasattr(s, "lat_deg") else "baro"
+        n_gps = est.health.fused["gps"]
         t0 = time.perf_counter()
         est.update(s)
-        cost[kind].append((time.perf_counter() - t0) * 1e6)
+        spent = (time.perf_counter() - t0) * 1e6
+        # The ESKF fuses a fix when its horizon reaches it, inside an IMU update: that update's cost
+        # is the fix's (the arrival only buffers it); a filter that fuses on arrival has it there.
+        if est.health.fused["gps"] != n_gps:
+            cost["gps_fused"].append(spent)
+        cost[kind].append(spent)
         if kind == "imu" and s.time_s > 1.0:
             qe, qt = np.array(est.q), np.array(q_true)
             tilt.append(tilt_deg(z_in_body(qe, True), z_in_body(qt, True)))
@@ -174,9 +181,9 @@ def main() -> None:
     stream, prof, home = record(args.seconds, args.profile, args.gps_delay)
     print(f"machine: {platform.machine()}, CPython {platform.python_version()}; {args.seconds:.0f} s of the square, "
           f"profile {args.profile}, gyro bias {BIAS_FRD} rad/s")  # fmt: skip
-    print("\n| filter | µs per IMU update (median) | (mean) | µs per GPS | µs per baro | tilt RMSE (deg) "
-          "| attitude RMSE (deg) |")  # fmt: skip
-    print("|---|---:|---:|---:|---:|---:|---:|")
+    print("\n| filter | µs per IMU update (median) | (mean) | (p99) | µs per GPS arrival | µs of the update that "
+          "fuses a fix | µs per baro | tilt RMSE (deg) | attitude RMSE (deg) |")  # fmt: skip
+    print("|---|---:|---:|---:|---:|---:|---:|---:|---:|")
     filters = (("ESKF (this project), Python/numpy reference", EskfEstimator),
                ("ESKF (this project), compiled (numba)", lambda cfg: EskfEstimator(cfg, kernel="numba")),
                ("Mahony + KF (this project)", MahonyEstimator))
@@ -186,11 +193,12 @@ def main() -> None:
         rms_t = math.sqrt(np.mean(np.square(tilt)))
         rms_f = math.sqrt(np.mean(np.square(full)))
         mean_imu = statistics.fmean(cost["imu"])  # with the covariance batches and magnetometer fusions
-        print(f"| {name} | {med['imu']:.1f} | {mean_imu:.1f} | {med['gps']:.1f} | {med['baro']:.1f} | {rms_t:.3f} "
-              f"| {rms_f:.3f} |")  # fmt: skip
+        p99 = float(np.percentile(cost["imu"], 99))
+        print(f"| {name} | {med['imu']:.1f} | {mean_imu:.1f} | {p99:.1f} | {med['gps']:.1f} | {med['gps_fused']:.1f} "
+              f"| {med['baro']:.1f} | {rms_t:.3f} | {rms_f:.3f} |")  # fmt: skip
     plain = run_plain_mahony(stream)
     print(f"| anchor: Mahony.updateIMU in plain floats | {statistics.median(plain):.1f} | "
-          f"{statistics.fmean(plain):.1f} | - | - | - | - |")  # fmt: skip
+          f"{statistics.fmean(plain):.1f} | - | - | - | - | - | - |")  # fmt: skip
     try:
         import ahrs  # noqa: F401
     except ImportError:
@@ -199,7 +207,7 @@ def main() -> None:
     for name in ("Madgwick", "Mahony", "EKF"):
         costs, tilt = run_ahrs(name, stream)
         rms = math.sqrt(np.mean(np.square(tilt)))
-        print(f"| ahrs 0.4 {name} | {statistics.median(costs):.1f} | {statistics.fmean(costs):.1f} | - | - "
+        print(f"| ahrs 0.4 {name} | {statistics.median(costs):.1f} | {statistics.fmean(costs):.1f} | - | - | - | - "
               f"| {rms:.3f} | - |")  # fmt: skip
 
 
