@@ -176,6 +176,9 @@ class Companion:
         self._last_imu_wall = None
         self._next_heartbeat_wall = 0.0
         self._first_imu_t: float | None = None
+        # Seconds from this process's start (imports, kernels warmed, link opened) to the first IMU
+        # message and to the first setpoint written (None where the OS does not say).
+        self.startup = {"first_imu_s": None, "first_setpoint_s": None}
         self._periods: list[float] = []
         if hasattr(estimator, "defer_covariance"):
             estimator.defer_covariance = True
@@ -207,6 +210,8 @@ class Companion:
 
     def _send_setpoint(self, t: float, out, rates_flu) -> None:
         cfg = self.cfg
+        if self.startup["first_setpoint_s"] is None:
+            self.startup["first_setpoint_s"] = realtime.process_age_s()
         if cfg.mode == "motors":
             armed = self.phase in ("arming", "flying")
             sp = MotorSetpoint(t, self._controls(out.levels.tolist()), armed, True)
@@ -332,6 +337,7 @@ class Companion:
         self._last_imu_wall = read_wall
         if self._first_imu_t is None:
             self._first_imu_t = t
+            self.startup["first_imu_s"] = realtime.process_age_s()
         if self._imu_timed_out:
             self._imu_timed_out = False
             self._fail("imu_recovered", t)
@@ -492,9 +498,10 @@ class Companion:
             "link": self.link.stats.as_dict(),
             "loop": self.loop.as_dict(1.0 / self.cfg.rate_hz),
             "estimator_health": {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused),
-                                 "diverged": h.diverged},  # fmt: skip
+                                 "clipped": h.clipped, "diverged": h.diverged},  # fmt: skip
             "controller_faults": self.controller.faults,
             "realtime": self.realtime,
+            "startup": dict(self.startup),
         }
 
     def record(self) -> dict:

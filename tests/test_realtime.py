@@ -51,3 +51,18 @@ def test_off_means_the_default_scheduler_and_bad_priorities_are_refused():
         realtime.apply(120, None, False)
     with pytest.raises(ValueError, match="rt_priority"):
         CompanionConfig(rt_priority=-1)
+
+
+def test_the_process_age_counts_from_the_process_start():
+    """What the companion's start-up figures (first IMU, first setpoint) are measured from: this
+    process's age from the OS, imports included — positive, growing with the wall clock."""
+    import time
+
+    from firmware_link.realtime import process_age_s
+
+    a = process_age_s()
+    if a is None:
+        pytest.skip("the OS does not give this process's start time (not Linux)")
+    time.sleep(0.05)
+    b = process_age_s()
+    assert 0.0 < a < b and b - a >= 0.04  # the clock tick is 10 ms

@@ -83,6 +83,8 @@ def test_lockstep_sitl_flies_the_in_process_flight_with_noise_off():
 def test_sitl_flies_the_paper_square(transport, mode):
     """The whole 60 s square at 250 Hz, in lockstep, over UDP loopback or a pty pair."""
     m, result = run_sitl(_square(250.0), "paper-2", model="rigid-body", rate=250.0, mode=mode, transport=transport)
+    startup = m["companion"]["startup"]  # from this (the test's) process start: only its order is asserted
+    assert 0.0 < startup["first_imu_s"] <= startup["first_setpoint_s"]
     _assert_flew_the_square(m, result)
     assert m["sitl"]["transport"] == transport and m["sitl"]["mode"] == mode
     if transport == "serial":
