@@ -54,10 +54,11 @@ corrections of a horizon step reach the output at the next sample, so deferring 
 (:attr:`defer_covariance`, the real-time loop) changes no estimate. Without the smoothing, RTK-grade
 GPS noise alone (2 cm, 2 cm/s at 10 Hz) stepped the outer loop's tilt demand at 10 Hz, the attitude
 reference filter turned the steps into acceleration spikes, and the vehicle crashed (measured).
-Measured and not kept: EKF2's integral terms on the position and velocity differences, and an
-output attitude of its own steered towards the filter with a time constant (EKF2's), each made
-the noise-free 1 kHz square burst into an attitude limit cycle in 5 of 18 and 2 of 32 runs that
-differ only by a millisecond of spool-up (z RMSE up to 103 mm against 3.1).
+Measured and not kept: EKF2's integral terms on the position and velocity differences (with
+them 5 of 18 noise-free 1 kHz squares a millisecond of spool-up apart burst into a limit cycle,
+z RMSE up to 103 mm against 3.1; 1 of 18 without), and an output attitude of its own steered
+towards the filter with a time constant (EKF2's). The bursts themselves were the controller's
+(``controller/cascade.py``, the attitude reference filter).
 
 Barometer bias: the front end's offset (mean of the first 20 samples) is itself 3 cm off
 with a 0.12 m barometer, and a real one drifts with the weather; with the baro's share of
@@ -112,6 +113,27 @@ HORIZON_MARGIN_S = 0.005
 #: Marks a dropped (clipped) accelerometer sample in the IMU buffer: its covariance widening
 #: is applied when the horizon reaches its time.
 _CLIP = "clip"
+
+
+def _propagate_pv(p: list, v: list, q, fx: float, fy: float, fz: float, gravity: float, dt: float):
+    """p, v (lists, in place) one IMU sample on with the specific force f (body) at attitude q;
+    returns the world acceleration ``a = R(q) f − g ẑ`` — by v' = v + w τ + u × τ with
+    τ = 2 u × v (u = (x, y, z), |q| = 1), cheaper than building R."""
+    qw, qx, qy, qz = q
+    tx = 2.0 * (qy * fz - qz * fy)
+    ty = 2.0 * (qz * fx - qx * fz)
+    tz = 2.0 * (qx * fy - qy * fx)
+    ax = fx + qw * tx + qy * tz - qz * ty
+    ay = fy + qw * ty + qz * tx - qx * tz
+    az = fz + qw * tz + qx * ty - qy * tx - gravity
+    hdt2 = 0.5 * dt * dt
+    p[0] += v[0] * dt + ax * hdt2
+    p[1] += v[1] * dt + ay * hdt2
+    p[2] += v[2] * dt + az * hdt2
+    v[0] += ax * dt
+    v[1] += ay * dt
+    v[2] += az * dt
+    return (ax, ay, az)
 
 
 def _qmul(a, b):
@@ -197,7 +219,6 @@ class EskfEstimator(SampleFrontEnd):
         self._cum_p = [0.0, 0.0, 0.0]  # every output correction so far (the buffered outputs lack the later ones)
         self._cum_v = [0.0, 0.0, 0.0]
         self._window = (1.0, 0.0, 0.0, 0.0)  # the gyro's rotation from the filter's time to the present
-        self._delta = (1.0, 0.0, 0.0, 0.0)
         self._pending = [0.0] * 6  # position and velocity corrections for the next output step
         self._snap_output = False  # after an alignment or reset: the output takes the whole difference
         self._out_t_prev: float | None = None
@@ -273,10 +294,10 @@ class EskfEstimator(SampleFrontEnd):
         self._imu_buf.append((t, dt, fx, fy, fz, gx, gy, gz, mag))
         if dt is None:
             self.q_filter = self.q  # the front end's initial attitude, for both
-            self._delta = (1.0, 0.0, 0.0, 0.0)
+            delta = (1.0, 0.0, 0.0, 0.0)
         else:
-            self._propagate_output(dt, fx, fy, fz, gx, gy, gz)
-        self._out_buf.append((t, tuple(self.p_out), tuple(self.v_out), self._delta, tuple(self._cum_p),
+            delta = self._propagate_output(dt, fx, fy, fz, gx, gy, gz)
+        self._out_buf.append((t, tuple(self.p_out), tuple(self.v_out), delta, tuple(self._cum_p),
                               tuple(self._cum_v)))  # fmt: skip
         if self.defer_covariance:
             self._covariance_due = True
@@ -284,42 +305,26 @@ class EskfEstimator(SampleFrontEnd):
             self._advance()
         return True
 
-    def _propagate_output(self, dt, fx, fy, fz, gx, gy, gz) -> None:
-        """The present state one sample on, with the last horizon step's corrections. The hot path
-        (every IMU sample): plain floats in locals."""
+    def _propagate_output(self, dt, fx, fy, fz, gx, gy, gz):
+        """The present state one sample on, with the last horizon step's corrections; returns the
+        sample's rotation (for the window). The hot path (every IMU sample): plain floats."""
         cp = self._pending
         po, vo = self.p_out, self.v_out
         for i in (0, 1, 2):
             po[i] += cp[i]
             vo[i] += cp[3 + i]
         self._pending = [0.0] * 6
-        fz -= self.accel_bias_z
         b = self.bias
         wx, wy, wz = gx - b[0], gy - b[1], gz - b[2]
-        qw, qx, qy, qz = self.q
-        # a = R(q) f − g ẑ, by v' = v + w τ + u × τ with τ = 2 u × v (u = (x, y, z), |q| = 1).
-        tx = 2.0 * (qy * fz - qz * fy)
-        ty = 2.0 * (qz * fx - qx * fz)
-        tz = 2.0 * (qx * fy - qy * fx)
-        ax = fx + qw * tx + qy * tz - qz * ty
-        ay = fy + qw * ty + qz * tx - qx * tz
-        az = fz + qw * tz + qx * ty - qy * tx - self._gravity
-        hdt2 = 0.5 * dt * dt
-        po[0] += vo[0] * dt + ax * hdt2
-        po[1] += vo[1] * dt + ay * hdt2
-        po[2] += vo[2] * dt + az * hdt2
-        vo[0] += ax * dt
-        vo[1] += ay * dt
-        vo[2] += az * dt
+        self.accel = _propagate_pv(po, vo, self.q, fx, fy, fz - self.accel_bias_z, self._gravity, dt)
         # The attitude: the filter's, carried to the present by the gyro over the horizon — the
         # window's rotation W, one sample's rotation δ appended here and the oldest's taken off at
         # the horizon (the product, not the output's own integral: no attitude correction lags).
         d = quat_times_exp(1.0, 0.0, 0.0, 0.0, wx * dt, wy * dt, wz * dt)
-        self._delta = d
         self._window = _qmul(self._window, d)
         self.q = _qmul(self.q_filter, self._window)
         self.rate = (wx, wy, wz)
-        self.accel = (ax, ay, az)
+        return d
 
     def _accel_clipped(self, t: float, dt: float) -> None:
         # The velocity change missed is (a − range)·dt, a beyond the range by an unknown amount:
@@ -355,22 +360,8 @@ class EskfEstimator(SampleFrontEnd):
         fz -= self.accel_bias_z
         b = self.bias
         wx, wy, wz = gx - b[0], gy - b[1], gz - b[2]
-        qw, qx, qy, qz = self.q_filter
-        tx = 2.0 * (qy * fz - qz * fy)
-        ty = 2.0 * (qz * fx - qx * fz)
-        tz = 2.0 * (qx * fy - qy * fx)
-        ax = fx + qw * tx + qy * tz - qz * ty
-        ay = fy + qw * ty + qz * tx - qx * tz
-        az = fz + qw * tz + qx * ty - qy * tx - self._gravity
-        p, v = self.p, self.v
-        hdt2 = 0.5 * dt * dt
-        p[0] += v[0] * dt + ax * hdt2
-        p[1] += v[1] * dt + ay * hdt2
-        p[2] += v[2] * dt + az * hdt2
-        v[0] += ax * dt
-        v[1] += ay * dt
-        v[2] += az * dt
-        self.q_filter = quat_times_exp(qw, qx, qy, qz, wx * dt, wy * dt, wz * dt)
+        _propagate_pv(self.p, self.v, self.q_filter, fx, fy, fz, self._gravity, dt)
+        self.q_filter = quat_times_exp(*self.q_filter, wx * dt, wy * dt, wz * dt)
         acc = self._acc  # Σ f dt, Σ ω dt, Σ dt over the covariance batch
         acc[0] += fx * dt
         acc[1] += fy * dt
@@ -482,7 +473,7 @@ class EskfEstimator(SampleFrontEnd):
             h_rows[:] = 0.0
             for j in range(rows.stop - rows.start):
                 h_rows[j, rows.start + j] = 1.0
-        ok, P, dx, _ = self._k.correct(self.P, h_rows, innovation, r_diag, self.cfg.gate_sigma**2,
+        ok, P, dx = self._k.correct(self.P, h_rows, innovation, r_diag, self.cfg.gate_sigma**2,
                                        self._inhibited_mask)  # fmt: skip
         if not ok:
             self.health.gated[gate_key] = self.health.gated.get(gate_key, 0) + 1

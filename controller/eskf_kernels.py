@@ -64,6 +64,22 @@ def _phi_left(phi, a, out):
 
 
 @_jit
+def _times_transpose(a, b):
+    """``a bᵀ``, skipping b's zeros (Φ and H are mostly zeros)."""
+    n, k = a.shape[0], b.shape[0]
+    out = np.empty((n, k))
+    for i in range(n):
+        for j in range(k):
+            s = 0.0
+            for m in range(a.shape[1]):
+                f = b[j, m]
+                if f != 0.0:
+                    s += a[i, m] * f
+            out[i, j] = s
+    return out
+
+
+@_jit
 def _symmetrise(p):
     n = p.shape[0]
     for i in range(n):
@@ -94,15 +110,7 @@ def covariance_step(P, phi, acc, rot, q_density):
     n = P.shape[0]
     t = np.empty((n, n))
     _phi_left(phi, P, t)  # Φ P
-    out = np.empty((n, n))
-    for i in range(n):  # (Φ P) Φᵀ: out[i, j] = Σ_m t[i, m] Φ[j, m]
-        for j in range(n):
-            s = 0.0
-            for m in range(n):
-                f = phi[j, m]
-                if f != 0.0:
-                    s += t[i, m] * f
-            out[i, j] = s
+    out = _times_transpose(t, phi)  # (Φ P) Φᵀ
     for i in range(n):
         out[i, i] += q_density[i] * dt
     _symmetrise(out)
@@ -112,19 +120,11 @@ def covariance_step(P, phi, acc, rot, q_density):
 @_jit
 def correct(P, H, innovation, r_diag, gate2, inhibited):
     """The χ²-gated Kalman update of P by ``innovation`` = z − H x (1 or 3 rows). Returns
-    ``(accepted, P_new, dx, reduction)``: P_new = sym(P − K Hp) with K's ``inhibited`` rows
-    zeroed; P is not written (a buffered covariance may be the same array)."""
+    ``(accepted, P_new, dx)``: P_new = sym(P − K (P Hᵀ)ᵀ) with K's ``inhibited`` rows zeroed; P
+    itself is not written."""
     n = P.shape[0]
     m = H.shape[0]
-    ph = np.zeros((n, m))  # P Hᵀ
-    for i in range(n):
-        for j in range(m):
-            s = 0.0
-            for k in range(n):
-                h = H[j, k]
-                if h != 0.0:
-                    s += P[i, k] * h
-            ph[i, j] = s
+    ph = _times_transpose(P, H)  # P Hᵀ
     s_mat = np.empty((m, m))  # H P Hᵀ + R
     for a in range(m):
         for b in range(m):
@@ -149,9 +149,8 @@ def _gated_update(P, ph, s_mat, innovation, gate2, inhibited):
             row += innovation[b] * s_inv[b, a]
         chi2 += row * innovation[a]
     dx = np.zeros(n)
-    reduction = np.zeros((n, n))
     if chi2 > gate2 * m:
-        return False, P, dx, reduction
+        return False, P, dx
     k = _mat(ph, s_inv)
     for i in range(n):
         if inhibited[i]:
@@ -168,10 +167,9 @@ def _gated_update(P, ph, s_mat, innovation, gate2, inhibited):
             s = 0.0
             for a in range(m):
                 s += k[i, a] * ph[j, a]
-            reduction[i, j] = s
             p_new[i, j] = P[i, j] - s
     _symmetrise(p_new)
-    return True, p_new, dx, reduction
+    return True, p_new, dx
 
 
 @_jit

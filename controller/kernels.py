@@ -29,6 +29,16 @@ def available() -> bool:
 
 if njit is not None:
 
+    @njit(cache=True, inline="always")
+    def _advance_modes(y, a, b0, b1, fp, fn, flush):  # pragma: no cover - compiled
+        """One channel's modes one step on, ``y ← a y + b0 f_prev + b1 f`` (rows of the bank's
+        arrays); ``flush``: take subnormal-bound modes to zero (see the reference)."""
+        for j in range(y.shape[0]):
+            v = a[j] * y[j] + b0[j] * fp + b1[j] * fn
+            if flush:
+                v = (v + 1e-100) - 1e-100
+            y[j] = v
+
     @njit(cache=True)
     def bank_predict(y, wa, local_prev, f_prev, started, out):  # pragma: no cover - compiled
         """``out[c] = Σ_j y[c, j] wa[c, j] + local_prev[c] f_prev[c]`` (0 where not started)."""
@@ -54,11 +64,7 @@ if njit is not None:
                     y[c, j] = 0.0
                 started[c] = True
             else:
-                for j in range(nodes):
-                    v = a[c, j] * y[c, j] + b0[c, j] * fp + b1[c, j] * fn
-                    if flush:
-                        v = (v + 1e-100) - 1e-100
-                    y[c, j] = v
+                _advance_modes(y[c], a[c], b0[c], b1[c], fp, fn, flush)
             f_prev[c] = fn
 
 
@@ -165,11 +171,7 @@ if njit is not None:
                 for j in range(y.shape[2]):
                     y[law, c, j] = 0.0
             else:
-                for j in range(y.shape[2]):
-                    v = a[law, c, j] * y[law, c, j] + b0[law, c, j] * fp + b1[law, c, j] * fn
-                    if do_flush:
-                        v = (v + 1e-100) - 1e-100
-                    y[law, c, j] = v
+                _advance_modes(y[law, c], a[law, c], b0[law, c], b1[law, c], fp, fn, do_flush)
             st[s0 + 12 + c] = fn
         st[s0 + 1] = 1.0
 
@@ -370,11 +372,7 @@ if njit is not None:
                 for j in range(nodes):
                     acc += y[c, j] * wa[c, j]
                 out[c] = acc + local_prev[c] * fp + local_now[c] * fn
-                for j in range(nodes):
-                    v = a[c, j] * y[c, j] + b0[c, j] * fp + b1[c, j] * fn
-                    if flush:
-                        v = (v + 1e-100) - 1e-100
-                    y[c, j] = v
+                _advance_modes(y[c], a[c], b0[c], b1[c], fp, fn, flush)
             f_prev[c] = fn
 
 
