@@ -29,20 +29,20 @@ Pure: ``step(state, reference)`` once per control period, no clock, no I/O.
   laws): an inner loop no faster than the outer one makes BSMC and FOSMC limit-cycle
   even without disturbance. ``attitude_speedup = 1`` is the paper's one set for all six.
 * Mixer: attitude first (:mod:`controller.mixer`).
-
-Landing: when the reference is on the ground (``z_ref ≤ land_height_m``, not climbing)
-and the vehicle is there too (``z ≤ land_height_m``, ``|ż| < 0.3 m/s``), the vehicle
-is landed: the rotors go to their minimum command and the laws are reset, so no
-integrator winds up against the ground (a real stack's land detector does the same).
-Landed latches until the reference leaves the ground: the touchdown's impact (a ~1 ms,
-16 g accelerometer spike) moves the *estimated* z and ż, and un-landing on it restarted the
-reset laws against the ground — a hop of up to 7.5 cm sideways (measured, scenario 2 at
-250 Hz on the ESKF).
-
-Bad input: a non-finite state or reference reaches no output. The step is refused,
-counted in :attr:`CascadeController.faults`, the fractional memories are not fed, and
-the documented safe output is returned: the last good collective thrust with zero
-moments (a level, thrust-holding command that a board's failsafe then takes over).
+* **[choice] D̂ of the x and y laws** (MATH.md leaves D̂ = 0; the laws take it): the world
+  acceleration the estimator measures, less what the last period's *achieved* collective along
+  the estimated body z axis and the drag model ``F`` explain, through a first-order low-pass
+  (``disturbance_observer_hz``, 4 Hz). On by default only for a loop the bandwidth rule slowed
+  (``disturbance_observer = "auto"``, position scale < 0.5: a weak or lagging actuator); an
+  estimate without an accelerometer (truth-fed, the paper's comparison) leaves it at 0; it is reset
+  with the laws. Why: on the estimate the slowed sliding-mode loop rejects the paper's 1 rad/s
+  disturbance less, and compact at 250 Hz and the 20 ms-lag rotor left x's first leg unsettled
+  (26 mm over its last second); with D̂ compact flies 12/13/13 mm against 16/14/13, and 11 of 16
+  seeds settle every leg against 2 of 16. Horizontal only: on z it made PX4-simulator timing worse
+  (z 12 → 24 mm). Not at full bandwidth: the paper vehicle at 1 kHz on the rigid-body plant burst
+  into the outer-loop limit cycle with it (z 8 → 43–68 mm at 1–4 Hz). Achieved, not demanded,
+  collective: a thrust the mixer cut is not a disturbance. The paper's fixed-time argument needs
+  |D − D̂| bounded, which a low-passed bounded acceleration keeps (docs/robust-flight.md).
 """
 
 from __future__ import annotations
@@ -159,6 +159,7 @@ class CascadeController:
         tilt_floor_fraction: float = 0.5,
         kernel: str = "python",
         measured_accel: bool = False,
+        disturbance_observer_hz: float = 0.0,
     ) -> None:
         self.land_height_m = land_height_m
         self.measured_accel = measured_accel  # the position law's ë from state.accel_m_s2 (config.py)
@@ -197,6 +198,13 @@ class CascadeController:
         self._tan_tilt = math.tan(max_tilt_rad)
         self._thrust_max = 4.0 * self.mixer.t_max
         self.faults = 0
+        # The horizontal disturbance observer's gain per period (0: off; module docstring).
+        if not (disturbance_observer_hz >= 0.0 and math.isfinite(disturbance_observer_hz)):
+            raise ValueError(f"controller.disturbance_observer_hz: {disturbance_observer_hz!r}; expected >= 0")
+        self.disturbance_observer_hz = disturbance_observer_hz
+        self._dob_gain = 1.0 - math.exp(-2.0 * math.pi * disturbance_observer_hz * dt_s)
+        self._dob = [0.0, 0.0]
+        self._applied_thrust = model.weight_n
         self._fast = kernel == "numba" and law == "ftfosmc"  # the fused kernel: FTFOSMC only, so far
         if self._fast:
             self._kernel_setup()
@@ -206,13 +214,38 @@ class CascadeController:
     def fractional_channels(self) -> int:
         return self.position_law.fractional_channels + self.attitude_law.fractional_channels
 
+    @property
+    def disturbance_estimate_m_s2(self) -> tuple[float, float]:
+        """D̂ of the x and y laws (world, m/s²): what the observer makes of the external force."""
+        if self._fast:
+            return float(self._kst[kernels.ST_DOB]), float(self._kst[kernels.ST_DOB + 1])
+        return self._dob[0], self._dob[1]
+
     def _reset_laws(self) -> None:
         self.position_law.reset()
         self.attitude_law.reset()
         self.filter.reset()
+        self._dob = [0.0, 0.0]
         if self._fast:
             self._kst[: kernels.ST_LEVELS] = 0.0
+            self._kst[kernels.ST_DOB : kernels.ST_DOB + 2] = 0.0
             self._ky[:] = 0.0
+
+    def _observe_disturbance(self, state: StateEstimate, j) -> list[float]:
+        """D̂ for the position laws: the measured world acceleration less what the last period's
+        achieved collective along the body z axis and the drag model explain, low-passed
+        (``disturbance_observer_hz``); horizontal only, z's D̂ stays 0 (module docstring)."""
+        acc, k = state.accel_m_s2, self._dob_gain
+        d = self._dob
+        if acc is not None and k > 0.0:
+            phi, theta, psi = state.euler_rad
+            cph, sph, sth = math.cos(phi), math.sin(phi), math.sin(theta)
+            cps, sps = math.cos(psi), math.sin(psi)
+            a_t = self._applied_thrust / self.model.mass_kg
+            vx, vy = state.velocity_m_s[0], state.velocity_m_s[1]
+            d[0] += k * (acc[0] - a_t * (cph * sth * cps + sph * sps) - j[8] * vx - d[0])
+            d[1] += k * (acc[1] - a_t * (cph * sth * sps - sph * cps) - j[9] * vy - d[1])
+        return [d[0], d[1], 0.0]
 
     def _kernel_setup(self) -> None:
         """The fused kernel's parameters and state (layouts in :mod:`controller.kernels`)."""
@@ -234,6 +267,8 @@ class CascadeController:
         p[kernels.P_SCALARS : kernels.P_SCALARS + len(scalars)] = scalars
         assert kernels.P_SCALARS + len(scalars) == kernels.P_LAND
         p[kernels.P_LAND] = self.land_height_m
+        p[kernels.P_DOB_GAIN] = self._dob_gain
+        p[kernels.P_MEASURED_ACCEL] = 1.0 if self.measured_accel else 0.0
         self._kp = p
         banks = (self.position_law.bank, self.attitude_law.bank)
         self._kcoef = tuple(np.ascontiguousarray(np.stack([getattr(b, name) for b in banks]))
@@ -254,12 +289,13 @@ class CascadeController:
         self._reset_laws()
         self._levels = self.mixer.hover_levels()
         self._last_thrust = self.model.weight_n
+        self._applied_thrust = self.model.weight_n
 
     @classmethod
     def from_config(cls, model: VehicleModel, cfg, dt_s: float) -> CascadeController:
         """The cascade of a :class:`controller.config.ControllerConfig`, its bandwidth resolved
         for this vehicle (:func:`controller.config.cascade_scales`)."""
-        from controller.config import cascade_scales
+        from controller.config import cascade_scales, disturbance_observer_hz
 
         mixer = Mixer(model)
         lim = mixer.moment_limits()
@@ -270,7 +306,8 @@ class CascadeController:
                    attitude_speedup=k_att, position_scale=s_pos,
                    min_thrust_fraction=cfg.min_thrust_fraction,
                    tilt_floor_fraction=cfg.tilt_floor_fraction, kernel=cfg.kernel,
-                   measured_accel=cfg.measured_accel)  # fmt: skip
+                   measured_accel=cfg.measured_accel,
+                   disturbance_observer_hz=disturbance_observer_hz(cfg, s_pos))  # fmt: skip
 
     def hold(self, thrust_n: float, ref: ReferenceSample) -> ControlOutput:
         """On the ground (spool-up, take-off ramp): ``thrust_n`` with zero moments, every law
@@ -280,6 +317,7 @@ class CascadeController:
         mix = self.mixer.mix(thrust, (0.0, 0.0, 0.0))
         self._levels = mix.levels
         self._last_thrust = thrust
+        self._applied_thrust = float(mix.achieved[0])
         z3, z6 = np.zeros(3), np.zeros(6)
         return ControlOutput(thrust, z3, mix.levels, mix.achieved, np.array([0.0, 0.0, ref.yaw_rad]), z3, z6, z6,
                              z3, True)  # fmt: skip
@@ -287,12 +325,13 @@ class CascadeController:
     def _step_kernel(self, state: StateEstimate, ref: ReferenceSample) -> ControlOutput:
         """The same step in one compiled call (:func:`controller.kernels.cascade_step`)."""
         x, st, out = self._kin, self._kst, self._kout
-        acc = state.accel_m_s2 if self.measured_accel else None
+        acc = state.accel_m_s2
         x[:] = (*state.position_m, *state.velocity_m_s, *state.euler_rad, *state.body_rate_rad_s, *ref.position_m,
                 *ref.velocity_m_s, *ref.accel_m_s2, ref.yaw_rad, ref.yaw_rate_rad_s, ref.yaw_accel_rad_s2,
                 *(acc if acc is not None else (0.0, 0.0, 0.0)), 0.0 if acc is None else 1.0)  # fmt: skip
         st[kernels.ST_LEVELS : kernels.ST_LEVELS + 4] = self._levels
         st[kernels.ST_LANDED] = 1.0 if self.landed else 0.0
+        st[kernels.ST_APPLIED] = self._applied_thrust
         status = kernels.cascade_step(self._kp, st, self._ky, *self._kcoef, x, out)
         if status == kernels.STEP_REFUSED:
             self.faults += 1
@@ -302,12 +341,14 @@ class CascadeController:
                 self.position_law.reset()
                 self.attitude_law.reset()
                 self.filter.reset()
+                self._dob = [0.0, 0.0]
                 self.landed = True
             return self._landed_output(ref.yaw_rad)
         self.landed = False
         o = out.copy()
         self._levels = o[4:8]
         self._last_thrust = float(o[0])
+        self._applied_thrust = float(o[8])
         return ControlOutput(self._last_thrust, o[1:4], self._levels, o[8:12], o[12:15], o[15:18], o[18:24],
                              o[24:30], o[30:33], True)  # fmt: skip
 
@@ -315,6 +356,7 @@ class CascadeController:
         idle = np.full(4, self.model.command_min)
         z3, z6 = np.zeros(3), np.zeros(6)
         self._levels = idle
+        self._applied_thrust = 0.0
         return ControlOutput(0.0, z3, idle, np.zeros(4), np.array([0.0, 0.0, yaw_rad]), z3, z6, z6, z3, True)
 
     def recover(self, state: StateEstimate, cfg: RecoveryConfig | None = None) -> ControlOutput:
@@ -371,6 +413,7 @@ class CascadeController:
         mix = self.mixer.mix(thrust, moments)
         self._levels = mix.levels
         self._last_thrust = thrust
+        self._applied_thrust = float(mix.achieved[0])
         z3 = np.zeros(3)
         errors = np.array([0.0, 0.0, 0.0, ex, ey, 0.0])
         return ControlOutput(thrust, np.array(moments), mix.levels, mix.achieved, np.array([0.0, 0.0, psi]),
@@ -378,6 +421,7 @@ class CascadeController:
 
     def _safe_output(self) -> ControlOutput:
         mix = self.mixer.mix(self._last_thrust, (0.0, 0.0, 0.0))
+        self._applied_thrust = float(mix.achieved[0])
         z = np.zeros(3)
         nan6 = np.full(6, np.nan)
         return ControlOutput(self._last_thrust, z, mix.levels, mix.achieved, z, z, nan6, nan6, z, False)
@@ -413,8 +457,9 @@ class CascadeController:
         f_pos = [j[8] * vx, j[9] * vy, j[10] * vz]
         acc = state.accel_m_s2 if self.measured_accel else None
         dde_pos = None if acc is None else [acc[0] - ad[0], acc[1] - ad[1], acc[2] - ad[2]]
+        d_hat = self._observe_disturbance(state, j)
         outer = self.position_law.step(e_pos, de_pos, ad, f_pos, self._b_pos, self._pos_lo, self._pos_hi,
-                                       dde=dde_pos)  # fmt: skip
+                                       d_hat=d_hat, dde=dde_pos)  # fmt: skip
         gx, gy, gz = outer.u
 
         # Tilt limit with vertical priority: scale Γx, Γy so that Eq. 3 stays within max tilt. The
@@ -460,6 +505,7 @@ class CascadeController:
 
         mix = self.mixer.mix(thrust, inner.u)
         self._levels = mix.levels
+        self._applied_thrust = float(mix.achieved[0])
         return ControlOutput(
             thrust_n=thrust,
             moments_nm=np.array(inner.u),

@@ -117,6 +117,12 @@ class ControllerConfig:
     # (z RMSE 27 mm against 12 on a seed; 3 of 49 noise-free flights a millisecond apart), and at
     # 250 Hz it was 1-5 % worse on every case of tools/robust_flight.py (measured).
     measured_accel: bool = False
+    # The horizontal disturbance observer (controller/cascade.py): D̂x, D̂y from the accelerometer less
+    # what the collective and the drag model explain, low-passed at disturbance_observer_hz. "auto":
+    # on when the bandwidth rule slowed the position loop below DOB_AUTO_SCALE (a weak or lagging
+    # actuator: the slowed sliding-mode loop rejects less); "on", "off" (the paper's D̂ = 0).
+    disturbance_observer: str = "auto"
+    disturbance_observer_hz: float = 4.0
     land_height_m: float = 0.03
     land_speed_m_s: float = 0.4
     landing_timeout_s: float = 30.0
@@ -131,6 +137,11 @@ class ControllerConfig:
             raise ValueError(f"controller.kernel: {self.kernel!r}; expected python or numba")
         if self.bandwidth not in ("auto", "fixed"):
             raise ValueError(f"controller.bandwidth: {self.bandwidth!r}; expected auto or fixed")
+        dob, dob_hz = self.disturbance_observer, self.disturbance_observer_hz
+        if dob not in ("auto", "on", "off"):
+            raise ValueError(f"controller.disturbance_observer: {dob!r}; expected auto, on or off")
+        if not (0.0 <= dob_hz < 1e3):
+            raise ValueError(f"controller.disturbance_observer_hz: {dob_hz!r}; expected 0 to 1000")
 
     @property
     def gains(self):
@@ -155,6 +166,19 @@ def actuator_scale(rotor_time_constant_s: float, loop_delay_s: float, authority_
     tau = max(max(rotor_time_constant_s, 0.0) + DELAY_WEIGHT * max(loop_delay_s, 0.0), PERIOD_WEIGHT * period_s)
     inv2 = (tau / lag_margin_s) ** 2 + (authority_ref_rad_s2 / authority_rad_s2 if authority_rad_s2 > 0 else math.inf)
     return min(1.0, 1.0 / math.sqrt(inv2)) if inv2 > 0 else 1.0
+
+
+#: ``disturbance_observer = "auto"`` turns the observer on below this position scale. Measured
+#: (docs/robust-flight.md, "Disturbance observer"): every slowed loop tried (scales 0.32–0.44) settles
+#: more legs with it; at full bandwidth (the paper vehicle at 1 kHz, scale 1) on the rigid-body
+#: plant it burst into the outer-loop limit cycle (z 8 → 43–68 mm) at 1, 2 and 4 Hz.
+DOB_AUTO_SCALE = 0.5
+
+
+def disturbance_observer_hz(cfg: ControllerConfig, position_scale: float) -> float:
+    """The observer's bandwidth for a loop of this position scale (0: off)."""
+    on = cfg.disturbance_observer == "on" or (cfg.disturbance_observer == "auto" and position_scale < DOB_AUTO_SCALE)
+    return cfg.disturbance_observer_hz if on else 0.0
 
 
 def cascade_scales(cfg: ControllerConfig, rotor_time_constant_s: float, authority_rad_s2: float,

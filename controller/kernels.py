@@ -78,9 +78,10 @@ IN_SIZE = 28
 OUT_SIZE = 33
 #: State: per law (position 0, attitude 1) at 24·law: bank steps, bank started, de_prev valid,
 #: de_prev (3), sat_hi (3), sat_lo (3), f_prev (12); then the filter (x, ẋ per channel, valid) at
-#: 48, the last levels (4) at 53, the last thrust at 57, landed at 58.
-STATE_SIZE = 59
-ST_FILTER, ST_LEVELS, ST_THRUST, ST_LANDED = 48, 53, 57, 58
+#: 48, the last levels (4) at 53, the last thrust at 57, landed at 58, the disturbance observer's
+#: D̂x, D̂y at 59, the last period's achieved collective (N, written by the caller) at 61.
+STATE_SIZE = 62
+ST_FILTER, ST_LEVELS, ST_THRUST, ST_LANDED, ST_DOB, ST_APPLIED = 48, 53, 57, 58, 59, 61
 #: What :func:`cascade_step` answers.
 STEP_OK, STEP_REFUSED, STEP_LANDED = 0, 1, 2
 #: Parameters (controller.cascade.CascadeController._kernel_params writes them): at 0, per law and
@@ -91,7 +92,9 @@ STEP_OK, STEP_REFUSED, STEP_LANDED = 0, 1, 2
 P_GAINS = 0
 P_SCALARS = 66
 P_LAND = 150  # land_height_m
-P_SIZE = 151
+P_DOB_GAIN = 151  # the disturbance observer's gain per period (0: off)
+P_MEASURED_ACCEL = 152  # 1: the position law's ë from the measured acceleration
+P_SIZE = 153
 #: The bank coefficients per law (a, b0, b1, wa: law × channel × node; local_prev, local_now:
 #: law × channel) are the laws' own FractionalIntegralBank arrays, stacked.
 
@@ -99,7 +102,7 @@ P_SIZE = 151
 if njit is not None:
 
     @njit(cache=True)
-    def _law_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, bb, lo, hi, dde, use_dde, u, sig):
+    def _law_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, dh, bb, lo, hi, dde, use_dde, u, sig):
         """FtfosmcLaw.step for three axes (the reference: controller.laws), its bank inline."""
         s0 = 24 * law
         started = st[s0 + 1] != 0.0
@@ -143,7 +146,7 @@ if njit is not None:
             elif st[s0 + 9 + i] != 0.0 and sw > 0.0:
                 sw = 0.0
             isw = base[9 + i] + lnow[9 + i] * sw
-            ui = (-sh - gm * dei - fk[i] - 0.0 + qdd[i] - isw) / bb[i]
+            ui = (-sh - gm * dei - fk[i] - dh[i] + qdd[i] - isw) / bb[i]
             if ui > hi[i]:
                 new_hi[i] = 1.0
                 ui = hi[i]
@@ -190,6 +193,8 @@ if njit is not None:
         if x[14] <= h and x[17] <= 1e-9 and (st[ST_LANDED] != 0.0 or (x[2] <= h and abs(x[5]) < 0.3)):
             if st[ST_LANDED] == 0.0:
                 st[:ST_LEVELS] = 0.0
+                st[ST_DOB] = 0.0
+                st[ST_DOB + 1] = 0.0
                 y[:] = 0.0
                 st[ST_LANDED] = 1.0
             return STEP_LANDED
@@ -210,10 +215,20 @@ if njit is not None:
         b_pos = np.ones(3)
         pos_lo, pos_hi = p[k + 21 : k + 24], p[k + 24 : k + 27]
         mom_lo, mom_hi = p[k + 27 : k + 30], p[k + 30 : k + 33]
+        # The disturbance observer (CascadeController._observe_disturbance).
+        kd = p[P_DOB_GAIN]
+        if has_acc and kd > 0.0:
+            cph, sph, sth = math.cos(phi), math.sin(phi), math.sin(theta)
+            cps, sps = math.cos(psi), math.sin(psi)
+            a_t = st[ST_APPLIED] / mass
+            st[ST_DOB] += kd * (x[24] - a_t * (cph * sth * cps + sph * sps) - j[8] * vx - st[ST_DOB])
+            st[ST_DOB + 1] += kd * (x[25] - a_t * (cph * sth * sps - sph * cps) - j[9] * vy - st[ST_DOB + 1])
+        d_hat = np.array([st[ST_DOB], st[ST_DOB + 1], 0.0])
         u = np.empty(3)
         sig_pos = np.empty(3)
-        _law_step(0, p, st, y, a, b0, b1, wa, lp, ln, e_pos, de_pos, ad, f_pos, b_pos, pos_lo, pos_hi, dde, has_acc,
-                  u, sig_pos)
+        use_dde = has_acc and p[P_MEASURED_ACCEL] != 0.0
+        _law_step(0, p, st, y, a, b0, b1, wa, lp, ln, e_pos, de_pos, ad, f_pos, d_hat, b_pos, pos_lo, pos_hi, dde,
+                  use_dde, u, sig_pos)
         gx, gy, gz = u[0], u[1], u[2]
         gz_g = max(gz + g, gz_floor)
         gz_t = max(gz_g, gz_tilt_floor)
@@ -276,8 +291,8 @@ if njit is not None:
         b_att = p[k + 18 : k + 21]
         mom = np.empty(3)
         sig_att = np.empty(3)
-        _law_step(1, p, st, y, a, b0, b1, wa, lp, ln, e_att, de_att, dd_ref, f_att, b_att, mom_lo, mom_hi, dde, False,
-                  mom, sig_att)
+        _law_step(1, p, st, y, a, b0, b1, wa, lp, ln, e_att, de_att, dd_ref, f_att, np.zeros(3), b_att, mom_lo, mom_hi,
+                  dde, False, mom, sig_att)
         _mix(p, thrust, mom, st, out)
         out[0] = thrust
         out[1], out[2], out[3] = mom[0], mom[1], mom[2]

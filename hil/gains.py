@@ -19,7 +19,7 @@ _TABLES = {"ftfosmc": FtfosmcGains, "fosmc": FosmcGains, "bsmc": BsmcGains, "lim
            "takeoff": TakeoffConfig, "recovery": RecoveryConfig}  # fmt: skip
 #: Lower bounds per field (``gt`` 0 unless listed): orders in (0, 1) are checked by the laws too.
 _GE_ZERO = {"delta1", "delta3", "lam", "lam_p", "eta", "k", "idle_thrust_fraction", "spool_up_s", "loop_delay_s",
-            "liftoff_height_m", "liftoff_speed_m_s"}  # fmt: skip
+            "liftoff_height_m", "liftoff_speed_m_s", "disturbance_observer_hz"}  # fmt: skip
 _OPEN_UNIT = {"r", "alpha"}
 
 
@@ -59,6 +59,8 @@ def parse_controller_config(root: Section, base: ControllerConfig | None = None)
             kw[name] = root.string("kernel", choices=("python", "numba"))
         elif name == "bandwidth":
             kw[name] = root.string("bandwidth", choices=("auto", "fixed"))
+        elif name == "disturbance_observer":
+            kw[name] = root.string(name, choices=("auto", "on", "off"))
         elif name == "measured_accel":
             kw[name] = root.boolean(name)
         elif name == "max_tilt_deg":

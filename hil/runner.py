@@ -228,6 +228,7 @@ def make_director(scenario: FlightScenario, controller: CascadeController, confi
 
 def bandwidth_report(controller: CascadeController) -> dict:
     return {"position_scale": controller.position_scale, "attitude_speedup": controller.attitude_speedup,
+            "disturbance_observer_hz": controller.disturbance_observer_hz,
             "rotor_time_constant_s": controller.model.rotor_time_constant_s}  # fmt: skip
 
 

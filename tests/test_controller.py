@@ -134,6 +134,36 @@ def test_nan_state_reaches_no_output_and_is_counted():
         np.testing.assert_array_equal(good.step(state, ref).levels, bad.step(state, ref).levels)
 
 
+@pytest.mark.parametrize("kernel", ["python", "numba"])
+def test_the_disturbance_observer_is_a_first_order_lag_of_the_unexplained_acceleration(kernel):
+    """Level, on the reference, still, the accelerometer reading an external (dx, dy) m/s² and the
+    collective's g: D̂ after n periods is d (1 − (1 − k)ⁿ), k = 1 − exp(−2π f dt) (closed form),
+    and the x and y virtual accelerations are the observer-less cascade's minus D̂ exactly (D̂ enters
+    the law's u, not σ). Without an accelerometer (truth-fed) D̂ stays 0; a landing resets it."""
+    model = vehicle_model_from_sim(load_vehicle("paper"))
+    dt, f_hz, d = 1e-3, 4.0, (0.3, -0.2)
+    with_dob = CascadeController(model, "ftfosmc", dt, kernel=kernel, disturbance_observer_hz=f_hz)
+    without = CascadeController(model, "ftfosmc", dt, kernel=kernel, disturbance_observer_hz=0.0)
+    k = 1.0 - math.exp(-2.0 * math.pi * f_hz * dt)
+    ref = ReferenceSample((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    state = StateEstimate((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), accel_m_s2=(*d, 0.0))
+    for n in range(1, 401):
+        a, b = with_dob.step(state, ref), without.step(state, ref)
+        want = [di * (1.0 - (1.0 - k) ** n) for di in d]
+        np.testing.assert_allclose(with_dob.disturbance_estimate_m_s2, want, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(a.virtual_accel[:2], b.virtual_accel[:2] - np.array(want), rtol=1e-9, atol=1e-12)
+        assert a.virtual_accel[2] == b.virtual_accel[2]
+    assert without.disturbance_estimate_m_s2 == (0.0, 0.0)
+    assert with_dob.disturbance_estimate_m_s2[0] == pytest.approx(0.3 * (1 - (1 - k) ** 400))  # 99.998 %
+    ground = ReferenceSample((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+    with_dob.step(StateEstimate((0.0, 0.0, 0.01), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), ground)
+    assert with_dob.landed and with_dob.disturbance_estimate_m_s2 == (0.0, 0.0)
+    truth_fed = StateEstimate((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for _ in range(10):
+        with_dob.step(truth_fed, ref)
+    assert with_dob.disturbance_estimate_m_s2 == (0.0, 0.0)
+
+
 def test_landed_latches_through_the_touchdown_and_ends_with_a_climb():
     """On the ground with the reference there: landed (idle), and it stays landed when the
     touchdown's impact moves the estimate; a reference that climbs un-lands."""

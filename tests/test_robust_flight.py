@@ -60,13 +60,16 @@ def test_the_bundled_controller_file_is_the_defaults():
     assert load_controller_config("default") == ControllerConfig()
 
 
-def test_a_bad_controller_file_names_the_field(tmp_path):
+@pytest.mark.parametrize("text, field", [
+    ("[ftfosmc]\np2 = -1.0\n", r"controller\.ftfosmc\.p2"),
+    ("[limits]\nhorizontal_speed = 2.0\n", r"controller\.limits: unknown key"),
+    ('disturbance_observer = "sometimes"\n', r"controller\.disturbance_observer\b"),
+    ("disturbance_observer_hz = -1.0\n", r"controller\.disturbance_observer_hz"),
+])  # fmt: skip
+def test_a_bad_controller_file_names_the_field(tmp_path, text, field):
     bad = tmp_path / "g.toml"
-    bad.write_text("[ftfosmc]\np2 = -1.0\n")
-    with pytest.raises(ConfigError, match=r"controller\.ftfosmc\.p2"):
-        load_controller_config(bad)
-    bad.write_text("[limits]\nhorizontal_speed = 2.0\n")
-    with pytest.raises(ConfigError, match=r"controller\.limits: unknown key"):
+    bad.write_text(text)
+    with pytest.raises(ConfigError, match=field):
         load_controller_config(bad)
 
 
@@ -77,6 +80,16 @@ def test_the_bandwidth_rule_leaves_the_paper_vehicle_at_table_2_and_slows_a_weak
     a50 = actuator_scale(0.05, 0.0, 1143.0, period_s=1e-3)
     assert 0.4 < a20 < 0.5 and a50 < 0.5 * a20  # the closed form: 1/sqrt((τ/0.01)² + 508/α)
     assert actuator_scale(0.005, 0.0, 183.0, period_s=1e-3) == pytest.approx(1 / math.sqrt(0.25 + 508 / 183))
+
+
+def test_the_disturbance_observer_is_on_for_a_loop_the_rule_slowed_only():
+    from controller.config import disturbance_observer_hz
+
+    cfg = ControllerConfig()
+    assert disturbance_observer_hz(cfg, 0.34) == 4.0  # compact at 250 Hz
+    assert disturbance_observer_hz(cfg, 0.59) == 0.0  # the paper vehicle at 250 Hz: as before
+    assert disturbance_observer_hz(replace(cfg, disturbance_observer="on"), 1.0) == 4.0
+    assert disturbance_observer_hz(replace(cfg, disturbance_observer="off"), 0.3) == 0.0
 
 
 def test_the_governor_passes_a_feasible_reference_bit_for_bit_and_bounds_a_step():
@@ -104,16 +117,17 @@ def test_the_governor_passes_a_feasible_reference_bit_for_bit_and_bounds_a_step(
 @pytest.mark.parametrize("vehicle, rate_hz", [("compact", 250.0), ("compact", 1000.0), ("paper-linear", 250.0)])
 def test_other_airframes_fly_scenario_2(vehicle, rate_hz):
     """``compact`` (0.8 kg, 4 N linear rotors, 5 ms lag, a sixth of the paper vehicle's roll
-    authority) and the paper vehicle with a linear actuator. Measured: compact 17/16/13 mm at
-    250 Hz, 12/11/11 mm at 1 kHz; paper-linear 10/11/10 mm."""
+    authority) and the paper vehicle with a linear actuator, every leg settled. Measured: compact
+    12/13/13 mm at 250 Hz, 9/10/11 mm at 1 kHz; paper-linear 8/10/10 mm (without the disturbance
+    observer compact at 250 Hz was 16/14/13 mm, x's first leg unsettled)."""
     result, m = _fly(_scenario(vehicle=vehicle, rate_hz=rate_hz))
     assert m["flight_ok"], m["verdict"]["reasons"]
     assert np.all(_rmse(m) < 0.025)
     assert m["verdict"]["tilt_max_deg"] < 35.0 + 5.0
     if vehicle == "compact":
-        assert m["bandwidth"]["position_scale"] < 0.5  # the rule slowed it
-    if rate_hz == 1000.0 or vehicle == "paper-linear":
-        assert _settled(m)
+        assert m["bandwidth"]["position_scale"] < 0.5  # the rule slowed it: the disturbance observer is on
+        assert m["bandwidth"]["disturbance_observer_hz"] == 4.0
+    assert _settled(m), {a: m["axes"][a]["settled"] for a in "xyz"}
     # Scenario 2 touches down at ~53 s: the impact (an accelerometer sample at its range) does not
     # throw the estimate. Measured 2.6 cm / 0.13 m/s at 250 Hz, 6.4 cm / 0.56 m/s at 1 kHz; before the
     # delayed horizon and the integrated clip, 0.72 m and 1.75 m/s on compact at 250 Hz.
@@ -149,9 +163,9 @@ def test_px4_simulator_timing_flies_scenario_2_without_a_limit_cycle():
 
 @pytest.mark.parametrize("lag_s", [0.005, 0.02, 0.05])
 def test_rotor_lag_on_the_paper_vehicle(lag_s):
-    """5 ms: as the ideal rotor. 20 ms: within 3× of the ideal tracking (measured 18/16/15 mm
-    against 10/11/10). 50 ms: flies, no crash, tilt within the limit; the tracking (measured
-    9/9/8 cm) is reported, not bounded."""
+    """5 and 20 ms: every leg settled; 20 ms within 3× of the ideal tracking (measured 12/13/14 mm
+    against 8/10/10). 50 ms: flies, no crash, tilt within the limit; the tracking (measured
+    25/19/77 mm) is reported, not bounded."""
     _, ideal = _fly(_scenario())
     result, m = _fly(_scenario(lag_s=lag_s))
     assert m["finite"] and m["verdict"]["tilt_max_deg"] < 35.0
@@ -159,8 +173,8 @@ def test_rotor_lag_on_the_paper_vehicle(lag_s):
     if lag_s <= 0.02:
         assert m["flight_ok"], m["verdict"]["reasons"]
         assert np.all(_rmse(m) < 3.0 * _rmse(ideal))
-    if lag_s == 0.005:
-        assert _settled(m)
+    if lag_s <= 0.02:
+        assert _settled(m), {a: m["axes"][a]["settled"] for a in "xyz"}
 
 
 # -- a sticky ground ----------------------------------------------------------------------------

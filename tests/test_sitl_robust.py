@@ -19,13 +19,16 @@ def _rmse(m):
 
 def test_sitl_flies_the_compact_airframe_at_250_hz():
     """The plant process is given the vehicle too (``--vehicle``): 5 ms rotor lag at a 4 ms step,
-    which the plant used to refuse."""
+    which the plant used to refuse. Every leg settled: the bandwidth rule slowed the loop, so the
+    disturbance observer is on (measured 11.8/12.3/12.8 mm)."""
     sc = load_scenario("paper-2", vehicle="compact")
     sc.plant.rate_hz = 250.0
     m, _ = run_sitl(sc, "paper-2", rate=250.0, vehicle="compact")
     assert m["flight_ok"], m["verdict"]["reasons"]
     assert np.all(_rmse(m) < 0.025)
+    assert all(all(m["axes"][a]["settled"]) for a in "xyz"), {a: m["axes"][a]["settled"] for a in "xyz"}
     assert m["bandwidth"]["rotor_time_constant_s"] == 0.005
+    assert m["bandwidth"]["disturbance_observer_hz"] == 4.0
 
 
 def test_sitl_with_px4_simulator_timing(tmp_path):

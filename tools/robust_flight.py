@@ -83,10 +83,12 @@ CASES = {
 }
 
 
-def fly(name: str, law: str, rate: float, estimator: str):
+def fly(name: str, law: str, rate: float, estimator: str, seed: int | None = None):
     scenario, opts, mod = CASES[name]
     sc = load_scenario(scenario, model=opts.get("model"), vehicle=opts.get("vehicle"))
     sc.plant.rate_hz = opts.get("rate", rate)
+    if seed is not None:
+        sc.plant.seed = seed
     believed = mod(sc) if mod else None
     result = run_flight(sc, law, estimator=opts.get("estimator", estimator), controller_vehicle=believed)
     return result.metrics()
@@ -135,6 +137,8 @@ def main() -> int:
     p.add_argument("--laws", default="ftfosmc,fosmc,bsmc")
     p.add_argument("--only", help="one case (a substring of its name)")
     p.add_argument("--release", action="store_true", help="only the release figures (docs/robust-flight.md)")
+    p.add_argument("--seeds", help="fly each case on these sensor/noise seeds (e.g. 1-16) and count the seeds "
+                                   "on which every leg settled")
     args = p.parse_args()
     if args.release:
         print("| release at 60 deg, 3 rad/s, 5 m | law | level after (s) | back in hover (s) | lowest z (m) | ok |")
@@ -149,11 +153,23 @@ def main() -> int:
     print("| case | law | verdict | RMSE x / y / z (mm) | max tilt (deg) | legs settled | upsets | first reason |")
     print("|---|---|---|---|---|---|---|---|")
     start = time.perf_counter()
+    seeds = None
+    if args.seeds:
+        lo, _, hi = args.seeds.partition("-")
+        seeds = list(range(int(lo), int(hi or lo) + 1))
     for name in CASES:
-        if args.only and args.only not in name:
+        if args.only and (args.only != name if args.only in CASES else args.only not in name):
             continue
         for law in args.laws.split(","):
-            print(row(name, law, fly(name, law, args.rate, args.estimator)), flush=True)
+            if seeds is None:
+                print(row(name, law, fly(name, law, args.rate, args.estimator)), flush=True)
+                continue
+            settled = 0
+            for seed in seeds:
+                m = fly(name, law, args.rate, args.estimator, seed)
+                settled += all(all(m["axes"][a]["settled"]) for a in "xyz") if m.get("axes") else 0
+                print(row(f"{name}, seed {seed}", law, m), flush=True)
+            print(f"| {name} | {law} | every leg settled on {settled} of {len(seeds)} seeds | | | | | |", flush=True)
     print(f"\n{time.perf_counter() - start:.0f} s", file=sys.stderr)
     return 0
 
