@@ -66,6 +66,9 @@ ACCEL_CLIP_M_S2 = 0.999 * ACCEL_LIMIT_M_S2
 #: Beyond the range a real accelerometer cannot read: bad data, refused.
 ACCEL_REJECT_M_S2 = 1.001 * ACCEL_LIMIT_M_S2
 GYRO_LIMIT_RAD_S = 35.0
+#: s. A GPS or barometer sample stamped this far past the newest IMU sample is refused: the
+#: streams share the board's clock, and each comes before the IMU sample of its period.
+AHEAD_OF_IMU_LIMIT_S = 0.5
 
 
 def _isa_altitude_m(pressure_pa: float) -> float:
@@ -219,6 +222,13 @@ class SampleFrontEnd:
     def _in_order(self, kind: str, t: float) -> bool:
         if t <= self._last[kind]:
             self.health.reject(f"{kind}_time_not_increasing")
+            return False
+        imu = self._last["imu"]
+        if imu > -math.inf and t > imu + AHEAD_OF_IMU_LIMIT_S:
+            # Stamped in the future of the IMU's clock (a forged or corrupt stamp): adopted, it
+            # would make every real sample after it "not increasing" — or, for GPS, wait at the
+            # head of the fusion buffer and hold every later fix behind it.
+            self.health.reject(f"{kind}_time_ahead_of_imu")
             return False
         return True
 

@@ -78,8 +78,19 @@ def ned_from_nwu(v):
 _ZEROS_12 = (0.0,) * 12
 
 
+#: µs. A time_usec above this (2⁵³ µs, 285 years: past any boot or Unix clock, and where a float
+#: of seconds no longer holds the microsecond) is refused by :meth:`Codec.decode`.
+TIME_USEC_MAX = 2**53
+
+
 def _usec(t_s: float) -> int:
-    return int(round(t_s * 1e6))
+    """Seconds → a uint64 time_usec, clamped (an out-of-range time encodes; it never raises)."""
+    return min(max(int(round(t_s * 1e6)), 0), 2**64 - 1)
+
+
+def _check_time(name: str, time_usec: int) -> None:
+    if not 0 <= time_usec <= TIME_USEC_MAX:
+        raise RejectedMessage(name, "time_usec", time_usec)
 
 
 def _int16(v: float) -> int:
@@ -217,6 +228,7 @@ class Codec:
             names = ("xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag")
             f = {k: getattr(msg, k) for k in names}
             _check(kind, f)
+            _check_time(kind, msg.time_usec)
             return ImuSample(msg.time_usec * 1e-6, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro),
                              (msg.xmag, msg.ymag, msg.zmag))  # fmt: skip
         if kind == "HIL_SENSOR":
@@ -225,6 +237,7 @@ class Codec:
             _check(kind, f)
             if msg.fields_updated & 0x3F != 0x3F:
                 raise RejectedMessage(kind, "fields_updated", msg.fields_updated)
+            _check_time(kind, msg.time_usec)
             t = msg.time_usec * 1e-6
             imu = ImuSample(t, (msg.xacc, msg.yacc, msg.zacc), (msg.xgyro, msg.ygyro, msg.zgyro),
                             (msg.xmag, msg.ymag, msg.zmag))  # fmt: skip
@@ -237,6 +250,7 @@ class Codec:
         if kind == "HIL_GPS":
             _check(kind, {"lat": msg.lat, "lon": msg.lon},
                    {"lat": (-900_000_000, 900_000_000), "lon": (-1_800_000_000, 1_800_000_000)})  # fmt: skip
+            _check_time(kind, msg.time_usec)
             return GpsSample(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
                              (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01), msg.fix_type, msg.satellites_visible,
                              msg.eph * 0.01, msg.epv * 0.01)  # fmt: skip
@@ -256,6 +270,7 @@ class Codec:
             c = tuple(msg.controls[:4])
             _check(kind, {f"controls[{i}]": v for i, v in enumerate(c)},
                    {f"controls[{i}]": (0.0, 1.0) for i in range(4)})  # fmt: skip
+            _check_time(kind, msg.time_usec)
             return MotorSetpoint(msg.time_usec * 1e-6, c, bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
                                  bool(msg.flags & HIL_ACTUATOR_LOCKSTEP))  # fmt: skip
         return None

@@ -70,6 +70,9 @@ from firmware_link.codec import ARM_DISARM, ARMED_FLAG, Codec, MotorSetpoint, Ra
 from firmware_link.link import Link
 
 COMPANION_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+#: s. An IMU stamp may run ahead of the wall clock since the last accepted sample by this much (a
+#: lockstep plant gains one period a cycle on the wall clock, far less than this).
+IMU_JUMP_LIMIT_S = 0.5
 MODES = ("rates", "motors")
 
 
@@ -91,6 +94,9 @@ class CompanionConfig:
     connect_timeout_s: float = 30.0
     target_system: int = 1
     target_component: int = 1
+    # px4-sim: ask the simulator for HIL_STATE_QUATERNION at this rate (MAV_CMD_SET_MESSAGE_INTERVAL,
+    # as jMAVSim takes it), so that the verdict is judged on its truth (0: don't ask).
+    truth_request_hz: float = 50.0
     # Real-time scheduling of the loop (firmware_link.realtime), real-time flights only: SCHED_FIFO
     # at this priority (0: off), pinned to rt_cpu if given, memory locked if asked (off by default:
     # measured, mlockall made a real-time hover miss 485 deadlines instead of 46 and fail).
@@ -198,6 +204,14 @@ class Companion:
                                                        mavlink2.MAV_AUTOPILOT_INVALID,
                                                        ARMED_FLAG if armed else 0, 0,
                                                        mavlink2.MAV_STATE_ACTIVE))  # fmt: skip
+
+    def _request_truth(self) -> None:
+        cfg = self.cfg
+        if cfg.profile == "px4-sim" and cfg.truth_request_hz > 0 and self.truth_samples == 0:
+            msg_id = float(mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
+            self.link.send(self.codec.mav.command_long_encode(
+                cfg.target_system, cfg.target_component, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                msg_id, 1e6 / cfg.truth_request_hz, 0.0, 0.0, 0.0, 0.0, 0.0))  # fmt: skip
 
     def _arm(self, armed: bool) -> None:
         if self.cfg.profile == "board":
@@ -326,11 +340,22 @@ class Companion:
         self.director.fail(t, "imu_rate_mismatch", self.est.state())
         return True
 
+    def _time_jumped(self, t: float, wall: float) -> bool:
+        """True if this sample's stamp runs ahead of the wall clock since the last accepted one by
+        more than IMU_JUMP_LIMIT_S: a forged or corrupt stamp, which adopted would make every real
+        sample after it "not increasing". Never adopted, not even as a steady stream: without
+        signing such a stream cannot be told from the board's, and following it would hand the
+        clock to its sender; a board whose clock really jumps is lost (imu_timeout) and lands."""
+        return t - self._last_imu_t > (wall - self._last_imu_wall) + IMU_JUMP_LIMIT_S
+
     def _cycle(self, imu, read_wall: float) -> None:
         start = time.perf_counter()
         t = imu.time_s
         if t <= self._last_imu_t:
             self.link.reject("IMU.time_not_increasing")
+            return
+        if self._last_imu_wall is not None and self._time_jumped(t, read_wall):
+            self.link.reject("IMU.time_jump")
             return
         self._check_rate(t)
         self._last_imu_t = t
@@ -346,6 +371,7 @@ class Companion:
         cfg = self.cfg
         if start >= self._next_heartbeat_wall:
             self._heartbeat()
+            self._request_truth()  # until the first truth sample comes (a request may be lost)
             self._next_heartbeat_wall = start + 1.0
             if self.on_health is not None:
                 self.on_health(t, self)

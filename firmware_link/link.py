@@ -50,6 +50,7 @@ class LinkStats:
     malformed: int = 0
     unknown: int = 0
     foreign: int = 0
+    other_address: int = 0  # datagrams to a UDP server from other than its pinned peer
     lost: int = 0
     bytes_sent: int = 0
     bytes_received: int = 0
@@ -60,7 +61,7 @@ class LinkStats:
             "received": dict(sorted(self.received.items())),
             "rejected": dict(sorted(self.rejected.items())),
             "dropped": {"malformed": self.malformed, "unknown": self.unknown, "foreign": self.foreign,
-                        "lost_in_transit": self.lost},  # fmt: skip
+                        "other_address": self.other_address, "lost_in_transit": self.lost},  # fmt: skip
             "bytes_sent": self.bytes_sent,
             "bytes_received": self.bytes_received,
         }
@@ -136,6 +137,14 @@ class Link:
             self._recv = lambda: self.conn.recv(65536)
         self._mav = self.codec.mav
         self._datagrams = url.startswith("udp")
+        # A UDP server (udpin) in pymavlink sends to every address that ever sent it a datagram, so
+        # anyone who sent one frame got the plant's whole sensor stream from then on. It is pinned
+        # to the first address whose datagram held a frame it kept; others are dropped, counted.
+        self._udp_server = url.startswith("udpin")
+        self.peer_addr = None
+        if self._udp_server:
+            self._recv = self._recv_udp_server
+        self._from = None
 
     # -- sending ------------------------------------------------------------------------
     def send(self, msg) -> None:
@@ -192,6 +201,8 @@ class Link:
         out = []
         for _ in range(64):
             data = self._recv()
+            if data is None:  # a datagram from other than the pinned peer (counted)
+                continue
             if not data:
                 break
             if isinstance(data, str):
@@ -205,15 +216,32 @@ class Link:
                     self.stats.malformed += 1
                     continue
                 if fast is not None:
-                    out.extend(self._accept((fast,)))
+                    out.extend(self._pin(self._accept((fast,))))
                     continue
-            out.extend(self._accept(self._mav.parse_buffer(data) or []))
+            out.extend(self._pin(self._accept(self._mav.parse_buffer(data) or [])))
             if self._datagrams and self._mav.buf_len():
                 # A datagram holds whole frames: what is left is a truncated frame. Drop it here so
                 # that the next datagram (perhaps from another sender) starts clean.
                 self.stats.malformed += 1
                 self._reset_parser()
         return out
+
+    def _recv_udp_server(self):
+        try:
+            data, self._from = self.conn.port.recvfrom(65536)
+        except (BlockingIOError, OSError):
+            return b""
+        if self.peer_addr is not None and self._from != self.peer_addr:
+            self.stats.other_address += 1
+            return None
+        return data
+
+    def _pin(self, kept: list) -> list:
+        if self._udp_server and self.peer_addr is None and kept:
+            self.peer_addr = self._from
+            self.conn.clients = {self._from}  # where pymavlink's udpin writes
+            self.conn.clients_last_alive = {self._from: time.time()}
+        return kept
 
     def _reset_parser(self) -> None:
         mav = self._mav

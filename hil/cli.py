@@ -19,6 +19,69 @@ def _rt_priority(text: str) -> int:
     return value
 
 
+def _number(lo: float | None = None, hi: float | None = None, *, lo_open: bool = True, integer: bool = False):
+    """An argparse type: a finite number in (lo, hi) — [lo, …) with ``lo_open=False`` — named in
+    the error argparse prints (``argument --rate: …``, exit 2)."""
+
+    def parse(text: str):
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if integer else 'a number'}") from None
+        if value != value or value in (float("inf"), float("-inf")):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected a finite number")
+        if lo is not None and (value <= lo if lo_open else value < lo):
+            raise argparse.ArgumentTypeError(f"{text}: expected {'>' if lo_open else '>='} {lo:g}")
+        if hi is not None and value >= hi:
+            raise argparse.ArgumentTypeError(f"{text}: expected < {hi:g}")
+        return value
+
+    return parse
+
+
+def _connection(text: str) -> str:
+    """An argparse type: a pymavlink connection string this project takes (udpin:/udpout:/udp:/
+    tcp:/tcpin:HOST:PORT, pty:, or a serial DEVICE[,BAUD]), checked before anything opens it."""
+    scheme, sep, rest = text.partition(":")
+    if text == "pty:" or (sep and scheme in ("udpin", "udpout", "udp", "tcp", "tcpin")):
+        host, sep2, port = rest.rpartition(":")
+        if scheme != "pty" and not (sep2 and host and port.isdigit() and 0 < int(port) < 65536):
+            raise argparse.ArgumentTypeError(f"{text!r}: expected {scheme}:HOST:PORT with a port 1-65535")
+        return text
+    device, _, baud = text.partition(",")
+    if device.startswith(("/dev/", "COM")) and (not baud or baud.isdigit()):
+        return text
+    raise argparse.ArgumentTypeError(f"{text!r}: expected udpin:/udpout:/udp:/tcp:/tcpin:HOST:PORT, pty:, "
+                                     "or a serial DEVICE[,BAUD] (/dev/…, COMn)")
+
+
+_POSITIVE = _number(0.0)
+_NON_NEGATIVE = _number(0.0, lo_open=False)
+#: Where a command writes: checked (folder made, writable) before anything flies, so that a flight
+#: never ends in a traceback over its output path.
+_OUTPUT_FILES = ("json", "rrd", "tlog", "report")
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    import os
+
+    paths = [(f"--{name}", Path(getattr(args, name))) for name in _OUTPUT_FILES if getattr(args, name, None)]
+    if args.command in ("simulate", "sitl", "fly") and not getattr(args, "json", None):
+        paths.append(("the metrics", _outputs(args, args.command)))
+    folders = [("--out", Path(args.out))] if getattr(args, "out", None) else []
+    for what, path in paths:
+        if path.is_dir():
+            raise ConfigError(f"{what}: {path} is a folder; expected a file")
+        folders.append((what, path.parent))
+    for what, folder in folders:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f"{what}: cannot make {folder}: {exc.strerror or exc}") from None
+        if not os.access(folder, os.W_OK):
+            raise ConfigError(f"{what}: {folder} is not writable")
+
+
 def _warmup(args: argparse.Namespace) -> int:
     """Compile every kernel (or load it from numba's cache) and say how long that took."""
     import os
@@ -340,6 +403,8 @@ def _replay(args: argparse.Namespace) -> int:
 
     from hil.replay import replay
 
+    if not Path(args.tlog).is_file():
+        raise ConfigError(f"replay: {args.tlog}: no such file")
     rrd = args.rrd or str(Path(args.tlog).with_suffix(".replay.rrd"))
     report = replay(args.tlog, rrd, {"scenario": args.scenario, "mode": args.mode, "controller": args.controller})
     print(json.dumps(report, indent=2))
@@ -347,7 +412,8 @@ def _replay(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ftfosmc", description=__doc__)
+    # No abbreviations: "--r 5" is the fractional order, not a prefix of another option.
+    parser = argparse.ArgumentParser(prog="ftfosmc", description=__doc__, allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
 
     wu = sub.add_parser("warmup", help="compile every kernel into numba's cache (a flight never compiles in the air)")
@@ -359,8 +425,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--vehicle", default="paper", help="bundled vehicle name or TOML path (default: paper)")
     demo.add_argument("--model", default="rigid-body", choices=("paper", "rigid-body"))
-    demo.add_argument("--duration", type=float, default=5.0, help="seconds of flight (default 5)")
-    demo.add_argument("--rate", type=float, default=1000.0, help="plant rate, Hz (default 1000)")
+    demo.add_argument("--duration", type=_POSITIVE, default=5.0, help="seconds of flight (default 5)")
+    demo.add_argument("--rate", type=_POSITIVE, default=1000.0, help="plant rate, Hz (default 1000)")
     demo.add_argument("--sensors", default="rtk", help="sensor profile: rtk, standard, or a TOML path")
     demo.add_argument("--seed", type=int, default=1)
     demo.set_defaults(func=_plant_demo)
@@ -369,7 +435,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--scenario", default="paper-2",
                        help="paper-1, paper-2, hover, circle, fan-gust or a TOML path (default paper-2)")
         p.add_argument("--model", choices=("paper", "rigid-body"), help=f"dynamics model (default: {model_default})")
-        p.add_argument("--duration", type=float, help="seconds of the scenario (default: the scenario's)")
+        p.add_argument("--duration", type=_POSITIVE, help="seconds of the scenario (default: the scenario's)")
         p.add_argument("--vehicle", help="vehicle: paper, compact or a TOML path (default: the scenario's)")
         p.add_argument("--gains", help="controller TOML: every gain, order and limit (default: "
                                        "hil/controllers/default.toml, or the scenario's [controller])")
@@ -379,11 +445,12 @@ def build_parser() -> argparse.ArgumentParser:
 
     def flight_args(p):
         scenario_args(p)
-        p.add_argument("--r", type=float, help="FTFOSMC fractional order (default 0.68; 0.34 the alternative)")
+        p.add_argument("--r", type=_number(0.0, 1.0),
+                       help="FTFOSMC fractional order (default 0.68; 0.34 the alternative)")
         p.add_argument("--estimator", default="eskf", choices=("eskf", "mahony", "truth"),
                        help="state estimator fed by the simulated sensors (default eskf); truth: the true state")
         p.add_argument("--sensors", help="sensor profile: rtk, standard or a TOML path (default: the scenario's)")
-        p.add_argument("--attitude-speedup", type=float,
+        p.add_argument("--attitude-speedup", type=_POSITIVE,
                        help="attitude gains = position gains time-scaled by this (default 3; 1 = one set for all six)")
 
     sim = sub.add_parser("simulate", help="fly a scenario in-process and print its metrics")
@@ -401,39 +468,44 @@ def build_parser() -> argparse.ArgumentParser:
 
     def link_args(p):
         scenario_args(p)
-        p.add_argument("--rate", type=float, help="loop rate, Hz: IMU and plant step (default: the scenario's)")
+        p.add_argument("--rate", type=_POSITIVE, help="loop rate, Hz: IMU and plant step (default: the scenario's)")
         p.add_argument("--profile", default="board", choices=("board", "px4-sim"),
                        help="board: HIGHRES_IMU etc.; px4-sim: PX4's simulator protocol (HIL_SENSOR, TCP 4560)")
-        p.add_argument("--baud", type=int, default=921600, help="serial baud rate (default 921600)")
+        p.add_argument("--baud", type=_number(0, integer=True), default=921600,
+                       help="serial baud rate (default 921600)")
         p.add_argument("--tlog", help="record all link traffic to this tlog")
 
     pl = sub.add_parser("plant", help="the plant as a MAVLink flight board (one flight, then exit)")
     link_args(pl)
-    pl.add_argument("--listen", help="udpin:/tcpin:/udpout:/tcp: URL, a serial device, or pty: for a new pty pair "
+    pl.add_argument("--listen", type=_connection,
+                    help="udpin:/tcpin:/udpout:/tcp: URL, a serial device, or pty: for a new pty pair "
                                      "(default udpin:127.0.0.1:14560; px4-sim: tcpin:0.0.0.0:4560)")
     pl.add_argument("--realtime", action="store_true", help="step on the wall clock (default: lockstep)")
-    pl.add_argument("--truth-hz", type=float, default=0.0, help="HIL_STATE_QUATERNION rate (default 0: off)")
-    pl.add_argument("--wait", type=float, default=30.0, help="seconds to wait for the companion (default 30)")
+    pl.add_argument("--truth-hz", type=_NON_NEGATIVE, default=0.0, help="HIL_STATE_QUATERNION rate (default 0: off)")
+    pl.add_argument("--wait", type=_NON_NEGATIVE, default=30.0, help="seconds to wait for the companion (default 30)")
     pl.add_argument("--seed", type=int, help="override the scenario's seed")
     pl.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
-    pl.add_argument("--gps-off-after", type=float, help="the GPS fails at this time (s) and stays silent")
+    pl.add_argument("--gps-off-after", type=_NON_NEGATIVE, help="the GPS fails at this time (s) and stays silent")
     pl.add_argument("--failsafe", default="land", choices=("land", "cut"), help="setpoint/heartbeat loss action")
-    pl.add_argument("--rate-p", type=float, nargs=3, default=[20.0, 20.0, 20.0], metavar=("ROLL", "PITCH", "YAW"),
+    axes = ("ROLL", "PITCH", "YAW")
+    pl.add_argument("--rate-p", type=_NON_NEGATIVE, nargs=3, default=[20.0, 20.0, 20.0], metavar=axes,
                     help="board rate loop P, (rad/s^2)/(rad/s) (default 20 20 20)")
-    pl.add_argument("--rate-i", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("ROLL", "PITCH", "YAW"))
-    pl.add_argument("--rate-d", type=float, nargs=3, default=[0.0, 0.0, 0.0], metavar=("ROLL", "PITCH", "YAW"))
+    pl.add_argument("--rate-i", type=_NON_NEGATIVE, nargs=3, default=[0.0, 0.0, 0.0], metavar=("ROLL", "PITCH", "YAW"))
+    pl.add_argument("--rate-d", type=_NON_NEGATIVE, nargs=3, default=[0.0, 0.0, 0.0], metavar=("ROLL", "PITCH", "YAW"))
     pl.add_argument("--report", help="write the plant's report (JSON) and its truth record (.npz) here")
     pl.set_defaults(func=_plant)
 
     fl = sub.add_parser("fly", help="the companion: fly a board (or a simulator) over MAVLink")
     link_args(fl)
-    fl.add_argument("--connect", required=True, help="pymavlink URL: udpout:/udpin:/tcp:/tcpin: or DEVICE[,BAUD]")
+    fl.add_argument("--connect", required=True, type=_connection,
+                    help="pymavlink URL: udpout:/udpin:/tcp:/tcpin: or DEVICE[,BAUD]")
     fl.add_argument("--mode", default="motors", choices=("rates", "motors"))
     fl.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
-    fl.add_argument("--r", type=float, help="FTFOSMC fractional order")
-    fl.add_argument("--board-rate-p", type=float, nargs=3, default=[20.0, 20.0, 20.0], metavar=("ROLL", "PITCH", "YAW"),
+    fl.add_argument("--r", type=_number(0.0, 1.0), help="FTFOSMC fractional order")
+    fl.add_argument("--board-rate-p", type=_POSITIVE, nargs=3, default=[20.0, 20.0, 20.0], metavar=("ROLL", "PITCH",
+                                                                                                    "YAW"),
                     help="the board's rate-loop P for rates mode (default 20 20 20)")
-    fl.add_argument("--loop-delay", type=float, metavar="S",
+    fl.add_argument("--loop-delay", type=_NON_NEGATIVE, metavar="S",
                     help="transport delay from state to effect the controller is told of (default: none; the "
                          "scenario's px4 timing: two steps)")
     fl.add_argument("--lockstep", action="store_true",
@@ -441,7 +513,8 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--rt-priority", type=_rt_priority, default=50, metavar="N",
                     help="real-time flights: SCHED_FIFO priority of the loop, 1-99, 0 off (default 50; without "
                          "permission the report says so and the loop runs as before)")
-    fl.add_argument("--cpu", type=int, metavar="K", help="pin the loop to this core")
+    fl.add_argument("--cpu", type=_number(0, integer=True, lo_open=False), metavar="K",
+                    help="pin the loop to this core")
     fl.add_argument("--mlock", action="store_true",
                     help="lock the process memory (mlockall); off by default: Python allocates pages all the "
                          "time, and pre-faulting each one cost deadlines here (docs/hot-path.md)")
@@ -451,14 +524,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     st = sub.add_parser("sitl", help="plant process + companion over MAVLink: arm, fly the scenario, land")
     scenario_args(st, model_default="rigid-body")
-    st.add_argument("--rate", type=float, help="loop rate, Hz (default: the scenario's, 1000)")
+    st.add_argument("--rate", type=_POSITIVE, help="loop rate, Hz (default: the scenario's, 1000)")
     st.add_argument("--mode", default="motors", choices=("rates", "motors"))
     st.add_argument("--profile", default="board", choices=("board", "px4-sim"))
     st.add_argument("--transport", default="udp", choices=("udp", "tcp", "serial"),
                     help="udp loopback (default), tcp, or serial: a pty pair at 921600 baud")
     st.add_argument("--realtime", action="store_true", help="real-time clock (default: lockstep)")
     st.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
-    st.add_argument("--r", type=float, help="FTFOSMC fractional order")
+    st.add_argument("--r", type=_number(0.0, 1.0), help="FTFOSMC fractional order")
     st.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
     st.add_argument("--json", help="the metrics (default runs/sitl-<scenario>/metrics.json; tlog and rrd beside)")
     st.add_argument("--tlog", help="the link's tlog (default: beside the metrics)")
@@ -475,19 +548,32 @@ def build_parser() -> argparse.ArgumentParser:
 
     ft = sub.add_parser("fixed-time", help="settling time vs initial error on the ideal single axis")
     ft.add_argument("--out", required=True)
-    ft.add_argument("--points", type=int, default=7)
-    ft.add_argument("--duration", type=float, default=30.0)
+    ft.add_argument("--points", type=_number(1, integer=True, lo_open=False), default=7)
+    ft.add_argument("--duration", type=_POSITIVE, default=30.0)
     ft.set_defaults(func=_fixed_time)
+    for p in sub.choices.values():  # the subcommands' parsers are made apart: told too
+        p.allow_abbrev = False
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
+    import os
+
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_outputs(args)
         return args.func(args)
     except ConfigError as exc:
         print(f"ftfosmc: {exc}", file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:
+        # What the world refused (a port in use, a refused connection, a missing device or file)
+        # or a value no earlier check caught: one line, not a traceback (FTFOSMC_DEBUG=1 for it).
+        if os.environ.get("FTFOSMC_DEBUG"):
+            raise
+        what = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"ftfosmc {args.command}: {what}{getattr(exc, 'strerror', None) or exc}", file=sys.stderr)
         return 2
 
 

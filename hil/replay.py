@@ -33,6 +33,7 @@ from firmware_link.companion import COMPANION_COMPONENT
 from firmware_link.link import LinkStats
 from hil.runner import load_scenario
 from hil.telemetry import Telemetry, TelemetryConfig, attach, write_truth
+from sim.config import ConfigError
 from sim.plant import euler_from_quaternion
 
 
@@ -84,6 +85,8 @@ def _setpoint_values(m) -> tuple:
 
 def replay(tlog, rrd: str, overrides: dict | None = None) -> dict:
     msgs = read_tlog(tlog)
+    if not msgs:
+        raise ConfigError(f"replay: {tlog} holds no MAVLink frames (is it a tlog?)")
     meta_path = Path(str(tlog) + ".meta.json")
     meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
     meta.update({k: v for k, v in (overrides or {}).items() if v is not None})

@@ -181,7 +181,8 @@ def fly_result(companion: Companion, report: dict, scenario: FlightScenario) -> 
         lat0, lon0, alt0, r_m, r_e = home
         north = np.radians(tr[:, 1] - lat0) * r_m
         west = -np.radians(tr[:, 2] - lon0) * r_e
-        up = tr[:, 3] - alt0
+        # jMAVSim's alt is its local NED z (the profile says so), the message's own definition MSL.
+        up = -tr[:, 3] if scenario.plant.sensors.truth_altitude == "local_ned" else tr[:, 3] - alt0
         w, x, y, z = tr[:, 4], tr[:, 5], tr[:, 6], tr[:, 7]  # NED/FRD → Euler, then y and z flipped
         roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
         pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))

@@ -92,6 +92,13 @@ class Mixer:
         return np.sqrt(t / self.ct).tolist()
 
 
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4's and ArduPilot's value).
+FORCE_DISARM_MAGIC = 21196.0
+#: m. Below this a disarm is taken as a landing's (a companion's land detector calls the vehicle
+#: down at 3 cm, a step or two before the plant's contact does): a drop from here is harmless.
+DISARM_MAX_HEIGHT_M = 0.1
+
+
 class Board:
     """Arming, setpoints, the rate loop and the failsafes. Times are the plant's clock (s)."""
 
@@ -117,6 +124,9 @@ class Board:
         self._integral = [0.0, 0.0, 0.0]
         self._prev_gyro = None
         self.counts = {"rates": 0, "motors": 0, "ignored_disarmed": 0}
+        self.on_ground = True  # the plant's ground contact at the last step (the board's own estimate)
+        self.height_m = 0.0
+        self.disarms = {"refused_in_air": 0, "forced_in_air": 0}
 
     # -- inputs -------------------------------------------------------------------------
     def heartbeat(self, now_s: float, wall_s: float | None = None) -> None:
@@ -126,8 +136,10 @@ class Board:
         self._last_heartbeat_s = now_s
         self._last_heartbeat_wall = wall_s
 
-    def arm(self, armed: bool, now_s: float) -> bool:
-        """ARM/DISARM command; False if refused (arming during a failsafe)."""
+    def arm(self, armed: bool, now_s: float, force: bool = False) -> bool:
+        """ARM/DISARM command; False if refused: arming during a failsafe or after the flight, or
+        a disarm while airborne unless ``force`` (MAV_CMD_COMPONENT_ARM_DISARM's param2 = 21196,
+        as PX4 and ArduPilot take it) — one forged disarm would otherwise drop the vehicle."""
         if armed:
             if self.failsafe is not None or self.flight_over:
                 return False
@@ -137,6 +149,11 @@ class Board:
                 self._setpoint_times = [now_s]
                 self._last_heartbeat_s = now_s if self._last_heartbeat_s is None else self._last_heartbeat_s
             return True
+        if self.armed and not self.on_ground and self.height_m > DISARM_MAX_HEIGHT_M:
+            if not force:
+                self.disarms["refused_in_air"] += 1
+                return False
+            self.disarms["forced_in_air"] += 1
         self._disarm(now_s)
         return True
 
@@ -197,6 +214,7 @@ class Board:
     def command(self, truth, gyro_frd_rad_s, now_s: float) -> list[float]:
         """The rotor commands for this step (the actuator's unit)."""
         mx = self.mixer
+        self.on_ground, self.height_m = truth.on_ground, truth.position_m[2]
         if not self.armed:
             return [mx.command_min] * 4
         if self.failsafe is not None:
@@ -240,6 +258,7 @@ class Board:
             "armed_at_s": self.armed_at_s,
             "disarmed_at_s": self.disarmed_at_s,
             "failsafe": self.failsafe,
+            "disarms": dict(self.disarms),
             "setpoints": dict(self.counts),
             "mode": self.mode,
         }

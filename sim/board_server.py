@@ -56,11 +56,15 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_link.codec import Codec, RejectedMessage, q_ned_frd_from_nwu_flu
 from firmware_link.link import Link
-from sim.board import Board, BoardConfig
+from sim.board import FORCE_DISARM_MAGIC, Board, BoardConfig
 from sim.scenario import PlantScenario
 from sim.sensors import BaroSample, GpsSample, ImuSample
 
 PROFILES = ("board", "px4-sim")
+#: µs. A setpoint may carry a stamp up to this past the newest sensor sample (SET_ATTITUDE_TARGET's
+#: time_boot_ms rounds to 1 ms); later than that it answers nothing that was sent.
+FUTURE_ECHO_US = 1000
+TRUTH_MSG_ID = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION  # for MAV_CMD_SET_MESSAGE_INTERVAL
 CLOCKS = ("lockstep", "realtime")
 
 
@@ -109,12 +113,15 @@ class BoardServer:
         self.plant = scenario.build_plant()
         self.suite = scenario.build_sensors()
         self.dt_s = 1.0 / scenario.rate_hz
+        # HIL_STATE_QUATERNION's period: truth_hz, or as a peer asks (it may ask before the first step).
+        self._truth_period = 1.0 / options.truth_hz if options.truth_hz > 0 else None
+        self._next_truth = 0.0
         self.board = Board(scenario.vehicle, board_config, self.dt_s)
         self.link = Link(options.listen, system_id=1, component_id=1, baud=options.baud, tlog=options.tlog,
                          spin_s=options.spin_s)
         self.codec: Codec = self.link.codec
         self.on_ready = on_ready
-        self.setpoints = {"applied": 0, "late": 0, "duplicate": 0}
+        self.setpoints = {"applied": 0, "late": 0, "duplicate": 0, "future": 0, "disarm_refused": 0}
         self.ignored: dict[str, int] = {}
         self._last_echo = -1
         self._answered = False
@@ -137,8 +144,18 @@ class BoardServer:
                 if not math.isfinite(msg.param1):
                     self.link.reject("COMMAND_LONG.param1")
                     return
-                ok = board.arm(msg.param1 > 0.5, t)
+                ok = board.arm(msg.param1 > 0.5, t, force=msg.param2 == FORCE_DISARM_MAGIC)
                 result = mavlink2.MAV_RESULT_ACCEPTED if ok else mavlink2.MAV_RESULT_DENIED
+            elif msg.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and round(msg.param1) == TRUTH_MSG_ID:
+                # As jMAVSim does: the truth stream on request (interval in µs; −1 stops it).
+                interval_us = msg.param2
+                if not math.isfinite(interval_us) or (interval_us <= 0 and interval_us != -1):
+                    self.link.reject("COMMAND_LONG.param2")
+                    result = mavlink2.MAV_RESULT_DENIED
+                else:
+                    self._truth_period = None if interval_us == -1 else max(interval_us * 1e-6, self.dt_s)
+                    self._next_truth = t
+                    result = mavlink2.MAV_RESULT_ACCEPTED
             else:
                 result = mavlink2.MAV_RESULT_UNSUPPORTED
             self.link.send(self.codec.ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -156,12 +173,19 @@ class BoardServer:
             if echo < self._last_echo:
                 self.setpoints["late"] += 1
                 return
+            if echo > self._step_echo + FUTURE_ECHO_US:
+                # Stamped past the newest sensor sample sent: no companion answered it. Adopted, it
+                # would make every real answer after it "late".
+                self.setpoints["future"] += 1
+                return
             self._last_echo = echo
             if kind == "SET_ATTITUDE_TARGET":
                 board.setpoint_rates(sp.rates_frd_rad_s, sp.thrust, t)
             else:
                 if self.opts.profile == "px4-sim" and sp.armed != board.armed:
-                    board.arm(sp.armed, t)
+                    if not board.arm(sp.armed, t) and not sp.armed:
+                        self.setpoints["disarm_refused"] += 1
+                        return  # an unarmed frame in the air (refused, counted): not applied either
                 board.setpoint_motors(sp.controls, t)
             self.setpoints["applied"] += 1
             # time_boot_ms has 1 ms resolution: an answer is the setpoint stamped with this step's time.
@@ -198,6 +222,8 @@ class BoardServer:
         else:
             if gps is not None:
                 send(c.gps(gps))
+            if send_truth:
+                send(self._truth_message(truth))
             if imu is not None:
                 self._last_baro = baro
                 self._send_imu(imu)
@@ -267,8 +293,6 @@ class BoardServer:
         px4_timing = self.scenario.timing == "px4"
         held_samples = None  # px4 timing: the samples of the previous step, sent at this one
         held_levels = [board.mixer.command_min] * 4  # px4 timing: the answer applied one step late
-        truth_period = 1.0 / opts.truth_hz if opts.truth_hz > 0 else None
-        next_truth = 0.0
         rows = []
         rate = self.scenario.rate_hz
         start = time.perf_counter()
@@ -294,9 +318,9 @@ class BoardServer:
                 self._heartbeat()
                 next_heartbeat_wall = wall_now + 1.0
                 gc.collect(1)
-            send_truth = truth_period is not None and t + 1e-9 >= next_truth
+            send_truth = self._truth_period is not None and t + 1e-9 >= self._next_truth
             if send_truth:
-                next_truth += truth_period
+                self._next_truth += self._truth_period
             self._answered = False
             imu_t = next((x.time_s for x in samples if isinstance(x, ImuSample)), t)
             self._step_echo = int(round(imu_t * 1e6))

@@ -105,6 +105,12 @@ class SensorProfile:
     imu: ImuConfig
     baro: BaroConfig
     gps: GpsConfig
+    # What the board's HIL_STATE_QUATERNION.alt holds: "msl", mm above mean sea level (the message's
+    # definition; this plant), or "local_ned", 1000 × the local NED z (what jMAVSim sends).
+    truth_altitude: str = "msl"
+
+
+TRUTH_ALTITUDES = ("msl", "local_ned")
 
 
 @dataclass(frozen=True)
@@ -152,7 +158,9 @@ def parse_sensor_profile(section: Section) -> SensorProfile:
             stamp=gps.string("stamp", "validity", choices=GPS_STAMPS),
             fix_after_s=gps.number("fix_after_s", 0.0, ge=0.0),
         ),
-    )
+        truth_altitude=(section.table("truth").string("altitude", "msl", choices=TRUTH_ALTITUDES)
+                        if section.has("truth") else "msl"),
+    )  # fmt: skip
 
 
 def load_sensor_profile(name_or_path: str | Path, *, noise: bool | None = None) -> SensorProfile:

@@ -126,3 +126,35 @@ def test_nan_and_out_of_range_rotor_commands_are_counted_and_never_reach_the_sta
 def test_unknown_model_is_refused():
     with pytest.raises(ConfigError, match="model: unknown dynamics model 'euler-angles'"):
         Plant(load_vehicle("paper"), model="euler-angles")
+
+
+# -- the command line: one line naming what was wrong, exit 2, before anything flies -------------
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["sitl", "--rate", "0"], "--rate"), (["sitl", "--rate", "-250"], "--rate"), (["sitl", "--rate", "nan"], "--rate"),
+    (["sitl", "--r", "5"], "--r"), (["simulate", "--duration", "0"], "--duration"),
+    (["plant", "--wait", "-1"], "--wait"), (["fly", "--connect", "bogus://x"], "--connect"),
+    (["fly", "--connect", "udpout:127.0.0.1:99999"], "--connect"), (["plant", "--listen", "udpin:"], "--listen"),
+    (["fly", "--connect", "tcp:127.0.0.1:1", "--scenario", "hover", "--no-rrd", "--json", "{tmp}/m.json"], "refused"),
+    (["fly", "--connect", "/dev/ttyNOPE", "--scenario", "hover", "--no-rrd", "--json", "{tmp}/m.json"], "ttyNOPE"),
+    (["simulate", "--scenario", "hover", "--json", "/proc/nope/m.json"], "--json"),
+    (["plant", "--listen", "udpin:127.0.0.1:14999", "--report", "/proc/nope/p.json"], "--report"),
+    (["compare", "--out", "/proc/nope"], "--out"), (["simulate", "--json", "{tmp}"], "--json"),
+    (["replay", "{tmp}/missing.tlog"], "missing.tlog"), (["replay", "{tmp}/x.toml"], "no MAVLink frames"),
+])  # fmt: skip
+def test_bad_command_line_input_gets_one_line_and_exit_2(tmp_path, capsys, argv, names):
+    """Each of these answered with a Python traceback (or, for replay of a TOML file, exit 0 and
+    an empty recording; for an unwritable output, a failure only after the flight)."""
+    from hil.cli import main
+
+    (tmp_path / "x.toml").write_text("a = 1\n")
+    argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own errors
+        code = exc.code
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and err, err
+    assert "Traceback" not in "\n".join(err) and names in err[-1], err
+    assert len([line for line in err if line.startswith("ftfosmc")]) == 1

@@ -80,6 +80,39 @@ def _stream(board, rate_hz, until_s, start_s=0.0):
     return t
 
 
+def test_a_disarm_in_the_air_is_refused_unless_forced():
+    """One forged COMMAND_LONG disarm used to cut the motors at 1 m: in the air the board now
+    refuses it (counted) unless param2 is 21196 (PX4's and ArduPilot's force), then counts that
+    too; on the ground a plain disarm ends the flight as before. Through real bytes."""
+    from sim.board import FORCE_DISARM_MAGIC
+    from sim.plant import InitialState
+
+    v = load_vehicle("paper")
+    codec = Codec()
+    flying = Plant(v, initial=InitialState(position_m=(0.0, 0.0, 1.0))).truth()
+    grounded = Plant(v).truth()
+    assert not flying.on_ground and grounded.on_ground
+
+    def disarm(board, force):
+        (msg,) = codec.parse(codec.pack(codec.arm(False)))
+        if force:
+            msg.param2 = FORCE_DISARM_MAGIC
+        return board.arm(msg.param1 > 0.5, 1.0, force=msg.param2 == FORCE_DISARM_MAGIC)
+
+    board = Board(v)
+    assert board.arm(True, 0.0)
+    board.command(flying, (0.0, 0.0, 0.0), 0.5)
+    assert not disarm(board, force=False) and board.armed
+    assert board.report()["disarms"] == {"refused_in_air": 1, "forced_in_air": 0}
+    assert disarm(board, force=True) and not board.armed
+    assert board.report()["disarms"] == {"refused_in_air": 1, "forced_in_air": 1}
+    board = Board(v)
+    assert board.arm(True, 0.0)
+    board.command(grounded, (0.0, 0.0, 0.0), 0.5)
+    assert disarm(board, force=False) and not board.armed and board.flight_over
+    assert board.report()["disarms"] == {"refused_in_air": 0, "forced_in_air": 0}
+
+
 @pytest.mark.parametrize("rate_hz, trips", [(1000.0, False), (2.5, False), (1.9, True), (1.0, True)])
 def test_setpoint_rate_below_2_hz_trips_the_failsafe(rate_hz, trips):
     board = Board(load_vehicle("paper"))
@@ -181,10 +214,12 @@ def test_link_counts_garbage_unknown_and_foreign_frames_and_writes_a_tlog(tmp_pa
     rx = Link("udpin:127.0.0.1:0", peer_system=1, tlog=tmp_path / "rx.tlog")
     port = rx.conn.port.getsockname()[1]
     tx = Link(f"udpout:127.0.0.1:{port}", system_id=1)
-    other = Link(f"udpout:127.0.0.1:{port}", system_id=42)
+    other = Link(f"udpout:127.0.0.1:{port}", system_id=1)  # the peer's ids from another address
     good = [tx.codec.heartbeat(2, True) for _ in range(5)]
     for m in good:
         tx.send(m)
+    foreign = Codec(42, 1)
+    tx.write(foreign.pack(foreign.heartbeat(2, False)))  # another system's id from the peer's address
     other.send(other.codec.heartbeat(2, False))
     frame = bytearray(tx.codec.pack(tx.codec.heartbeat(2, True)))
     frame[7:10] = b"\xfa\xff\x00"  # a message id outside the dialect
@@ -196,6 +231,7 @@ def test_link_counts_garbage_unknown_and_foreign_frames_and_writes_a_tlog(tmp_pa
     st = rx.stats
     assert st.received["HEARTBEAT"] == 5 and len(got) == 5
     assert st.foreign == 1 and st.unknown >= 1 and st.malformed >= 1
+    assert st.other_address == 1 and rx.peer_addr[1] == tx.conn.port.getsockname()[1]  # pinned to the first
     rx.close()
     log = mavutil.mavlink_connection(str(tmp_path / "rx.tlog"))
     msgs = []

@@ -113,6 +113,26 @@ def test_bad_fields_are_rejected_naming_the_message_and_field():
         Codec.decode(codec.parse(codec.pack(nan_motor))[0])
 
 
+def test_a_time_past_2_to_the_53_microseconds_is_refused_and_encoding_never_overflows():
+    """One HIGHRES_IMU with time_usec = 2⁶⁴ − 1 used to be echoed into the setpoint, whose encoder
+    raised struct.error and ended the companion. Decoding refuses it (naming the field) on every
+    message of the contract that carries time_usec; encoding clamps to the field's range."""
+    codec = Codec()
+    far = 2.0**64 * 1e-6  # seconds: encodes as 2⁶⁴ − 1
+    imu = ImuSample(far, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), (0.2, 0.0, 0.4))
+    messages = [codec.imu(imu), codec.hil_sensor(imu, BaroSample(far, 101000.0, 15.0, 0.0)),
+                codec.gps(GpsSample(far, 47.0, 8.0, 500.0, (0.0, 0.0, 0.0), 3, 9, 0.5, 0.5)),
+                codec.motors(MotorSetpoint(far, (0.5, 0.5, 0.5, 0.5), True, False))]  # fmt: skip
+    for m in messages:
+        assert m.time_usec == 2**64 - 1
+        (msg,) = codec.parse(codec.pack(m))
+        with pytest.raises(RejectedMessage, match=f"{m.get_type()}.time_usec"):
+            Codec.decode(msg)
+    assert codec.motors(MotorSetpoint(-5.0, (0.5,) * 4, True, False)).time_usec == 0
+    ok = codec.parse(codec.pack(codec.imu(replace(imu, time_s=2.0**53 * 1e-6))))[0]
+    assert Codec.decode(ok).time_s == 2.0**53 * 1e-6  # the bound itself is taken
+
+
 def test_garbage_and_truncated_frames_are_skipped_and_valid_ones_kept():
     codec = Codec()
     samples = [s for s in _flight_samples(0.2) if isinstance(s, ImuSample)][:20]

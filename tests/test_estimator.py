@@ -222,13 +222,23 @@ def test_bad_samples_are_rejected_counted_and_never_fused(cls):
         GpsSample(1.1, HOME.lat_deg, HOME.lon_deg, HOME.alt_m, (0.0, 0.0, 0.0), 1, 9, 0.5, 0.5),  # no 3D fix
         GpsSample(1.2, math.nan, HOME.lon_deg, HOME.alt_m, (0.0, 0.0, 0.0), 3, 9, 0.5, 0.5),
         BaroSample(1.3, -5.0, 15.0, 0.0),
+        # Stamped 1000 s past the IMU's clock (forged or corrupt): adopted, it would make every
+        # real sample after it "not increasing", and a GPS one would hold later fixes behind it.
+        GpsSample(1001.0, HOME.lat_deg, HOME.lon_deg, HOME.alt_m, (0.0, 0.0, 0.0), 3, 9, 0.5, 0.5),
+        BaroSample(1001.0, 101000.0, 15.0, 0.0),
     ]
     for s in bad:
         assert not est.update(s)
     assert (est.state(), est.q) == before
     assert sum(est.health.rejected.values()) == len(bad)
     assert set(est.health.rejected) == {"non_finite", "accel_out_of_range", "imu_time_not_increasing",
-                                        "gps_no_3d_fix", "baro_out_of_range"}  # fmt: skip
+                                        "gps_no_3d_fix", "baro_out_of_range", "gps_time_ahead_of_imu",
+                                        "baro_time_ahead_of_imu"}  # fmt: skip
+    # The real streams go on: a fix and a pressure stamped at the IMU's time are taken (the
+    # pressure into the barometer's calibration), nothing more refused.
+    assert est.update(GpsSample(1.0, HOME.lat_deg, HOME.lon_deg, HOME.alt_m, (0.0, 0.0, 0.0), 3, 9, 0.5, 0.5))
+    est.update(BaroSample(1.0, 101000.0, 15.0, 0.0))
+    assert sum(est.health.rejected.values()) == len(bad)
 
 
 def test_closed_loop_on_the_estimator_flies_scenario_2():

@@ -46,7 +46,8 @@ def _assert_flew_the_square(m, result, tol_m=0.03):
     # nothing was lost or mangled on a clean link
     comp, plant = m["link"]["companion"], m["link"]["plant"]
     for side in (comp, plant):
-        assert side["dropped"] == {"malformed": 0, "unknown": 0, "foreign": 0, "lost_in_transit": 0}
+        assert side["dropped"] == {"malformed": 0, "unknown": 0, "foreign": 0, "other_address": 0,
+                                   "lost_in_transit": 0}
     assert plant["rejected"] == {}
     # an IMU message the plant sent again (no answer within 0.1 s of wall time) is a duplicate
     resends = m["plant"]["lockstep_resends"]
@@ -101,6 +102,10 @@ def test_px4_sim_profile_and_tcp():
     sent = m["link"]["companion"]["sent"]["HIL_ACTUATOR_CONTROLS"]
     assert m["link"]["plant"]["received"]["HIL_ACTUATOR_CONTROLS"] == sent
     assert np.all(_rmse(m) < 0.02)
+    # The companion asks for the truth stream as jMAVSim takes the request (SET_MESSAGE_INTERVAL,
+    # 50 Hz), and the plant honours it: ~50 a second of the simulated time from the request on.
+    truth = m["link"]["plant"]["sent"].get("HIL_STATE_QUATERNION", 0)
+    assert 45 * 20.0 < truth < 50 * (20.0 + 40.0) and m["companion"]["truth_messages_seen"] == truth
 
 
 def test_realtime_sitl_reports_its_timing():
@@ -118,7 +123,8 @@ class _Attacker:
 
     def __init__(self, link: Link) -> None:
         self.link = link
-        self.sent = {"garbage": 0, "truncated": 0, "nan_imu": 0, "unknown": 0, "foreign": 0, "old_imu": 0}
+        self.sent = {"garbage": 0, "truncated": 0, "nan_imu": 0, "unknown": 0, "foreign": 0, "old_imu": 0,
+                     "max_time_imu": 0, "future_imu": 0}
         self.stop = threading.Event()
 
     def run(self) -> None:
@@ -147,6 +153,11 @@ class _Attacker:
             self.sent["foreign"] += 1
             board.send(c.imu(imu))  # a valid frame with a timestamp long past
             self.sent["old_imu"] += 1
+            board.send(c.imu(ImuSample(2.0**64 * 1e-6, imu.accel_frd_m_s2, imu.gyro_frd_rad_s, imu.mag_frd_gauss)))
+            self.sent["max_time_imu"] += 1  # time_usec = 2⁶⁴ − 1 (it used to crash the companion)
+            ahead = 1000.0 + 0.004 * self.sent["future_imu"]  # a steady stream 1000 s ahead
+            board.send(c.imu(ImuSample(ahead, imu.accel_frd_m_s2, imu.gyro_frd_rad_s, imu.mag_frd_gauss)))
+            self.sent["future_imu"] += 1
         board.close()
         foreign.close()
 
@@ -165,7 +176,7 @@ def test_bad_input_on_the_link_is_counted_and_ignored_while_it_flies():
         def cycle(imu, wall):  # start once airborne
             if imu.time_s > 3.0 and not th.is_alive() and not attacker.stop.is_set():
                 th.start()
-            if imu.time_s > 18.0:
+            if 18.0 < imu.time_s < 100.0:  # (the attack's own samples are stamped 1000 s on)
                 attacker.stop.set()
             orig(imu, wall)
 
@@ -183,9 +194,46 @@ def test_bad_input_on_the_link_is_counted_and_ignored_while_it_flies():
     assert link["dropped"]["foreign"] == sent["foreign"]
     assert link["rejected"]["HIGHRES_IMU.xacc"] == sent["nan_imu"]
     assert link["rejected"]["IMU.time_not_increasing"] >= sent["old_imu"] - 3  # a few lost to resync after garbage
+    assert link["rejected"]["HIGHRES_IMU.time_usec"] >= sent["max_time_imu"] - 3
+    assert link["rejected"]["IMU.time_jump"] >= sent["future_imu"] - 3  # never adopted as the clock
     assert link["dropped"]["unknown"] > 0
     # the flight did not notice: same tracking as without the attack
     assert np.all(np.abs(_rmse(m) - _rmse(clean)) < 0.1 * _rmse(clean) + 1e-4), (_rmse(m), _rmse(clean))
+
+
+def test_a_forged_disarm_in_flight_is_refused_and_the_flight_goes_on():
+    """At 1 m, three COMMAND_LONG disarms with the companion's own ids, through the companion's
+    own socket (one used to cut the motors there): refused in the air and counted. And one
+    frame from another socket, which used to turn the plant's whole sensor stream towards its
+    sender (pymavlink's udpin answers the last sender): dropped, the plant's peer stays pinned.
+    The flight lands and disarms as usual."""
+    from firmware_link.companion import COMPANION_COMPONENT
+
+    sent = []
+
+    def hook(companion):
+        orig = companion._cycle
+
+        def cycle(imu, wall):
+            if 6.0 < imu.time_s < 100.0 and not sent:
+                for _ in range(3):
+                    companion.link.send(companion.link.codec.arm(False))
+                    sent.append("own socket")
+                other = Link(companion.link.url, system_id=1, component_id=COMPANION_COMPONENT)
+                other.send(other.codec.heartbeat(18, False))
+                other.close()
+                sent.append("other socket")
+            orig(imu, wall)
+
+        companion._cycle = cycle
+
+    m, _ = run_sitl(load_scenario("hover", duration_s=10.0), "hover", duration=10.0, rate=250.0,
+                    companion_hook=hook)  # fmt: skip
+    assert len(sent) == 4
+    assert m["flight_ok"], (m["verdict"]["reasons"], m["companion"]["failsafes"])
+    assert m["plant"]["disarms"] == {"refused_in_air": 3, "forced_in_air": 0}
+    assert m["link"]["plant"]["dropped"]["other_address"] == 1
+    assert m["plant"]["outcome"] == "disarmed"
 
 
 def _hover(duration_s=20.0, rate_hz=250.0):
