@@ -32,11 +32,17 @@ A rate change after arming lands the vehicle.
 
 Failsafes (the companion's own, each recorded in the report's ``failsafes``):
 
-* no IMU sample for ``imu_timeout_s`` (50 ms, wall clock; 0.5 s against a lockstep plant,
-  where a stalled plant stops the sample clock too): ``imu_timeout`` — a level hold
-  setpoint (zero rates, 90 % hover thrust; or hover motor levels) at 20 Hz, and the flight
-  resumes if samples return; after ``peer_lost_s`` without any: ``board_lost``, and the
+* real time: no IMU sample for ``imu_timeout_s`` (50 ms of wall clock): ``imu_timeout`` — a
+  level hold setpoint (zero rates, 90 % hover thrust; or hover motor levels) at 20 Hz, and the
+  flight resumes if samples return; after ``peer_lost_s`` without any: ``board_lost``, and the
   companion stops with its report (the board's own failsafe has the vehicle).
+* lockstep: no sample time passes while the plant is stalled (a loaded machine, a debugger), so
+  silence is no sensor timeout and no hold is sent (the plant steps on nothing); the plant is
+  lost only when nothing at all (IMU, HEARTBEAT, any frame) has come for
+  ``lockstep_peer_lost_s`` (3 s) of wall time: ``board_lost``. An IMU sample the plant sends
+  again (our answer was lost or late) is answered again with the same setpoint (counted in
+  the loop's ``lockstep_reanswers``). The 0.5 s wall-clock timeout this replaces failed the
+  main job under CPU load with spurious ``imu_timeout``s.
 * no GPS fix for ``gps_timeout_s`` (1 s of sample time) in flight: ``gps_timeout`` — land
   where the estimate is (vertical descent; the estimator dead-reckons on the IMU).
 * no usable estimate ``estimate_timeout_s`` after the first sample: ``estimate_not_ready``,
@@ -85,9 +91,9 @@ class CompanionConfig:
     board_rate_p: tuple[float, float, float] = (20.0, 20.0, 20.0)  # the board's rate-loop P, (rad/s²)/(rad/s)
     imu_timeout_s: float = 0.05
     # Lockstep (the plant waits for each answer): no sample time passes while the plant stalls,
-    # so a stall is not a sensor timeout until ``lockstep_imu_timeout_s`` of wall time.
+    # so a stall is no sensor timeout; the plant is lost after this much wall time of silence.
     lockstep: bool = False
-    lockstep_imu_timeout_s: float = 0.5
+    lockstep_peer_lost_s: float = 3.0
     gps_timeout_s: float = 1.0
     estimate_timeout_s: float = 60.0
     peer_lost_s: float = 2.0
@@ -180,6 +186,9 @@ class Companion:
         self._last_imu_t = -math.inf
         self._last_gps_t: float | None = None
         self._last_imu_wall = None
+        self._last_frame_wall: float | None = None  # any frame from the board (lockstep liveness)
+        self._answer: tuple | None = None  # the last setpoint (hot message name, values): sent again if asked
+        self.lockstep_reanswers = 0
         self._next_heartbeat_wall = 0.0
         self._first_imu_t: float | None = None
         # Seconds from this process's start (imports, kernels warmed, link opened) to the first IMU
@@ -229,14 +238,15 @@ class Companion:
         if cfg.mode == "motors":
             armed = self.phase in ("arming", "flying")
             sp = MotorSetpoint(t, self._controls(out.levels.tolist()), armed, True)
-            self.link.send_hot("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(sp))
+            self._answer = ("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(sp))
         else:
             inertia, kp = self.model.inertia_kg_m2, cfg.board_rate_p
             m = out.moments_nm
             w = [rates_flu[k] + m[k] / (inertia[k] * kp[k]) for k in range(3)]
             thrust = min(max(out.thrust_n / self._thrust_full, 0.0), 1.0)
             sp = RateSetpoint(t, (w[0], -w[1], -w[2]), thrust)
-            self.link.send_hot("SET_ATTITUDE_TARGET", Codec.rates_flat(sp, cfg.target_system, cfg.target_component))
+            self._answer = ("SET_ATTITUDE_TARGET", Codec.rates_flat(sp, cfg.target_system, cfg.target_component))
+        self.link.send_hot(*self._answer)
 
     def _send_hold(self) -> None:
         t = self._last_imu_t if math.isfinite(self._last_imu_t) else 0.0
@@ -257,6 +267,7 @@ class Companion:
             return None
 
     def _handle(self, msg, read_wall: float) -> None:
+        self._last_frame_wall = read_wall
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             if msg.type != mavlink2.MAV_TYPE_ONBOARD_CONTROLLER:
@@ -353,6 +364,9 @@ class Companion:
         t = imu.time_s
         if t <= self._last_imu_t:
             self.link.reject("IMU.time_not_increasing")
+            if t == self._last_imu_t and self.cfg.lockstep and self._answer is not None:
+                self.link.send_hot(*self._answer)  # asked again: the answer was lost or late
+                self.lockstep_reanswers += 1
             return
         if self._last_imu_wall is not None and self._time_jumped(t, read_wall):
             self.link.reject("IMU.time_jump")
@@ -466,7 +480,6 @@ class Companion:
         wall0 = time.perf_counter()
         last_beat_wall = -1.0
         last_hold = 0.0
-        imu_timeout = max(cfg.imu_timeout_s, cfg.lockstep_imu_timeout_s) if cfg.lockstep else cfg.imu_timeout_s
         while self.phase != "done":
             try:
                 msgs = link.receive(cfg.imu_timeout_s)
@@ -490,8 +503,16 @@ class Companion:
             if self.phase == "disarming" and now - self._disarm_sent_wall > 2.0:
                 self._fail("disarm_unacknowledged", self._last_imu_t)
                 break
+            if cfg.lockstep:
+                # A stalled plant stops the sample clock too: only a plant silent on the wall clock
+                # for lockstep_peer_lost_s is lost (module docstring).
+                heard = self._last_frame_wall if self._last_frame_wall is not None else wall0
+                if now - heard > cfg.lockstep_peer_lost_s and self.phase in ("ready", "arming", "flying"):
+                    self._fail("board_lost", self._last_imu_t, detail=f"nothing for {now - heard:.1f} s (lockstep)")
+                    break
+                continue
             silent = now - self._last_imu_wall if self._last_imu_wall is not None else 0.0
-            if silent > imu_timeout and self.phase in ("arming", "flying"):
+            if silent > cfg.imu_timeout_s and self.phase in ("arming", "flying"):
                 if not self._imu_timed_out:
                     self._imu_timed_out = True
                     self._fail("imu_timeout", self._last_imu_t)
@@ -522,7 +543,7 @@ class Companion:
             "truth_messages_seen": self.truth_samples,
             "ignored_messages": dict(self.ignored),
             "link": self.link.stats.as_dict(),
-            "loop": self.loop.as_dict(1.0 / self.cfg.rate_hz),
+            "loop": {**self.loop.as_dict(1.0 / self.cfg.rate_hz), "lockstep_reanswers": self.lockstep_reanswers},
             "estimator_health": {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused),
                                  "clipped": h.clipped, "diverged": h.diverged},  # fmt: skip
             "controller_faults": self.controller.faults,

@@ -28,7 +28,8 @@ Clocks:
   arrived: a setpoint whose timestamp is this step's (SET_ATTITUDE_TARGET.time_boot_ms,
   HIL_ACTUATOR_CONTROLS.time_usec); in the px4-sim profile, any new actuator message, as
   PX4's simulators do. Deterministic: the same seed gives the same flight. If no answer
-  comes within ``lockstep_timeout_s`` of wall time the setpoint stream is declared lost,
+  comes within ``lockstep_timeout_s`` (3 s) of wall time — this process's own stalls not
+  counted — the setpoint stream is declared lost,
   the failsafe fires and the plant runs on by itself (there is nobody left to wait for).
 * ``realtime`` — one step per period of the wall clock; setpoints that arrived by the
   end of a period act from the next step on, as on a real board's control tick.
@@ -61,6 +62,8 @@ from sim.scenario import PlantScenario
 from sim.sensors import BaroSample, GpsSample, ImuSample
 
 PROFILES = ("board", "px4-sim")
+#: s. A wait for an answer that returns this much later than asked was this process's own stall.
+SELF_STALL_MARGIN_S = 0.05
 #: µs. A setpoint may carry a stamp up to this past the newest sensor sample (SET_ATTITUDE_TARGET's
 #: time_boot_ms rounds to 1 ms); later than that it answers nothing that was sent.
 FUTURE_ECHO_US = 1000
@@ -75,7 +78,9 @@ class ServeOptions:
     clock: str = "lockstep"
     truth_hz: float = 0.0
     wait_s: float = 30.0  # for the companion's first HEARTBEAT
-    lockstep_timeout_s: float = 1.0  # wall time for an answer before the stream counts as lost
+    # Wall time for an answer before the stream counts as lost: as long as the companion waits
+    # for a silent plant (3 s), so that a companion stalled by a loaded machine is not "lost".
+    lockstep_timeout_s: float = 3.0
     resend_s: float = 0.1  # lockstep: no answer this long (wall) → send the step's IMU message again
     extra_time_s: float = 60.0  # the flight may run this long past the scenario's duration
     baud: int = 921600
@@ -328,11 +333,16 @@ class BoardServer:
             sent_wall = time.perf_counter()
             if lockstep and imu is not None:
                 waited = 0.0
-                resent = sent_wall
+                resent = last = sent_wall
+                paused = 0.0  # wall time this process itself did not run (SIGSTOP, a loaded machine)
                 while not self._answered:
                     self._drain(t, opts.resend_s)
                     now = time.perf_counter()
-                    waited = now - sent_wall
+                    # A drain returns within resend_s: a longer gap is this process's own stall, not
+                    # the companion's silence (a SIGSTOP of 1.5 s used to trip setpoint_lost).
+                    paused += max(0.0, now - last - opts.resend_s - SELF_STALL_MARGIN_S)
+                    last = now
+                    waited = now - sent_wall - paused
                     if not self._answered and now - resent >= opts.resend_s and imu is not None:
                         # A frame can be lost (a corrupted byte on a serial line): send the step's IMU again.
                         self._send_imu(imu)

@@ -280,10 +280,14 @@ def test_killed_companion_the_plant_lands_and_reports(tmp_path):
     assert vz[t > t_fs].min() > -0.8  # came down at about the land speed, no fall
 
 
-def test_killed_plant_the_companion_fails_safe_and_reports(tmp_path):
-    proc, connect, _ = _start_plant(tmp_path)
+@pytest.mark.parametrize("lockstep", [True, False])
+def test_killed_plant_the_companion_fails_safe_and_reports(tmp_path, lockstep):
+    """Real time: the IMU stops, ``imu_timeout`` within 50 ms and level hold setpoints at 20 Hz,
+    ``board_lost`` 2 s later. Lockstep: a silent plant may only be stalled (no sample time
+    passes), so no timeout and no hold, ``board_lost`` after 3 s of wall-clock silence."""
+    proc, connect, _ = _start_plant(tmp_path, extra=None if lockstep else ["--realtime"])
     link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
-    companion = build_companion(link, _hover(), "ftfosmc", "rates", "board")
+    companion = build_companion(link, _hover(), "ftfosmc", "rates", "board", lockstep=lockstep)
     killed_at = []
 
     def kill_when_airborne():
@@ -302,10 +306,59 @@ def test_killed_plant_the_companion_fails_safe_and_reports(tmp_path):
             proc.kill()
     done = time.perf_counter()
     reasons = [f["reason"] for f in report["failsafes"]]
-    assert reasons[0] == "imu_timeout" and reasons[-1] == "board_lost"
-    assert 1.8 < done - killed_at[0] < 3.0  # 0.5 s to notice (lockstep), 2 s to give up
-    assert report["link"]["sent"]["SET_ATTITUDE_TARGET"] > report["loop"]["cycles"]  # the hold setpoints
+    sent, cycles = report["link"]["sent"]["SET_ATTITUDE_TARGET"], report["loop"]["cycles"]
+    if lockstep:
+        assert reasons == ["board_lost"]
+        assert 2.9 < done - killed_at[0] < 4.5
+        assert sent == cycles + report["loop"]["lockstep_reanswers"]  # no hold setpoints
+    else:
+        assert reasons[0] == "imu_timeout" and reasons[-1] == "board_lost"
+        assert 1.9 < done - killed_at[0] < 3.0
+        assert sent > cycles + 30  # the hold setpoints, 20 Hz for 2 s
     assert report["outcome"] == "flying"
+
+
+def test_a_stalled_lockstep_plant_is_waited_for(tmp_path):
+    """SIGSTOP of the plant for 1.5 s in flight (a loaded machine, a debugger): in lockstep no
+    sample time passes meanwhile, so the flight goes on when it resumes — no failsafe, no hold
+    (the 0.5 s wall-clock IMU timeout this replaced failed the flight)."""
+    proc, connect, _ = _start_plant(tmp_path, duration=10.0)
+    link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
+    companion = build_companion(link, _hover(10.0), "ftfosmc", "rates", "board")
+    stalled = []
+
+    def stall_when_airborne():
+        while not companion.rows or companion.rows[-1][0] < 4.0:
+            time.sleep(0.01)
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(1.5)
+        proc.send_signal(signal.SIGCONT)
+        stalled.append(1.5)
+
+    th = threading.Thread(target=stall_when_airborne, daemon=True)
+    th.start()
+    try:
+        report = companion.run()
+    finally:
+        link.close()
+        proc.wait(30)
+    assert stalled and report["failsafes"] == [], report["failsafes"]
+    assert report["outcome"] == "done" and report["phases"]["failure"] is None
+    assert report["link"]["sent"]["SET_ATTITUDE_TARGET"] == report["loop"]["cycles"] + report["loop"][
+        "lockstep_reanswers"]  # fmt: skip
+
+
+def test_sitl_flies_beside_two_cpu_hogs():
+    """The main job on a loaded machine: two busy processes beside a lockstep flight."""
+    hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
+    try:
+        m, _ = run_sitl(_hover(10.0), "hover", duration=10.0, rate=250.0)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait(10)
+    assert m["flight_ok"], (m["verdict"]["reasons"], m["companion"]["failsafes"])
+    assert m["companion"]["failsafes"] == []
 
 
 def test_gps_failure_the_companion_lands(tmp_path):
