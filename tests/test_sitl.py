@@ -280,6 +280,32 @@ def test_killed_companion_the_plant_lands_and_reports(tmp_path):
     assert vz[t > t_fs].min() > -0.8  # came down at about the land speed, no fall
 
 
+def _fly_and_signal(companion, link, proc, sig, resume_after_s=None) -> list:
+    """Run the companion's flight; at 4 s of it send the plant ``sig`` (and SIGCONT
+    ``resume_after_s`` later). The report goes to ``companion.report_``; returns [when signalled]."""
+    at = []
+
+    def when_airborne():
+        while not companion.rows or companion.rows[-1][0] < 4.0:
+            time.sleep(0.01)
+        proc.send_signal(sig)
+        at.append(time.perf_counter())
+        if resume_after_s is not None:
+            time.sleep(resume_after_s)
+            proc.send_signal(signal.SIGCONT)
+
+    threading.Thread(target=when_airborne, daemon=True).start()
+    try:
+        companion.report_ = companion.run()
+    finally:
+        link.close()
+        if resume_after_s is not None:
+            proc.wait(30)
+        elif proc.poll() is None:
+            proc.kill()
+    return at
+
+
 @pytest.mark.parametrize("lockstep", [True, False])
 def test_killed_plant_the_companion_fails_safe_and_reports(tmp_path, lockstep):
     """Real time: the IMU stops, ``imu_timeout`` within 50 ms and level hold setpoints at 20 Hz,
@@ -288,22 +314,8 @@ def test_killed_plant_the_companion_fails_safe_and_reports(tmp_path, lockstep):
     proc, connect, _ = _start_plant(tmp_path, extra=None if lockstep else ["--realtime"])
     link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
     companion = build_companion(link, _hover(), "ftfosmc", "rates", "board", lockstep=lockstep)
-    killed_at = []
-
-    def kill_when_airborne():
-        while not companion.rows or companion.rows[-1][0] < 4.0:
-            time.sleep(0.01)
-        proc.send_signal(signal.SIGKILL)
-        killed_at.append(time.perf_counter())
-
-    th = threading.Thread(target=kill_when_airborne, daemon=True)
-    th.start()
-    try:
-        report = companion.run()
-    finally:
-        link.close()
-        if proc.poll() is None:
-            proc.kill()
+    killed_at = _fly_and_signal(companion, link, proc, signal.SIGKILL)
+    report = companion.report_
     done = time.perf_counter()
     reasons = [f["reason"] for f in report["failsafes"]]
     sent, cycles = report["link"]["sent"]["SET_ATTITUDE_TARGET"], report["loop"]["cycles"]
@@ -325,23 +337,8 @@ def test_a_stalled_lockstep_plant_is_waited_for(tmp_path):
     proc, connect, _ = _start_plant(tmp_path, duration=10.0)
     link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
     companion = build_companion(link, _hover(10.0), "ftfosmc", "rates", "board")
-    stalled = []
-
-    def stall_when_airborne():
-        while not companion.rows or companion.rows[-1][0] < 4.0:
-            time.sleep(0.01)
-        proc.send_signal(signal.SIGSTOP)
-        time.sleep(1.5)
-        proc.send_signal(signal.SIGCONT)
-        stalled.append(1.5)
-
-    th = threading.Thread(target=stall_when_airborne, daemon=True)
-    th.start()
-    try:
-        report = companion.run()
-    finally:
-        link.close()
-        proc.wait(30)
+    stalled = _fly_and_signal(companion, link, proc, signal.SIGSTOP, resume_after_s=1.5)
+    report = companion.report_
     assert stalled and report["failsafes"] == [], report["failsafes"]
     assert report["outcome"] == "done" and report["phases"]["failure"] is None
     assert report["link"]["sent"]["SET_ATTITUDE_TARGET"] == report["loop"]["cycles"] + report["loop"][
