@@ -63,6 +63,8 @@ from __future__ import annotations
 
 import gc
 import math
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -189,6 +191,8 @@ class Companion:
         self._last_frame_wall: float | None = None  # any frame from the board (lockstep liveness)
         self._answer: tuple | None = None  # the last setpoint (hot message name, values): sent again if asked
         self.lockstep_reanswers = 0
+        self.stop_requests = 0  # SIGINT/SIGTERM received (request_stop)
+        self._stop_handled = False
         self._next_heartbeat_wall = 0.0
         self._first_imu_t: float | None = None
         # Seconds from this process's start (imports, kernels warmed, link opened) to the first IMU
@@ -411,6 +415,10 @@ class Companion:
             if t - self._last_gps_t > cfg.gps_timeout_s and director.phase not in ("landing", "landed", "disarmed"):
                 self._fail("gps_timeout", t)
                 director.fail(t, "gps_timeout", state)
+        if self.stop_requests and not self._stop_handled:
+            self._stop_handled = True
+            self._fail("operator_stop", t)
+            director.fail(t, "operator_stop", state)
         cmd = director.step(t, state, estimate_ok=self.est.ready(), armed=self.phase == "flying",
                             landed=self.controller.landed)  # fmt: skip
         ref = cmd.reference
@@ -463,9 +471,12 @@ class Companion:
         gc.freeze()
         was_enabled = gc.isenabled()
         gc.disable()
+        handlers = self._catch_stop_signals()
         try:
             return self._run()
         finally:
+            for sig, old in handlers.items():
+                signal.signal(sig, old)
             if not cfg.lockstep:
                 realtime.release()
             if spin:
@@ -473,6 +484,17 @@ class Companion:
             gc.unfreeze()
             if was_enabled:
                 gc.enable()
+
+    def request_stop(self, *_args) -> None:
+        """SIGINT/SIGTERM in flight: the first lands the vehicle where it is (``operator_stop``,
+        a failed flight, the reports written after the touchdown as ever), a second stops the
+        companion at once (``operator_abort``; the board's own failsafe then has the vehicle)."""
+        self.stop_requests += 1
+
+    def _catch_stop_signals(self) -> dict:
+        if threading.current_thread() is not threading.main_thread():
+            return {}
+        return {sig: signal.signal(sig, self.request_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def _run(self) -> dict:
         cfg = self.cfg
@@ -488,6 +510,9 @@ class Companion:
                            detail=f"{type(exc).__name__}: {exc}")  # fmt: skip
                 break
             now = time.perf_counter()
+            if self.stop_requests >= 2:
+                self._fail("operator_abort", self._last_imu_t if math.isfinite(self._last_imu_t) else None)
+                break
             for msg in msgs:
                 self._handle(msg, now)
                 if self.phase == "done":

@@ -135,6 +135,10 @@ class Link:
                                                    source_component=component_id, autoreconnect=False)  # fmt: skip
             self._fd = lambda: self.conn.fd
             self._recv = lambda: self.conn.recv(65536)
+            if url.startswith("udpout:") and url.split(":")[1] in ("127.0.0.1", "localhost"):
+                # The OS would bind the sending socket to 0.0.0.0: every interface could then send
+                # to it. Talking to this machine only, it listens on loopback only.
+                self.conn.port.bind(("127.0.0.1", 0))
         self._mav = self.codec.mav
         self._datagrams = url.startswith("udp")
         # A UDP server (udpin) in pymavlink sends to every address that ever sent it a datagram, so

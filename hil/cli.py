@@ -297,7 +297,8 @@ def _plant(args: argparse.Namespace) -> int:
     scenario = parse_plant_scenario(Section(data, "scenario"), base_dir=path.parent)
     if args.kernel:
         scenario.kernel = args.kernel
-    listen = args.listen or ("tcpin:0.0.0.0:4560" if args.profile == "px4-sim" else "udpin:127.0.0.1:14560")
+    # Loopback unless told: a flight board's socket open to the network is anyone's to fly.
+    listen = args.listen or ("tcpin:127.0.0.1:4560" if args.profile == "px4-sim" else "udpin:127.0.0.1:14560")
     opts = ServeOptions(listen=listen, profile=args.profile, clock="realtime" if args.realtime else "lockstep",
                         truth_hz=args.truth_hz, wait_s=args.wait, baud=args.baud, tlog=args.tlog,
                         gps_off_after_s=args.gps_off_after)  # fmt: skip
@@ -479,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     link_args(pl)
     pl.add_argument("--listen", type=_connection,
                     help="udpin:/tcpin:/udpout:/tcp: URL, a serial device, or pty: for a new pty pair "
-                                     "(default udpin:127.0.0.1:14560; px4-sim: tcpin:0.0.0.0:4560)")
+                                     "(default udpin:127.0.0.1:14560; px4-sim: tcpin:127.0.0.1:4560)")
     pl.add_argument("--realtime", action="store_true", help="step on the wall clock (default: lockstep)")
     pl.add_argument("--truth-hz", type=_NON_NEGATIVE, default=0.0, help="HIL_STATE_QUATERNION rate (default 0: off)")
     pl.add_argument("--wait", type=_NON_NEGATIVE, default=30.0, help="seconds to wait for the companion (default 30)")

@@ -231,7 +231,8 @@ def test_link_counts_garbage_unknown_and_foreign_frames_and_writes_a_tlog(tmp_pa
     st = rx.stats
     assert st.received["HEARTBEAT"] == 5 and len(got) == 5
     assert st.foreign == 1 and st.unknown >= 1 and st.malformed >= 1
-    assert st.other_address == 1 and rx.peer_addr[1] == tx.conn.port.getsockname()[1]  # pinned to the first
+    assert st.other_address == 1 and rx.peer_addr == tx.conn.port.getsockname()  # pinned to the first
+    assert tx.conn.port.getsockname()[0] == "127.0.0.1"  # a sender to loopback listens on loopback only
     rx.close()
     log = mavutil.mavlink_connection(str(tmp_path / "rx.tlog"))
     msgs = []

@@ -253,6 +253,44 @@ def _start_plant(tmp_path, scenario="hover", extra=None, duration=20.0):
     return proc, connect, report
 
 
+@pytest.mark.parametrize("signals", [1, 2])
+def test_sigterm_in_flight_lands_first_and_a_second_stops_at_once(tmp_path, signals):
+    """``ftfosmc fly`` sent SIGTERM once in flight lands where it is, disarms and writes its
+    report: a failed flight (operator_stop), exit 1, the board disarmed normally. Sent twice, it
+    stops at once (operator_abort) and the board's failsafe lands the vehicle."""
+    plant, connect, plant_report = _start_plant(tmp_path, duration=300.0)
+    out = tmp_path / "fly.json"
+    fly = subprocess.Popen([sys.executable, "-m", "hil.cli", "fly", "--connect", connect, "--mode", "rates",
+                            "--scenario", "hover", "--duration", "300", "--rate", "250", "--lockstep",
+                            "--json", str(out), "--no-rrd"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)  # fmt: skip
+    try:
+        tlog, deadline = out.with_suffix(".tlog"), time.perf_counter() + 90.0
+        # In flight (past take-off: ~25 kB of tlog a second of flight), whatever the start-up took.
+        while (not tlog.exists() or tlog.stat().st_size < 300_000) and time.perf_counter() < deadline:
+            time.sleep(0.1)
+        for _ in range(signals):
+            fly.send_signal(signal.SIGTERM)
+            time.sleep(0.05)
+        code = fly.wait(120)
+        plant.wait(120)
+    finally:
+        for p in (fly, plant):
+            if p.poll() is None:
+                p.kill()
+    r = json.loads(out.read_text())
+    board = json.loads(plant_report.read_text())
+    reasons = [f["reason"] for f in r["failsafes"]]
+    assert code == 1 and not r["flight_ok"]
+    if signals == 1:
+        assert reasons == ["operator_stop"] and r["outcome"] == "done"
+        assert any(t["phase"] == "landing" and t["why"] == "operator_stop" for t in r["phases"]["transitions"])
+        assert board["outcome"] == "disarmed" and board["failsafe"] is None
+    else:
+        assert reasons[-1] == "operator_abort"
+        assert board["failsafe"] is not None and board["outcome"] == "failsafe_landed"
+
+
 def test_killed_companion_the_plant_lands_and_reports(tmp_path):
     proc, connect, report = _start_plant(tmp_path, duration=300.0)
     # A flight far longer than the 4 s of wall time before the kill: lockstep runs at ~8x real
