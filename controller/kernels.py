@@ -79,9 +79,10 @@ OUT_SIZE = 33
 #: State: per law (position 0, attitude 1) at 24·law: bank steps, bank started, de_prev valid,
 #: de_prev (3), sat_hi (3), sat_lo (3), f_prev (12); then the filter (x, ẋ per channel, valid) at
 #: 48, the last levels (4) at 53, the last thrust at 57, landed at 58, the disturbance observer's
-#: D̂x, D̂y at 59, the last period's achieved collective (N, written by the caller) at 61.
-STATE_SIZE = 62
-ST_FILTER, ST_LEVELS, ST_THRUST, ST_LANDED, ST_DOB, ST_APPLIED = 48, 53, 57, 58, 59, 61
+#: D̂x, D̂y, 0 (D̂z, never set: the slice is the law's D̂ input) at 59, the last period's achieved
+#: collective (N, written by the caller) at 62.
+STATE_SIZE = 63
+ST_FILTER, ST_LEVELS, ST_THRUST, ST_LANDED, ST_DOB, ST_APPLIED = 48, 53, 57, 58, 59, 62
 #: What :func:`cascade_step` answers.
 STEP_OK, STEP_REFUSED, STEP_LANDED = 0, 1, 2
 #: Parameters (controller.cascade.CascadeController._kernel_params writes them): at 0, per law and
@@ -94,7 +95,8 @@ P_SCALARS = 66
 P_LAND = 150  # land_height_m
 P_DOB_GAIN = 151  # the disturbance observer's gain per period (0: off)
 P_MEASURED_ACCEL = 152  # 1: the position law's ë from the measured acceleration
-P_SIZE = 153
+P_ZEROS = 153  # three zeros: the attitude law's D̂ (no allocation per step)
+P_SIZE = 156
 #: The bank coefficients per law (a, b0, b1, wa: law × channel × node; local_prev, local_now:
 #: law × channel) are the laws' own FractionalIntegralBank arrays, stacked.
 
@@ -223,7 +225,7 @@ if njit is not None:
             a_t = st[ST_APPLIED] / mass
             st[ST_DOB] += kd * (x[24] - a_t * (cph * sth * cps + sph * sps) - j[8] * vx - st[ST_DOB])
             st[ST_DOB + 1] += kd * (x[25] - a_t * (cph * sth * sps - sph * cps) - j[9] * vy - st[ST_DOB + 1])
-        d_hat = np.array([st[ST_DOB], st[ST_DOB + 1], 0.0])
+        d_hat = st[ST_DOB : ST_DOB + 3]
         u = np.empty(3)
         sig_pos = np.empty(3)
         use_dde = has_acc and p[P_MEASURED_ACCEL] != 0.0
@@ -291,8 +293,8 @@ if njit is not None:
         b_att = p[k + 18 : k + 21]
         mom = np.empty(3)
         sig_att = np.empty(3)
-        _law_step(1, p, st, y, a, b0, b1, wa, lp, ln, e_att, de_att, dd_ref, f_att, np.zeros(3), b_att, mom_lo, mom_hi,
-                  dde, False, mom, sig_att)
+        _law_step(1, p, st, y, a, b0, b1, wa, lp, ln, e_att, de_att, dd_ref, f_att, p[P_ZEROS : P_ZEROS + 3], b_att,
+                  mom_lo, mom_hi, dde, False, mom, sig_att)
         _mix(p, thrust, mom, st, out)
         out[0] = thrust
         out[1], out[2], out[3] = mom[0], mom[1], mom[2]
