@@ -47,6 +47,9 @@ Failsafes (the companion's own, each recorded in the report's ``failsafes``):
   where the estimate is (vertical descent; the estimator dead-reckons on the IMU).
 * no usable estimate ``estimate_timeout_s`` after the first sample: ``estimate_not_ready``,
   and the companion stops without arming.
+* the estimator diverged in flight (a NaN or an exploded covariance): ``estimator_diverged`` —
+  one level hold setpoint and the companion stops: with no state there is nothing to land on,
+  and the board's setpoint-loss failsafe lands the vehicle on its own estimate.
 
 Measured per cycle (the ``loop`` report): ``cycle_us``, from the IMU message decoded to
 the setpoint written (estimator + controller + encode); ``busy_us``, the whole cycle with
@@ -396,6 +399,13 @@ class Companion:
             gc.collect(1)
         state = self.est.state()
         director = self.director
+        if self.est.health.diverged and self.phase in ("arming", "flying"):
+            # No state to fly on, and none to land on: a level hold, then the board's own failsafe
+            # (setpoint loss: it lands on its estimate) has the vehicle. A failed flight.
+            self._fail("estimator_diverged", t)
+            self._send_hold()
+            self.phase = "done"
+            return
         if self.phase == "ready":
             if director.phase == "arming":
                 self._arm(True)

@@ -236,6 +236,28 @@ def test_a_forged_disarm_in_flight_is_refused_and_the_flight_goes_on():
     assert m["plant"]["outcome"] == "disarmed"
 
 
+def test_a_diverged_estimator_in_flight_hands_the_vehicle_to_the_board():
+    """A NaN in the ESKF's covariance at 1 m (a diverged filter): the companion stops with
+    ``estimator_diverged`` after one level hold, and the board's setpoint-loss failsafe lands the
+    vehicle on its own estimate — a failed flight, on the ground at the end, never exit 0."""
+    def hook(companion):
+        orig = companion._cycle
+
+        def cycle(imu, wall):
+            if 6.0 < imu.time_s < 100.0:
+                companion.est.P[0, 0] = float("nan")
+            orig(imu, wall)
+
+        companion._cycle = cycle
+
+    m, _ = run_sitl(load_scenario("hover", duration_s=10.0), "hover", duration=10.0, rate=250.0,
+                    companion_hook=hook)  # fmt: skip
+    reasons = [f["reason"] for f in m["companion"]["failsafes"]]
+    assert reasons == ["estimator_diverged"] and not m["flight_ok"]
+    assert m["plant"]["failsafe"]["reason"] == "setpoint_lost" and m["plant"]["outcome"] == "failsafe_landed"
+    assert m["companion"]["failsafes"][0]["at_s"] > 6.0  # in flight; failsafe_landed: disarmed on the ground
+
+
 def _hover(duration_s=20.0, rate_hz=250.0):
     sc = load_scenario("hover", duration_s=duration_s)
     sc.plant.rate_hz = rate_hz
