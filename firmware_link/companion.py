@@ -47,6 +47,9 @@ Failsafes (the companion's own, each recorded in the report's ``failsafes``):
   where the estimate is (vertical descent; the estimator dead-reckons on the IMU).
 * no usable estimate ``estimate_timeout_s`` after the first sample: ``estimate_not_ready``,
   and the companion stops without arming.
+* farther than ``watchdog_position_m`` (2 m) from the mission's reference for
+  ``watchdog_hold_s`` (1 s): ``position_watchdog`` — land where it is (a gust it cannot hold, a
+  takeover, a fly-away); a failed flight.
 * the estimator diverged in flight (a NaN or an exploded covariance): ``estimator_diverged`` —
   one level hold setpoint and the companion stops: with no state there is nothing to land on,
   and the board's setpoint-loss failsafe lands the vehicle on its own estimate.
@@ -108,6 +111,9 @@ class CompanionConfig:
     # px4-sim: ask the simulator for HIL_STATE_QUATERNION at this rate (MAV_CMD_SET_MESSAGE_INTERVAL,
     # as jMAVSim takes it), so that the verdict is judged on its truth (0: don't ask).
     truth_request_hz: float = 50.0
+    # The position watchdog (in the mission): this far from the reference this long → land (0: off).
+    watchdog_position_m: float = 2.0
+    watchdog_hold_s: float = 1.0
     # Real-time scheduling of the loop (firmware_link.realtime), real-time flights only: SCHED_FIFO
     # at this priority (0: off), pinned to rt_cpu if given, memory locked if asked (off by default:
     # measured, mlockall made a real-time hover miss 485 deadlines instead of 46 and fail).
@@ -195,6 +201,7 @@ class Companion:
         self._answer: tuple | None = None  # the last setpoint (hot message name, values): sent again if asked
         self.lockstep_reanswers = 0
         self.stop_requests = 0  # SIGINT/SIGTERM received (request_stop)
+        self._away_since: float | None = None  # the position watchdog's clock
         self._stop_handled = False
         self._next_heartbeat_wall = 0.0
         self._first_imu_t: float | None = None
@@ -366,6 +373,25 @@ class Companion:
         clock to its sender; a board whose clock really jumps is lost (imu_timeout) and lands."""
         return t - self._last_imu_t > (wall - self._last_imu_wall) + IMU_JUMP_LIMIT_S
 
+    def _watch_position(self, t: float, state, ref) -> None:
+        """The position watchdog: farther than ``watchdog_position_m`` from the mission's reference
+        for ``watchdog_hold_s`` (a gust the vehicle cannot hold, a takeover, a fly-away) → land
+        where it is (``position_watchdog``, a failed flight). An upset is the recovery's, not this."""
+        cfg = self.cfg
+        if cfg.watchdog_position_m <= 0.0:
+            return
+        p, r = state.position_m, ref.position_m
+        away = math.sqrt((p[0] - r[0]) ** 2 + (p[1] - r[1]) ** 2 + (p[2] - r[2]) ** 2)
+        if away <= cfg.watchdog_position_m:
+            self._away_since = None
+        elif self._away_since is None:
+            self._away_since = t
+        elif t - self._away_since >= cfg.watchdog_hold_s:
+            held = t - self._away_since
+            self._fail("position_watchdog", t, detail=f"{away:.1f} m from the reference for {held:.1f} s")
+            self.director.fail(t, "position_watchdog", state)
+            self._away_since = None
+
     def _cycle(self, imu, read_wall: float) -> None:
         start = time.perf_counter()
         t = imu.time_s
@@ -432,6 +458,8 @@ class Companion:
         cmd = director.step(t, state, estimate_ok=self.est.ready(), armed=self.phase == "flying",
                             landed=self.controller.landed)  # fmt: skip
         ref = cmd.reference
+        if cmd.phase == "mission":
+            self._watch_position(t, state, ref)
         out = director.run(self.controller, cmd, state)
         if self.phase == "flying" and director.phase == "landed":
             if director.failure == "landing_timeout":
