@@ -40,9 +40,23 @@ Pure: ``step(state, reference)`` once per control period, no clock, no I/O.
   (26 mm over its last second); with D̂ compact flies 12/13/13 mm against 16/14/13, and 11 of 16
   seeds settle every leg against 2 of 16. Horizontal only: on z it made PX4-simulator timing worse
   (z 12 → 24 mm). Not at full bandwidth: the paper vehicle at 1 kHz on the rigid-body plant burst
-  into the outer-loop limit cycle with it (z 8 → 43–68 mm at 1–4 Hz). Achieved, not demanded,
+  into the outer-loop limit cycle with it (z 8 → 24–106 mm at 1–4 Hz). Achieved, not demanded,
   collective: a thrust the mixer cut is not a disturbance. The paper's fixed-time argument needs
   |D − D̂| bounded, which a low-passed bounded acceleration keeps (docs/robust-flight.md).
+
+Landing: when the reference is on the ground (``z_ref ≤ land_height_m``, not climbing)
+and the vehicle is there too (``z ≤ land_height_m``, ``|ż| < 0.3 m/s``), the vehicle
+is landed: the rotors go to their minimum command and the laws are reset, so no
+integrator winds up against the ground (a real stack's land detector does the same).
+Landed latches until the reference leaves the ground: the touchdown's impact (a ~1 ms,
+16 g accelerometer spike) moves the *estimated* z and ż, and un-landing on it restarted the
+reset laws against the ground — a hop of up to 7.5 cm sideways (measured, scenario 2 at
+250 Hz on the ESKF).
+
+Bad input: a non-finite state or reference reaches no output. The step is refused,
+counted in :attr:`CascadeController.faults`, the fractional memories are not fed, and
+the documented safe output is returned: the last good collective thrust with zero
+moments (a level, thrust-holding command that a board's failsafe then takes over).
 """
 
 from __future__ import annotations
@@ -338,10 +352,7 @@ class CascadeController:
             return self._safe_output()
         if status == kernels.STEP_LANDED:
             if not self.landed:
-                self.position_law.reset()
-                self.attitude_law.reset()
-                self.filter.reset()
-                self._dob = [0.0, 0.0]
+                self._reset_laws()  # the kernel has reset its own state; this resets the rest
                 self.landed = True
             return self._landed_output(ref.yaw_rad)
         self.landed = False

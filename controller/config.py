@@ -171,7 +171,7 @@ def actuator_scale(rotor_time_constant_s: float, loop_delay_s: float, authority_
 #: ``disturbance_observer = "auto"`` turns the observer on below this position scale. Measured
 #: (docs/robust-flight.md, "Disturbance observer"): every slowed loop tried (scales 0.32–0.44) settles
 #: more legs with it; at full bandwidth (the paper vehicle at 1 kHz, scale 1) on the rigid-body
-#: plant it burst into the outer-loop limit cycle (z 8 → 43–68 mm) at 1, 2 and 4 Hz.
+#: plant it burst into the outer-loop limit cycle (z 8 → 24–106 mm) at 1, 2 and 4 Hz.
 DOB_AUTO_SCALE = 0.5
 
 

@@ -370,7 +370,7 @@ class Companion:
         more than IMU_JUMP_LIMIT_S: a forged or corrupt stamp, which adopted would make every real
         sample after it "not increasing". Never adopted, not even as a steady stream: without
         signing such a stream cannot be told from the board's, and following it would hand the
-        clock to its sender; a board whose clock really jumps is lost (imu_timeout) and lands."""
+        clock to its sender; a board whose clock really jumps is lost (imu_timeout, board_lost)."""
         return t - self._last_imu_t > (wall - self._last_imu_wall) + IMU_JUMP_LIMIT_S
 
     def _watch_position(self, t: float, state, ref) -> None:

@@ -480,7 +480,7 @@ def build_parser() -> argparse.ArgumentParser:
     link_args(pl)
     pl.add_argument("--listen", type=_connection,
                     help="udpin:/tcpin:/udpout:/tcp: URL, a serial device, or pty: for a new pty pair "
-                                     "(default udpin:127.0.0.1:14560; px4-sim: tcpin:127.0.0.1:4560)")
+                         "(default udpin:127.0.0.1:14560; px4-sim: tcpin:127.0.0.1:4560)")
     pl.add_argument("--realtime", action="store_true", help="step on the wall clock (default: lockstep)")
     pl.add_argument("--truth-hz", type=_NON_NEGATIVE, default=0.0, help="HIL_STATE_QUATERNION rate (default 0: off)")
     pl.add_argument("--wait", type=_NON_NEGATIVE, default=30.0, help="seconds to wait for the companion (default 30)")
@@ -491,8 +491,8 @@ def build_parser() -> argparse.ArgumentParser:
     axes = ("ROLL", "PITCH", "YAW")
     pl.add_argument("--rate-p", type=_NON_NEGATIVE, nargs=3, default=[20.0, 20.0, 20.0], metavar=axes,
                     help="board rate loop P, (rad/s^2)/(rad/s) (default 20 20 20)")
-    pl.add_argument("--rate-i", type=_NON_NEGATIVE, nargs=3, default=[0.0, 0.0, 0.0], metavar=("ROLL", "PITCH", "YAW"))
-    pl.add_argument("--rate-d", type=_NON_NEGATIVE, nargs=3, default=[0.0, 0.0, 0.0], metavar=("ROLL", "PITCH", "YAW"))
+    pl.add_argument("--rate-i", type=_NON_NEGATIVE, nargs=3, default=[0.0, 0.0, 0.0], metavar=axes)
+    pl.add_argument("--rate-d", type=_NON_NEGATIVE, nargs=3, default=[0.0, 0.0, 0.0], metavar=axes)
     pl.add_argument("--report", help="write the plant's report (JSON) and its truth record (.npz) here")
     pl.set_defaults(func=_plant)
 
@@ -503,8 +503,7 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--mode", default="motors", choices=("rates", "motors"))
     fl.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
     fl.add_argument("--r", type=_number(0.0, 1.0), help="FTFOSMC fractional order")
-    fl.add_argument("--board-rate-p", type=_POSITIVE, nargs=3, default=[20.0, 20.0, 20.0], metavar=("ROLL", "PITCH",
-                                                                                                    "YAW"),
+    fl.add_argument("--board-rate-p", type=_POSITIVE, nargs=3, default=[20.0, 20.0, 20.0], metavar=axes,
                     help="the board's rate-loop P for rates mode (default 20 20 20)")
     fl.add_argument("--loop-delay", type=_NON_NEGATIVE, metavar="S",
                     help="transport delay from state to effect the controller is told of (default: none; the "

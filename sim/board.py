@@ -124,8 +124,7 @@ class Board:
         self._integral = [0.0, 0.0, 0.0]
         self._prev_gyro = None
         self.counts = {"rates": 0, "motors": 0, "ignored_disarmed": 0}
-        self.on_ground = True  # the plant's ground contact at the last step (the board's own estimate)
-        self.height_m = 0.0
+        self.height_m = 0.0  # the plant's height at the last step (the board's own estimate)
         self.disarms = {"refused_in_air": 0, "forced_in_air": 0}
 
     # -- inputs -------------------------------------------------------------------------
@@ -149,7 +148,7 @@ class Board:
                 self._setpoint_times = [now_s]
                 self._last_heartbeat_s = now_s if self._last_heartbeat_s is None else self._last_heartbeat_s
             return True
-        if self.armed and not self.on_ground and self.height_m > DISARM_MAX_HEIGHT_M:
+        if self.armed and self.height_m > DISARM_MAX_HEIGHT_M:
             if not force:
                 self.disarms["refused_in_air"] += 1
                 return False
@@ -214,7 +213,7 @@ class Board:
     def command(self, truth, gyro_frd_rad_s, now_s: float) -> list[float]:
         """The rotor commands for this step (the actuator's unit)."""
         mx = self.mixer
-        self.on_ground, self.height_m = truth.on_ground, truth.position_m[2]
+        self.height_m = truth.position_m[2]
         if not self.armed:
             return [mx.command_min] * 4
         if self.failsafe is not None:

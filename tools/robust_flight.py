@@ -83,14 +83,15 @@ CASES = {
 }
 
 
-def fly(name: str, law: str, rate: float, estimator: str, seed: int | None = None):
+def fly(name: str, law: str, rate: float, estimator: str, seed: int | None = None, model: str | None = None,
+        gains: str | None = None):
     scenario, opts, mod = CASES[name]
-    sc = load_scenario(scenario, model=opts.get("model"), vehicle=opts.get("vehicle"))
+    sc = load_scenario(scenario, model=model or opts.get("model"), vehicle=opts.get("vehicle"))
     sc.plant.rate_hz = opts.get("rate", rate)
     if seed is not None:
         sc.plant.seed = seed
     believed = mod(sc) if mod else None
-    result = run_flight(sc, law, estimator=opts.get("estimator", estimator), controller_vehicle=believed)
+    result = run_flight(sc, law, estimator=opts.get("estimator", estimator), controller_vehicle=believed, gains=gains)
     return result.metrics()
 
 
@@ -139,6 +140,8 @@ def main() -> int:
     p.add_argument("--release", action="store_true", help="only the release figures (docs/robust-flight.md)")
     p.add_argument("--seeds", help="fly each case on these sensor/noise seeds (e.g. 1-16) and count the seeds "
                                    "on which every leg settled")
+    p.add_argument("--model", choices=("paper", "rigid-body"), help="every case on this dynamics model")
+    p.add_argument("--gains", help="a controller file for every case (e.g. disturbance_observer = \"off\")")
     args = p.parse_args()
     if args.release:
         print("| release at 60 deg, 3 rad/s, 5 m | law | level after (s) | back in hover (s) | lowest z (m) | ok |")
@@ -162,11 +165,12 @@ def main() -> int:
             continue
         for law in args.laws.split(","):
             if seeds is None:
-                print(row(name, law, fly(name, law, args.rate, args.estimator)), flush=True)
+                print(row(name, law, fly(name, law, args.rate, args.estimator, model=args.model, gains=args.gains)),
+                      flush=True)
                 continue
             settled = 0
             for seed in seeds:
-                m = fly(name, law, args.rate, args.estimator, seed)
+                m = fly(name, law, args.rate, args.estimator, seed, args.model, args.gains)
                 settled += all(all(m["axes"][a]["settled"]) for a in "xyz") if m.get("axes") else 0
                 print(row(f"{name}, seed {seed}", law, m), flush=True)
             print(f"| {name} | {law} | every leg settled on {settled} of {len(seeds)} seeds | | | | | |", flush=True)
