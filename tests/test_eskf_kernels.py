@@ -75,7 +75,7 @@ def test_the_update_kernel_accepts_gates_and_inhibits_as_the_reference(rows):
         accepted += ok_ref
         gated += not ok_ref
         np.testing.assert_allclose(fast.P, ref.P, rtol=0, atol=1e-13 * np.max(np.abs(P)))
-        np.testing.assert_allclose(fast.p + fast.v + fast.bias, ref.p + ref.v + ref.bias, rtol=0, atol=1e-12)
+        np.testing.assert_allclose([*fast.p, *fast.v, *fast.bias], [*ref.p, *ref.v, *ref.bias], rtol=0, atol=1e-12)
         assert fast.bias[2] == 0.0  # the inhibited yaw bias learns nothing
     assert accepted > 50 and gated > 50
     assert ref.health.gated["x"] == fast.health.gated["x"] == gated
@@ -117,10 +117,10 @@ def test_the_compiled_filter_follows_the_reference_over_a_flight(gps_delay_s):
                 s = replace(s, accel_frd_m_s2=(500.0, 0.0, -9.8))
         ref.update(s)
         fast.update(s)
-        a = np.array(ref.p + ref.v + list(ref.q) + list(ref.q_filter) + ref.bias + ref.p_out + ref.v_out
-                     + [ref.baro_bias, ref.accel_bias_z])  # fmt: skip
-        b = np.array(fast.p + fast.v + list(fast.q) + list(fast.q_filter) + fast.bias + fast.p_out + fast.v_out
-                     + [fast.baro_bias, fast.accel_bias_z])  # fmt: skip
+        a = np.array([*ref.p, *ref.v, *ref.q, *ref.q_filter, *ref.bias, *ref.p_out, *ref.v_out,
+                     ref.baro_bias, ref.accel_bias_z])  # fmt: skip
+        b = np.array([*fast.p, *fast.v, *fast.q, *fast.q_filter, *fast.bias, *fast.p_out, *fast.v_out,
+                     fast.baro_bias, fast.accel_bias_z])  # fmt: skip
         worst_state = max(worst_state, float(np.max(np.abs(a - b))))
         worst_p = max(worst_p, float(np.max(np.abs(ref.P - fast.P)) / np.max(np.abs(ref.P))))
         if n_imu % 50 == 0:
@@ -131,3 +131,112 @@ def test_the_compiled_filter_follows_the_reference_over_a_flight(gps_delay_s):
     assert ref.health.fused["gps"] > 70 and ref.health.fused["gps_late"] == 0
     assert worst_state < 1e-12 and worst_p < 1e-11
     assert least > 0.0
+
+
+def _damaged(stream):
+    """The stream with every class of bad IMU sample the front end refuses or flags, at known
+    places: non-finite fields, an accelerometer at its range (clipped, kept) and past it
+    (refused), a gyro past its range, a repeated and a backwards stamp, a NaN magnetometer, a
+    0.3 s gap, and fields given as ints."""
+    out, n = [], 0
+    for s in stream:
+        if not isinstance(s, ImuSample):
+            out.append(s)
+            continue
+        n += 1
+        k = n % 400
+        if k == 50:
+            out.append(replace(s, accel_frd_m_s2=(float("nan"), 0.0, -9.8)))
+        elif k == 100:
+            out.append(replace(s, gyro_frd_rad_s=(0.0, float("inf"), 0.0)))
+        elif k == 150:
+            s = replace(s, accel_frd_m_s2=(0.0, 0.0, -16 * 9.80665))  # at the range: clipped, integrated
+        elif k == 200:
+            out.append(replace(s, accel_frd_m_s2=(0.0, 400.0, -9.8)))
+        elif k == 250:
+            out.append(replace(s, gyro_frd_rad_s=(40.0, 0.0, 0.0)))
+        elif k == 300:
+            s = replace(s, mag_frd_gauss=(float("nan"), 0.0, 0.4))
+        elif k == 350:
+            s = replace(s, accel_frd_m_s2=(0, 0, -10), gyro_frd_rad_s=(0, 0, 0))  # ints
+        out.append(s)
+        if k == 120:
+            out.append(s)  # the same sample twice
+            out.append(replace(s, time_s=s.time_s - 0.01))  # backwards
+    gap_at = len(out) // 2
+    t_gap = 0.3
+    shifted = [replace(s, time_s=s.time_s + t_gap) if i >= gap_at else s for i, s in enumerate(out)]
+    return shifted
+
+
+def test_the_compiled_front_end_refuses_and_flags_what_the_reference_does():
+    """Every bad-sample class through both filters: the same refusals by reason, the same
+    clipped count, states within 1e-12 — and no new machine code for int fields (the kernel has
+    one signature; ints convert)."""
+    from controller import eskf_kernels
+
+    stream = _damaged(_stream(4.0, 0.05))
+    ref, fast = _pair(fusion_horizon_s=0.06)
+    worst = 0.0
+    for s in stream:
+        ref.update(s)
+        fast.update(s)
+        a = np.array([*ref.p, *ref.v, *ref.q, *ref.bias, *ref.p_out, *ref.v_out, ref.baro_bias, ref.accel_bias_z])
+        b = np.array([*fast.p, *fast.v, *fast.q, *fast.bias, *fast.p_out, *fast.v_out, fast.baro_bias,
+                      fast.accel_bias_z])  # fmt: skip
+        worst = max(worst, float(np.max(np.abs(a - b))))
+        assert ref.state().position_m == pytest.approx(fast.state().position_m, abs=1e-12)
+    rej = ref.health.rejected
+    assert rej == fast.health.rejected
+    assert rej["non_finite"] == 20 and rej["accel_out_of_range"] == 10 and rej["gyro_out_of_range"] == 10
+    assert rej["imu_time_not_increasing"] >= 20
+    assert ref.health.clipped == fast.health.clipped == 10
+    assert ref.health.fused == fast.health.fused and ref.health.fused["mag"] > 100
+    assert worst < 1e-12
+    assert len(eskf_kernels.imu_sample.signatures) == 1
+
+
+def test_the_rings_grow_for_a_horizon_longer_than_they_hold():
+    """Rings of 8 rows under a 0.2 s horizon at 1 kHz (200 samples waiting): grown in order, the
+    filter stays the reference's."""
+    stream = _stream(2.0, 0.15)
+    ref, fast = _pair(fusion_horizon_s=0.2)
+    fast._imu_ring = np.zeros((8, fast._imu_ring.shape[1]))
+    fast._out_ring = np.zeros((8, fast._out_ring.shape[1]))
+    for s in stream:
+        ref.update(s)
+        fast.update(s)
+    assert fast._imu_ring.shape[0] >= 256
+    a, b = np.array([*ref.p_out, *ref.v_out, *ref.q]), np.array([*fast.p_out, *fast.v_out, *fast.q])
+    assert np.max(np.abs(a - b)) < 1e-12
+    assert ref.health.fused == fast.health.fused and ref.health.fused["gps"] > 15
+
+
+def test_a_deferred_horizon_step_gives_the_same_estimate():
+    """The real-time loop's split (output first, horizon step after the setpoint) in the compiled
+    filter: every state equal to the undeferred reference's."""
+    stream = _stream(2.0, 0.05)
+    ref, fast = _pair(fusion_horizon_s=0.06)
+    fast.defer_covariance = True
+    for s in stream:
+        ref.update(s)
+        fast.update(s)
+        if isinstance(s, ImuSample):
+            assert fast.state().position_m == pytest.approx(ref.state().position_m, abs=1e-12)
+            fast.finish_cycle()
+    assert ref.health.fused == fast.health.fused
+
+
+def test_a_gps_jump_is_gated_then_reset_to_as_the_reference_does():
+    """The fixes jump 5 m north at 2 s: gated for ``gps_reset_s`` (2 s), then the filter resets to
+    GPS (counted) — the same gate counts, the same reset, the same state in both."""
+    stream = [replace(s, lat_deg=s.lat_deg + 5.0 / 111_000.0) if hasattr(s, "lat_deg") and s.time_s > 2.0 else s
+              for s in _stream(6.0, 0.05)]  # fmt: skip
+    ref, fast = _pair(fusion_horizon_s=0.06)
+    for s in stream:
+        ref.update(s)
+        fast.update(s)
+    assert ref.health.fused["gps_resets"] == fast.health.fused["gps_resets"] == 1
+    assert ref.health.gated == fast.health.gated and ref.health.gated["gps_position"] >= 19
+    a, b = np.array([*ref.p_out, *ref.v_out, *ref.q]), np.array([*fast.p_out, *fast.v_out, *fast.q])
+    assert np.max(np.abs(a - b)) < 1e-12
