@@ -605,7 +605,7 @@ class Companion:
             "wall_s": wall_s,
             "truth_messages_seen": self.truth_samples,
             "ignored_messages": dict(self.ignored),
-            "link": self.link.stats.as_dict(),
+            "link": self.link.stats.with_signing(getattr(self.link, "signer", None)),
             "loop": {**self.loop.as_dict(1.0 / self.cfg.rate_hz), "lockstep_reanswers": self.lockstep_reanswers},
             "estimator_health": {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused),
                                  "clipped": h.clipped, "diverged": h.diverged},  # fmt: skip

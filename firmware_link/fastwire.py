@@ -144,8 +144,10 @@ def encode(name: str, values: dict, seq: int, system_id: int, component_id: int,
     return encode_flat(lay, lay.flatten(values), seq, system_id, component_id, version)
 
 
-def encode_flat(lay: Layout, flat, seq: int, system_id: int, component_id: int, version: int = 2) -> bytes:
-    """:func:`encode` from values already in the packer's order (the hot path: no dict)."""
+def encode_flat(lay: Layout, flat, seq: int, system_id: int, component_id: int, version: int = 2,
+                signer=None) -> bytes:  # fmt: skip
+    """:func:`encode` from values already in the packer's order (the hot path: no dict); signed
+    (MAVLink 2) by ``signer`` (:class:`firmware_link.signing.Signer`) if given, as pymavlink signs."""
     payload = lay.packer.pack(*flat)
     if version == 2:
         n = len(payload)
@@ -153,11 +155,15 @@ def encode_flat(lay: Layout, flat, seq: int, system_id: int, component_id: int, 
             n -= 1
         payload = payload[:n]
         mid = lay.msg_id
-        head = _HEADER_V2.pack(STX_V2, n, 0, 0, seq & 0xFF, system_id, component_id, mid & 0xFFFF, mid >> 16)
+        flags = SIGNED if signer is not None else 0
+        head = _HEADER_V2.pack(STX_V2, n, flags, 0, seq & 0xFF, system_id, component_id, mid & 0xFFFF, mid >> 16)
     else:
         head = _HEADER_V1.pack(STX_V1, len(payload), seq & 0xFF, system_id, component_id, lay.msg_id)
     crc = crc16(head[1:] + payload + lay.extra_byte)
-    return head + payload + struct.pack("<H", crc)
+    frame = head + payload + struct.pack("<H", crc)
+    if signer is not None and version == 2:
+        frame += signer.signature_block(frame)
+    return frame
 
 
 class Frame:
@@ -175,12 +181,13 @@ class Frame:
         return self.layout.group(self.values)
 
 
-def parse_frame(data: bytes) -> Frame | None:
-    """One whole frame (``data`` exactly one frame) of a hot message, checked.
+def parse_frame(data: bytes, signed: bool = False) -> Frame | None:
+    """One whole frame (``data`` exactly one frame) of a hot message, checked (its signature, if
+    ``signed``, is the caller's to verify: here it is only skipped).
 
-    ``None``: not a hot message, or a signed one — the caller hands it to pymavlink. A hot frame
-    that is short, long, or fails its checksum raises :class:`FrameError` (``truncated``,
-    ``bad_length``, ``bad_crc``) and yields nothing."""
+    ``None``: not a hot message, or a signed one when not ``signed`` — the caller hands it to
+    pymavlink. A hot frame that is short, long, or fails its checksum raises :class:`FrameError`
+    (``truncated``, ``bad_length``, ``bad_crc``) and yields nothing."""
     n = len(data)
     if n < 8:
         raise FrameError("truncated", f"{n} bytes")
@@ -190,7 +197,9 @@ def parse_frame(data: bytes) -> Frame | None:
             raise FrameError("truncated", f"{n} bytes")
         plen, incompat = data[1], data[2]
         if incompat & SIGNED:
-            return None
+            if not signed:
+                return None
+            n -= 13
         mid = data[7] | (data[8] << 8) | (data[9] << 16)
         lay = _BY_ID_V2.get(mid)
         if lay is None:
@@ -253,17 +262,33 @@ class FastMessage:
         return self._buf
 
 
-def hot_datagram(data: bytes) -> FastMessage | None:
-    """``data`` as one hot message if it is exactly one unsigned hot frame (what a UDP datagram from
-    a board is); None for anything else, which the caller gives to pymavlink. A hot frame with a bad
-    length or checksum raises :class:`FrameError`."""
+class SignatureRefused(FrameError):
+    """A hot frame refused by the link's signer (counted there, by reason)."""
+
+
+def hot_datagram(data: bytes, signer=None) -> FastMessage | None:
+    """``data`` as one hot message if it is exactly one hot frame (what a UDP datagram from a board
+    is); None for anything else, which the caller gives to pymavlink. A hot frame with a bad length
+    or checksum raises :class:`FrameError`. With a ``signer`` (a signed link) the frame must be
+    signed, and its signature is verified before anything of it is used: an unsigned, wrongly
+    signed or replayed one raises :class:`SignatureRefused`. Without one, a signed frame goes to
+    pymavlink."""
     if len(data) < 8 or data[0] not in (STX_V2, STX_V1):
         return None
     plen = data[1]
     whole = plen + (12 if data[0] == STX_V2 else 8)
-    if data[0] == STX_V2 and data[2] & SIGNED:
-        return None
+    signed = data[0] == STX_V2 and data[2] & SIGNED
+    if signed:
+        if signer is None:
+            return None
+        whole += 13
     if len(data) != whole:  # several frames, or a cut one: the general parser sorts it out
         return None
-    frame = parse_frame(data)
-    return None if frame is None else FastMessage(frame, data)
+    frame = parse_frame(data, signed=bool(signed))
+    if frame is None:
+        return None
+    if signer is not None:
+        reason = signer.verify(data, frame.system_id, frame.component_id) if signed else signer.unsigned()
+        if reason is not None:
+            raise SignatureRefused(reason, frame.layout.name)
+    return FastMessage(frame, data)

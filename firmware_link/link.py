@@ -66,6 +66,13 @@ class LinkStats:
             "bytes_received": self.bytes_received,
         }
 
+    def with_signing(self, signer) -> dict:
+        """:meth:`as_dict` with the signer's counts (``signing``: verified, refused by reason);
+        ``signing: None`` on an unsigned link."""
+        out = self.as_dict()
+        out["signing"] = None if signer is None else signer.as_dict()
+        return out
+
 
 class Tlog:
     """MAVProxy's tlog format: ``>Q`` µs timestamp + the raw frame, per message."""
@@ -116,7 +123,9 @@ class Link:
     """One MAVLink 2 endpoint. ``send(msg)`` and ``receive(timeout_s) -> [messages]``."""
 
     def __init__(self, url: str, *, system_id: int = 1, component_id: int = 1, baud: int = 921600,
-                 peer_system: int | None = None, tlog=None, spin_s: float = 0.0) -> None:  # fmt: skip
+                 peer_system: int | None = None, tlog=None, spin_s: float = 0.0, signer=None) -> None:  # fmt: skip
+        """``signer`` (:class:`firmware_link.signing.Signer`): sign every frame sent and refuse
+        every frame received that is not signed with its key, or is a replay (counted)."""
         self.url = url
         self.spin_s = spin_s
         self.codec = Codec(system_id, component_id)
@@ -140,6 +149,9 @@ class Link:
                 # to it. Talking to this machine only, it listens on loopback only.
                 self.conn.port.bind(("127.0.0.1", 0))
         self._mav = self.codec.mav
+        self.signer = signer
+        if signer is not None:
+            signer.install(self._mav)
         self._datagrams = url.startswith("udp")
         # A UDP server (udpin) in pymavlink sends to every address that ever sent it a datagram, so
         # anyone who sent one frame got the plant's whole sensor stream from then on. It is pinned
@@ -153,6 +165,8 @@ class Link:
     # -- sending ------------------------------------------------------------------------
     def send(self, msg) -> None:
         mav = self._mav
+        if self.signer is not None:
+            mav.signing.timestamp = self.signer.next_timestamp()
         data = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256  # pack() stamps the sequence number; MAVLink.send() would advance it
         self.write(data)
@@ -164,7 +178,8 @@ class Link:
         """A hot message (:mod:`firmware_link.fastwire`) from its values in wire order: the bytes
         ``send`` would write for the same message, without building it."""
         mav = self._mav
-        data = fastwire.encode_flat(fastwire.V2[name], flat, mav.seq, mav.srcSystem, mav.srcComponent)
+        data = fastwire.encode_flat(fastwire.V2[name], flat, mav.seq, mav.srcSystem, mav.srcComponent,
+                                    signer=self.signer)  # fmt: skip
         mav.seq = (mav.seq + 1) % 256
         self.write(data)
         self.stats.sent[name] += 1
@@ -215,7 +230,9 @@ class Link:
             if self._datagrams and not self._mav.buf_len():
                 # A board's datagram is one frame: a hot one is parsed without pymavlink (fastwire).
                 try:
-                    fast = fastwire.hot_datagram(data)
+                    fast = fastwire.hot_datagram(data, self.signer)
+                except fastwire.SignatureRefused:
+                    continue  # counted by the signer
                 except fastwire.FrameError:
                     self.stats.malformed += 1
                     continue
@@ -260,7 +277,8 @@ class Link:
         for msg in msgs:
             kind = msg.get_type()
             if kind == "BAD_DATA":
-                st.malformed += 1
+                if msg.reason != "Invalid signature":  # a signature refusal is counted by the signer
+                    st.malformed += 1
                 continue
             if kind.startswith("UNKNOWN"):
                 st.unknown += 1

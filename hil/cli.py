@@ -285,6 +285,30 @@ def _scenario_data(args) -> tuple[dict, Path]:
     return data, path
 
 
+def _link_key(args: argparse.Namespace, url: str) -> bytes | None:
+    """The link's signing key (``--key FILE``), or None with a warning: an unsigned link takes
+    commands from anyone who can reach it."""
+    from firmware_link.signing import read_key
+
+    if args.key:
+        return read_key(args.key)
+    print(f"ftfosmc {args.command}: warning: the link {url} is unsigned: anyone who can reach it can command "
+          "the vehicle (sign it: ftfosmc keygen FILE, then --key FILE on both sides)", file=sys.stderr)  # fmt: skip
+    return None
+
+
+def _keygen(args: argparse.Namespace) -> int:
+    from firmware_link.signing import write_key
+
+    try:
+        write_key(args.file, overwrite=args.force)
+    except FileExistsError:
+        raise ConfigError(f"keygen: {args.file} exists (--force replaces it; both sides then need the new key)"
+                          ) from None
+    print(f"wrote a 32-byte MAVLink 2 signing key to {args.file} (mode 600): give it to both sides with --key")
+    return 0
+
+
 def _plant(args: argparse.Namespace) -> int:
     import json
 
@@ -299,9 +323,10 @@ def _plant(args: argparse.Namespace) -> int:
         scenario.kernel = args.kernel
     # Loopback unless told: a flight board's socket open to the network is anyone's to fly.
     listen = args.listen or ("tcpin:127.0.0.1:4560" if args.profile == "px4-sim" else "udpin:127.0.0.1:14560")
+    key = _link_key(args, listen)
     opts = ServeOptions(listen=listen, profile=args.profile, clock="realtime" if args.realtime else "lockstep",
                         truth_hz=args.truth_hz, wait_s=args.wait, baud=args.baud, tlog=args.tlog,
-                        gps_off_after_s=args.gps_off_after)  # fmt: skip
+                        gps_off_after_s=args.gps_off_after, key=key)  # fmt: skip
     p = tuple(args.rate_p)
     board = BoardConfig(rate_gains=RateLoopGains(p=p, i=tuple(args.rate_i), d=tuple(args.rate_d)),
                         failsafe_action=args.failsafe)  # fmt: skip
@@ -333,8 +358,11 @@ def _fly(args: argparse.Namespace) -> int:
     out = _outputs(args, "fly")
     out.parent.mkdir(parents=True, exist_ok=True)
     tlog = args.tlog or str(out.with_suffix(".tlog"))
+    from firmware_link.signing import Signer
+
+    key = _link_key(args, args.connect)
     link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
-                tlog=tlog)  # fmt: skip
+                tlog=tlog, signer=Signer(key) if key else None)  # fmt: skip
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
                                 loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
@@ -385,7 +413,8 @@ def _sitl(args: argparse.Namespace) -> int:
     metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,
                           transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
                           rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=tel,
-                          tlog=tlog, gains=args.gains, vehicle=args.vehicle, kernel=args.kernel)  # fmt: skip
+                          tlog=tlog, gains=args.gains, vehicle=args.vehicle, kernel=args.kernel,
+                          key_file=args.key, signed=not args.unsigned)  # fmt: skip
     if "rmse_m" in metrics or "finite" in metrics:
         print(print_table(metrics))
     loop = metrics["loop"]
@@ -416,6 +445,11 @@ def build_parser() -> argparse.ArgumentParser:
     # No abbreviations: "--r 5" is the fractional order, not a prefix of another option.
     parser = argparse.ArgumentParser(prog="ftfosmc", description=__doc__, allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
+
+    kg = sub.add_parser("keygen", help="write a fresh MAVLink 2 signing key (32 random bytes, mode 600)")
+    kg.add_argument("file")
+    kg.add_argument("--force", action="store_true", help="replace an existing key file")
+    kg.set_defaults(func=_keygen)
 
     wu = sub.add_parser("warmup", help="compile every kernel into numba's cache (a flight never compiles in the air)")
     wu.set_defaults(func=_warmup)
@@ -475,6 +509,9 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--baud", type=_number(0, integer=True), default=921600,
                        help="serial baud rate (default 921600)")
         p.add_argument("--tlog", help="record all link traffic to this tlog")
+        p.add_argument("--key", metavar="FILE",
+                       help="MAVLink 2 signing key (ftfosmc keygen FILE): sign every frame, refuse unsigned, "
+                            "wrongly signed and replayed ones (default: unsigned, with a warning)")
 
     pl = sub.add_parser("plant", help="the plant as a MAVLink flight board (one flight, then exit)")
     link_args(pl)
@@ -535,6 +572,9 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
     st.add_argument("--json", help="the metrics (default runs/sitl-<scenario>/metrics.json; tlog and rrd beside)")
     st.add_argument("--tlog", help="the link's tlog (default: beside the metrics)")
+    sign = st.add_mutually_exclusive_group()
+    sign.add_argument("--key", metavar="FILE", help="MAVLink 2 signing key for both sides (default: a fresh one)")
+    sign.add_argument("--unsigned", action="store_true", help="an unsigned link (default: signed, a fresh key)")
     _telemetry_args(st)
     st.set_defaults(func=_sitl)
 

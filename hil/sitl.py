@@ -27,6 +27,7 @@ import numpy as np
 
 from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionConfig
 from firmware_link.link import Link
+from firmware_link.signing import Signer, read_key, write_key
 from hil.gains import config_summary
 from hil.runner import (
     FlightRecord,
@@ -224,13 +225,16 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
              plant_extra: list[str] | None = None, companion_hook=None,
              telemetry: TelemetryConfig | Telemetry | None = None, tlog: str | Path | None = None,
              gains: str | None = None, vehicle: str | None = None,
-             kernel: str | None = None, rt_priority: int = 50) -> tuple[dict, FlightResult | None]:
+             kernel: str | None = None, rt_priority: int = 50, key_file: str | Path | None = None,
+             signed: bool = True) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
     whether it armed, flew the scenario, landed and disarmed with no failsafe.
 
     ``telemetry``: stream and record the flight to Rerun (the companion's cycles live, the
     plant's truth record after landing); ``tlog``: the companion's link traffic, both
-    directions, with a ``.meta.json`` beside it that ``ftfosmc replay`` reads."""
+    directions, with a ``.meta.json`` beside it that ``ftfosmc replay`` reads. The link is signed
+    (MAVLink 2) with ``key_file``'s key, or with a fresh one for this flight, unless ``signed`` is
+    False."""
     if rate is not None:
         scenario.plant.rate_hz = rate
     if noise is not None:
@@ -240,6 +244,13 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
     report_path = tmp / "plant.json"
     listen, connect = endpoints(transport if profile == "board" else "tcp", port)
     extra = list(plant_extra or []) + (["--vehicle", vehicle] if vehicle else [])
+    signer = None
+    if signed:
+        if key_file is None:
+            key_file = tmp / "link.key"
+            write_key(str(key_file), overwrite=True)
+        signer = Signer(read_key(str(key_file)))
+        extra += ["--key", str(key_file)]
     cmd = plant_command(scenario_arg, listen, report_path, model=model, duration=duration, rate=rate,
                         profile=profile, realtime=realtime, noise=noise, extra=extra, kernel=kernel)  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -247,7 +258,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
     try:
         ready = _wait_ready(proc)
         connect = connect or ready
-        link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S, tlog=tlog)
+        link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S, tlog=tlog,
+                    signer=signer)  # fmt: skip
         companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime, gains=gains,
                                     kernel=kernel, rt_priority=rt_priority)  # fmt: skip
         if tlog:

@@ -57,6 +57,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_link.codec import Codec, RejectedMessage, q_ned_frd_from_nwu_flu
 from firmware_link.link import Link
+from firmware_link.signing import Signer
 from sim.board import FORCE_DISARM_MAGIC, Board, BoardConfig
 from sim.scenario import PlantScenario
 from sim.sensors import BaroSample, GpsSample, ImuSample
@@ -87,6 +88,7 @@ class ServeOptions:
     tlog: str | None = None
     gps_off_after_s: float | None = None  # a GPS failure from this time on (bench and failsafe tests)
     spin_s: float = 0.002  # busy-poll this long before sleeping in select() (a sleeping core wakes slow)
+    key: bytes | None = None  # MAVLink 2 signing key: sign everything, refuse what is not signed with it
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -122,8 +124,9 @@ class BoardServer:
         self._truth_period = 1.0 / options.truth_hz if options.truth_hz > 0 else None
         self._next_truth = 0.0
         self.board = Board(scenario.vehicle, board_config, self.dt_s)
+        self.signer = Signer(options.key) if options.key is not None else None
         self.link = Link(options.listen, system_id=1, component_id=1, baud=options.baud, tlog=options.tlog,
-                         spin_s=options.spin_s)
+                         spin_s=options.spin_s, signer=self.signer)  # fmt: skip
         self.codec: Codec = self.link.codec
         self.on_ready = on_ready
         self.setpoints = {"applied": 0, "late": 0, "duplicate": 0, "future": 0, "disarm_refused": 0}
@@ -423,7 +426,7 @@ class BoardServer:
             "ignored_messages": dict(self.ignored),
             "rtt_us": _percentiles_us(self.rtt_s),
             "lockstep_resends": self.resends,
-            "link": st.as_dict(),
+            "link": st.with_signing(self.signer),
             "bytes_per_s_sent": bytes_per_s,
             **({"serial_budget_used": bytes_per_s * 10.0 / self.opts.baud} if serial else {}),
             "plant_commands": {"accepted": self.plant.counters.accepted,

@@ -142,6 +142,10 @@ def test_unknown_model_is_refused():
     (["plant", "--listen", "udpin:127.0.0.1:14999", "--report", "/proc/nope/p.json"], "--report"),
     (["compare", "--out", "/proc/nope"], "--out"), (["simulate", "--json", "{tmp}"], "--json"),
     (["replay", "{tmp}/missing.tlog"], "missing.tlog"), (["replay", "{tmp}/x.toml"], "no MAVLink frames"),
+    (["fly", "--connect", "udpout:127.0.0.1:14999", "--key", "{tmp}/nokey", "--no-rrd", "--json", "{tmp}/m.json"],
+     "--key"),
+    (["plant", "--key", "{tmp}/x.toml"], "--key"), (["sitl", "--key", "{tmp}/open.key"], "readable by others"),
+    (["sitl", "--key", "{tmp}/k", "--unsigned"], "--unsigned"), (["keygen", "{tmp}/x.toml"], "exists"),
 ])  # fmt: skip
 def test_bad_command_line_input_gets_one_line_and_exit_2(tmp_path, capsys, argv, names):
     """Each of these answered with a Python traceback (or, for replay of a TOML file, exit 0 and
@@ -149,6 +153,8 @@ def test_bad_command_line_input_gets_one_line_and_exit_2(tmp_path, capsys, argv,
     from hil.cli import main
 
     (tmp_path / "x.toml").write_text("a = 1\n")
+    (tmp_path / "open.key").write_bytes(bytes(32))
+    (tmp_path / "open.key").chmod(0o644)
     argv = [a.replace("{tmp}", str(tmp_path)) for a in argv]
     try:
         code = main(argv)
@@ -157,4 +163,4 @@ def test_bad_command_line_input_gets_one_line_and_exit_2(tmp_path, capsys, argv,
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and err, err
     assert "Traceback" not in "\n".join(err) and names in err[-1], err
-    assert len([line for line in err if line.startswith("ftfosmc")]) == 1
+    assert len([line for line in err if line.startswith("ftfosmc") and "warning:" not in line]) == 1

@@ -182,9 +182,11 @@ def test_bad_input_on_the_link_is_counted_and_ignored_while_it_flies():
 
         companion._cycle = cycle
 
-    clean, _ = run_sitl(load_scenario("hover", duration_s=20.0), "hover", duration=20.0, rate=250.0)
+    # On the bench's unsigned link, where every frame reaches the checks behind the signature (a
+    # signed link refuses all of these first: tests/test_signing.py).
+    clean, _ = run_sitl(load_scenario("hover", duration_s=20.0), "hover", duration=20.0, rate=250.0, signed=False)
     m, _ = run_sitl(load_scenario("hover", duration_s=20.0), "hover", duration=20.0, rate=250.0,
-                    companion_hook=hook)  # fmt: skip
+                    companion_hook=hook, signed=False)  # fmt: skip
     threads[0].join(2)
     assert m["flight_ok"], m["companion"]["failsafes"]
     link = m["link"]["companion"]
