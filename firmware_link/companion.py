@@ -53,6 +53,11 @@ Failsafes (the companion's own, each recorded in the report's ``failsafes``):
 * the estimator diverged in flight (a NaN or an exploded covariance): ``estimator_diverged`` —
   one level hold setpoint and the companion stops: with no state there is nothing to land on,
   and the board's setpoint-loss failsafe lands the vehicle on its own estimate.
+* the board's HEARTBEAT says it is in failsafe (system state CRITICAL or EMERGENCY) while
+  flying — this process stalled past the board's setpoint timeout (SIGSTOP, a loaded machine),
+  or its frames were lost: ``board_failsafe`` — the companion stops and leaves the vehicle to the
+  board's landing (by design: it does not fight the failsafe). A shorter stall resumes: the
+  samples queued meanwhile are taken in order, the controller steps through the periods.
 
 Measured per cycle (the ``loop`` report): ``cycle_us``, from the IMU message decoded to
 the setpoint written (estimator + controller + encode); ``busy_us``, the whole cycle with
@@ -88,6 +93,19 @@ COMPANION_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 #: lockstep plant gains one period a cycle on the wall clock, far less than this).
 IMU_JUMP_LIMIT_S = 0.5
 MODES = ("rates", "motors")
+
+
+#: s. The companion's HEARTBEAT period: 2 Hz, so that the board's 3 s heartbeat timeout needs six
+#: beats lost in a row (at 1 Hz, three: 20 % random loss tripped it in one real-time flight of two).
+HEARTBEAT_PERIOD_S = 0.5
+#: A board HEARTBEAT with one of these system states while flying: the board's failsafe has the vehicle.
+BOARD_FAILSAFE_STATES = (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_EMERGENCY)
+#: s of wall time: a disarm is sent again this often until the board acknowledges it (or its
+#: HEARTBEAT says disarmed), and given up on after DISARM_ACK_TIMEOUT_S.
+DISARM_RESEND_S = 0.25
+DISARM_ACK_TIMEOUT_S = 2.0
+#: The most missed IMU periods the controller steps through before the next sample (50 ms at 1 kHz).
+CATCH_UP_MAX = 50
 
 
 @dataclass(frozen=True)
@@ -200,6 +218,7 @@ class Companion:
         self._last_frame_wall: float | None = None  # any frame from the board (lockstep liveness)
         self._answer: tuple | None = None  # the last setpoint (hot message name, values): sent again if asked
         self.lockstep_reanswers = 0
+        self.catch_up_steps = 0  # controller steps for IMU periods that brought no sample
         self.stop_requests = 0  # SIGINT/SIGTERM received (request_stop)
         self._away_since: float | None = None  # the position watchdog's clock
         self._stop_handled = False
@@ -288,6 +307,14 @@ class Companion:
                 self.board_armed = bool(msg.base_mode & ARMED_FLAG)
                 if self.phase == "connecting":
                     self.phase = "ready"
+                elif self.phase == "disarming" and not self.board_armed:
+                    self.phase = "done"  # the board says it is disarmed: the ACK was lost
+                elif self.phase == "flying" and msg.system_status in BOARD_FAILSAFE_STATES:
+                    # The board has taken over (its setpoint- or heartbeat-loss failsafe: this process
+                    # stalled, or its frames were lost). It lands on its own estimate; commanding on
+                    # would fight it. A failed flight: the companion stops.
+                    self._fail("board_failsafe", self._last_imu_t if math.isfinite(self._last_imu_t) else None)
+                    self.phase = "done"
             return
         if kind == "COMMAND_ACK":
             if msg.command == ARM_DISARM:
@@ -392,6 +419,24 @@ class Companion:
             self.director.fail(t, "position_watchdog", state)
             self._away_since = None
 
+    def _catch_up(self, prev_t: float, t: float, state) -> None:
+        """IMU samples lost since the last cycle (a lossy link): the controller is a fixed-step
+        discrete system (its fractional memories, the attitude reference filter, its differences
+        all assume one period a step), so it takes the missed periods first, on the newest state,
+        their outputs unused — the board held the last setpoint over them. Without this, 20 % of
+        the samples lost in real time at 250 Hz took the square's tracking from 9-10 mm to 21-23 mm
+        (measured). At most ``CATCH_UP_MAX`` steps; a longer gap is the timeouts' to judge."""
+        period = 1.0 / self.rate_hz
+        missed = int(round((t - prev_t) / period)) - 1
+        if missed <= 0:
+            return
+        director = self.director
+        for k in range(min(missed, CATCH_UP_MAX), 0, -1):
+            t_k = t - k * period
+            cmd = director.step(t_k, state, estimate_ok=self.est.ready(), armed=True, landed=self.controller.landed)
+            director.run(self.controller, cmd, state)
+            self.catch_up_steps += 1
+
     def _cycle(self, imu, read_wall: float) -> None:
         start = time.perf_counter()
         t = imu.time_s
@@ -405,6 +450,7 @@ class Companion:
             self.link.reject("IMU.time_jump")
             return
         self._check_rate(t)
+        prev_t = self._last_imu_t
         self._last_imu_t = t
         self._last_imu_wall = read_wall
         if self._first_imu_t is None:
@@ -419,7 +465,7 @@ class Companion:
         if start >= self._next_heartbeat_wall:
             self._heartbeat()
             self._request_truth()  # until the first truth sample comes (a request may be lost)
-            self._next_heartbeat_wall = start + 1.0
+            self._next_heartbeat_wall = start + HEARTBEAT_PERIOD_S
             if self.on_health is not None:
                 self.on_health(t, self)
             gc.collect(1)
@@ -455,6 +501,8 @@ class Companion:
             self._stop_handled = True
             self._fail("operator_stop", t)
             director.fail(t, "operator_stop", state)
+        if self.phase == "flying" and math.isfinite(prev_t):
+            self._catch_up(prev_t, t, state)
         cmd = director.step(t, state, estimate_ok=self.est.ready(), armed=self.phase == "flying",
                             landed=self.controller.landed)  # fmt: skip
         ref = cmd.reference
@@ -466,7 +514,7 @@ class Companion:
                 self._fail("landing_timeout", t)
             self.phase = "disarming"
             self.disarmed_at_s = t
-            self._disarm_sent_wall = time.perf_counter()
+            self._disarm_sent_wall = self._disarm_last_sent_wall = time.perf_counter()
             self._arm(False)
             director.disarmed(t)
             if cfg.profile == "px4-sim":
@@ -556,16 +604,20 @@ class Companion:
                 if self.phase == "done":
                     break
             if self.phase in ("connecting", "ready") and not math.isfinite(self._last_imu_t):
-                if now - last_beat_wall >= 1.0:
+                if now - last_beat_wall >= HEARTBEAT_PERIOD_S:
                     self._heartbeat()
                     last_beat_wall = now
                 if now - wall0 > cfg.connect_timeout_s:
                     self._fail("no_board")
                     break
                 continue
-            if self.phase == "disarming" and now - self._disarm_sent_wall > 2.0:
-                self._fail("disarm_unacknowledged", self._last_imu_t)
-                break
+            if self.phase == "disarming":
+                if now - self._disarm_sent_wall > DISARM_ACK_TIMEOUT_S:
+                    self._fail("disarm_unacknowledged", self._last_imu_t)
+                    break
+                if now - self._disarm_last_sent_wall > DISARM_RESEND_S:  # the command or its ACK lost
+                    self._arm(False)
+                    self._disarm_last_sent_wall = now
             if cfg.lockstep:
                 # A stalled plant stops the sample clock too: only a plant silent on the wall clock
                 # for lockstep_peer_lost_s is lost (module docstring).
@@ -606,7 +658,8 @@ class Companion:
             "truth_messages_seen": self.truth_samples,
             "ignored_messages": dict(self.ignored),
             "link": self.link.stats.with_signing(getattr(self.link, "signer", None)),
-            "loop": {**self.loop.as_dict(1.0 / self.cfg.rate_hz), "lockstep_reanswers": self.lockstep_reanswers},
+            "loop": {**self.loop.as_dict(1.0 / self.cfg.rate_hz), "lockstep_reanswers": self.lockstep_reanswers,
+                     "catch_up_steps": self.catch_up_steps},
             "estimator_health": {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused),
                                  "clipped": h.clipped, "diverged": h.diverged},  # fmt: skip
             "controller_faults": self.controller.faults,

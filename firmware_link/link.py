@@ -26,11 +26,12 @@ A tlog (``tlog=PATH``) records every message in both directions as MAVProxy writ
 from __future__ import annotations
 
 import os
+import random
 import select
 import struct
 import time
 import tty
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 from pymavlink import mavutil
@@ -40,6 +41,7 @@ from firmware_link import fastwire
 from firmware_link.codec import Codec
 
 TLOG_FLUSH_S = 0.1
+REORDER_HOLD_S = 0.005  # a read held back for reordering goes on alone after this
 
 
 @dataclass
@@ -54,6 +56,7 @@ class LinkStats:
     lost: int = 0
     bytes_sent: int = 0
     bytes_received: int = 0
+    impaired: Counter = field(default_factory=Counter)  # what an Impairment did to what arrived
 
     def as_dict(self) -> dict:
         return {
@@ -64,6 +67,7 @@ class LinkStats:
                         "other_address": self.other_address, "lost_in_transit": self.lost},  # fmt: skip
             "bytes_sent": self.bytes_sent,
             "bytes_received": self.bytes_received,
+            **({"impaired": dict(sorted(self.impaired.items()))} if self.impaired else {}),
         }
 
     def with_signing(self, signer) -> dict:
@@ -72,6 +76,85 @@ class LinkStats:
         out = self.as_dict()
         out["signing"] = None if signer is None else signer.as_dict()
         return out
+
+
+@dataclass(frozen=True)
+class Impairment:
+    """Faults put on what a link receives, for tests and bench rehearsal on a loopback link
+    (``--link-loss``, ``--link-delay-ms``, ``--link-duplicate``, ``--link-reorder``): each read (a
+    datagram; a chunk of a byte stream) is dropped with probability ``loss``, held ``delay_s``,
+    delivered twice with probability ``duplicate``, or held back behind the next read with
+    probability ``reorder``. Seeded: the same reads get the same faults. Each fault is counted
+    (:attr:`LinkStats.impaired`)."""
+
+    loss: float = 0.0
+    delay_s: float = 0.0
+    duplicate: float = 0.0
+    reorder: float = 0.0
+    seed: int = 1
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "duplicate", "reorder"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"link impairment {name}: {v!r}; expected a probability in [0, 1]")
+        if not 0.0 <= self.delay_s <= 10.0:
+            raise ValueError(f"link impairment delay: {self.delay_s!r} s; expected 0 to 10 s")
+
+    @property
+    def active(self) -> bool:
+        return bool(self.loss or self.delay_s or self.duplicate or self.reorder)
+
+
+class _Impairer:
+    def __init__(self, imp: Impairment, stats: LinkStats) -> None:
+        self.imp, self.stats = imp, stats
+        self.rng = random.Random(imp.seed)
+        self.held: deque = deque()  # (due wall time, data)
+        self.behind: tuple | None = None  # (wall time, data) held back for one read (reordering)
+
+    def take(self, data: bytes) -> list:
+        """What arrives now of ``data`` (and of what was held)."""
+        imp, st, rng = self.imp, self.stats.impaired, self.rng
+        out = []
+        if rng.random() < imp.loss:
+            st["dropped"] += 1
+        elif imp.reorder and self.behind is None and rng.random() < imp.reorder:
+            self.behind = (time.monotonic(), data)
+            st["reordered"] += 1
+            return []
+        else:
+            out.append(data)
+            if rng.random() < imp.duplicate:
+                st["duplicated"] += 1
+                out.append(data)
+        if self.behind is not None:
+            out.append(self.behind[1])
+            self.behind = None
+        if imp.delay_s > 0.0:
+            due = time.monotonic() + imp.delay_s
+            for d in out:
+                self.held.append((due, d))
+                st["delayed"] += 1
+            return []
+        return out
+
+    def due(self) -> list:
+        out, held, now = [], self.held, time.monotonic()
+        while held and held[0][0] <= now:
+            out.append(held.popleft()[1])
+        if self.behind is not None and now - self.behind[0] >= REORDER_HOLD_S:
+            out.append(self.behind[1])  # nothing came after it: it goes on alone
+            self.behind = None
+        return out
+
+    def wait_s(self) -> float | None:
+        """How long until the next held read is due (None: nothing held)."""
+        now = time.monotonic()
+        waits = [self.held[0][0] - now] if self.held else []
+        if self.behind is not None:
+            waits.append(self.behind[0] + REORDER_HOLD_S - now)
+        return max(min(waits), 0.0) if waits else None
 
 
 class Tlog:
@@ -123,9 +206,11 @@ class Link:
     """One MAVLink 2 endpoint. ``send(msg)`` and ``receive(timeout_s) -> [messages]``."""
 
     def __init__(self, url: str, *, system_id: int = 1, component_id: int = 1, baud: int = 921600,
-                 peer_system: int | None = None, tlog=None, spin_s: float = 0.0, signer=None) -> None:  # fmt: skip
+                 peer_system: int | None = None, tlog=None, spin_s: float = 0.0, signer=None,
+                 impairment: Impairment | None = None) -> None:  # fmt: skip
         """``signer`` (:class:`firmware_link.signing.Signer`): sign every frame sent and refuse
-        every frame received that is not signed with its key, or is a replay (counted)."""
+        every frame received that is not signed with its key, or is a replay (counted).
+        ``impairment``: faults put on what arrives (tests, bench rehearsal)."""
         self.url = url
         self.spin_s = spin_s
         self.codec = Codec(system_id, component_id)
@@ -161,6 +246,10 @@ class Link:
         if self._udp_server:
             self._recv = self._recv_udp_server
         self._from = None
+        self._impairer = _Impairer(impairment, self.stats) if impairment and impairment.active else None
+        if self._impairer is not None:
+            self._impaired_out: deque = deque()
+            self._recv_raw, self._recv = self._recv, self._recv_impaired
 
     # -- sending ------------------------------------------------------------------------
     def send(self, msg) -> None:
@@ -207,13 +296,17 @@ class Link:
             if out:
                 return out
             timeout_s -= self.spin_s
+        if self._impairer is not None:
+            wait = self._impairer.wait_s()  # what it holds (perhaps since the spin) is due then
+            if wait is not None:
+                timeout_s = min(timeout_s, wait)
         if fd is not None and timeout_s > 0.0:
             try:
                 ready, _, _ = select.select([fd], [], [], timeout_s)
             except (OSError, ValueError):
                 return []
-            if not ready:
-                return []
+            if not ready and self._impairer is None:
+                return []  # (with an impairment, what it held may be due now)
         return self._read_all()
 
     def _read_all(self) -> list:
@@ -246,6 +339,23 @@ class Link:
                 self.stats.malformed += 1
                 self._reset_parser()
         return out
+
+    def _recv_impaired(self):
+        # One raw read through the impairment; what it releases (now or held earlier) is queued.
+        imp = self._impairer
+        pending = self._impaired_out
+        if not pending:
+            while True:
+                data = self._recv_raw()
+                if data is None:
+                    return None
+                if not data:
+                    break
+                pending.extend(imp.take(data))
+                if pending:
+                    break
+            pending.extend(imp.due())
+        return pending.popleft() if pending else b""
 
     def _recv_udp_server(self):
         try:

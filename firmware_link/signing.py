@@ -91,6 +91,7 @@ class Signer:
         if len(key) != KEY_BYTES:
             raise ValueError(f"key: expected {KEY_BYTES} bytes, got {len(key)}")
         self.key = bytes(key)
+        self._keyed = hashlib.sha256(self.key)  # the key's block hashed once; copied per frame
         self.link_id = link_id & 0xFF
         self._clock = clock
         self.timestamp = clock()
@@ -110,13 +111,17 @@ class Signer:
         """The 13 bytes that follow ``frame`` (a MAVLink 2 frame with the signed flag set and its
         checksum computed over that header)."""
         tail = struct.pack("<BQ", self.link_id, self.next_timestamp())[:7]
-        return tail + hashlib.sha256(self.key + frame + tail).digest()[:6]
+        h = self._keyed.copy()
+        h.update(frame + tail)
+        return tail + h.digest()[:6]
 
     # -- incoming -----------------------------------------------------------------------
     def verify(self, frame: bytes, system_id: int, component_id: int) -> str | None:
         """Check a signed frame (its 13 signature bytes included): None if it holds — the stream's
         timestamp then advances — else the reason it is refused (counted)."""
-        if hashlib.sha256(self.key + frame[:-6]).digest()[:6] != frame[-6:]:
+        h = self._keyed.copy()
+        h.update(frame[:-6])
+        if h.digest()[:6] != frame[-6:]:
             return self._refuse("bad_signature")
         link_id = frame[-13]
         t = int.from_bytes(frame[-12:-6], "little")

@@ -57,6 +57,25 @@ def _connection(text: str) -> str:
 
 _POSITIVE = _number(0.0)
 _NON_NEGATIVE = _number(0.0, lo_open=False)
+_PROBABILITY = _number(0.0, 1.0, lo_open=False)
+
+
+def _impairment_args(p) -> None:
+    g = p.add_argument_group("link faults (tests and bench rehearsal: put on what this side receives)")
+    g.add_argument("--link-loss", type=_PROBABILITY, default=0.0, metavar="P", help="drop each read with probability P")
+    g.add_argument("--link-delay-ms", type=_number(0.0, 10_000.0, lo_open=False), default=0.0, metavar="D",
+                   help="hold each read D ms")
+    g.add_argument("--link-duplicate", type=_PROBABILITY, default=0.0, metavar="P", help="deliver a read twice")
+    g.add_argument("--link-reorder", type=_PROBABILITY, default=0.0, metavar="P", help="swap a read with the next")
+    g.add_argument("--link-seed", type=int, default=1, help="the faults' seed (default 1)")
+
+
+def _impairment(args: argparse.Namespace):
+    from firmware_link.link import Impairment
+
+    imp = Impairment(args.link_loss, args.link_delay_ms / 1000.0, args.link_duplicate, args.link_reorder,
+                     args.link_seed)  # fmt: skip
+    return imp if imp.active else None
 #: Where a command writes: checked (folder made, writable) before anything flies, so that a flight
 #: never ends in a traceback over its output path.
 _OUTPUT_FILES = ("json", "rrd", "tlog", "report")
@@ -326,7 +345,7 @@ def _plant(args: argparse.Namespace) -> int:
     key = _link_key(args, listen)
     opts = ServeOptions(listen=listen, profile=args.profile, clock="realtime" if args.realtime else "lockstep",
                         truth_hz=args.truth_hz, wait_s=args.wait, baud=args.baud, tlog=args.tlog,
-                        gps_off_after_s=args.gps_off_after, key=key)  # fmt: skip
+                        gps_off_after_s=args.gps_off_after, key=key, impairment=_impairment(args))  # fmt: skip
     p = tuple(args.rate_p)
     board = BoardConfig(rate_gains=RateLoopGains(p=p, i=tuple(args.rate_i), d=tuple(args.rate_d)),
                         failsafe_action=args.failsafe)  # fmt: skip
@@ -362,7 +381,7 @@ def _fly(args: argparse.Namespace) -> int:
 
     key = _link_key(args, args.connect)
     link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
-                tlog=tlog, signer=Signer(key) if key else None)  # fmt: skip
+                tlog=tlog, signer=Signer(key) if key else None, impairment=_impairment(args))  # fmt: skip
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
                                 loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
@@ -414,7 +433,7 @@ def _sitl(args: argparse.Namespace) -> int:
                           transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
                           rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=tel,
                           tlog=tlog, gains=args.gains, vehicle=args.vehicle, kernel=args.kernel,
-                          key_file=args.key, signed=not args.unsigned)  # fmt: skip
+                          key_file=args.key, signed=not args.unsigned, impairment=_impairment(args))  # fmt: skip
     if "rmse_m" in metrics or "finite" in metrics:
         print(print_table(metrics))
     loop = metrics["loop"]
@@ -509,6 +528,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--baud", type=_number(0, integer=True), default=921600,
                        help="serial baud rate (default 921600)")
         p.add_argument("--tlog", help="record all link traffic to this tlog")
+        _impairment_args(p)
         p.add_argument("--key", metavar="FILE",
                        help="MAVLink 2 signing key (ftfosmc keygen FILE): sign every frame, refuse unsigned, "
                             "wrongly signed and replayed ones (default: unsigned, with a warning)")
@@ -575,6 +595,7 @@ def build_parser() -> argparse.ArgumentParser:
     sign = st.add_mutually_exclusive_group()
     sign.add_argument("--key", metavar="FILE", help="MAVLink 2 signing key for both sides (default: a fresh one)")
     sign.add_argument("--unsigned", action="store_true", help="an unsigned link (default: signed, a fresh key)")
+    _impairment_args(st)
     _telemetry_args(st)
     st.set_defaults(func=_sitl)
 

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionConfig
-from firmware_link.link import Link
+from firmware_link.link import Impairment, Link
 from firmware_link.signing import Signer, read_key, write_key
 from hil.gains import config_summary
 from hil.runner import (
@@ -145,18 +145,34 @@ def write_replay_meta(tlog, scenario_arg: str, scenario: FlightScenario, law: st
     return path
 
 
-def merge_records(plant: dict, companion: dict, rate_hz: float, t0: float, duration_s: float) -> FlightRecord:
-    """One record over [t0, t0 + duration): truth from the plant, the rest from the companion."""
+#: s. The longest run of plant steps without a companion cycle the merged record holds the last
+#: cycle over (a lost IMU sample on a lossy link: the board held that setpoint); longer, the record
+#: does not cover the flight.
+MAX_CYCLE_GAP_S = 0.5
+
+
+def merge_records(plant: dict, companion: dict, rate_hz: float, t0: float, duration_s: float,
+                  held: list | None = None) -> FlightRecord:  # fmt: skip
+    """One record over [t0, t0 + duration): truth from the plant (every step), the rest from the
+    companion's cycle at or before each step — a step without its own cycle (its IMU sample lost,
+    counted in ``held`` if given) takes the one before, as the board held its setpoint."""
     n = int(round(duration_s * rate_hz))
     kp = np.rint(plant["t"] * rate_hz).astype(np.int64)
     kc = np.rint(companion["t"] * rate_hz).astype(np.int64)
     k0 = int(round(t0 * rate_hz))
     want = np.arange(k0, k0 + n)
     ip = np.searchsorted(kp, want).clip(0, max(len(kp) - 1, 0))
-    ic = np.searchsorted(kc, want).clip(0, max(len(kc) - 1, 0))
-    missing = int(np.sum(kp[ip] != want) + np.sum(kc[ic] != want)) if len(kp) and len(kc) else 2 * n
-    if missing:
-        raise RuntimeError(f"records do not cover the flight: {missing} plant/companion steps missing")
+    ic = np.searchsorted(kc, want, side="right") - 1
+    if not (len(kp) and len(kc)):
+        raise RuntimeError(f"records do not cover the flight: {2 * n} plant/companion steps missing")
+    missing = int(np.sum(kp[ip] != want)) + int(np.sum(ic < 0))
+    ic = ic.clip(0)
+    gap = want - kc[ic]  # steps since the cycle each step takes
+    if missing or (n and int(gap.max()) > MAX_CYCLE_GAP_S * rate_hz):
+        raise RuntimeError(f"records do not cover the flight: {missing} plant/companion steps missing, "
+                           f"the longest gap without a companion cycle {int(gap.max()) if n else 0} steps")  # fmt: skip
+    if held is not None:
+        held.append(int(np.sum(gap > 0)))
     P = {k: v[ip] for k, v in plant.items()}
     C = {k: v[ic] for k, v in companion.items()}
     return FlightRecord(
@@ -226,7 +242,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
              telemetry: TelemetryConfig | Telemetry | None = None, tlog: str | Path | None = None,
              gains: str | None = None, vehicle: str | None = None,
              kernel: str | None = None, rt_priority: int = 50, key_file: str | Path | None = None,
-             signed: bool = True) -> tuple[dict, FlightResult | None]:
+             signed: bool = True, impairment: Impairment | None = None) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
     whether it armed, flew the scenario, landed and disarmed with no failsafe.
 
@@ -234,7 +250,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
     plant's truth record after landing); ``tlog``: the companion's link traffic, both
     directions, with a ``.meta.json`` beside it that ``ftfosmc replay`` reads. The link is signed
     (MAVLink 2) with ``key_file``'s key, or with a fresh one for this flight, unless ``signed`` is
-    False."""
+    False. ``impairment``: faults put on what each side receives (the plant's with the next seed)."""
     if rate is not None:
         scenario.plant.rate_hz = rate
     if noise is not None:
@@ -251,6 +267,10 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
             write_key(str(key_file), overwrite=True)
         signer = Signer(read_key(str(key_file)))
         extra += ["--key", str(key_file)]
+    if impairment is not None and impairment.active:
+        extra += ["--link-loss", str(impairment.loss), "--link-delay-ms", str(impairment.delay_s * 1000.0),
+                  "--link-duplicate", str(impairment.duplicate), "--link-reorder", str(impairment.reorder),
+                  "--link-seed", str(impairment.seed + 1)]  # fmt: skip
     cmd = plant_command(scenario_arg, listen, report_path, model=model, duration=duration, rate=rate,
                         profile=profile, realtime=realtime, noise=noise, extra=extra, kernel=kernel)  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -259,7 +279,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         ready = _wait_ready(proc)
         connect = connect or ready
         link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S, tlog=tlog,
-                    signer=signer)  # fmt: skip
+                    signer=signer, impairment=impairment)  # fmt: skip
         companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime, gains=gains,
                                     kernel=kernel, rt_priority=rt_priority)  # fmt: skip
         if tlog:
@@ -312,8 +332,10 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
     rec = None
     if t0 is not None and len(plant_rec["t"]):
         try:
+            held: list = []
             rec = merge_records(plant_rec, comp_rec, rate_hz, t0,
-                                min(scenario.duration_s, max(plant_rec["t"][-1] - t0, 0.0)))  # fmt: skip
+                                min(scenario.duration_s, max(plant_rec["t"][-1] - t0, 0.0)), held)  # fmt: skip
+            metrics["steps_without_a_cycle"] = held[0]
         except RuntimeError as exc:
             metrics["merge_error"] = str(exc)
             failures.append("records_incomplete")

@@ -56,7 +56,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_link.codec import Codec, RejectedMessage, q_ned_frd_from_nwu_flu
-from firmware_link.link import Link
+from firmware_link.link import Impairment, Link
 from firmware_link.signing import Signer
 from sim.board import FORCE_DISARM_MAGIC, Board, BoardConfig
 from sim.scenario import PlantScenario
@@ -89,6 +89,7 @@ class ServeOptions:
     gps_off_after_s: float | None = None  # a GPS failure from this time on (bench and failsafe tests)
     spin_s: float = 0.002  # busy-poll this long before sleeping in select() (a sleeping core wakes slow)
     key: bytes | None = None  # MAVLink 2 signing key: sign everything, refuse what is not signed with it
+    impairment: Impairment | None = None  # faults put on what the plant receives (tests, rehearsal)
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -126,7 +127,7 @@ class BoardServer:
         self.board = Board(scenario.vehicle, board_config, self.dt_s)
         self.signer = Signer(options.key) if options.key is not None else None
         self.link = Link(options.listen, system_id=1, component_id=1, baud=options.baud, tlog=options.tlog,
-                         spin_s=options.spin_s, signer=self.signer)  # fmt: skip
+                         spin_s=options.spin_s, signer=self.signer, impairment=options.impairment)  # fmt: skip
         self.codec: Codec = self.link.codec
         self.on_ready = on_ready
         self.setpoints = {"applied": 0, "late": 0, "duplicate": 0, "future": 0, "disarm_refused": 0}

@@ -43,6 +43,7 @@ def _assert_flew_the_square(m, result, tol_m=0.03):
         assert np.all(np.abs(rec.position[k] - rec.position_ref[k]) < tol_m), (t_end, rec.position[k])
     assert np.all(_rmse(m) < 0.02)
     assert m["loop"]["cycles"] >= result.duration_s * result.rate_hz
+    assert m["steps_without_a_cycle"] == 0  # every plant step had its own companion cycle
     # nothing was lost or mangled on a clean link
     comp, plant = m["link"]["companion"], m["link"]["plant"]
     for side in (comp, plant):
@@ -229,8 +230,10 @@ def test_a_forged_disarm_in_flight_is_refused_and_the_flight_goes_on():
 
         companion._cycle = cycle
 
+    # Unsigned: the in-air guard is the last defence there (signed, a forgery never gets this far:
+    # tests/test_signing.py).
     m, _ = run_sitl(load_scenario("hover", duration_s=10.0), "hover", duration=10.0, rate=250.0,
-                    companion_hook=hook)  # fmt: skip
+                    companion_hook=hook, signed=False)  # fmt: skip
     assert len(sent) == 4
     assert m["flight_ok"], (m["verdict"]["reasons"], m["companion"]["failsafes"])
     assert m["plant"]["disarms"] == {"refused_in_air": 3, "forced_in_air": 0}

@@ -1,5 +1,6 @@
 """SITL benchmark: lockstep real-time factor at 250 Hz and 1 kHz, real-time latency at 1 kHz,
 and the anchor measured in the same run — a bare pymavlink UDP ping-pong between two processes.
+Every flight is signed (MAVLink 2, as ``ftfosmc sitl`` flies) but the rows marked unsigned.
 
     python tools/bench_sitl.py [--seconds 30] [--realtime-seconds 60]
 
@@ -55,13 +56,14 @@ def ping_pong(n: int = 5000) -> dict:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "n": len(a)}
 
 
-def sitl(rate_hz: float, seconds: float, realtime: bool, mode: str = "motors", rt_priority: int = 50) -> dict:
+def sitl(rate_hz: float, seconds: float, realtime: bool, mode: str = "motors", rt_priority: int = 50,
+         signed: bool = True) -> dict:
     from hil.runner import load_scenario
     from hil.sitl import run_sitl
 
     sc = load_scenario("paper-2", model="rigid-body", duration_s=seconds)
     m, _ = run_sitl(sc, "paper-2", model="rigid-body", duration=seconds, rate=rate_hz, realtime=realtime, mode=mode,
-                    rt_priority=rt_priority)  # fmt: skip
+                    rt_priority=rt_priority, signed=signed)  # fmt: skip
     loop = m["loop"]
     sched = (m.get("companion", {}).get("realtime") or {}).get("scheduler", "?")
     return {"ok": m["flight_ok"], "rtf": m["plant"]["realtime_factor"], "cycles": loop["cycles"],
@@ -87,7 +89,9 @@ def main() -> None:
           "cycle p50/p99 us | latency p50/p99 us | plant RTT p50/p99 us | jitter std us |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     runs = [("lockstep 250 Hz", 250.0, args.seconds, False, 50, 0),
+            ("lockstep 250 Hz, unsigned", 250.0, args.seconds, False, 50, 0),
             ("lockstep 1 kHz", 1000.0, args.seconds, False, 50, 0),
+            ("lockstep 1 kHz, unsigned", 1000.0, args.seconds, False, 50, 0),
             ("real time 1 kHz", 1000.0, args.realtime_seconds, True, 50, 0),
             ("real time 1 kHz, no SCHED_FIFO", 1000.0, args.realtime_seconds, True, 0, 0)]  # fmt: skip
     if args.hogs:
@@ -97,7 +101,7 @@ def main() -> None:
     for name, rate, secs, rt, prio, hogs in runs:
         procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(hogs)]
         try:
-            r = sitl(rate, secs, rt, rt_priority=prio)
+            r = sitl(rate, secs, rt, rt_priority=prio, signed="unsigned" not in name)
         finally:
             for pr in procs:
                 pr.kill()
