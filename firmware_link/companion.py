@@ -98,6 +98,8 @@ MODES = ("rates", "motors")
 #: s. The companion's HEARTBEAT period: 2 Hz, so that the board's 3 s heartbeat timeout needs six
 #: beats lost in a row (at 1 Hz, three: 20 % random loss tripped it in one real-time flight of two).
 HEARTBEAT_PERIOD_S = 0.5
+#: s. A receive that returns this much later than its timeout: this process did not run meanwhile.
+SELF_STALL_S = 0.1
 #: A board HEARTBEAT with one of these system states while flying: the board's failsafe has the vehicle.
 BOARD_FAILSAFE_STATES = (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_EMERGENCY)
 #: s of wall time: a disarm is sent again this often until the board acknowledges it (or its
@@ -231,6 +233,7 @@ class Companion:
         if hasattr(estimator, "defer_covariance"):
             estimator.defer_covariance = True
         self._imu_timed_out = False
+        self._stall_credit_s = 0.0  # s this process did not run, not yet matched by a sample's jump
         self._arm_sent_t = None
         self._disarm_sent_wall = None
         self._rate_checked = False
@@ -358,7 +361,7 @@ class Companion:
             self.phase = "done"
 
     #: Events recorded beside the failsafes that are not failures of the flight.
-    NOTICES = ("rate_adopted", "imu_recovered")
+    NOTICES = ("rate_adopted", "imu_recovered", "companion_stalled")
 
     def _fail(self, reason: str, t: float | None = None, detail: str | None = None) -> None:
         self.failsafes.append({"reason": reason, "at_s": t, **({"detail": detail} if detail else {})})
@@ -398,7 +401,13 @@ class Companion:
         sample after it "not increasing". Never adopted, not even as a steady stream: without
         signing such a stream cannot be told from the board's, and following it would hand the
         clock to its sender; a board whose clock really jumps is lost (imu_timeout, board_lost)."""
-        return t - self._last_imu_t > (wall - self._last_imu_wall) + IMU_JUMP_LIMIT_S
+        ahead = t - self._last_imu_t - (wall - self._last_imu_wall)
+        if ahead <= IMU_JUMP_LIMIT_S:
+            return False
+        if ahead <= IMU_JUMP_LIMIT_S + self._stall_credit_s:  # the time this process itself did not run
+            self._stall_credit_s = 0.0
+            return False
+        return True
 
     def _watch_position(self, t: float, state, ref) -> None:
         """The position watchdog: farther than ``watchdog_position_m`` from the mission's reference
@@ -589,6 +598,7 @@ class Companion:
         last_beat_wall = -1.0
         last_hold = 0.0
         while self.phase != "done":
+            before = time.perf_counter()
             try:
                 msgs = link.receive(cfg.imu_timeout_s)
             except OSError as exc:  # the peer closed or reset the connection (TCP), a device vanished
@@ -596,6 +606,13 @@ class Companion:
                            detail=f"{type(exc).__name__}: {exc}")  # fmt: skip
                 break
             now = time.perf_counter()
+            stalled = now - before - cfg.imu_timeout_s
+            if stalled > SELF_STALL_S:
+                # This process did not run (SIGSTOP, a loaded machine): the samples stamped over that
+                # time are the board's, not a forged jump (``_time_jumped`` allows for it).
+                self._stall_credit_s += stalled
+                self._fail("companion_stalled", self._last_imu_t if math.isfinite(self._last_imu_t) else None,
+                           detail=f"{stalled:.2f} s")  # fmt: skip
             if self.stop_requests >= 2:
                 self._fail("operator_abort", self._last_imu_t if math.isfinite(self._last_imu_t) else None)
                 break

@@ -24,6 +24,13 @@ configured action: ``land`` (level, descend at ``land_speed_m_s``, disarm on the
 or ``cut`` (motors off and disarm at once). **[choice]** The land action uses the plant's
 true attitude and vertical velocity as the board's own estimate: a real board has its own
 EKF for this, and emulating a second estimator buys the test nothing.
+
+A gap in the setpoints shorter than the timeout: for ``setpoint_hold_s`` (0.1 s) the last
+setpoint stands; past that the board holds the vehicle level at zero climb with its own rate
+loop (``setpoint_gaps`` in the report) until setpoints return — or the timeout's failsafe.
+Measured before: a companion stopped for 1 s in motors mode left its last four motor commands
+standing open-loop for the whole second, and the vehicle fell from 1 m to the ground before the
+failsafe began (a 2 s SIGSTOP in ``tests/test_sitl.py``).
 """
 
 from __future__ import annotations
@@ -54,6 +61,7 @@ class BoardConfig:
     rate_gains: RateLoopGains = field(default_factory=RateLoopGains)
     failsafe_action: str = "land"
     setpoint_timeout_s: float = 1.0
+    setpoint_hold_s: float = 0.1  # a gap this long: the board holds level (below the timeout's failsafe)
     heartbeat_timeout_s: float = 3.0
     land_speed_m_s: float = 0.5
 
@@ -126,6 +134,8 @@ class Board:
         self.counts = {"rates": 0, "motors": 0, "ignored_disarmed": 0}
         self.height_m = 0.0  # the plant's height at the last step (the board's own estimate)
         self.disarms = {"refused_in_air": 0, "forced_in_air": 0}
+        self.gaps = {"episodes": 0, "held_steps": 0}  # setpoint gaps the board held level over
+        self._in_gap = False
 
     # -- inputs -------------------------------------------------------------------------
     def heartbeat(self, now_s: float, wall_s: float | None = None) -> None:
@@ -222,6 +232,14 @@ class Board:
                 return [mx.command_min] * 4
             rates, thrust_n = self._land(truth)
             return self._rate_loop(rates, thrust_n, gyro_frd_rad_s)
+        if self._setpoint_times and now_s - self._setpoint_times[-1] > self.config.setpoint_hold_s:
+            if not self._in_gap:
+                self._in_gap = True
+                self.gaps["episodes"] += 1
+            self.gaps["held_steps"] += 1
+            rates, thrust_n = self._land(truth, descent_m_s=0.0)
+            return self._rate_loop(rates, thrust_n, gyro_frd_rad_s)
+        self._in_gap = False
         if self.mode == "motors":
             return [mx.command_min + u * (mx.command_max - mx.command_min) for u in self._motors]
         if self.mode == "rates":
@@ -243,13 +261,15 @@ class Board:
             moments.append(self.inertia[k] * acc)
         return self.mixer.mix(thrust_n, (moments[0], -moments[1], -moments[2]))  # FRD → FLU
 
-    def _land(self, truth) -> tuple[tuple[float, float, float], float]:
-        """Level the vehicle and descend at the land speed (FRD rates, total thrust N)."""
+    def _land(self, truth, descent_m_s: float | None = None) -> tuple[tuple[float, float, float], float]:
+        """Level the vehicle and descend at ``descent_m_s`` (default the land speed; 0: hold the
+        height) — FRD rates, total thrust N."""
         roll, pitch, _ = truth.euler_rad  # FLU/NWU: roll same sign in FRD, pitch opposite
         v = self.vehicle
         climb = truth.velocity_m_s[2]
         tilt = max(math.cos(roll) * math.cos(pitch), 0.5)
-        thrust = v.mass_kg * (v.gravity_m_s2 + 3.0 * (-self.config.land_speed_m_s - climb)) / tilt
+        descent = self.config.land_speed_m_s if descent_m_s is None else descent_m_s
+        thrust = v.mass_kg * (v.gravity_m_s2 + 3.0 * (-descent - climb)) / tilt
         return (-6.0 * roll, 6.0 * pitch, 0.0), max(thrust, 0.0)
 
     def report(self) -> dict:
@@ -258,6 +278,7 @@ class Board:
             "disarmed_at_s": self.disarmed_at_s,
             "failsafe": self.failsafe,
             "disarms": dict(self.disarms),
+            "setpoint_gaps": dict(self.gaps),
             "setpoints": dict(self.counts),
             "mode": self.mode,
         }

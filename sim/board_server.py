@@ -70,6 +70,9 @@ SELF_STALL_MARGIN_S = 0.05
 FUTURE_ECHO_US = 1000
 TRUTH_MSG_ID = mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION  # for MAV_CMD_SET_MESSAGE_INTERVAL
 CLOCKS = ("lockstep", "realtime")
+#: s. The board's HEARTBEAT period (its failsafe state rides in it: a companion back from a stall
+#: learns of it within half a second, and loss tolerance matches the companion's 2 Hz beat).
+HEARTBEAT_PERIOD_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -323,9 +326,9 @@ class BoardServer:
             self._drain(t)
             wall_now = time.perf_counter()
             board.check(t, wall_now)
-            if wall_now >= next_heartbeat_wall:  # 1 Hz of the wall clock, whatever the lockstep's speed
+            if wall_now >= next_heartbeat_wall:  # 2 Hz of the wall clock, whatever the lockstep's speed
                 self._heartbeat()
-                next_heartbeat_wall = wall_now + 1.0
+                next_heartbeat_wall = wall_now + HEARTBEAT_PERIOD_S
                 gc.collect(1)
             send_truth = self._truth_period is not None and t + 1e-9 >= self._next_truth
             if send_truth:

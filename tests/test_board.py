@@ -242,3 +242,35 @@ def test_link_counts_garbage_unknown_and_foreign_frames_and_writes_a_tlog(tmp_pa
     assert all(m._timestamp > 1.7e9 for m in msgs)
     tx.close()
     other.close()
+
+
+@pytest.mark.parametrize("hold_s", [0.1, 10.0])
+def test_a_setpoint_gap_is_held_level_not_on_the_last_motor_commands(hold_s):
+    """One lopsided motor setpoint at 1 m (front 2 % above back), then silence for the
+    0.9 s before the timeout's failsafe. With the gap hold (0.1 s): the board levels the vehicle
+    at zero climb with its rate loop — within 5 cm of its height and 0.05 rad of level at 0.9 s.
+    With the old behaviour (the last commands standing: a hold longer than the gap) it tilts and
+    drops, as the 2 s SIGSTOP in SITL showed."""
+    from sim.plant import InitialState
+
+    v = load_vehicle("paper")
+    h = v.hover_level()
+    mx = Board(v).mixer
+    plant = Plant(v, initial=InitialState(position_m=(0, 0, 1.0), actuator_levels=(h,) * 4))
+    board = Board(v, BoardConfig(setpoint_hold_s=hold_s))
+    board.arm(True, 0.0)
+    u = (h - mx.command_min) / (mx.command_max - mx.command_min)
+    board.setpoint_motors((u * 1.01, u * 0.99, u * 1.01, u * 0.99), 0.0)  # front above back (PX4 quad-X)
+    while plant.time_s < 0.9:
+        tr = plant.truth()
+        p, q, r = tr.body_rate_rad_s
+        board.check(plant.time_s)
+        plant.step(board.command(tr, (p, -q, -r), plant.time_s))
+    tr = plant.truth()
+    assert board.failsafe is None
+    tilt = max(abs(tr.euler_rad[0]), abs(tr.euler_rad[1]))
+    if hold_s < 1.0:
+        assert board.gaps["episodes"] == 1 and board.gaps["held_steps"] > 700
+        assert abs(tr.position_m[2] - 1.0) < 0.05 and tilt < 0.05, (tr.position_m, tr.euler_rad)
+    else:
+        assert tilt > 0.3 or tr.position_m[2] < 0.8, (tr.position_m, tr.euler_rad)

@@ -460,3 +460,48 @@ def test_codec_rates_setpoint_stamp_identifies_the_step():
     for t in (0.004, 12.348, 59.996):
         (msg,) = c.parse(c.pack(c.rates(RateSetpoint(t, (0.1, 0.2, 0.3), 0.5))))
         assert msg.time_boot_ms * 1000 == int(round(t * 1e6))
+
+
+@pytest.mark.parametrize("stop_s", [0.2, 2.0])
+def test_a_stalled_companion_in_real_time_resumes_or_leaves_the_vehicle_to_the_board(tmp_path, stop_s):
+    """``ftfosmc fly`` in real time, SIGSTOPped in flight. 0.2 s, shorter than the board's 1 s
+    setpoint timeout: it resumes (the samples queued meanwhile taken in order, the controller
+    stepped through the periods) and the flight ends normally. 2 s: the board's failsafe has the
+    vehicle by then; the companion sees it in the board's HEARTBEAT and stops (``board_failsafe``,
+    a failed flight, exit 1) instead of fighting the landing, by design."""
+    listen, connect = endpoints("udp")
+    plant_report = tmp_path / "plant.json"
+    cmd = plant_command("hover", listen, plant_report, model=None, duration=12.0, rate=250.0, profile="board",
+                        realtime=True, noise=None)  # fmt: skip
+    plant = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+    _wait_ready(plant)
+    out = tmp_path / "fly.json"
+    fly = subprocess.Popen([sys.executable, "-m", "hil.cli", "fly", "--connect", connect, "--mode", "motors",
+                            "--scenario", "hover", "--duration", "12", "--rate", "250", "--rt-priority", "0",
+                            "--json", str(out), "--no-rrd"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True)  # fmt: skip
+    try:
+        tlog, deadline = out.with_suffix(".tlog"), time.perf_counter() + 60.0
+        while (not tlog.exists() or tlog.stat().st_size < 330_000) and time.perf_counter() < deadline:
+            time.sleep(0.05)  # ~46 kB a second of flight: 7 s in, in the mission at 1 m
+        fly.send_signal(signal.SIGSTOP)
+        time.sleep(stop_s)
+        fly.send_signal(signal.SIGCONT)
+        code = fly.wait(90)
+        plant.wait(90)
+    finally:
+        for p in (fly, plant):
+            if p.poll() is None:
+                p.kill()
+    r = json.loads(out.read_text())
+    board = json.loads(plant_report.read_text())
+    reasons = [f["reason"] for f in r["failsafes"]]
+    if stop_s < 1.0:
+        assert code == 0 and r["flight_ok"], (reasons, r["verdict"])
+        assert board["failsafe"] is None and board["outcome"] == "disarmed"
+        assert r["loop"]["deadline_misses"] >= 1  # the stall is in the loop's figures
+    else:
+        assert code == 1 and not r["flight_ok"]
+        assert reasons[0] == "companion_stalled" and "board_failsafe" in reasons, reasons
+        assert board["failsafe"]["reason"] == "setpoint_lost" and board["outcome"] == "failsafe_landed"
