@@ -53,6 +53,8 @@ Failsafes (the companion's own, each recorded in the report's ``failsafes``):
 * the estimator diverged in flight (a NaN or an exploded covariance): ``estimator_diverged`` —
   one level hold setpoint and the companion stops: with no state there is nothing to land on,
   and the board's setpoint-loss failsafe lands the vehicle on its own estimate.
+* real time, in flight: more than ``deadline_watchdog_fraction`` (20 %) of the last second's
+  cycles later than one period: ``deadline_watchdog`` — land where it is; a failed flight.
 * the board's HEARTBEAT says it is in failsafe (system state CRITICAL or EMERGENCY) while
   flying — this process stalled past the board's setpoint timeout (SIGSTOP, a loaded machine),
   or its frames were lost: ``board_failsafe`` — the companion stops and leaves the vehicle to the
@@ -77,6 +79,7 @@ import math
 import signal
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -134,6 +137,9 @@ class CompanionConfig:
     # The position watchdog (in the mission): this far from the reference this long → land (0: off).
     watchdog_position_m: float = 2.0
     watchdog_hold_s: float = 1.0
+    # The deadline watchdog (real time, in flight): more than this share of the last second's cycles
+    # later than one period → land (0: off).
+    deadline_watchdog_fraction: float = 0.2
     # Real-time scheduling of the loop (firmware_link.realtime), real-time flights only: SCHED_FIFO
     # at this priority (0: off), pinned to rt_cpu if given, memory locked if asked (off by default:
     # measured, mlockall made a real-time hover miss 485 deadlines instead of 46 and fail).
@@ -234,6 +240,9 @@ class Companion:
             estimator.defer_covariance = True
         self._imu_timed_out = False
         self._stall_credit_s = 0.0  # s this process did not run, not yet matched by a sample's jump
+        self._miss_window: deque = deque(maxlen=1)  # late cycles over the last second (the deadline watchdog)
+        self._miss_count = 0
+        self._deadline_tripped = False
         self._arm_sent_t = None
         self._disarm_sent_wall = None
         self._rate_checked = False
@@ -409,6 +418,27 @@ class Companion:
             return False
         return True
 
+    def _watch_deadlines(self, t: float, latency_s: float, state) -> None:
+        """The deadline watchdog: more than ``deadline_watchdog_fraction`` of the last second's
+        cycles later than one period (a machine that cannot keep this rate: load, a slow core, a
+        thermal throttle) → land where it is (``deadline_watchdog``, a failed flight), while the
+        loop still runs well enough to land; the board's failsafe is the next line."""
+        window = self._miss_window
+        if window.maxlen != max(int(self.rate_hz), 1):
+            window = self._miss_window = deque(maxlen=max(int(self.rate_hz), 1))
+            self._miss_count = 0
+        if len(window) == window.maxlen:
+            self._miss_count -= window[0]
+        miss = 1 if latency_s > 1.0 / self.rate_hz else 0
+        window.append(miss)
+        self._miss_count += miss
+        if (not self._deadline_tripped and len(window) == window.maxlen
+                and self._miss_count > self.cfg.deadline_watchdog_fraction * window.maxlen
+                and self.director.phase in ("takeoff", "mission", "recover")):  # fmt: skip
+            self._deadline_tripped = True
+            self._fail("deadline_watchdog", t, detail=f"{self._miss_count} of the last {window.maxlen} cycles late")
+            self.director.fail(t, "deadline_watchdog", state)
+
     def _watch_position(self, t: float, state, ref) -> None:
         """The position watchdog: farther than ``watchdog_position_m`` from the mission's reference
         for ``watchdog_hold_s`` (a gust the vehicle cannot hold, a takeover, a fly-away) → land
@@ -532,6 +562,8 @@ class Companion:
         end = time.perf_counter()
         self.loop.cycle_s.append(end - start)
         self.loop.latency_s.append(end - read_wall)
+        if not cfg.lockstep and cfg.deadline_watchdog_fraction > 0.0 and self.phase == "flying":
+            self._watch_deadlines(t, end - read_wall, state)
         self.rows.append((t, *ref.position_m, *out.attitude_ref_rad.tolist(), out.thrust_n, *out.moments_nm.tolist(),
                           *out.levels.tolist(), *out.sliding.tolist(), *state.position_m, *state.velocity_m_s,
                           *state.euler_rad, *self.est.q))  # fmt: skip

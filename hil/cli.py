@@ -332,7 +332,7 @@ def _plant(args: argparse.Namespace) -> int:
     import json
 
     from sim.board import BoardConfig, RateLoopGains
-    from sim.board_server import BoardServer, ServeOptions, write_report
+    from sim.board_server import BoardServer, ServeOptions, remove_journal, write_report
     from sim.config import Section
     from sim.scenario import parse_plant_scenario
 
@@ -345,7 +345,8 @@ def _plant(args: argparse.Namespace) -> int:
     key = _link_key(args, listen)
     opts = ServeOptions(listen=listen, profile=args.profile, clock="realtime" if args.realtime else "lockstep",
                         truth_hz=args.truth_hz, wait_s=args.wait, baud=args.baud, tlog=args.tlog,
-                        gps_off_after_s=args.gps_off_after, key=key, impairment=_impairment(args))  # fmt: skip
+                        gps_off_after_s=args.gps_off_after, key=key, impairment=_impairment(args),
+                        journal=args.report)  # fmt: skip
     p = tuple(args.rate_p)
     board = BoardConfig(rate_gains=RateLoopGains(p=p, i=tuple(args.rate_i), d=tuple(args.rate_d)),
                         failsafe_action=args.failsafe)  # fmt: skip
@@ -356,6 +357,7 @@ def _plant(args: argparse.Namespace) -> int:
         server.close()
     if args.report:
         write_report(report, server.record, args.report)
+        remove_journal(args.report)
     print(json.dumps({k: report[k] for k in ("outcome", "sim_time_s", "wall_s", "failsafe")}), flush=True)
     return 0 if report["outcome"] in ("disarmed", "failsafe_landed") else 1
 

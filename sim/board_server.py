@@ -48,6 +48,7 @@ from __future__ import annotations
 import gc
 import json
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -93,6 +94,7 @@ class ServeOptions:
     spin_s: float = 0.002  # busy-poll this long before sleeping in select() (a sleeping core wakes slow)
     key: bytes | None = None  # MAVLink 2 signing key: sign everything, refuse what is not signed with it
     impairment: Impairment | None = None  # faults put on what the plant receives (tests, rehearsal)
+    journal: str | None = None  # write the truth rows and a status here as the flight goes (SIGKILL-safe)
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -306,6 +308,8 @@ class BoardServer:
         held_samples = None  # px4 timing: the samples of the previous step, sent at this one
         held_levels = [board.mixer.command_min] * 4  # px4 timing: the answer applied one step late
         rows = []
+        journal = _Journal(opts.journal) if opts.journal else None
+        next_journal_wall = time.perf_counter()
         rate = self.scenario.rate_hz
         start = time.perf_counter()
         sent_wall = start
@@ -369,6 +373,9 @@ class BoardServer:
             plant.step(levels)
             rows.append(_record_row(truth, dist.last_wrench, not truth.on_ground))
             k += 1
+            if journal is not None and time.perf_counter() >= next_journal_wall:
+                journal.write(rows, self._status(plant.time_s, time.perf_counter() - wall0))
+                next_journal_wall = time.perf_counter() + JOURNAL_FLUSH_S
             if board.flight_over:
                 self.outcome = "failsafe_landed" if board.failsafe else "disarmed"
                 self._settle(rows)
@@ -380,13 +387,14 @@ class BoardServer:
                 self.outcome = "never_armed"
                 break
         wall = time.perf_counter() - wall0
+        if journal is not None:
+            journal.write(rows, self._status(plant.time_s, wall))
+            journal.close()
         self._heartbeat()
         self._drain(plant.time_s, 0.05)
         a = np.array(rows) if rows else np.zeros((0, 30))
-        names = (("t", 1), ("position", 3), ("velocity", 3), ("quaternion", 4), ("euler", 3), ("body_rate", 3),
-                 ("levels", 4), ("disturbance", 6), ("airborne", 1))  # fmt: skip
         col = 0
-        for name, width in names:
+        for name, width in _RECORD_COLUMNS:
             self.record[name] = a[:, col] if width == 1 else a[:, col : col + width]
             col += width
         self.record["airborne"] = self.record["airborne"] > 0.5
@@ -411,6 +419,11 @@ class BoardServer:
             self._handle(msg, t)
             if self._answered and not was:
                 self.rtt_s.append(time.perf_counter() - sent_wall)
+
+    def _status(self, sim_s: float, wall_s: float) -> dict:
+        return {"outcome": self.outcome, "sim_time_s": sim_s, "wall_s": wall_s,
+                "steps": self.plant.steps, "armed": self.board.armed, "failsafe": self.board.failsafe,
+                "written_unix_s": time.time()}  # fmt: skip
 
     def _report(self, sim_s: float, wall_s: float) -> dict:
         st = self.link.stats
@@ -440,6 +453,56 @@ class BoardServer:
 
     def close(self) -> None:
         self.link.close()
+
+
+#: s of wall time: the journal (truth rows, status) is written at least this often.
+JOURNAL_FLUSH_S = 0.1
+_RECORD_COLUMNS = (("t", 1), ("position", 3), ("velocity", 3), ("quaternion", 4), ("euler", 3), ("body_rate", 3),
+                   ("levels", 4), ("disturbance", 6), ("airborne", 1))  # fmt: skip
+
+
+class _Journal:
+    """The plant's flight as it goes, for a process that may be killed: the truth rows appended
+    to ``PATH.rows`` (raw float64, the record's 28 columns) and a status written atomically to
+    ``PATH.status.json``, every JOURNAL_FLUSH_S of wall time. :func:`read_journal` reads them."""
+
+    def __init__(self, path: str) -> None:
+        self.path = Path(path)
+        self.rows_file = open(self.path.with_suffix(".rows"), "wb")  # noqa: SIM115 - closed in close()
+        self.done = 0
+
+    def write(self, rows: list, status: dict) -> None:
+        if len(rows) > self.done:
+            np.asarray(rows[self.done:], dtype=np.float64).tofile(self.rows_file)
+            self.done = len(rows)
+        self.rows_file.flush()
+        tmp = self.path.with_suffix(".status.tmp")
+        tmp.write_text(json.dumps({**status, "rows": self.done}))
+        os.replace(tmp, self.path.with_suffix(".status.json"))
+
+    def close(self) -> None:
+        self.rows_file.close()
+
+
+def read_journal(path: str | Path) -> tuple[dict, dict]:
+    """A killed plant's journal (``--report PATH``'s): its last status and the truth record."""
+    path = Path(path)
+    status = json.loads(path.with_suffix(".status.json").read_text())
+    width = sum(w for _, w in _RECORD_COLUMNS)
+    a = np.fromfile(path.with_suffix(".rows"), dtype=np.float64)
+    a = a[: len(a) // width * width].reshape(-1, width)
+    record, col = {}, 0
+    for name, w in _RECORD_COLUMNS:
+        record[name] = a[:, col] if w == 1 else a[:, col : col + w]
+        col += w
+    return status, record
+
+
+def remove_journal(path: str | Path) -> None:
+    """The final report supersedes the journal."""
+    path = Path(path)
+    for suffix in (".rows", ".status.json"):
+        path.with_suffix(suffix).unlink(missing_ok=True)
 
 
 def write_report(report: dict, record: dict, path: str | Path) -> None:

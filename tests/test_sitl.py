@@ -369,6 +369,7 @@ def _fly_and_signal(companion, link, proc, sig, resume_after_s=None) -> list:
             time.sleep(0.01)
         proc.send_signal(sig)
         at.append(time.perf_counter())
+        at.append(time.time())
         if resume_after_s is not None:
             time.sleep(resume_after_s)
             proc.send_signal(signal.SIGCONT)
@@ -390,10 +391,20 @@ def test_killed_plant_the_companion_fails_safe_and_reports(tmp_path, lockstep):
     """Real time: the IMU stops, ``imu_timeout`` within 50 ms and level hold setpoints at 20 Hz,
     ``board_lost`` 2 s later. Lockstep: a silent plant may only be stalled (no sample time
     passes), so no timeout and no hold, ``board_lost`` after 3 s of wall-clock silence."""
-    proc, connect, _ = _start_plant(tmp_path, extra=None if lockstep else ["--realtime"])
+    proc, connect, plant_report = _start_plant(tmp_path, extra=None if lockstep else ["--realtime"])
     link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
     companion = build_companion(link, _hover(), "ftfosmc", "rates", "board", lockstep=lockstep)
     killed_at = _fly_and_signal(companion, link, proc, signal.SIGKILL)
+    # What the killed plant left: its journal, written at most 0.1 s of wall time before the kill
+    # (0.05 s of slack for this loaded machine), the truth up to then, in order.
+    from sim.board_server import read_journal
+
+    status, rec = read_journal(plant_report)
+    assert not plant_report.exists()  # killed: no final report, only the journal
+    assert status["outcome"] == "running" and status["armed"] and status["failsafe"] is None
+    assert 0.0 <= killed_at[1] - status["written_unix_s"] < 0.15
+    assert len(rec["t"]) == status["rows"] and np.all(np.diff(rec["t"]) > 0)
+    assert rec["t"][-1] > 3.0 and np.max(rec["position"][:, 2]) > 0.9  # the flight, airborne (killed at 4 s)
     report = companion.report_
     done = time.perf_counter()
     reasons = [f["reason"] for f in report["failsafes"]]
@@ -505,3 +516,32 @@ def test_a_stalled_companion_in_real_time_resumes_or_leaves_the_vehicle_to_the_b
         assert code == 1 and not r["flight_ok"]
         assert reasons[0] == "companion_stalled" and "board_failsafe" in reasons, reasons
         assert board["failsafe"]["reason"] == "setpoint_lost" and board["outcome"] == "failsafe_landed"
+
+
+def test_a_loop_that_misses_its_deadlines_lands():
+    """Real time at 250 Hz; from 5 s on every third cycle's setpoint goes out 1.5 periods late
+    (a machine that cannot keep the rate): a third of the cycles miss, past the watchdog's 20 %
+    over one second — it lands where it is (``deadline_watchdog``, a failed flight) within the
+    second after, and the board disarms normally."""
+    state = {"n": 0}
+
+    def hook(companion):
+        orig = companion._send_setpoint
+
+        def late(t, out, rates):
+            if t > 5.0:
+                state["n"] += 1
+                if state["n"] % 3 == 0:
+                    time.sleep(1.5 / companion.rate_hz)
+            orig(t, out, rates)
+
+        companion._send_setpoint = late
+
+    m, _ = run_sitl(load_scenario("hover", duration_s=10.0), "hover", duration=10.0, rate=250.0, realtime=True,
+                    companion_hook=hook)  # fmt: skip
+    f = {x["reason"]: x for x in m["companion"]["failsafes"]}
+    assert not m["flight_ok"] and "deadline_watchdog" in f, m["companion"]["failsafes"]
+    assert 5.5 < f["deadline_watchdog"]["at_s"] < 7.5
+    tr = {x["why"]: x["t_s"] for x in m["companion"]["phases"]["transitions"]}
+    assert "deadline_watchdog" in tr
+    assert m["plant"]["outcome"] == "disarmed" and m["plant"]["failsafe"] is None
