@@ -101,7 +101,7 @@ MODES = ("rates", "motors")
 #: s. The companion's HEARTBEAT period: 2 Hz, so that the board's 3 s heartbeat timeout needs six
 #: beats lost in a row (at 1 Hz, three: 20 % random loss tripped it in one real-time flight of two).
 HEARTBEAT_PERIOD_S = 0.5
-#: s. A receive that returns this much later than its timeout: this process did not run meanwhile.
+#: s. Two passes of the loop this much further apart than its receive timeout: this process did not run.
 SELF_STALL_S = 0.1
 #: A board HEARTBEAT with one of these system states while flying: the board's failsafe has the vehicle.
 BOARD_FAILSAFE_STATES = (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_EMERGENCY)
@@ -629,8 +629,8 @@ class Companion:
         wall0 = time.perf_counter()
         last_beat_wall = -1.0
         last_hold = 0.0
+        prev_now = wall0
         while self.phase != "done":
-            before = time.perf_counter()
             try:
                 msgs = link.receive(cfg.imu_timeout_s)
             except OSError as exc:  # the peer closed or reset the connection (TCP), a device vanished
@@ -638,11 +638,16 @@ class Companion:
                            detail=f"{type(exc).__name__}: {exc}")  # fmt: skip
                 break
             now = time.perf_counter()
-            stalled = now - before - cfg.imu_timeout_s
+            stalled = now - prev_now - cfg.imu_timeout_s
+            prev_now = now
             if stalled > SELF_STALL_S:
-                # This process did not run (SIGSTOP, a loaded machine): the samples stamped over that
-                # time are the board's, not a forged jump (``_time_jumped`` allows for it).
+                # This process did not run (SIGSTOP, a loaded machine) somewhere since the last pass
+                # (a receive returns within its timeout): the samples stamped over that time are the
+                # board's, not a forged jump (``_time_jumped`` allows for it), and the silence was ours,
+                # not the board's (the IMU timeout does not count it).
                 self._stall_credit_s += stalled
+                if self._last_imu_wall is not None:
+                    self._last_imu_wall += stalled
                 self._fail("companion_stalled", self._last_imu_t if math.isfinite(self._last_imu_t) else None,
                            detail=f"{stalled:.2f} s")  # fmt: skip
             if self.stop_requests >= 2:
