@@ -85,6 +85,7 @@ from collections import deque
 
 import numpy as np
 
+from controller import eskf_layout as L
 from controller.cascade import StateEstimate
 from controller.estimator import (
     ACCEL_CLIP_M_S2,
@@ -276,7 +277,7 @@ class EskfEstimator(SampleFrontEnd):
             self._k = eskf_kernels
             self._inhibited_mask = np.zeros(N_ERROR, dtype=np.bool_)
             self._inhibited_mask[self._inhibited] = True
-            self._h_rows = {3: np.zeros((3, N_ERROR)), 1: np.zeros((1, N_ERROR))}
+            self._h_select: dict[tuple[int, int], np.ndarray] = {}  # H selecting a slice of δx, per slice
             self._propagate_covariance = self._propagate_covariance_kernel
             self._correct = self._correct_kernel
             warmup()
@@ -484,10 +485,10 @@ class EskfEstimator(SampleFrontEnd):
 
     def _correct_kernel(self, rows, innovation, r_diag, gate_key, h_rows=None) -> bool:
         if h_rows is None:
-            h_rows = self._h_rows[rows.stop - rows.start]
-            h_rows[:] = 0.0
-            for j in range(rows.stop - rows.start):
-                h_rows[j, rows.start + j] = 1.0
+            key = (rows.start, rows.stop)
+            h_rows = self._h_select.get(key)
+            if h_rows is None:
+                h_rows = self._h_select[key] = np.eye(N_ERROR)[rows.start:rows.stop].copy()
         ok, P, dx = self._k.correct(self.P, h_rows, innovation, r_diag, self.cfg.gate_sigma**2,
                                        self._inhibited_mask)  # fmt: skip
         if not ok:
@@ -658,67 +659,66 @@ class CompiledEskfEstimator(EskfEstimator):
     pauses and hands back to Python where a fusion is due at the horizon's time.
     """
 
-    p = _slots("p", 0, 3, "m, NWU: the filter's position (at the horizon)")
-    v = _slots("v", 3, 3, "m/s, NWU: the filter's velocity")
-    q_filter = _slots("q_filter", 6, 4, "the filter's attitude, body FLU → world NWU, w first")
-    bias = _slots("bias", 10, 3, "rad/s, body FLU: the gyro bias")
-    accel_bias_z = _scalar(13, "m/s², body z: the accelerometer's z bias")
-    baro_bias = _scalar(14, "m: the barometer's bias")
-    t_filter = _scalar(15, "s: the fusion horizon's time")
-    horizon_s = _scalar(16, "s: how far the filter runs behind the newest IMU sample")
-    p_out = _slots("p_out", 17, 3, "m, NWU: the output's position (at the newest IMU sample)")
-    v_out = _slots("v_out", 20, 3, "m/s, NWU: the output's velocity")
-    q = _slots("q", 23, 4, "the output's attitude")
-    rate = _slots("rate", 27, 3, "rad/s, body FLU: the de-biased gyro of the newest sample")
-    accel = _slots("accel", 30, 3, "m/s², NWU: the world acceleration of the newest sample")
-    _cum_p = _slots("_cum_p", 33, 3, "m: every output correction so far")
-    _cum_v = _slots("_cum_v", 36, 3, "m/s: every output correction so far")
-    _window = _slots("_window", 39, 4, "the gyro's rotation from the filter's time to the present")
-    _pending = _slots("_pending", 43, 6, "the corrections for the next output step")
-    _acc = _slots("_acc", 50, 7, "Σ f dt, Σ ω dt, Σ dt over the covariance batch")
-    _t_last = _scalar(57, "s: the newest IMU sample's time")
-    _n_filter = _counter(4, "IMU samples the filter has taken")
-    _acc_n = _counter(5, "samples in the covariance batch")
+    p = _slots("p", L.X_P, 3, "m, NWU: the filter's position (at the horizon)")
+    v = _slots("v", L.X_V, 3, "m/s, NWU: the filter's velocity")
+    q_filter = _slots("q_filter", L.X_QF, 4, "the filter's attitude, body FLU → world NWU, w first")
+    bias = _slots("bias", L.X_B, 3, "rad/s, body FLU: the gyro bias")
+    accel_bias_z = _scalar(L.X_ABZ, "m/s², body z: the accelerometer's z bias")
+    baro_bias = _scalar(L.X_BB, "m: the barometer's bias")
+    t_filter = _scalar(L.X_TF, "s: the fusion horizon's time")
+    horizon_s = _scalar(L.X_HOR, "s: how far the filter runs behind the newest IMU sample")
+    p_out = _slots("p_out", L.X_PO, 3, "m, NWU: the output's position (at the newest IMU sample)")
+    v_out = _slots("v_out", L.X_VO, 3, "m/s, NWU: the output's velocity")
+    q = _slots("q", L.X_Q, 4, "the output's attitude")
+    rate = _slots("rate", L.X_RATE, 3, "rad/s, body FLU: the de-biased gyro of the newest sample")
+    accel = _slots("accel", L.X_ACC, 3, "m/s², NWU: the world acceleration of the newest sample")
+    _cum_p = _slots("_cum_p", L.X_CUMP, 3, "m: every output correction so far")
+    _cum_v = _slots("_cum_v", L.X_CUMV, 3, "m/s: every output correction so far")
+    _window = _slots("_window", L.X_WIN, 4, "the gyro's rotation from the filter's time to the present")
+    _pending = _slots("_pending", L.X_PEND, 6, "the corrections for the next output step")
+    _acc = _slots("_acc", L.X_SUMS, 7, "Σ f dt, Σ ω dt, Σ dt over the covariance batch")
+    _t_last = _scalar(L.X_TLAST, "s: the newest IMU sample's time")
+    _n_filter = _counter(L.N_FILTER, "IMU samples the filter has taken")
+    _acc_n = _counter(L.N_ACC, "samples in the covariance batch")
 
     @property
     def _snap_output(self) -> bool:
-        return bool(self._n[6])
+        return bool(self._n[L.N_SNAP])
 
     @_snap_output.setter
     def _snap_output(self, value: bool) -> None:
-        self._n[6] = 1 if value else 0
+        self._n[L.N_SNAP] = 1 if value else 0
 
     @property
     def _out_t_prev(self) -> float | None:
-        return float(self._x[49]) if self._n[7] else None
+        return float(self._x[L.X_OUT_T_PREV]) if self._n[L.N_HAS_OUT_T] else None
 
     @_out_t_prev.setter
     def _out_t_prev(self, value: float | None) -> None:
-        self._n[7] = 0 if value is None else 1
-        self._x[49] = 0.0 if value is None else value
+        self._n[L.N_HAS_OUT_T] = 0 if value is None else 1
+        self._x[L.X_OUT_T_PREV] = 0.0 if value is None else value
 
     def __init__(self, config: EstimatorConfig | None = None, **kwargs) -> None:
         from controller import eskf_kernels as k
 
         if k.njit is None:
             raise ValueError("kernel: 'numba' asked for, but numba is not installed")
-        self._x = np.zeros(k.X_SIZE)
-        self._n = np.zeros(k.N_SIZE, dtype=np.int64)
-        self._imu_ring = np.zeros((1024, k.IMU_COLS))
-        self._out_ring = np.zeros((1024, k.OUT_COLS))
+        self._x = np.zeros(L.X_SIZE)
+        self._n = np.zeros(L.N_SIZE, dtype=np.int64)
+        self._imu_ring = np.zeros((1024, L.IMU_COLS))
+        self._out_ring = np.zeros((1024, L.OUT_COLS))
         kwargs["kernel"] = "numba"
         super().__init__(config, **kwargs)
         self._kx = k
         x, n = self._x, self._n
-        x[k.X_TLAST] = -math.inf
-        x[k.X_GRAV] = self._gravity
-        x[k.X_TAU] = self._output_tau_s
-        x[k.X_CLIP_SIGMA_RATE] = 2.0 * ACCEL_LIMIT_M_S2
-        x[k.X_ACCEL_CLIP], x[k.X_ACCEL_REJECT], x[k.X_GYRO_LIMIT] = ACCEL_CLIP_M_S2, ACCEL_REJECT_M_S2, GYRO_LIMIT_RAD_S
-        n[k.N_BATCH] = self._batch
-        n[k.N_MAG_DECIMATION] = MAG_DECIMATION
+        x[L.X_TLAST] = -math.inf
+        x[L.X_GRAV] = self._gravity
+        x[L.X_TAU] = self._output_tau_s
+        x[L.X_CLIP_SIGMA_RATE] = 2.0 * ACCEL_LIMIT_M_S2
+        x[L.X_ACCEL_CLIP], x[L.X_ACCEL_REJECT], x[L.X_GYRO_LIMIT] = ACCEL_CLIP_M_S2, ACCEL_REJECT_M_S2, GYRO_LIMIT_RAD_S
+        n[L.N_BATCH] = self._batch
+        n[L.N_MAG_DECIMATION] = MAG_DECIMATION
         self._imu_buf = self._out_buf = None  # the rings hold them
-        self._h_select: dict[tuple[int, int], np.ndarray] = {}
         self._warm_kernels()
 
     def _warm_kernels(self) -> None:
@@ -726,7 +726,7 @@ class CompiledEskfEstimator(EskfEstimator):
         k = self._kx
         x, n = self._x.copy(), self._n.copy()
         imu, out = self._imu_ring.copy(), self._out_ring.copy()
-        x[k.X_TLAST] = 0.0
+        x[L.X_TLAST] = 0.0
         k.imu_push(x, n, imu, out, 0.0, math.nan, 0.0, 0.0, 9.8, 0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0)
         k.advance(x, n, imu, out, self.P.copy(), self._phi.copy(), self._q_density, math.inf, False)
         k.advance(x, n, imu, out, self.P.copy(), self._phi.copy(), self._q_density, math.inf, True)
@@ -738,10 +738,14 @@ class CompiledEskfEstimator(EskfEstimator):
                      0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, math.inf, True)  # fmt: skip
 
     def _room(self) -> None:
-        """Grow a ring that could not take two more rows (a horizon longer than it holds)."""
-        k, n = self._kx, self._n
-        for ring_attr, head, count in (("_imu_ring", k.N_IMU_HEAD, k.N_IMU_COUNT),
-                                       ("_out_ring", k.N_OUT_HEAD, k.N_OUT_COUNT)):  # fmt: skip
+        """Room in the rings for one more sample: two IMU rows (a clipped sample's widening, then
+        the sample) and one output row; a ring that has not is grown in order (a horizon longer
+        than it holds)."""
+        n = self._n
+        if n[L.N_IMU_COUNT] + 2 <= self._imu_ring.shape[0] and n[L.N_OUT_COUNT] + 1 <= self._out_ring.shape[0]:
+            return
+        for ring_attr, head, count in (("_imu_ring", L.N_IMU_HEAD, L.N_IMU_COUNT),
+                                       ("_out_ring", L.N_OUT_HEAD, L.N_OUT_COUNT)):  # fmt: skip
             ring = getattr(self, ring_attr)
             cap = ring.shape[0]
             if n[count] + 2 > cap:
@@ -762,9 +766,8 @@ class CompiledEskfEstimator(EskfEstimator):
         h = self.health
         if not h.attitude_initialised:
             return self._first_imu(sample)
+        self._room()
         n = self._n
-        if n[1] + 3 > self._imu_ring.shape[0] or n[3] + 2 > self._out_ring.shape[0]:
-            self._room()
         (ax, ay, az), (gx, gy, gz), m = sample.accel_frd_m_s2, sample.gyro_frd_rad_s, sample.mag_frd_gauss
         if m is None or self._mag_ref_heading is None:
             has_mag, mx, my, mz = False, 0.0, 0.0, 0.0
@@ -797,12 +800,10 @@ class CompiledEskfEstimator(EskfEstimator):
         if begun is None:
             return False
         t, dt, fx, fy, fz, gx, gy, gz, mag = begun
-        n = self._n
-        if n[1] + 3 > self._imu_ring.shape[0] or n[3] + 2 > self._out_ring.shape[0]:
-            self._room()
+        self._room()
         has_mag, (mx, my, mz) = (False, (0.0, 0.0, 0.0)) if mag is None else (True, mag)
-        self._kx.imu_push(self._x, n, self._imu_ring, self._out_ring, t, math.nan if dt is None else dt, fx, fy, fz,
-                          gx, gy, gz, has_mag, mx, my, mz)  # fmt: skip
+        self._kx.imu_push(self._x, self._n, self._imu_ring, self._out_ring, t, math.nan if dt is None else dt,
+                          fx, fy, fz, gx, gy, gz, has_mag, mx, my, mz)  # fmt: skip
         if self.defer_covariance:
             self._covariance_due = True
         else:
@@ -838,14 +839,6 @@ class CompiledEskfEstimator(EskfEstimator):
             gated["gps_velocity"] = gated.get("gps_velocity", 0) + 1
         self._after_gps(t, ok_p, ok_v, local, vel, sh, sv)
 
-    def _correct_kernel(self, rows, innovation, r_diag, gate_key, h_rows=None) -> bool:
-        if h_rows is None:  # H selecting a slice of δx: built once per slice
-            key = (rows.start, rows.stop)
-            h_rows = self._h_select.get(key)
-            if h_rows is None:
-                h_rows = self._h_select[key] = np.eye(N_ERROR)[rows.start:rows.stop].copy()
-        return super()._correct_kernel(None, innovation, r_diag, gate_key, h_rows)
-
     def _next_measurement_t(self) -> float:
         gps, baro = self._gps_buf, self._baro_buf
         t = gps[0][0] if gps else math.inf
@@ -867,14 +860,14 @@ class CompiledEskfEstimator(EskfEstimator):
         args = (self._x, self._n, self._imu_ring, self._out_ring)
         paused = True
         while paused:
-            if self._n[k.N_MAG_DUE]:
-                self._fuse_mag(tuple(self._x[k.X_MAG:k.X_MAG + 3].tolist()))
+            if self._n[L.N_MAG_DUE]:
+                self._fuse_mag(tuple(self._x[L.X_MAG:L.X_MAG + 3].tolist()))
             self._fuse_due(self.t_filter)
             paused = k.advance(*args, self.P, self._phi, self._q_density, self._next_measurement_t(), True)
 
     def state(self) -> StateEstimate:
         x = self._x
-        po0, po1, po2, vo0, vo1, vo2, w, qx, qy, qz, r0, r1, r2, a0, a1, a2 = x[17:33].tolist()
+        po0, po1, po2, vo0, vo1, vo2, w, qx, qy, qz, r0, r1, r2, a0, a1, a2 = x[L.X_PO:L.X_ACC + 3].tolist()
         self.health.diverged = not self._kx.healthy(x, self.P)
         euler = (math.atan2(2 * (w * qx + qy * qz), 1 - 2 * (qx * qx + qy * qy)),
                  math.asin(max(-1.0, min(1.0, 2 * (w * qy - qz * qx)))),

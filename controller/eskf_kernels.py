@@ -18,6 +18,50 @@ from __future__ import annotations
 
 import numpy as np
 
+from controller.eskf_layout import (  # the slots of x, ni and the rings
+    KIND_CLIP,
+    KIND_FIRST,
+    KIND_SAMPLE,
+    N_ACC,
+    N_BATCH,
+    N_FILTER,
+    N_HAS_OUT_T,
+    N_IMU_COUNT,
+    N_IMU_HEAD,
+    N_MAG_DECIMATION,
+    N_MAG_DUE,
+    N_OUT_COUNT,
+    N_OUT_HEAD,
+    N_SNAP,
+    X_ABZ,
+    X_ACC,
+    X_ACCEL_CLIP,
+    X_ACCEL_REJECT,
+    X_B,
+    X_BB,
+    X_CLIP_SIGMA_RATE,
+    X_CUMP,
+    X_CUMV,
+    X_GRAV,
+    X_GYRO_LIMIT,
+    X_HOR,
+    X_MAG,
+    X_OUT_T_PREV,
+    X_P,
+    X_PEND,
+    X_PO,
+    X_Q,
+    X_QF,
+    X_RATE,
+    X_SUMS,
+    X_TAU,
+    X_TF,
+    X_TLAST,
+    X_V,
+    X_VO,
+    X_WIN,
+)
+
 try:
     from numba import njit
 except ImportError:  # pragma: no cover - numba is a dependency; the reference path needs none of this
@@ -190,21 +234,8 @@ def _mat(a, b):
 
 # -- the IMU path: the output at the present, the filter at the horizon ------------------
 # The ESKF's plain-float state in one float64 array (``x``) and its counters in one int64 array
-# (``ni``); the IMU samples and the outputs waiting for the horizon in two rings. The slots:
-X_P, X_V, X_QF, X_B, X_ABZ, X_BB, X_TF, X_HOR = 0, 3, 6, 10, 13, 14, 15, 16
-X_PO, X_VO, X_Q, X_RATE, X_ACC = 17, 20, 23, 27, 30
-X_CUMP, X_CUMV, X_WIN, X_PEND, X_OUT_T_PREV, X_SUMS = 33, 36, 39, 43, 49, 50
-X_TLAST, X_GRAV, X_TAU, X_CLIP_SIGMA_RATE, X_MAG = 57, 58, 59, 60, 61
-X_ACCEL_CLIP, X_ACCEL_REJECT, X_GYRO_LIMIT = 64, 65, 66  # the front end's limits
-X_SIZE = 68
-N_IMU_HEAD, N_IMU_COUNT, N_OUT_HEAD, N_OUT_COUNT, N_FILTER, N_ACC, N_SNAP, N_HAS_OUT_T = 0, 1, 2, 3, 4, 5, 6, 7
-N_BATCH, N_MAG_DUE, N_MAG_DECIMATION = 8, 9, 10
-N_SIZE = 11
-#: IMU ring rows: t, kind, dt, f (3, FLU), ω (3, FLU, not de-biased), has_mag, mag (3, FLU).
-IMU_COLS = 13
-KIND_SAMPLE, KIND_FIRST, KIND_CLIP = 0.0, 1.0, 2.0
-#: Output ring rows: t, p_out (3), v_out (3), the sample's rotation δ (4), Σ corrections p (3), v (3).
-OUT_COLS = 17
+# (``ni``), the IMU samples and the outputs waiting for the horizon in two rings: the slots are
+# controller.eskf_layout's (the Python side's properties use the same ones).
 
 
 @_jit

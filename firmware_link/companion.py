@@ -240,7 +240,7 @@ class Companion:
             estimator.defer_covariance = True
         self._imu_timed_out = False
         self._stall_credit_s = 0.0  # s this process did not run, not yet matched by a sample's jump
-        self._miss_window: deque = deque(maxlen=1)  # late cycles over the last second (the deadline watchdog)
+        self._miss_window = deque(maxlen=max(int(self.rate_hz), 1))  # late cycles over the last second
         self._miss_count = 0
         self._deadline_tripped = False
         self._arm_sent_t = None
@@ -398,6 +398,7 @@ class Companion:
             self.controller, self.director = self.rebuild(rate)
             self._fail("rate_adopted", t, detail=f"{self.rate_hz:g} Hz configured, the board streams {rate} Hz")
             self.rate_hz = float(rate)
+            self._miss_window = deque(maxlen=max(rate, 1))
             return True
         self._fail("imu_rate_mismatch", t, detail=f"{self.rate_hz:g} Hz configured, the board streams "
                                                   f"{measured:.0f} Hz")  # fmt: skip
@@ -424,9 +425,6 @@ class Companion:
         thermal throttle) → land where it is (``deadline_watchdog``, a failed flight), while the
         loop still runs well enough to land; the board's failsafe is the next line."""
         window = self._miss_window
-        if window.maxlen != max(int(self.rate_hz), 1):
-            window = self._miss_window = deque(maxlen=max(int(self.rate_hz), 1))
-            self._miss_count = 0
         if len(window) == window.maxlen:
             self._miss_count -= window[0]
         miss = 1 if latency_s > 1.0 / self.rate_hz else 0

@@ -159,11 +159,6 @@ class Signer:
         mav.check_signature = self._check_signature
         s.allow_unsigned_callback = self._allow_unsigned
 
-    def sync_from(self, mav) -> None:
-        """pymavlink packed (and advanced the timestamp): take its count."""
-        if mav.signing.timestamp > self.timestamp:
-            self.timestamp = mav.signing.timestamp
-
     def _check_signature(self, msgbuf, src_system: int, src_component: int) -> bool:
         ok = self.verify(bytes(msgbuf), src_system, src_component) is None
         self._checked = not ok

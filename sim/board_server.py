@@ -50,7 +50,7 @@ import json
 import math
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -92,7 +92,7 @@ class ServeOptions:
     tlog: str | None = None
     gps_off_after_s: float | None = None  # a GPS failure from this time on (bench and failsafe tests)
     spin_s: float = 0.002  # busy-poll this long before sleeping in select() (a sleeping core wakes slow)
-    key: bytes | None = None  # MAVLink 2 signing key: sign everything, refuse what is not signed with it
+    key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing key (never in a repr or a log)
     impairment: Impairment | None = None  # faults put on what the plant receives (tests, rehearsal)
     journal: str | None = None  # write the truth rows and a status here as the flight goes (SIGKILL-safe)
 
