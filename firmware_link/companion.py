@@ -80,7 +80,7 @@ import signal
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -90,6 +90,7 @@ from controller.phases import FlightDirector
 from firmware_link import realtime
 from firmware_link.codec import ARM_DISARM, ARMED_FLAG, Codec, MotorSetpoint, RateSetpoint, RejectedMessage
 from firmware_link.link import Link
+from firmware_link.rowlog import RowLog
 
 COMPANION_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 #: s. An IMU stamp may run ahead of the wall clock since the last accepted sample by this much (a
@@ -109,8 +110,21 @@ BOARD_FAILSAFE_STATES = (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_EMERGEN
 #: HEARTBEAT says disarmed), and given up on after DISARM_ACK_TIMEOUT_S.
 DISARM_RESEND_S = 0.25
 DISARM_ACK_TIMEOUT_S = 2.0
-#: The most missed IMU periods the controller steps through before the next sample (50 ms at 1 kHz).
-CATCH_UP_MAX = 50
+#: s. The longest gap between two controlled samples that the controller steps through (``_catch_up``).
+#: Over a gap this short the board still applied the last setpoint, so stepping the laws through it
+#: describes what the vehicle got; over a longer one (a stall of this process, a burst of loss) the
+#: board held or levelled the vehicle itself (this board levels it after 0.1 s), and integrating the
+#: laws through it is windup: measured, a 0.2 s SIGSTOP whose backlog was stepped through (and
+#: answered) drove a motor to zero and the vehicle to 33-44 deg of tilt after the resume.
+CATCH_UP_MAX_S = 0.05
+#: The per-cycle record's columns (name, width): :attr:`Companion.record`.
+RECORD_COLUMNS = (("t", 1), ("position_ref", 3), ("attitude_ref", 3), ("inputs", 4), ("levels", 4), ("sliding", 6),
+                  ("est_position", 3), ("est_velocity", 3), ("est_euler", 3), ("est_quaternion", 4))  # fmt: skip
+RECORD_WIDTH = sum(w for _, w in RECORD_COLUMNS)
+#: The IMU messages: one of them is a cycle.
+IMU_KINDS = ("HIGHRES_IMU", "HIL_SENSOR")
+#: The most reads of a backlog after a stall (each up to 64 datagrams).
+BACKLOG_READS_MAX = 200
 
 
 @dataclass(frozen=True)
@@ -156,17 +170,26 @@ class CompanionConfig:
             raise ValueError("mode: the px4-sim profile takes motor setpoints only (HIL_ACTUATOR_CONTROLS)")
 
 
-@dataclass
 class LoopStats:
-    cycle_s: list = field(default_factory=list)
-    latency_s: list = field(default_factory=list)
-    arrival_s: list = field(default_factory=list)
-    busy_s: list = field(default_factory=list)  # the whole cycle, deferred estimator work included
+    """The loop's timing, on disk as it goes (:class:`RowLog`: bounded memory over any flight):
+    the wall time each IMU sample was read, and per answered cycle its time (read → setpoint
+    out), latency (read → setpoint out, from the datagram's read) and busy time (the whole cycle,
+    deferred estimator work included), in seconds; deadline misses counted as they happen."""
+
+    def __init__(self) -> None:
+        self.arrival = RowLog(1)
+        self.timing = RowLog(3)  # cycle_s, latency_s, busy_s
+        self.deadline_misses = 0
+
+    def close(self) -> None:
+        self.arrival.close()
+        self.timing.close()
 
     def as_dict(self, period_s: float) -> dict:
-        cyc = np.asarray(self.cycle_s) * 1e6
-        lat = np.asarray(self.latency_s) * 1e6
-        gaps = np.diff(np.asarray(self.arrival_s)) * 1e6 if len(self.arrival_s) > 1 else np.zeros(0)
+        tm = self.timing.array() * 1e6
+        cyc, lat, busy = tm[:, 0], tm[:, 1], tm[:, 2]
+        arrival = self.arrival.array()[:, 0]
+        gaps = np.diff(arrival) * 1e6 if len(arrival) > 1 else np.zeros(0)
 
         def pct(a, q):
             return float(np.percentile(a, q)) if len(a) else None
@@ -178,8 +201,8 @@ class LoopStats:
             "cycle_us_p50": pct(cyc, 50),
             "cycle_us_p99": pct(cyc, 99),
             "cycle_us_max": float(cyc.max()) if len(cyc) else None,
-            "busy_us_p50": pct(np.asarray(self.busy_s) * 1e6, 50),
-            "busy_us_p99": pct(np.asarray(self.busy_s) * 1e6, 99),
+            "busy_us_p50": pct(busy, 50),
+            "busy_us_p99": pct(busy, 99),
             "latency_us_p50": pct(lat, 50),
             "latency_us_p99": pct(lat, 99),
             "latency_us_max": float(lat.max()) if len(lat) else None,
@@ -205,11 +228,11 @@ class Companion:
         self.rebuild = rebuild
         self.cfg = config or CompanionConfig()
         self.rate_hz = self.cfg.rate_hz
-        self.truth_rows: list[tuple] = []  # HIL_STATE_QUATERNION, for evaluation only
         self.phase = "connecting"
         self.failsafes: list[dict] = []
         self.loop = LoopStats()
-        self.rows: list[tuple] = []
+        self.rows = RowLog(RECORD_WIDTH)  # per cycle, the columns of RECORD_COLUMNS (on disk: see RowLog)
+        self.truth_rows = RowLog(8)  # HIL_STATE_QUATERNION (t, lat, lon, alt, q), for evaluation only
         self.truth_samples = 0
         self.realtime: dict | None = None  # what the scheduler gave the loop (set by run)
         # Observers (telemetry): called after each cycle's setpoint is out, and once a second.
@@ -227,6 +250,9 @@ class Companion:
         self._answer: tuple | None = None  # the last setpoint (hot message name, values): sent again if asked
         self.lockstep_reanswers = 0
         self.catch_up_steps = 0  # controller steps for IMU periods that brought no sample
+        self.superseded_samples = 0  # IMU samples read with a newer one behind them: estimator only
+        self.long_gaps = 0  # gaps between controlled samples too long to step through (CATCH_UP_MAX_S)
+        self._last_control_t = -math.inf  # the stamp of the last sample the controller answered
         self.stop_requests = 0  # SIGINT/SIGTERM received (request_stop)
         self._away_since: float | None = None  # the position watchdog's clock
         self._stop_handled = False
@@ -311,7 +337,9 @@ class Companion:
             self.link.reject(f"{exc.message}.{exc.field}")
             return None
 
-    def _handle(self, msg, read_wall: float) -> None:
+    def _handle(self, msg, read_wall: float, answer: bool = True) -> None:
+        """``answer``: an IMU sample gets a cycle (False: a newer one was read behind it — it
+        only goes to the estimator)."""
         self._last_frame_wall = read_wall
         kind = msg.get_type()
         if kind == "HEARTBEAT":
@@ -350,7 +378,7 @@ class Companion:
                     self.est.update(baro)
                 if self.phase == "connecting":
                     self.phase = "ready"
-            self._cycle(sample, read_wall)
+            self._cycle(sample, read_wall, answer)
             return
         if kind == "HIL_STATE_QUATERNION":
             self.truth_samples += 1  # evaluation only: never reaches the estimator
@@ -457,24 +485,29 @@ class Companion:
             self._away_since = None
 
     def _catch_up(self, prev_t: float, t: float, state) -> None:
-        """IMU samples lost since the last cycle (a lossy link): the controller is a fixed-step
-        discrete system (its fractional memories, the attitude reference filter, its differences
-        all assume one period a step), so it takes the missed periods first, on the newest state,
-        their outputs unused — the board held the last setpoint over them. Without this, 20 % of
-        the samples lost in real time at 250 Hz took the square's tracking from 9-10 mm to 21-23 mm
-        (measured). At most ``CATCH_UP_MAX`` steps; a longer gap is the timeouts' to judge."""
+        """IMU periods that brought the controller no sample since its last (lost on a lossy link,
+        or superseded in a late read): the controller is a fixed-step discrete system (its
+        fractional memories, the attitude reference filter, its differences all assume one period
+        a step), so it takes the missed periods first, on the newest state, their outputs unused —
+        the board held the last setpoint over them. Without this, 20 % of the samples lost in real
+        time at 250 Hz took the square's tracking from 9-10 mm to 21-23 mm (measured). A gap longer
+        than ``CATCH_UP_MAX_S`` is not stepped through (counted in ``loop.long_gaps``): the board
+        did not hold the last setpoint over it, and the laws go on from their memory."""
         period = 1.0 / self.rate_hz
         missed = int(round((t - prev_t) / period)) - 1
         if missed <= 0:
             return
+        if (t - prev_t) > CATCH_UP_MAX_S + 0.5 * period:
+            self.long_gaps += 1
+            return
         director = self.director
-        for k in range(min(missed, CATCH_UP_MAX), 0, -1):
+        for k in range(missed, 0, -1):
             t_k = t - k * period
             cmd = director.step(t_k, state, estimate_ok=self.est.ready(), armed=True, landed=self.controller.landed)
             director.run(self.controller, cmd, state)
             self.catch_up_steps += 1
 
-    def _cycle(self, imu, read_wall: float) -> None:
+    def _cycle(self, imu, read_wall: float, answer: bool = True) -> None:
         start = time.perf_counter()
         t = imu.time_s
         if t <= self._last_imu_t:
@@ -487,7 +520,6 @@ class Companion:
             self.link.reject("IMU.time_jump")
             return
         self._check_rate(t)
-        prev_t = self._last_imu_t
         self._last_imu_t = t
         self._last_imu_wall = read_wall
         if self._first_imu_t is None:
@@ -496,8 +528,14 @@ class Companion:
         if self._imu_timed_out:
             self._imu_timed_out = False
             self._fail("imu_recovered", t)
-        self.loop.arrival_s.append(read_wall)
+        self.loop.arrival.append((read_wall,))
         self.est.update(imu)
+        if not answer:  # a newer sample is already read: answering this one would be out of date
+            self.est.finish_cycle()
+            self.superseded_samples += 1
+            return
+        prev_t = self._last_control_t
+        self._last_control_t = t
         cfg = self.cfg
         if start >= self._next_heartbeat_wall:
             self._heartbeat()
@@ -558,8 +596,8 @@ class Companion:
                 self.phase = "done"
         self._send_setpoint(t, out, state.body_rate_rad_s)
         end = time.perf_counter()
-        self.loop.cycle_s.append(end - start)
-        self.loop.latency_s.append(end - read_wall)
+        if end - read_wall > 1.0 / self.rate_hz:
+            self.loop.deadline_misses += 1
         if not cfg.lockstep and cfg.deadline_watchdog_fraction > 0.0 and self.phase == "flying":
             self._watch_deadlines(t, end - read_wall, state)
         self.rows.append((t, *ref.position_m, *out.attitude_ref_rad.tolist(), out.thrust_n, *out.moments_nm.tolist(),
@@ -570,7 +608,7 @@ class Companion:
         # tracking error at 250 Hz (9.8/10.9/13.7 → 18.7/18.9/21.9 mm, in-process; no change at
         # 1 kHz), so a GPS cycle keeps its ~0.6 ms of fusion on the latency path.
         self.est.finish_cycle()
-        self.loop.busy_s.append(time.perf_counter() - start)
+        self.loop.timing.append((end - start, end - read_wall, time.perf_counter() - start))
         if self.on_cycle is not None:
             self.on_cycle(t, ref, out, state, end - start, end - read_wall)
 
@@ -648,11 +686,13 @@ class Companion:
                     self._last_imu_wall += stalled
                 self._fail("companion_stalled", self._last_imu_t if math.isfinite(self._last_imu_t) else None,
                            detail=f"{stalled:.2f} s")  # fmt: skip
+                msgs = msgs + self._read_backlog()  # the whole backlog, so that only its newest sample is answered
             if self.stop_requests >= 2:
                 self._fail("operator_abort", self._last_imu_t if math.isfinite(self._last_imu_t) else None)
                 break
-            for msg in msgs:
-                self._handle(msg, now)
+            newest = -1 if cfg.lockstep else self._newest_imu(msgs)
+            for i, msg in enumerate(msgs):
+                self._handle(msg, now, answer=i >= newest)
                 if self.phase == "done":
                     break
             if self.phase in ("connecting", "ready") and not math.isfinite(self._last_imu_t):
@@ -691,6 +731,27 @@ class Companion:
                     break
         return self.report(time.perf_counter() - wall0)
 
+    def _read_backlog(self) -> list:
+        """Everything waiting on the link now (after a stall: what the board sent meanwhile)."""
+        out: list = []
+        for _ in range(BACKLOG_READS_MAX):
+            more = self.link.receive(0.0)
+            if not more:
+                break
+            out.extend(more)
+        return out
+
+    @staticmethod
+    def _newest_imu(msgs) -> int:
+        """The index of the last IMU message in ``msgs`` (-1: none). In real time only that one is
+        answered: an older sample's setpoint would be superseded before the board used it (read late,
+        or a stall's backlog — which answered in full replayed the laws through periods whose outputs
+        the board never applied). Lockstep answers every sample: the board waits for each."""
+        for i in range(len(msgs) - 1, -1, -1):
+            if msgs[i].get_type() in IMU_KINDS:
+                return i
+        return -1
+
     def report(self, wall_s: float) -> dict:
         h = self.est.health
         d = self.director
@@ -711,7 +772,8 @@ class Companion:
             "ignored_messages": dict(self.ignored),
             "link": self.link.stats.with_signing(getattr(self.link, "signer", None)),
             "loop": {**self.loop.as_dict(1.0 / self.cfg.rate_hz), "lockstep_reanswers": self.lockstep_reanswers,
-                     "catch_up_steps": self.catch_up_steps},
+                     "catch_up_steps": self.catch_up_steps, "superseded_samples": self.superseded_samples,
+                     "long_gaps": self.long_gaps},
             "estimator_health": {"rejected": dict(h.rejected), "gated": dict(h.gated), "fused": dict(h.fused),
                                  "clipped": h.clipped, "diverged": h.diverged},  # fmt: skip
             "controller_faults": self.controller.faults,
@@ -720,11 +782,15 @@ class Companion:
         }
 
     def record(self) -> dict:
-        a = np.array(self.rows) if self.rows else np.zeros((0, 40))
-        names = (("t", 1), ("position_ref", 3), ("attitude_ref", 3), ("inputs", 4), ("levels", 4), ("sliding", 6),
-                 ("est_position", 3), ("est_velocity", 3), ("est_euler", 3), ("est_quaternion", 4))  # fmt: skip
+        a = self.rows.array()
         out, col = {}, 0
-        for name, width in names:
+        for name, width in RECORD_COLUMNS:
             out[name] = a[:, col] if width == 1 else a[:, col : col + width]
             col += width
         return out
+
+    def close(self) -> None:
+        """The record's and timing's files (temporary) closed: read the record and report first."""
+        self.rows.close()
+        self.truth_rows.close()
+        self.loop.close()

@@ -194,7 +194,7 @@ def fly_result(companion: Companion, report: dict, scenario: FlightScenario) -> 
     position, euler = comp["est_position"], comp["est_euler"]
     home = getattr(companion.est, "_home", None)
     if companion.truth_rows and home is not None and n:
-        tr = np.array(companion.truth_rows)
+        tr = companion.truth_rows.array()
         lat0, lon0, alt0, r_m, r_e = home
         north = np.radians(tr[:, 1] - lat0) * r_m
         west = -np.radians(tr[:, 2] - lon0) * r_e

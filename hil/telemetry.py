@@ -1,7 +1,7 @@
 """Telemetry to Rerun, off the control loop's hot path.
 
 The loop calls :meth:`Telemetry.cycle` (and :meth:`Telemetry.truth`, :meth:`Telemetry.health`)
-with a tuple of floats. That only appends to a list; every 0.5 s of flight the list is
+with a tuple of floats. That only appends to a list; every 0.1 s of flight the list is
 packed into one float64 block and written to a pipe whose write end is non-blocking. A writer
 *process* (:func:`_writer_main`) reads the blocks and turns each into a few
 ``rr.send_columns`` calls — one per series group, hundreds of samples per call (Rerun's
@@ -44,6 +44,7 @@ import signal
 import struct
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,6 +66,8 @@ HEALTH = ("t", "received_per_s", "sent_per_s", "malformed", "unknown", "foreign"
 KINDS = {1: CYCLE, 2: TRUTH, 3: HEALTH}
 _HEADER = struct.Struct("<III")
 BACKLOG_LIMIT_BYTES = 8 << 20
+#: s of wall time: the writer flushes the recording to its sinks at least this often.
+WRITER_FLUSH_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -74,11 +77,12 @@ class TelemetryConfig:
     serve: bool = False  # web viewer on 127.0.0.1
     connect: str | None = None
     name: str = "ftfosmc"
-    # A block goes out every ``batch_s`` of flight time (or ``batch`` rows): Rerun's cost is per
-    # send_columns call (measured: 160 µs for 200 rows, 230 µs for 1000), so fewer, longer
-    # blocks cost the machine less; 0.5 s is still live to a person watching.
+    # A block goes out every ``batch_s`` of flight time (or ``batch`` rows), and the writer
+    # flushes the recording to its sinks every WRITER_FLUSH_S of wall time: a killed companion
+    # loses at most ~0.1 s of it (issue 13). Rerun's cost is per send_columns call (measured:
+    # 160 µs for 200 rows, 230 µs for 1000), paid in the writer process, not the loop's.
     batch: int = 1000
-    batch_s: float = 0.5
+    batch_s: float = 0.1
     serve_ports: tuple[int, int] = (9876, 9090)  # gRPC, web viewer
 
     @property
@@ -208,6 +212,7 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
     rec.log("world/reference_path", rr.Points3D.from_fields(colors=[[255, 120, 0]], radii=[0.004]), static=True)
     f = os.fdopen(os.dup(conn.fileno()), "rb")
     conn.close()
+    last_flush = time.monotonic()
     while True:
         head = f.read(_HEADER.size)
         if len(head) < _HEADER.size:
@@ -221,6 +226,10 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
             _send_named(rec, data)
         else:
             _send_block(rec, kind, np.frombuffer(data, dtype=np.float64).reshape(rows, cols))
+        now = time.monotonic()
+        if now - last_flush >= WRITER_FLUSH_S:
+            rec.flush(timeout_sec=1.0)  # to the file/viewer now: what a SIGKILL of the group would lose
+            last_flush = now
     rec.flush()
     rec.disconnect()
 
@@ -394,8 +403,7 @@ def rrd_series(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 def attach(companion, tel: Telemetry) -> None:
     """Wire a companion's observers to ``tel``: a cycle row per control step, a health row
     per second (link counters, message rates, deadline misses, telemetry drops)."""
-    last = {"t": None, "rx": 0, "tx": 0, "cycles": 0, "misses": 0}
-    period = 1.0 / companion.cfg.rate_hz
+    last = {"t": None, "rx": 0, "tx": 0, "misses": 0}
 
     def on_cycle(t, ref, out, state, cycle_s, latency_s):
         tel.cycle(cycle_row(t, ref, out, state, cycle_s, latency_s))
@@ -403,9 +411,7 @@ def attach(companion, tel: Telemetry) -> None:
     def on_health(t, c):
         st = c.link.stats
         rx, tx = sum(st.received.values()), sum(st.sent.values())
-        lat = c.loop.latency_s
-        last["misses"] += sum(1 for x in lat[last["cycles"]:] if x > period)
-        last["cycles"] = len(lat)
+        last["misses"] = c.loop.deadline_misses
         dt = t - last["t"] if last["t"] is not None else 0.0
         rate_rx = (rx - last["rx"]) / dt if dt > 0 else 0.0
         rate_tx = (tx - last["tx"]) / dt if dt > 0 else 0.0

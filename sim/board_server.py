@@ -58,6 +58,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_link.codec import Codec, RejectedMessage, q_ned_frd_from_nwu_flu
 from firmware_link.link import Impairment, Link
+from firmware_link.rowlog import RowLog
 from firmware_link.signing import Signer
 from sim.board import FORCE_DISARM_MAGIC, Board, BoardConfig
 from sim.scenario import PlantScenario
@@ -104,7 +105,7 @@ class ServeOptions:
 
 
 def _percentiles_us(values) -> dict:
-    if not values:
+    if not len(values):
         return {"p50": None, "p99": None, "max": None}
     a = np.asarray(values) * 1e6
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
@@ -140,7 +141,7 @@ class BoardServer:
         self._last_echo = -1
         self._answered = False
         self._step_echo = 0
-        self.rtt_s: list[float] = []
+        self.rtt_s = RowLog(1)  # lockstep: IMU sent → its answer read, s of wall time
         self.resends = 0
         self._last_baro = None
         self.record: dict[str, np.ndarray] = {}
@@ -307,8 +308,9 @@ class BoardServer:
         px4_timing = self.scenario.timing == "px4"
         held_samples = None  # px4 timing: the samples of the previous step, sent at this one
         held_levels = [board.mixer.command_min] * 4  # px4 timing: the answer applied one step late
-        rows = []
         journal = _Journal(opts.journal) if opts.journal else None
+        # On disk as the flight goes (bounded memory; the journal's own file when there is one).
+        rows = RowLog(RECORD_WIDTH, file=journal.rows_file if journal else None)
         next_journal_wall = time.perf_counter()
         rate = self.scenario.rate_hz
         start = time.perf_counter()
@@ -365,7 +367,7 @@ class BoardServer:
                         start = time.perf_counter() - (k + 1) * dt
                         break
                 if self._answered:
-                    self.rtt_s.append(time.perf_counter() - sent_wall)
+                    self.rtt_s.append((time.perf_counter() - sent_wall,))
             levels = board.command(truth, imu.gyro_frd_rad_s if imu else (0.0, 0.0, 0.0), t)
             if px4_timing:  # the answer acts one step later
                 levels, held_levels = held_levels, levels
@@ -389,10 +391,12 @@ class BoardServer:
         wall = time.perf_counter() - wall0
         if journal is not None:
             journal.write(rows, self._status(plant.time_s, wall))
+        a = rows.array()
+        rows.close()
+        if journal is not None:
             journal.close()
         self._heartbeat()
         self._drain(plant.time_s, 0.05)
-        a = np.array(rows) if rows else np.zeros((0, 30))
         col = 0
         for name, width in _RECORD_COLUMNS:
             self.record[name] = a[:, col] if width == 1 else a[:, col : col + width]
@@ -400,7 +404,7 @@ class BoardServer:
         self.record["airborne"] = self.record["airborne"] > 0.5
         return self._report(plant.time_s, wall)
 
-    def _settle(self, rows: list) -> None:
+    def _settle(self, rows: RowLog) -> None:
         """After the disarm, the motors are off: let the vehicle come to rest (at most 2 s)."""
         plant = self.plant
         idle = [self.board.mixer.command_min] * 4
@@ -418,7 +422,7 @@ class BoardServer:
             was = self._answered
             self._handle(msg, t)
             if self._answered and not was:
-                self.rtt_s.append(time.perf_counter() - sent_wall)
+                self.rtt_s.append((time.perf_counter() - sent_wall,))
 
     def _status(self, sim_s: float, wall_s: float) -> dict:
         return {"outcome": self.outcome, "sim_time_s": sim_s, "wall_s": wall_s,
@@ -441,7 +445,7 @@ class BoardServer:
             **self.board.report(),
             "setpoint_handling": dict(self.setpoints),
             "ignored_messages": dict(self.ignored),
-            "rtt_us": _percentiles_us(self.rtt_s),
+            "rtt_us": _percentiles_us(self.rtt_s.array()[:, 0]),
             "lockstep_resends": self.resends,
             "link": st.with_signing(self.signer),
             "bytes_per_s_sent": bytes_per_s,
@@ -459,25 +463,23 @@ class BoardServer:
 JOURNAL_FLUSH_S = 0.1
 _RECORD_COLUMNS = (("t", 1), ("position", 3), ("velocity", 3), ("quaternion", 4), ("euler", 3), ("body_rate", 3),
                    ("levels", 4), ("disturbance", 6), ("airborne", 1))  # fmt: skip
+RECORD_WIDTH = sum(w for _, w in _RECORD_COLUMNS)
 
 
 class _Journal:
     """The plant's flight as it goes, for a process that may be killed: the truth rows appended
-    to ``PATH.rows`` (raw float64, the record's 28 columns) and a status written atomically to
-    ``PATH.status.json``, every JOURNAL_FLUSH_S of wall time. :func:`read_journal` reads them."""
+    to ``PATH.rows`` (raw float64, the record's 28 columns: the flight's :class:`RowLog` writes
+    to it) and a status written atomically to ``PATH.status.json``, every JOURNAL_FLUSH_S of wall
+    time. :func:`read_journal` reads them."""
 
     def __init__(self, path: str) -> None:
         self.path = Path(path)
-        self.rows_file = open(self.path.with_suffix(".rows"), "wb")  # noqa: SIM115 - closed in close()
-        self.done = 0
+        self.rows_file = open(self.path.with_suffix(".rows"), "w+b")  # noqa: SIM115 - closed in close()
 
-    def write(self, rows: list, status: dict) -> None:
-        if len(rows) > self.done:
-            np.asarray(rows[self.done:], dtype=np.float64).tofile(self.rows_file)
-            self.done = len(rows)
-        self.rows_file.flush()
+    def write(self, rows: RowLog, status: dict) -> None:
+        rows.flush()
         tmp = self.path.with_suffix(".status.tmp")
-        tmp.write_text(json.dumps({**status, "rows": self.done}))
+        tmp.write_text(json.dumps({**status, "rows": len(rows)}))
         os.replace(tmp, self.path.with_suffix(".status.json"))
 
     def close(self) -> None:
@@ -488,7 +490,7 @@ def read_journal(path: str | Path) -> tuple[dict, dict]:
     """A killed plant's journal (``--report PATH``'s): its last status and the truth record."""
     path = Path(path)
     status = json.loads(path.with_suffix(".status.json").read_text())
-    width = sum(w for _, w in _RECORD_COLUMNS)
+    width = RECORD_WIDTH
     a = np.fromfile(path.with_suffix(".rows"), dtype=np.float64)
     a = a[: len(a) // width * width].reshape(-1, width)
     record, col = {}, 0

@@ -183,8 +183,8 @@ def test_a_signed_flight_refuses_an_attacker_on_the_companions_own_socket():
         orig = companion._cycle
         link = companion.link
 
-        def cycle(imu, wall):
-            orig(imu, wall)
+        def cycle(imu, wall, answer=True):
+            orig(imu, wall, answer)
             if 6.0 < imu.time_s < 9.0:
                 usec = int(round(imu.time_s * 1e6))
                 controls = [1.0, 0.0, 1.0, 0.0] + [0.0] * 12

@@ -21,6 +21,7 @@ from firmware_link.companion import COMPANION_COMPONENT
 from firmware_link.link import Link
 from hil.runner import SCENARIO_DIR, load_scenario, run_flight
 from hil.sitl import _wait_ready, build_companion, endpoints, plant_command, run_sitl
+from hil.telemetry import rrd_series
 
 
 def _square(rate_hz, duration_s=None):
@@ -174,12 +175,12 @@ def test_bad_input_on_the_link_is_counted_and_ignored_while_it_flies():
         threads.append(th)
         orig = companion._cycle
 
-        def cycle(imu, wall):  # start once airborne
+        def cycle(imu, wall, answer=True):  # start once airborne
             if imu.time_s > 3.0 and not th.is_alive() and not attacker.stop.is_set():
                 th.start()
             if 18.0 < imu.time_s < 100.0:  # (the attack's own samples are stamped 1000 s on)
                 attacker.stop.set()
-            orig(imu, wall)
+            orig(imu, wall, answer)
 
         companion._cycle = cycle
 
@@ -217,7 +218,7 @@ def test_a_forged_disarm_in_flight_is_refused_and_the_flight_goes_on():
     def hook(companion):
         orig = companion._cycle
 
-        def cycle(imu, wall):
+        def cycle(imu, wall, answer=True):
             if 6.0 < imu.time_s < 100.0 and not sent:
                 for _ in range(3):
                     companion.link.send(companion.link.codec.arm(False))
@@ -226,7 +227,7 @@ def test_a_forged_disarm_in_flight_is_refused_and_the_flight_goes_on():
                 other.send(other.codec.heartbeat(18, False))
                 other.close()
                 sent.append("other socket")
-            orig(imu, wall)
+            orig(imu, wall, answer)
 
         companion._cycle = cycle
 
@@ -248,10 +249,10 @@ def test_a_diverged_estimator_in_flight_hands_the_vehicle_to_the_board():
     def hook(companion):
         orig = companion._cycle
 
-        def cycle(imu, wall):
+        def cycle(imu, wall, answer=True):
             if 6.0 < imu.time_s < 100.0:
                 companion.est.P[0, 0] = float("nan")
-            orig(imu, wall)
+            orig(imu, wall, answer)
 
         companion._cycle = cycle
 
@@ -343,14 +344,18 @@ def test_sigterm_in_flight_lands_first_and_a_second_stops_at_once(tmp_path, sign
 
 
 def test_killed_companion_the_plant_lands_and_reports(tmp_path):
+    """SIGKILL of ``ftfosmc fly`` in flight: the board's failsafe lands the vehicle and the plant
+    reports it; the companion's Rerun recording (written by its own writer process, which outlives
+    it) holds the flight up to at most 0.1 s of flight before the last setpoint the board got."""
     proc, connect, report = _start_plant(tmp_path, duration=300.0)
-    # A flight far longer than the 4 s of wall time before the kill: lockstep runs at ~8x real
-    # time at 250 Hz, and a 20 s flight had sometimes ended (disarmed) before the kill.
+    rrd = tmp_path / "fly.rrd"
     fly = subprocess.Popen([sys.executable, "-m", "hil.cli", "fly", "--connect", connect, "--scenario", "hover",
-                            "--duration", "300", "--rate", "250", "--lockstep"], stdout=subprocess.DEVNULL,
-                           stderr=subprocess.DEVNULL)  # fmt: skip
+                            "--duration", "300", "--rate", "250", "--lockstep", "--json", str(tmp_path / "fly.json"),
+                            "--rrd", str(rrd)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     try:
-        time.sleep(4.0)
+        tlog, deadline = tmp_path / "fly.tlog", time.perf_counter() + 90.0
+        while (not tlog.exists() or tlog.stat().st_size < 300_000) and time.perf_counter() < deadline:
+            time.sleep(0.05)  # in flight (past take-off), whatever the start-up took (a cold numba cache: ~20 s)
         fly.send_signal(signal.SIGKILL)
         fly.wait(5)
         assert proc.wait(30) == 0
@@ -367,6 +372,17 @@ def test_killed_companion_the_plant_lands_and_reports(tmp_path):
     assert z[t <= t_fs].max() > 0.9  # it was flying at 1 m
     assert z[-1] == 0.0 and not rec["airborne"][-1]
     assert vz[t > t_fs].min() > -0.8  # came down at about the land speed, no fall
+    # In lockstep the failsafe trips at the step after the last answered one.
+    deadline = time.perf_counter() + 30.0
+    while time.perf_counter() < deadline:  # the writer finishing what the pipe held
+        try:
+            cycles = rrd_series(rrd)["inputs/thrust_n"][0]
+            if len(cycles) and t_fs - cycles[-1] <= 0.1 + 0.01:
+                break
+        except Exception:  # noqa: BLE001 - a recording still being written
+            cycles = []
+        time.sleep(0.5)
+    assert len(cycles) and 0.0 <= t_fs - cycles[-1] <= 0.1 + 0.01, (t_fs, cycles[-1] if len(cycles) else None)
 
 
 def _fly_and_signal(companion, link, proc, sig, resume_after_s=None) -> list:
@@ -486,20 +502,13 @@ def test_codec_rates_setpoint_stamp_identifies_the_step():
         assert msg.time_boot_ms * 1000 == int(round(t * 1e6))
 
 
-# A known defect, open: in one full-suite run of this commit's review the 0.2 s case flew away after
-# the resume (tilt 0.36 rad within 0.5 s, the estimate off the GPS — 21 fixes gated, one reset — a
-# climb to 22 m, position_watchdog at 9.6 m), and in 2-3 of 14 runs before it the verdict failed a
-# bound; the last 9 runs of it alone passed. Until the cause is found the case may fail without failing
-# the suite; the 2 s case is strict.
-_RESUME_DEFECT = pytest.mark.xfail(reason="a 0.2 s stall sometimes ends in a fly-away after the resume (open)",
-                                   strict=False)  # fmt: skip
-
-
-@pytest.mark.parametrize("stop_s", [pytest.param(0.2, marks=_RESUME_DEFECT), 2.0])
+@pytest.mark.parametrize("stop_s", [0.2, 2.0])
 def test_a_stalled_companion_in_real_time_resumes_or_leaves_the_vehicle_to_the_board(tmp_path, stop_s):
     """``ftfosmc fly`` in real time, SIGSTOPped in flight. 0.2 s, shorter than the board's 1 s
-    setpoint timeout: it resumes (the samples queued meanwhile taken in order, the controller
-    stepped through the periods), the mission goes on and it lands, no failsafe. 2 s: the board's
+    setpoint timeout: it resumes — the samples queued meanwhile go to the estimator in order and
+    only the newest is answered, the laws not stepped through a gap whose outputs the board never
+    applied (they wound up, and the vehicle flew away now and then: docs/link-trust.md) — the
+    mission goes on and it lands, no failsafe. 2 s: the board's
     failsafe has the vehicle by then; the companion sees it in the board's HEARTBEAT and stops (``board_failsafe``,
     a failed flight, exit 1) instead of fighting the landing, by design."""
     plant, connect, plant_report = _start_plant(tmp_path, extra=["--realtime"], duration=12.0)
@@ -514,9 +523,10 @@ def test_a_stalled_companion_in_real_time_resumes_or_leaves_the_vehicle_to_the_b
                                "--mode", "motors", "--duration", "12", "--rt-priority", "0")  # fmt: skip
     reasons = [f["reason"] for f in r["failsafes"]]
     if stop_s < 1.0:
-        # Resumed: the mission goes on to its end and lands, no failsafe anywhere. The excursion the
-        # stall caused is the verdict's to judge (in 2-3 of 14 runs here it failed a bound; one: 13 cm off).
+        # Resumed: the mission goes on to its end and lands, no failsafe anywhere. At least 0.1 s of
+        # samples queued (25 at 250 Hz) went to the estimator only, and the gap was not stepped through.
         assert reasons == ["companion_stalled"] and r["outcome"] == "done", reasons
+        assert r["loop"]["superseded_samples"] >= 25 and r["loop"]["long_gaps"] >= 1, r["loop"]
         assert any(tr["why"] == "mission complete" for tr in r["phases"]["transitions"])
         assert board["failsafe"] is None and board["outcome"] == "disarmed"
         assert r["verdict"]["position_max_error_m"] < 0.3

@@ -63,8 +63,8 @@ def soak(minutes: float, rate_hz: float = 250.0, every_s: float = 10.0) -> dict:
     def hook(companion):
         orig = companion._cycle
 
-        def cycle(imu, wall):
-            orig(imu, wall)
+        def cycle(imu, wall, answer=True):
+            orig(imu, wall, answer)
             phase["now"] = companion.director.phase
 
         companion._cycle = cycle
