@@ -152,8 +152,8 @@ def fuzz_flight(frames_per_target: int, *, unsigned: bool = False, seed: int = 1
         orig = companion._cycle
         link = companion.link
 
-        def cycle(imu, wall):
-            orig(imu, wall)
+        def cycle(imu, wall, answer=True):
+            orig(imu, wall, answer)
             i = state["i"]
             if imu.time_s < 1.0 or i >= frames_per_target:
                 return
