@@ -68,7 +68,7 @@ import numpy as np
 
 from controller import kernels
 from controller.config import RecoveryConfig
-from controller.laws import LAWS, BsmcGains, FosmcGains, FtfosmcGains
+from controller.laws import LAWS, BsmcGains, FosmcGains, FtfosmcGains, _per_axis
 from controller.mixer import Mixer
 from controller.model import VehicleModel
 from controller.reference import ReferenceSample
@@ -147,6 +147,15 @@ class SecondOrderFilter:
         self.state = None
 
 
+def _kernel_gains(law) -> list[list[float]]:
+    """A law's gains per axis in the fused kernel's order (controller.kernels.LAW_KINDS)."""
+    if law.name == "ftfosmc":
+        return [list(g) for g in law._axis_gains]
+    g = law.gains
+    cols = (g.lam_p, g.lam, g.k, g.eta) if law.name == "fosmc" else (g.c1, g.k, g.eta)
+    return [list(axis) for axis in zip(*(_per_axis(c, law.axes) for c in cols))]
+
+
 def make_law(name: str, axes: int, dt_s: float, gains=None, kernel: str = "python"):
     if name not in LAWS:
         raise ValueError(f"controller: unknown law {name!r}; expected one of {', '.join(LAWS)}")
@@ -219,7 +228,7 @@ class CascadeController:
         self._dob_gain = 1.0 - math.exp(-2.0 * math.pi * disturbance_observer_hz * dt_s)
         self._dob = [0.0, 0.0]
         self._applied_thrust = model.weight_n
-        self._fast = kernel == "numba" and law == "ftfosmc"  # the fused kernel: FTFOSMC only, so far
+        self._fast = kernel == "numba"  # the fused kernel (controller.kernels.cascade_step), any of the laws
         if self._fast:
             self._kernel_setup()
         self.reset()
@@ -268,9 +277,9 @@ class CascadeController:
         m, mx = self.model, self.mixer
         p = np.zeros(kernels.P_SIZE)
         for law_i, law in enumerate((self.position_law, self.attitude_law)):
-            for axis, gains in enumerate(law._axis_gains):
+            for axis, gains in enumerate(_kernel_gains(law)):
                 start = kernels.P_GAINS + 33 * law_i + 11 * axis
-                p[start : start + 11] = gains
+                p[start : start + len(gains)] = gains
         f = self.filter
         scalars = [1.0 / self.dt_s, m.mass_kg, m.gravity_m_s2, self._tan_tilt, self._gz_floor, self._gz_tilt_floor,
                    self._thrust_max, *self._j, *self._b_att, *self._pos_lo, *self._pos_hi, *self._mom_lo,
@@ -283,11 +292,17 @@ class CascadeController:
         p[kernels.P_LAND] = self.land_height_m
         p[kernels.P_DOB_GAIN] = self._dob_gain
         p[kernels.P_MEASURED_ACCEL] = 1.0 if self.measured_accel else 0.0
+        p[kernels.P_LAW] = kernels.LAW_KINDS.index(self.law_name)
+        p[kernels.P_DT] = self.dt_s
         self._kp = p
         banks = (self.position_law.bank, self.attitude_law.bank)
-        self._kcoef = tuple(np.ascontiguousarray(np.stack([getattr(b, name) for b in banks]))
-                            for name in ("_a", "_b0", "_b1", "_wa", "local_prev", "local_now"))  # fmt: skip
-        self._ky = np.zeros((2, *banks[0]._y.shape))
+        if banks[0] is None:  # BSMC: no fractional memory (one-element placeholders for the kernel)
+            self._kcoef = tuple(np.zeros((2, 1, 1)) for _ in range(4)) + (np.zeros((2, 1)), np.zeros((2, 1)))
+            self._ky = np.zeros((2, 1, 1))
+        else:
+            self._kcoef = tuple(np.ascontiguousarray(np.stack([getattr(b, name) for b in banks]))
+                                for name in ("_a", "_b0", "_b1", "_wa", "local_prev", "local_now"))  # fmt: skip
+            self._ky = np.zeros((2, *banks[0]._y.shape))
         self._kst = np.zeros(kernels.STATE_SIZE)
         self._kin = np.zeros(kernels.IN_SIZE)
         self._kout = np.zeros(kernels.OUT_SIZE)

@@ -68,7 +68,7 @@ if njit is not None:
             f_prev[c] = fn
 
 
-# -- the FTFOSMC cascade, one fused step ---------------------------------------------------------
+# -- the cascade (FTFOSMC, FOSMC or BSMC), one fused step ----------------------------------------
 # Layouts shared by the kernel and controller.cascade (the one place they are written down).
 #: Inputs: position (3), velocity (3), Euler (3), body rates (3), reference position, velocity,
 #: acceleration (3 each), yaw, yaw rate, yaw acceleration, world acceleration (3), has-acceleration.
@@ -96,7 +96,12 @@ P_LAND = 150  # land_height_m
 P_DOB_GAIN = 151  # the disturbance observer's gain per period (0: off)
 P_MEASURED_ACCEL = 152  # 1: the position law's ë from the measured acceleration
 P_ZEROS = 153  # three zeros: the attitude law's D̂ (no allocation per step)
-P_SIZE = 156
+P_LAW = 156  # which law: LAW_KINDS' index
+P_DT = 157  # the period (s): FOSMC differences ė over it by division, as its reference does
+P_SIZE = 158
+#: The laws the fused step runs, by P_LAW. Per law and axis at P_GAINS + 33·law + 11·axis:
+#: FTFOSMC δ1 δ2 δ3 δ4 p1 p2 p3 p4 γ λ clip; FOSMC λp λ k η; BSMC c1 k η.
+LAW_KINDS = ("ftfosmc", "fosmc", "bsmc")
 #: The bank coefficients per law (a, b0, b1, wa: law × channel × node; local_prev, local_now:
 #: law × channel) are the laws' own FractionalIntegralBank arrays, stacked.
 
@@ -181,8 +186,83 @@ if njit is not None:
         st[s0 + 1] = 1.0
 
     @njit(cache=True)
+    def _fosmc_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, dh, bb, lo, hi, dde, use_dde, u, sig):
+        """FosmcLaw.step for three axes (the reference: controller.laws): its bank's six channels
+        (ė, ë; order 1−α) stepped inline, output then commit, as FractionalIntegralBank.step."""
+        s0 = 24 * law
+        started = st[s0 + 1] != 0.0
+        prev_ok = st[s0 + 2] != 0.0
+        f = np.empty(6)
+        for i in range(3):
+            f[i] = de[i]
+            if use_dde:
+                f[3 + i] = dde[i]
+            elif prev_ok:
+                f[3 + i] = (de[i] - st[s0 + 3 + i]) / p[P_DT]
+            else:
+                f[3 + i] = 0.0
+        d = np.zeros(6)
+        if started:
+            for c in range(6):
+                acc = 0.0
+                for j in range(y.shape[2]):
+                    acc += y[law, c, j] * wa[law, c, j]
+                d[c] = acc + lp[law, c] * st[s0 + 12 + c] + ln[law, c] * f[c]
+        g0 = P_GAINS + 33 * law
+        for i in range(3):
+            gi = g0 + 11 * i
+            lam_p, lam, kk, eta = p[gi], p[gi + 1], p[gi + 2], p[gi + 3]
+            dei = de[i]
+            s = dei + lam_p * e[i] + lam * d[i]
+            sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+            bu = -fk[i] - dh[i] + qdd[i] - lam_p * dei - lam * d[3 + i] - kk * s - eta * sgn
+            ui = bu / bb[i]
+            u[i] = min(max(ui, lo[i]), hi[i])
+            sig[i] = s
+        for i in range(3):
+            st[s0 + 3 + i] = de[i]
+        st[s0 + 2] = 1.0
+        steps = st[s0] + 1.0
+        st[s0] = steps
+        do_flush = int(steps) % 8 == 0
+        for c in range(6):
+            fp, fn = st[s0 + 12 + c], f[c]
+            if not started:
+                for j in range(y.shape[2]):
+                    y[law, c, j] = 0.0
+            else:
+                _advance_modes(y[law, c], a[law, c], b0[law, c], b1[law, c], fp, fn, do_flush)
+            st[s0 + 12 + c] = fn
+        st[s0 + 1] = 1.0
+
+    @njit(cache=True)
+    def _bsmc_step(law, p, e, de, qdd, fk, dh, bb, lo, hi, u, sig):
+        """BsmcLaw.step for three axes (the reference: controller.laws): no memory."""
+        g0 = P_GAINS + 33 * law
+        for i in range(3):
+            gi = g0 + 11 * i
+            c1, kk, eta = p[gi], p[gi + 1], p[gi + 2]
+            e1 = -e[i]
+            s = de[i] - c1 * e1
+            sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+            bu = -fk[i] - dh[i] + qdd[i] - c1 * de[i] + e1 - kk * s - eta * sgn
+            ui = bu / bb[i]
+            u[i] = min(max(ui, lo[i]), hi[i])
+            sig[i] = s
+
+    @njit(cache=True)
+    def _law(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, dh, bb, lo, hi, dde, use_dde, u, sig):
+        kind = int(p[P_LAW])
+        if kind == 0:
+            _law_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, dh, bb, lo, hi, dde, use_dde, u, sig)
+        elif kind == 1:
+            _fosmc_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, dh, bb, lo, hi, dde, use_dde, u, sig)
+        else:
+            _bsmc_step(law, p, e, de, qdd, fk, dh, bb, lo, hi, u, sig)
+
+    @njit(cache=True)
     def cascade_step(p, st, y, a, b0, b1, wa, lp, ln, x, out):  # pragma: no cover - compiled
-        """CascadeController.step for FTFOSMC (the reference: controller.cascade): STEP_REFUSED for a
+        """CascadeController.step (the reference: controller.cascade), its law by P_LAW: STEP_REFUSED for a
         non-finite input or a pitch at ±90° (nothing changed), STEP_LANDED when the land detector
         holds (the laws reset), else STEP_OK with ``out`` (OUT_SIZE) written."""
         n_in = 27 if x[27] != 0.0 else 24
@@ -229,7 +309,7 @@ if njit is not None:
         u = np.empty(3)
         sig_pos = np.empty(3)
         use_dde = has_acc and p[P_MEASURED_ACCEL] != 0.0
-        _law_step(0, p, st, y, a, b0, b1, wa, lp, ln, e_pos, de_pos, ad, f_pos, d_hat, b_pos, pos_lo, pos_hi, dde,
+        _law(0, p, st, y, a, b0, b1, wa, lp, ln, e_pos, de_pos, ad, f_pos, d_hat, b_pos, pos_lo, pos_hi, dde,
                   use_dde, u, sig_pos)
         gx, gy, gz = u[0], u[1], u[2]
         gz_g = max(gz + g, gz_floor)
@@ -293,7 +373,7 @@ if njit is not None:
         b_att = p[k + 18 : k + 21]
         mom = np.empty(3)
         sig_att = np.empty(3)
-        _law_step(1, p, st, y, a, b0, b1, wa, lp, ln, e_att, de_att, dd_ref, f_att, p[P_ZEROS : P_ZEROS + 3], b_att,
+        _law(1, p, st, y, a, b0, b1, wa, lp, ln, e_att, de_att, dd_ref, f_att, p[P_ZEROS : P_ZEROS + 3], b_att,
                   mom_lo, mom_hi, dde, False, mom, sig_att)
         _mix(p, thrust, mom, st, out)
         out[0] = thrust

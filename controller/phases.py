@@ -132,6 +132,7 @@ class FlightDirector:
         self.upsets: list[Upset] = []
         self._resume = ""  # the phase a recovery interrupted
         self._level_since: float | None = None
+        self._yaw0: float | None = None  # the mission's yaw at its start (sampled once: 2 µs a step)
 
     # -- transitions --------------------------------------------------------------------
     def _go(self, t: float, phase: str, reason: str) -> None:
@@ -173,8 +174,6 @@ class FlightDirector:
         cfg = self.cfg
         to = cfg.takeoff
         pz, vz = state.position_m[2], state.velocity_m_s[2]
-        ground = ReferenceSample((state.position_m[0], state.position_m[1], pz), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
-                                 self.mission.sample(0.0).yaw_rad)  # fmt: skip
         rc = cfg.recovery
         tilt = _tilt_deg(state.euler_rad)
         airborne_phase = self.phase in ("mission", "landing") or (self.phase == "takeoff" and self._climb is not None)
@@ -186,10 +185,10 @@ class FlightDirector:
             if estimate_ok:
                 self._go(t, "arming", "estimate ready")
             else:
-                return PhaseCommand("wait_estimate", ground, False, 0.0)
+                return PhaseCommand("wait_estimate", self._ground(state), False, 0.0)
         if self.phase == "arming":
             if not armed:
-                return PhaseCommand("arming", ground, False, 0.0)
+                return PhaseCommand("arming", self._ground(state), False, 0.0)
             self._ground_z = pz
             if pz > 0.5:  # armed in the air (a release, a hand launch): level first, then the mission
                 if tilt > cfg.max_tilt_deg + rc.enter_margin_deg:
@@ -201,7 +200,7 @@ class FlightDirector:
         if self.phase == "spool_up":
             if t - self._t_phase < to.spool_up_s:
                 self._thrust = to.idle_thrust_fraction * self.weight
-                return PhaseCommand("spool_up", ground, False, self._thrust)
+                return PhaseCommand("spool_up", self._ground(state), False, self._thrust)
             self._go(t, "takeoff", "spooled up")
         if self.phase == "takeoff":
             if self._climb is None:
@@ -224,12 +223,12 @@ class FlightDirector:
                     if t - self._t_phase > to.timeout_s:
                         self.failure = self.failure or "never_took_off"
                         self._go(t, "landed", "never_took_off")
-                        return PhaseCommand("landed", ground, False, 0.0)
+                        return PhaseCommand("landed", self._ground(state), False, 0.0)
                     cap = min(to.max_thrust_fraction * self.weight, self.max_thrust)
                     self._thrust = min(self._thrust + to.thrust_ramp_per_s * self.weight * self.governor.dt, cap)
                     if self._t_weight is None and self._thrust > self.weight:
                         self._t_weight = t
-                    return PhaseCommand("takeoff", ground, False, self._thrust)
+                    return PhaseCommand("takeoff", self._ground(state), False, self._thrust)
             if self._climb is not None and self.phase == "takeoff":
                 ref = self._climb.sample(t)
                 if t >= self._climb.t_end:
@@ -258,7 +257,14 @@ class FlightDirector:
                 self._go(t, "landed", "landing_timeout")
                 return PhaseCommand("landed", ref, False, 0.0)
             return PhaseCommand("landing", ref, True)
-        return PhaseCommand(self.phase, ground, False, 0.0)
+        return PhaseCommand(self.phase, self._ground(state), False, 0.0)
+
+    def _ground(self, state) -> ReferenceSample:
+        """Where the vehicle is, with the mission's first yaw: the reference of a phase on the ground."""
+        if self._yaw0 is None:
+            self._yaw0 = self.mission.sample(0.0).yaw_rad
+        p = state.position_m
+        return ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), self._yaw0)
 
     # -- upsets --------------------------------------------------------------------------
     def _begin_recovery(self, t: float, tilt: float, at_arming: bool) -> None:

@@ -69,7 +69,8 @@ class ScheduleReference:
         self.yaw = yaw
 
     def sample(self, t: float) -> ReferenceSample:
-        (px, vx, ax), (py, vy, ay), (pz, vz, az) = (a.sample(t) for a in self.axes)
+        x, y, z = self.axes
+        (px, vx, ax), (py, vy, ay), (pz, vz, az) = x.sample(t), y.sample(t), z.sample(t)
         psi, dpsi, ddpsi = self.yaw.sample(t)
         return ReferenceSample((px, py, pz), (vx, vy, vz), (ax, ay, az), psi, dpsi, ddpsi)
 

@@ -208,6 +208,7 @@ class LoopStats:
             "latency_us_max": float(lat.max()) if len(lat) else None,
             "imu_interval_us_p50": pct(gaps, 50),
             "imu_interval_us_p99": pct(gaps, 99),
+            "imu_interval_us_max": float(gaps.max()) if len(gaps) else None,
             "jitter_us_std": float(np.std(gaps)) if len(gaps) else None,
         }
 
@@ -253,6 +254,7 @@ class Companion:
         self.superseded_samples = 0  # IMU samples read with a newer one behind them: estimator only
         self.long_gaps = 0  # gaps between controlled samples too long to step through (CATCH_UP_MAX_S)
         self._last_control_t = -math.inf  # the stamp of the last sample the controller answered
+        self._reading_backlog = False  # handling what queued up while this process was stalled
         self.stop_requests = 0  # SIGINT/SIGTERM received (request_stop)
         self._away_since: float | None = None  # the position watchdog's clock
         self._stop_handled = False
@@ -449,9 +451,10 @@ class Companion:
 
     def _watch_deadlines(self, t: float, latency_s: float, state) -> None:
         """The deadline watchdog: more than ``deadline_watchdog_fraction`` of the last second's
-        cycles later than one period (a machine that cannot keep this rate: load, a slow core, a
-        thermal throttle) → land where it is (``deadline_watchdog``, a failed flight), while the
-        loop still runs well enough to land; the board's failsafe is the next line."""
+        samples answered later than one period, or never (superseded by a newer one read with it)
+        — a machine that cannot keep this rate: load, a slow core, a thermal throttle → land where
+        it is (``deadline_watchdog``, a failed flight), while the loop still runs well enough to
+        land; the board's failsafe is the next line. ``state`` None: the estimator's, if it trips."""
         window = self._miss_window
         if len(window) == window.maxlen:
             self._miss_count -= window[0]
@@ -463,7 +466,7 @@ class Companion:
                 and self.director.phase in ("takeoff", "mission", "recover")):  # fmt: skip
             self._deadline_tripped = True
             self._fail("deadline_watchdog", t, detail=f"{self._miss_count} of the last {window.maxlen} cycles late")
-            self.director.fail(t, "deadline_watchdog", state)
+            self.director.fail(t, "deadline_watchdog", state if state is not None else self.est.state())
 
     def _watch_position(self, t: float, state, ref) -> None:
         """The position watchdog: farther than ``watchdog_position_m`` from the mission's reference
@@ -533,6 +536,11 @@ class Companion:
         if not answer:  # a newer sample is already read: answering this one would be out of date
             self.est.finish_cycle()
             self.superseded_samples += 1
+            if (not self._reading_backlog and not self.cfg.lockstep and self.cfg.deadline_watchdog_fraction > 0.0
+                    and self.phase == "flying"):  # fmt: skip
+                # A sample never answered missed its deadline — but not a stall's backlog: the stall
+                # is its own notice (companion_stalled), one event, not a machine that cannot keep up.
+                self._watch_deadlines(t, math.inf, None)
             return
         prev_t = self._last_control_t
         self._last_control_t = t
@@ -687,6 +695,7 @@ class Companion:
                 self._fail("companion_stalled", self._last_imu_t if math.isfinite(self._last_imu_t) else None,
                            detail=f"{stalled:.2f} s")  # fmt: skip
                 msgs = msgs + self._read_backlog()  # the whole backlog, so that only its newest sample is answered
+                self._reading_backlog = True
             if self.stop_requests >= 2:
                 self._fail("operator_abort", self._last_imu_t if math.isfinite(self._last_imu_t) else None)
                 break
@@ -695,6 +704,7 @@ class Companion:
                 self._handle(msg, now, answer=i >= newest)
                 if self.phase == "done":
                     break
+            self._reading_backlog = False
             if self.phase in ("connecting", "ready") and not math.isfinite(self._last_imu_t):
                 if now - last_beat_wall >= HEARTBEAT_PERIOD_S:
                     self._heartbeat()

@@ -411,7 +411,7 @@ def attach(companion, tel: Telemetry) -> None:
     def on_health(t, c):
         st = c.link.stats
         rx, tx = sum(st.received.values()), sum(st.sent.values())
-        last["misses"] = c.loop.deadline_misses
+        last["misses"] = c.loop.deadline_misses + c.superseded_samples  # late, or never answered
         dt = t - last["t"] if last["t"] is not None else 0.0
         rate_rx = (rx - last["rx"]) / dt if dt > 0 else 0.0
         rate_tx = (tx - last["tx"]) / dt if dt > 0 else 0.0

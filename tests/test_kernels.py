@@ -61,13 +61,13 @@ def test_the_kernels_are_compiled_before_the_first_step():
     assert len(kernels.cascade_step.signatures) == 1  # built by the cascade's construction
 
 
-def _cascades(vehicle="paper", dt_s=1e-3, measured_accel=False):
+def _cascades(vehicle="paper", dt_s=1e-3, measured_accel=False, law="ftfosmc"):
     from controller.cascade import CascadeController
     from controller.model import vehicle_model_from_sim
     from sim.vehicle import load_vehicle
 
     model = vehicle_model_from_sim(load_vehicle(vehicle))
-    return [CascadeController(model, "ftfosmc", dt_s, kernel=k, measured_accel=measured_accel)
+    return [CascadeController(model, law, dt_s, kernel=k, measured_accel=measured_accel)
             for k in ("python", "numba")]  # fmt: skip
 
 
@@ -75,17 +75,20 @@ OUTPUTS = ("thrust_n", "moments_nm", "levels", "achieved", "attitude_ref_rad", "
            "errors", "virtual_accel", "valid")  # fmt: skip
 
 
-@pytest.mark.parametrize("vehicle, measured_accel", [("paper", True), ("compact", False), ("paper-linear", True)])
-def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle, measured_accel):
+@pytest.mark.parametrize("vehicle, measured_accel, law", [("paper", True, "ftfosmc"), ("compact", False, "ftfosmc"),
+                                                          ("paper-linear", True, "ftfosmc"), ("paper", True, "fosmc"),
+                                                          ("compact", False, "fosmc"), ("paper", True, "bsmc")])
+def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle, measured_accel, law):
     """Random states and references, small and large (the tilt limit, moment and mixer saturation
-    with its yaw bisection, the conditional integration), with and without a measured
+    with its yaw bisection, FTFOSMC's conditional integration), with and without a measured
     acceleration, non-finite inputs and a pitch at 90° (refused and counted, nothing fed), the
     land detector, and hold/recover between steps: every output within 1e-9 (relative above 1)
-    of the Python cascade, faults and landed flags equal."""
+    of the Python cascade, faults and landed flags equal — for each of the three laws."""
     from controller.cascade import StateEstimate
     from controller.reference import ReferenceSample
 
-    ref_c, fast_c = _cascades(vehicle, measured_accel=measured_accel)
+    ref_c, fast_c = _cascades(vehicle, measured_accel=measured_accel, law=law)
+    assert fast_c._fast and not ref_c._fast  # the fused kernel against the Python reference
     rng = np.random.default_rng(7)
     worst = 0.0
     for k in range(6000):
@@ -149,8 +152,9 @@ def test_the_mixer_kernel_follows_the_reference_through_its_saturations(vehicle)
     assert min(paths.values()) > 100, paths
 
 
-@pytest.mark.parametrize("model, estimator", [("paper", "truth"), ("rigid-body", "eskf")])
-def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estimator):
+@pytest.mark.parametrize("model, estimator, law", [("paper", "truth", "ftfosmc"), ("rigid-body", "eskf", "ftfosmc"),
+                                                    ("paper", "truth", "fosmc"), ("rigid-body", "truth", "bsmc")])
+def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estimator, law):
     """Scenario 2 through every phase at 1 kHz on the compiled cascade against the Python one:
     positions within 1e-9 m and rotor commands within 1e-9 of their range at every step. Not bit
     for bit: the fractional memories' row sums run in another order than numpy's (1e-16), and the
@@ -163,7 +167,7 @@ def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estima
     runs = []
     for kernel in ("python", "numba"):
         sc = load_scenario("paper-2", duration_s=20.0, model=model)
-        cfg = replace(resolve_controller_config(sc, "ftfosmc"), kernel=kernel)
+        cfg = replace(resolve_controller_config(sc, law), kernel=kernel)
         runs.append(run_flight(sc, estimator=estimator, controller_config=cfg).full_record)
     ref, fast = runs
     assert len(ref.t) == len(fast.t) > 20000

@@ -36,8 +36,8 @@ def per_call_us(fn, n: int, blocks: int = 10) -> float:
     return statistics.median(times)
 
 
-def bench_cascade(law: str) -> tuple[float, int]:
-    c = CascadeController(vehicle_model_from_sim(load_vehicle("paper")), law)
+def bench_cascade(law: str, kernel: str = "python") -> tuple[float, int]:
+    c = CascadeController(vehicle_model_from_sim(load_vehicle("paper")), law, kernel=kernel)
     ref = paper_square()
     state = StateEstimate((0.1, 0.2, 0.5), (0.01, 0.02, 0.0), (0.01, -0.02, 0.3), (0.0, 0.01, 0.0))
     sample = ref.sample(12.0)
@@ -52,10 +52,12 @@ def main() -> None:
     args = parser.parse_args()
     print(f"machine: {platform.machine()}, CPython {platform.python_version()}, numpy {np.__version__}")
 
-    print("\n| cascade (6 axes) | fractional channels | µs/step (median) |\n|---|---:|---:|")
+    print("\n| cascade (6 axes) | fractional channels | python µs/step (median) | numba µs/step (median) |"
+          "\n|---|---:|---:|---:|")
     for law in ("ftfosmc", "fosmc", "bsmc"):
         us, ch = bench_cascade(law)
-        print(f"| {law} | {ch} | {us:.1f} |")
+        fast, _ = bench_cascade(law, "numba")
+        print(f"| {law} | {ch} | {us:.1f} | {fast:.1f} |")
 
     bank = FractionalIntegralBank(np.tile([0.68, 0.68, 0.68, 0.32], 6), 1e-3)
     rng = np.random.default_rng(0)

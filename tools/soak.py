@@ -81,6 +81,7 @@ def soak(minutes: float, rate_hz: float = 250.0, every_s: float = 10.0) -> dict:
     out = {"minutes": minutes, "rate_hz": rate_hz, "flight_ok": m["flight_ok"], "reasons": m["verdict"]["reasons"],
            "failsafes": m["companion"]["failsafes"], "board_failsafe": m["plant"]["failsafe"],
            "deadline_misses": m["loop"]["deadline_misses"], "cycles": m["loop"]["cycles"],
+           "loop": m["loop"], "plant_report": {k: v for k, v in m["plant"].items() if k != "link"},
            "samples": samples}  # fmt: skip
     if len(mission) >= 2:
         (t0, c0, p0, _), (t1, c1, p1, _) = mission[0], mission[-1]
