@@ -134,7 +134,11 @@ class CompanionConfig:
     duration_s: float = 60.0
     rate_hz: float = 1000.0  # the IMU rate: one period is the deadline
     board_rate_p: tuple[float, float, float] = (20.0, 20.0, 20.0)  # the board's rate-loop P, (rad/s²)/(rad/s)
-    imu_timeout_s: float = 0.05
+    imu_timeout_s: float = 0.05  # no IMU sample this long (wall time, real time): hold level until one comes
+    # An IMU silence that ends before this is a gap the flight rode through (``imu_gap``, a notice with
+    # its length: a loaded or paused machine stalls both processes for tens of ms now and then —
+    # measured, 4 gaps of 50-83 ms in an hour's soak); one that reaches it is ``imu_timeout``, a failure.
+    imu_gap_fail_s: float = 0.25
     # Lockstep (the plant waits for each answer): no sample time passes while the plant stalls,
     # so a stall is no sensor timeout; the plant is lost after this much wall time of silence.
     lockstep: bool = False
@@ -266,7 +270,9 @@ class Companion:
         self._periods: list[float] = []
         if hasattr(estimator, "defer_covariance"):
             estimator.defer_covariance = True
-        self._imu_timed_out = False
+        self._imu_timed_out = False  # holding: no IMU sample for imu_timeout_s
+        self._imu_failed = False  # ... and for imu_gap_fail_s: imu_timeout reported
+        self._imu_gap_wall = 0.0  # the wall time of the last sample before the silence
         self._stall_credit_s = 0.0  # s this process did not run, not yet matched by a sample's jump
         self._miss_window = deque(maxlen=max(int(self.rate_hz), 1))  # late cycles over the last second
         self._miss_count = 0
@@ -400,7 +406,7 @@ class Companion:
             self.phase = "done"
 
     #: Events recorded beside the failsafes that are not failures of the flight.
-    NOTICES = ("rate_adopted", "imu_recovered", "companion_stalled")
+    NOTICES = ("rate_adopted", "imu_recovered", "companion_stalled", "imu_gap")
 
     def _fail(self, reason: str, t: float | None = None, detail: str | None = None) -> None:
         self.failsafes.append({"reason": reason, "at_s": t, **({"detail": detail} if detail else {})})
@@ -530,7 +536,12 @@ class Companion:
             self.startup["first_imu_s"] = realtime.process_age_s()
         if self._imu_timed_out:
             self._imu_timed_out = False
-            self._fail("imu_recovered", t)
+            if self._imu_failed:
+                self._imu_failed = False
+                self._fail("imu_recovered", t)
+            else:
+                self._fail("imu_gap", t, detail=f"{1e3 * (read_wall - self._imu_gap_wall):.0f} ms without an IMU "
+                                                f"sample, held level")  # fmt: skip
         self.loop.arrival.append((read_wall,))
         self.est.update(imu)
         if not answer:  # a newer sample is already read: answering this one would be out of date
@@ -732,7 +743,10 @@ class Companion:
             if silent > cfg.imu_timeout_s and self.phase in ("arming", "flying"):
                 if not self._imu_timed_out:
                     self._imu_timed_out = True
-                    self._fail("imu_timeout", self._last_imu_t)
+                    self._imu_gap_wall = self._last_imu_wall
+                if silent > cfg.imu_gap_fail_s and not self._imu_failed:
+                    self._imu_failed = True
+                    self._fail("imu_timeout", self._last_imu_t, detail=f"no IMU sample for {silent:.2f} s")
                 if now - last_hold >= 0.05:
                     self._send_hold()
                     last_hold = now

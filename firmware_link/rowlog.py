@@ -56,13 +56,15 @@ class RowLog:
         return len(self) > 0
 
     def __getitem__(self, i: int) -> np.ndarray:
-        """One row (a copy), negative indices from the end."""
-        n = len(self)
+        """One row (a copy), negative indices from the end. Safe to call from another thread
+        (a monitor): the counts are read once."""
+        written, in_block = self._written, self._n
+        n = written + in_block
         if not -n <= i < n:
             raise IndexError(f"row {i} of {n}")
         i %= n
-        if i >= self._written:
-            return self._block[i - self._written].copy()
+        if i >= written:
+            return self._block[i - written].copy()
         size = self.width * 8
         data = os.pread(self._file.fileno(), size, i * size)
         return np.frombuffer(data, dtype=np.float64).copy()

@@ -464,6 +464,22 @@ def test_a_stalled_lockstep_plant_is_waited_for(tmp_path):
         "lockstep_reanswers"]  # fmt: skip
 
 
+def test_a_short_real_time_plant_stall_is_a_gap_the_flight_rides_through(tmp_path):
+    """The real-time board stopped for 0.12 s in flight (a paused or loaded machine: an hour's soak
+    here saw four such gaps of 50-83 ms): the companion holds level from 50 ms, and when samples
+    return it is an ``imu_gap`` notice with its length — not ``imu_timeout``, which is for a
+    silence of ``imu_gap_fail_s`` (0.25 s) — and the mission goes on to its landing."""
+    proc, connect, _ = _start_plant(tmp_path, extra=["--realtime"], duration=8.0)
+    link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
+    companion = build_companion(link, _hover(8.0), "ftfosmc", "rates", "board", lockstep=False)
+    assert _fly_and_signal(companion, link, proc, signal.SIGSTOP, resume_after_s=0.12)
+    report = companion.report_
+    gaps = [f for f in report["failsafes"] if f["reason"] == "imu_gap"]
+    assert len(gaps) == 1 and 100 <= int(gaps[0]["detail"].split()[0]) < 250, report["failsafes"]
+    assert report["failures"] == [] and report["outcome"] == "done", report["failures"]
+    assert any(tr["why"] == "mission complete" for tr in report["phases"]["transitions"])
+
+
 def test_sitl_flies_beside_two_cpu_hogs():
     """The main job on a loaded machine: two busy processes beside a lockstep flight."""
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]

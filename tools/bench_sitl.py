@@ -68,7 +68,9 @@ def sitl(rate_hz: float, seconds: float, realtime: bool, mode: str = "motors", r
     sched = (m.get("companion", {}).get("realtime") or {}).get("scheduler", "?")
     return {"ok": m["flight_ok"], "rtf": m["plant"]["realtime_factor"], "cycles": loop["cycles"],
             "rmse_mm": 1000 * m["verdict"].get("position_rmse_m", float("nan")), "sched": sched,
-            "misses": loop["deadline_misses"], "cycle_p50": loop["cycle_us_p50"], "cycle_p99": loop["cycle_us_p99"],
+            "misses": loop["deadline_misses"] + loop["superseded_samples"],
+            "samples": loop["cycles"] + loop["superseded_samples"],
+            "cycle_p50": loop["cycle_us_p50"], "cycle_p99": loop["cycle_us_p99"],
             "lat_p50": loop["latency_us_p50"], "lat_p99": loop["latency_us_p99"],
             "rtt_p50": loop["plant_rtt_us"]["p50"], "rtt_p99": loop["plant_rtt_us"]["p99"],
             "jitter": loop["jitter_us_std"]}  # fmt: skip
@@ -85,8 +87,11 @@ def main() -> None:
     pp = ping_pong()
     print(f"anchor: bare pymavlink UDP ping-pong, two processes: p50 {pp['p50']:.0f} us, p99 {pp['p99']:.0f} us "
           f"({pp['n']} round trips)")  # fmt: skip
-    print("| run | flight ok | RMSE (mm) | scheduler | real-time factor | cycles | deadline misses | "
-          "cycle p50/p99 us | latency p50/p99 us | plant RTT p50/p99 us | jitter std us |")  # fmt: skip
+    # Deadline misses: samples answered later than one period, plus those never answered (read
+    # together with a newer one, which alone is answered).
+    print("| run | flight ok | RMSE (mm) | scheduler | real-time factor | cycles | "
+          "deadline misses (late + unanswered) | cycle p50/p99 us | latency p50/p99 us | "
+          "plant RTT p50/p99 us | jitter std us |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     runs = [("lockstep 250 Hz", 250.0, args.seconds, False, 50, 0),
             ("lockstep 250 Hz, unsigned", 250.0, args.seconds, False, 50, 0),
@@ -107,7 +112,7 @@ def main() -> None:
                 pr.kill()
                 pr.wait()
         print(f"| {name}, {secs:.0f} s | {r['ok']} | {r['rmse_mm']:.1f} | {r['sched']} | {r['rtf']:.2f}x "
-              f"| {r['cycles']} | {r['misses']} ({100 * r['misses'] / max(r['cycles'], 1):.2f} %) | "
+              f"| {r['cycles']} | {r['misses']} ({100 * r['misses'] / max(r['samples'], 1):.2f} %) | "
               f"{r['cycle_p50']:.0f}/{r['cycle_p99']:.0f} | {r['lat_p50']:.0f}/{r['lat_p99']:.0f} | "
               f"{r['rtt_p50']:.0f}/{r['rtt_p99']:.0f} | {r['jitter']:.0f} |", flush=True)  # fmt: skip
 
