@@ -1,7 +1,7 @@
 """Telemetry to Rerun, off the control loop's hot path.
 
 The loop calls :meth:`Telemetry.cycle` (and :meth:`Telemetry.truth`, :meth:`Telemetry.health`)
-with a tuple of floats. That only appends to a list; every 0.1 s of flight the list is
+with a tuple of floats. That only appends to a list; every 0.1 s (wall time) the list is
 packed into one float64 block and written to a pipe whose write end is non-blocking. A writer
 *process* (:func:`_writer_main`) reads the blocks and turns each into a few
 ``rr.send_columns`` calls — one per series group, hundreds of samples per call (Rerun's
@@ -77,10 +77,12 @@ class TelemetryConfig:
     serve: bool = False  # web viewer on 127.0.0.1
     connect: str | None = None
     name: str = "ftfosmc"
-    # A block goes out every ``batch_s`` of flight time (or ``batch`` rows), and the writer
+    # A block goes out every ``batch_s`` of wall time (or ``batch`` rows), and the writer
     # flushes the recording to its sinks every WRITER_FLUSH_S of wall time: a killed companion
-    # loses at most ~0.1 s of it (issue 13). Rerun's cost is per send_columns call (measured:
-    # 160 µs for 200 rows, 230 µs for 1000), paid in the writer process, not the loop's.
+    # loses at most ~0.1 s of wall time of it (issue 13). Wall time, not flight time: Rerun's cost
+    # is per send_columns call (measured: 160 µs for 200 rows, 230 µs for 1000), paid in the writer
+    # process, and blocks of 0.1 s of a lockstep flight at 8x (80 a second) left the writer behind —
+    # 1.3 s of flight lost at a SIGKILL in a CI run, in its backlog.
     batch: int = 1000
     batch_s: float = 0.1
     serve_ports: tuple[int, int] = (9876, 9090)  # gRPC, web viewer
@@ -241,6 +243,7 @@ class Telemetry:
     def __init__(self, config: TelemetryConfig) -> None:
         self.config = config
         self.rows = {1: [], 2: [], 3: []}
+        self._first_wall = {1: 0.0, 2: 0.0}  # when each kind's pending block got its first row
         self.sent_rows = {1: 0, 2: 0, 3: 0}
         self.dropped_rows = 0
         self._backlog = bytearray()
@@ -256,19 +259,29 @@ class Telemetry:
         self._conn = writer  # raw framed bytes go on its descriptor, not pickles
         self._w = writer.fileno()
         os.set_blocking(self._w, False)
+        # A pipe of 1 MiB where the OS allows (Linux; 64 KiB otherwise): what is in the pipe outlives
+        # a SIGKILL of this process (the writer drains it), what waits in the backlog here does not —
+        # and the writer takes a second or two to start (importing Rerun) while the flight goes on.
+        with contextlib.suppress(AttributeError, OSError):
+            import fcntl
+
+            fcntl.fcntl(self._w, fcntl.F_SETPIPE_SZ, 1 << 20)
 
     # hot path -------------------------------------------------------------------------
     def cycle(self, row: tuple) -> None:
-        rows = self.rows[1]
-        rows.append(row)
-        if len(rows) >= self.config.batch or row[0] - rows[0][0] >= self.config.batch_s:
-            self._ship(1)
+        self._add(1, row)
 
     def truth(self, row: tuple) -> None:
-        rows = self.rows[2]
+        self._add(2, row)
+
+    def _add(self, kind: int, row: tuple) -> None:
+        rows = self.rows[kind]
+        now = time.perf_counter()
+        if not rows:
+            self._first_wall[kind] = now
         rows.append(row)
-        if len(rows) >= self.config.batch or row[0] - rows[0][0] >= self.config.batch_s:
-            self._ship(2)
+        if len(rows) >= self.config.batch or now - self._first_wall[kind] >= self.config.batch_s:
+            self._ship(kind)
 
     def health(self, row: tuple) -> None:
         self.rows[3].append(row)

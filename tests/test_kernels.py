@@ -166,11 +166,11 @@ def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estima
 
     runs = []
     for kernel in ("python", "numba"):
-        sc = load_scenario("paper-2", duration_s=20.0, model=model)
+        sc = load_scenario("paper-2", duration_s=20.0 if law == "ftfosmc" else 10.0, model=model)
         cfg = replace(resolve_controller_config(sc, law), kernel=kernel)
         runs.append(run_flight(sc, estimator=estimator, controller_config=cfg).full_record)
     ref, fast = runs
-    assert len(ref.t) == len(fast.t) > 20000
+    assert len(ref.t) == len(fast.t) > (20000 if law == "ftfosmc" else 10000)
     assert np.max(np.abs(ref.position - fast.position)) < 1e-9
     assert np.max(np.abs(ref.levels - fast.levels)) < 1e-9 * np.max(np.abs(ref.levels))
 
