@@ -108,6 +108,33 @@ LAW_KINDS = ("ftfosmc", "fosmc", "bsmc")
 
 if njit is not None:
 
+    @njit(cache=True, inline="always")
+    def _bank_base(law, st, y, wa, lp, c):  # pragma: no cover - compiled
+        """A law's bank, channel ``c``: this step's output less its local term
+        (FractionalIntegralBank.predict), the previous input at st[24·law + 12 + c]."""
+        acc = 0.0
+        for j in range(y.shape[2]):
+            acc += y[law, c, j] * wa[law, c, j]
+        return acc + lp[law, c] * st[24 * law + 12 + c]
+
+    @njit(cache=True, inline="always")
+    def _bank_commit(law, st, y, a, b0, b1, f, channels, started):  # pragma: no cover - compiled
+        """A law's bank takes this step's inputs ``f`` (FractionalIntegralBank.commit; its flush
+        every 8th step): the step counter, the modes, the previous inputs and the started flag in st."""
+        s0 = 24 * law
+        steps = st[s0] + 1.0
+        st[s0] = steps
+        do_flush = int(steps) % 8 == 0
+        for c in range(channels):
+            fp, fn = st[s0 + 12 + c], f[c]
+            if not started:
+                for j in range(y.shape[2]):
+                    y[law, c, j] = 0.0
+            else:
+                _advance_modes(y[law, c], a[law, c], b0[law, c], b1[law, c], fp, fn, do_flush)
+            st[s0 + 12 + c] = fn
+        st[s0 + 1] = 1.0
+
     @njit(cache=True)
     def _law_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, dh, bb, lo, hi, dde, use_dde, u, sig):
         """FtfosmcLaw.step for three axes (the reference: controller.laws), its bank inline."""
@@ -117,10 +144,7 @@ if njit is not None:
         lnow = np.zeros(12)
         if started:
             for c in range(12):
-                acc = 0.0
-                for j in range(y.shape[2]):
-                    acc += y[law, c, j] * wa[law, c, j]
-                base[c] = acc + lp[law, c] * st[s0 + 12 + c]
+                base[c] = _bank_base(law, st, y, wa, lp, c)
                 lnow[c] = ln[law, c]
         prev_ok = st[s0 + 2] != 0.0
         f = np.empty(12)
@@ -171,19 +195,7 @@ if njit is not None:
             st[s0 + 6 + i] = new_hi[i]
             st[s0 + 9 + i] = new_lo[i]
         st[s0 + 2] = 1.0
-        # The bank's commit (FractionalIntegralBank.commit; its flush every 8th step).
-        steps = st[s0] + 1.0
-        st[s0] = steps
-        do_flush = int(steps) % 8 == 0
-        for c in range(12):
-            fp, fn = st[s0 + 12 + c], f[c]
-            if not started:
-                for j in range(y.shape[2]):
-                    y[law, c, j] = 0.0
-            else:
-                _advance_modes(y[law, c], a[law, c], b0[law, c], b1[law, c], fp, fn, do_flush)
-            st[s0 + 12 + c] = fn
-        st[s0 + 1] = 1.0
+        _bank_commit(law, st, y, a, b0, b1, f, 12, started)
 
     @njit(cache=True)
     def _fosmc_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, dh, bb, lo, hi, dde, use_dde, u, sig):
@@ -204,10 +216,7 @@ if njit is not None:
         d = np.zeros(6)
         if started:
             for c in range(6):
-                acc = 0.0
-                for j in range(y.shape[2]):
-                    acc += y[law, c, j] * wa[law, c, j]
-                d[c] = acc + lp[law, c] * st[s0 + 12 + c] + ln[law, c] * f[c]
+                d[c] = _bank_base(law, st, y, wa, lp, c) + ln[law, c] * f[c]
         g0 = P_GAINS + 33 * law
         for i in range(3):
             gi = g0 + 11 * i
@@ -222,18 +231,7 @@ if njit is not None:
         for i in range(3):
             st[s0 + 3 + i] = de[i]
         st[s0 + 2] = 1.0
-        steps = st[s0] + 1.0
-        st[s0] = steps
-        do_flush = int(steps) % 8 == 0
-        for c in range(6):
-            fp, fn = st[s0 + 12 + c], f[c]
-            if not started:
-                for j in range(y.shape[2]):
-                    y[law, c, j] = 0.0
-            else:
-                _advance_modes(y[law, c], a[law, c], b0[law, c], b1[law, c], fp, fn, do_flush)
-            st[s0 + 12 + c] = fn
-        st[s0 + 1] = 1.0
+        _bank_commit(law, st, y, a, b0, b1, f, 6, started)
 
     @njit(cache=True)
     def _bsmc_step(law, p, e, de, qdd, fk, dh, bb, lo, hi, u, sig):
