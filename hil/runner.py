@@ -109,6 +109,31 @@ class FlightRecord:
         return FlightRecord(**out)
 
 
+#: The columns of a flight's step rows (run_flight), in order: t, position (3), reference (3),
+#: Euler (3), attitude reference (3), Γ1..Γ4 demanded, rotor commands (4), sliding variables (6),
+#: external wrench (6), airborne, phase; with an estimator also its position, velocity and Euler
+#: angles, the true velocity, the true and the estimated quaternion.
+RECORD_LAYOUT = (("t", 0), ("position", 3), ("position_ref", 3), ("euler", 3), ("attitude_ref", 3), ("inputs", 4),
+                 ("levels", 4), ("sliding", 6), ("disturbance", 6), ("airborne", 0), ("phase", 0))  # fmt: skip
+EST_LAYOUT = (("est_position", 3), ("est_velocity", 3), ("est_euler", 3), ("velocity", 3), ("quaternion", 4),
+              ("est_quaternion", 4))  # fmt: skip
+RECORD_COLUMNS = sum(max(w, 1) for _, w in RECORD_LAYOUT)
+EST_COLUMNS = sum(w for _, w in EST_LAYOUT)
+
+
+def record_from_rows(rows: np.ndarray) -> FlightRecord:
+    """A FlightRecord whose series are views of the step rows (``airborne`` and ``phase`` typed)."""
+    out = {}
+    c = 0
+    layout = RECORD_LAYOUT + (EST_LAYOUT if rows.shape[1] > RECORD_COLUMNS else ())
+    for name, width in layout:
+        out[name] = rows[:, c] if width == 0 else rows[:, c : c + width]
+        c += max(width, 1)
+    out["airborne"] = out["airborne"] != 0.0
+    out["phase"] = out["phase"].astype(np.int8)
+    return FlightRecord(**out)
+
+
 def mission_window(rec: FlightRecord, mission_start_s: float | None, duration_s: float) -> FlightRecord:
     """The mission's periods with the mission's clock (t = 0 at its start): what the metrics see."""
     if mission_start_s is None:
@@ -291,20 +316,18 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     director = make_director(scenario, controller, cfg)
     rate = scenario.plant.rate_hz
     n = int(round((scenario.duration_s + extra_s) * rate))
-    rec = FlightRecord(*(np.empty((n, k)) if k else np.empty(n) for k in (0, 3, 3, 3, 3, 4, 4, 6, 6)),
-                       airborne=np.empty(n, dtype=bool), phase=np.empty(n, dtype=np.int8))  # fmt: skip
     est = suite = None
     profile = None
     if estimator != "truth":
         profile = load_sensor_profile(sensors, noise=noise) if sensors else scenario.plant.sensors
         if noise is not None and not sensors:
             profile = replace(profile, noise=noise)
-        suite = SensorSuite(profile, scenario.plant.vehicle.gravity_m_s2, scenario.plant.home, scenario.plant.seed)
+        suite = SensorSuite(profile, scenario.plant.vehicle.gravity_m_s2, scenario.plant.home, scenario.plant.seed,
+                            kernel=scenario.plant.kernel)  # fmt: skip
         est = make_estimator(scenario, profile, estimator, cfg.kernel)
-        for name in ("est_position", "est_velocity", "est_euler", "velocity"):
-            setattr(rec, name, np.empty((n, 3)))
-        rec.quaternion = np.empty((n, 4))
-        rec.est_quaternion = np.empty((n, 4))
+    # One preallocated row a step (a list assigned once: numpy converts it in one call, where a
+    # dozen per-field assignments cost ~10 us a step); the record's series are views of it.
+    rows = np.empty((n, RECORD_COLUMNS + (EST_COLUMNS if est is not None else 0)))
     dist = plant.disturbances
     codec = Codec() if wire else None
     if wire and est is not None and hasattr(est, "defer_covariance"):
@@ -335,38 +358,29 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
                 est.update(sample)
             state = est.state()
             ready = est.ready()
-            rec.est_position[k] = state.position_m
-            rec.est_velocity[k] = state.velocity_m_s
-            rec.est_euler[k] = state.euler_rad
-            rec.velocity[k] = truth.velocity_m_s
-            rec.quaternion[k] = truth.quaternion_wxyz
-            rec.est_quaternion[k] = est.q
             # The truth is used for evaluation only: the estimator never sees it.
         cmd = director.step(t, state, estimate_ok=ready, armed=True, landed=controller.landed)
         ref = cmd.reference
         out = director.run(controller, cmd, state)
         if wire and est is not None:
             est.finish_cycle()  # the companion runs the covariance step after the setpoint
-        rec.t[k] = t
-        rec.position[k] = truth.position_m
-        rec.position_ref[k] = ref.position_m
-        rec.euler[k] = truth.euler_rad
-        rec.attitude_ref[k] = out.attitude_ref_rad
-        rec.inputs[k, 0] = out.thrust_n
-        rec.inputs[k, 1:] = out.moments_nm
-        rec.levels[k] = out.levels
-        rec.sliding[k] = out.sliding
-        rec.phase[k] = phase_index[cmd.phase]
         levels = out.levels.tolist()
+        row = [t, *truth.position_m, *ref.position_m, *truth.euler_rad, *out.attitude_ref_rad, out.thrust_n,
+               *out.moments_nm, *levels, *out.sliding]  # fmt: skip
         if px4:
             levels, held_levels = held_levels, levels
         plant.step(levels)
-        rec.disturbance[k] = dist.last_wrench
+        row += dist.last_wrench
+        row.append(0.0 if truth.on_ground else 1.0)
+        row.append(phase_index[cmd.phase])
+        if est is not None:
+            row += (*state.position_m, *state.velocity_m_s, *state.euler_rad, *truth.velocity_m_s,
+                    *truth.quaternion_wxyz, *est.q)  # fmt: skip
+        rows[k] = row
         if telemetry is not None:
             telemetry.cycle(cycle_row(t, ref, out, state))
             telemetry.truth((t, *truth.position_m, *truth.euler_rad, *truth.velocity_m_s, *truth.quaternion_wxyz,
                              *dist.last_wrench))  # fmt: skip
-        rec.airborne[k] = not truth.on_ground
         k += 1
         if director.over:
             break
@@ -374,7 +388,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     failures = ([director.failure] if director.failure else []) + director.upset_failures()
     if k >= n and not director.over:
         failures.append("time_limit: the flight had not landed")
-    full = rec.window(slice(0, k))
+    full = record_from_rows(rows[:k])
     c = plant.counters
     health = None
     if est is not None:

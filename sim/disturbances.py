@@ -228,8 +228,31 @@ class DisturbanceSet:
         aero = vehicle.aero
         self._k_drag = 0.5 * aero.air_density_kg_m3 * aero.drag_coefficient * aero.frontal_area_m2
         self._cop = aero.center_of_pressure_m
-        self.last_air_velocity = (0.0, 0.0, 0.0)
-        self.last_wrench = (0.0,) * 6
+        self._last_air_velocity = (0.0, 0.0, 0.0)
+        self._last_wrench = (0.0,) * 6
+        # A compiled plant's running values (sim.kernels' aux array) while one flies this set: the
+        # wrench and the air velocity it applied are read from there.
+        self._live = None
+
+    @property
+    def last_wrench(self) -> tuple[float, float, float, float, float, float]:
+        """The external wrench the plant's last stage applied: world force (N), body torque (N·m)."""
+        live = self._live
+        return self._last_wrench if live is None else tuple(live[7:13].tolist())
+
+    @last_wrench.setter
+    def last_wrench(self, value) -> None:
+        self._last_wrench = value
+
+    @property
+    def last_air_velocity(self) -> tuple[float, float, float]:
+        """The air velocity (world, m/s) the plant's last stage with drag saw."""
+        live = self._live
+        return self._last_air_velocity if live is None else tuple(live[13:16].tolist())
+
+    @last_air_velocity.setter
+    def last_air_velocity(self, value) -> None:
+        self._last_air_velocity = value
 
     @property
     def empty(self) -> bool:
@@ -317,9 +340,10 @@ class DisturbanceSet:
             tx += cy * bz - cz * by
             ty += cz * bx - cx * bz
             tz += cx * by - cy * bx
-            self.last_air_velocity = (wx, wy, wz)
-        self.last_wrench = (fx, fy, fz, tx, ty, tz)
-        return self.last_wrench
+            self._last_air_velocity = (wx, wy, wz)
+        w = (fx, fy, fz, tx, ty, tz)
+        self._last_wrench = w
+        return w
 
 
 CLOCKS = ("plant", "liftoff")

@@ -172,17 +172,28 @@ class Plant:
         self._fast = self.kernel == "numba" and self.integrator == "rk4" and sim_kernels.available()
         if self._fast:
             dist = self.disturbances
+            n = STATE_SIZE[self.model]
             self._kp = sim_kernels.params(self.vehicle, _rotor_constants(self.vehicle), dist._k_drag, dist._cop)
+            table = sim_kernels.source_table(dist)
+            self._ktable = np.zeros((0, sim_kernels.SRC_COLS)) if table is None else table
+            gm = self.ground_model
+            self._kg = np.array([1.0 if self.ground else 0.0, 1.0 if gm.kind == "holding" else 0.0,
+                                 gm.release_speed_m_s, gm.max_hold_s, self.vehicle.weight_n, self.vehicle.mass_kg,
+                                 self.dt_s, self.rate_hz, 1.0 if self._ideal_actuator else 0.0,
+                                 0.0 if table is None else 1.0, 0.0 if self._ideal_actuator else 1.0,
+                                 1.0 / tau if tau > 0.0 else 0.0, 0.0 if dist.empty else 1.0])  # fmt: skip
             self._kstages = np.zeros((3, sim_kernels.STAGE_COLS))
-            self._kwrench = np.zeros(6)
-            self._kcmd = np.zeros(4)
-            self._kout = np.zeros(STATE_SIZE[self.model])
-            self._inv_lag = 1.0 / tau if tau > 0.0 else 0.0
+            self._ku = np.zeros(sim_kernels.U_SIZE)
+            self._kwk = np.zeros((8, n))  # the kernel's scratch
+            self._kx = np.zeros(n)
+            self._kaux = np.zeros(sim_kernels.AUX_SIZE)
+            self._ktruth = np.zeros(sim_kernels.TRUTH_SIZE)
             self._kstage_key = None
-            # Compiled (or loaded from the cache) now, not at the first step.
-            sim_kernels.rk4_step(self._quaternion, self._kp, np.zeros(STATE_SIZE[self.model]) + 0.5, self._kcmd,
-                                 0.0, self.dt_s, self._kstages, False, False, 0.0, self._kout.copy(),
-                                 np.zeros(6))  # fmt: skip
+            self._truth_cache = None
+            # Compiled (or loaded from the cache) now, not at the first step: on copies.
+            sim_kernels.plant_step(self._quaternion, self._kp, self._kg, np.zeros(n) + 0.5, self._ku.copy(),
+                                   self._ktable, self._kstages.copy(), self._kwk, self._kaux.copy(),
+                                   self._ktruth.copy())  # fmt: skip
         self.reset(self.initial)
 
     # -- state -------------------------------------------------------------------------
@@ -196,13 +207,43 @@ class Plant:
             q = quaternion_from_euler(*init.euler_rad)
             s = [*init.position_m, *init.velocity_m_s, *q, *init.body_rate_rad_s, *levels]
         assert len(s) == STATE_SIZE[self.model]
-        self.state = [float(v) for v in s]
         self.steps = 0
         self.command = tuple(float(v) for v in levels)
         self._accel = (0.0, 0.0, 0.0)
-        self._on_ground = self.ground and self.state[2] <= 0.0
+        on_ground = self.ground and float(s[2]) <= 0.0
+        self.disturbances._live = self._kaux if self._fast else None
+        if self._fast:
+            self._kx[:] = s
+            aux = self._kaux
+            aux[:] = 0.0
+            aux[sim_kernels.A_ON_GROUND] = 1.0 if on_ground else 0.0
+            origin = self.disturbances.origin_s
+            aux[sim_kernels.A_ORIGIN] = math.nan if origin is None else origin
+            self._truth_cache = None
+            self._kfill_truth()
+        else:
+            self._state = [float(v) for v in s]
+        self._on_ground = on_ground
         self._held_speed = 0.0  # holding ground: the upward speed the excess thrust has built
         self._held_s = 0.0
+
+    @property
+    def state(self) -> list:
+        """The model's state vector (:mod:`sim.dynamics`), a copy when the step is compiled."""
+        return self._kx.tolist() if self._fast else self._state
+
+    @state.setter
+    def state(self, s) -> None:
+        if self._fast:
+            self._kx[:] = s
+            self._truth_cache = None
+            self._kfill_truth()
+        else:
+            self._state = [float(v) for v in s]
+
+    def _kfill_truth(self) -> None:
+        """The compiled truth vector of the state as it is (after a reset or a state set)."""
+        sim_kernels.truth_of(self._quaternion, self._kp, self._kx, self._kaux, self._ktruth)
 
     @property
     def time_s(self) -> float:
@@ -234,20 +275,21 @@ class Plant:
         """Advance one step with ``command`` (or the last accepted one) held."""
         if command is not None:
             self.set_command(command)
+        if self._fast:
+            self._fused_step()
+            return
         t = self.steps * self.dt_s
         ext = self._ext
         if ext is not None:
             self.disturbances.advance(t)
-        s = self.state
+        s = self._state
         cmd = self.command
         if self._ideal_actuator:
             lv = self._levels
             s[lv], s[lv + 1], s[lv + 2], s[lv + 3] = cmd
         prev = s
         v0x, v0y, v0z = s[3], s[4], s[5]
-        if self._fast:
-            s = self._kernel_step(t, s, cmd, ext)
-        elif self._ideal_actuator:
+        if self._ideal_actuator:
             s = self._step(self._f, t, s, cmd, ext, self.dt_s)
         else:
             s = self._lagged_step(t, s, cmd, ext)
@@ -257,41 +299,48 @@ class Plant:
             s[6], s[7], s[8], s[9] = qw * n, qx * n, qy * n, qz * n
         if self.ground and (s[2] <= 0.0 or self._on_ground):
             self._apply_ground(s, prev)
-        self.state = s
+        self._state = s
         self.steps += 1
         if self.disturbances.origin_s is None and not self._on_ground and s[2] > 0.0:
             self.disturbances.start_clock(self.steps * self.dt_s)
         inv = self.rate_hz
         self._accel = ((s[3] - v0x) * inv, (s[4] - v0y) * inv, (s[5] - v0z) * inv)
 
-    def _kernel_step(self, t: float, s: list, cmd, ext) -> list:
-        """The same step compiled (:func:`sim.kernels.rk4_step`), the wrench's time-only part here."""
-        stages = self._kstages
+    def _fused_step(self) -> None:
+        """The same step compiled (:func:`sim.kernels.plant_step`): one kernel call, with the
+        turbulence's velocity (and the stage inputs of sources the kernel does not know) from here."""
+        t = self.steps * self.dt_s
         dist = self.disturbances
-        has_ext = ext is not None
+        has_ext = self._ext is not None
+        stages = self._kstages
+        u = self._ku
         if has_ext:
-            h = self.dt_s
-            # The last stage of the step before was at this step's start when t_prev + h == t to the
-            # bit and the disturbances' clock has not moved (turbulence moves at every advance()):
-            # its inputs are this one's first.
-            if self._kstage_key == (t, dist.origin_s) and not dist.turbulence:
-                stages[0] = stages[2]
-            else:
-                dist.stage_inputs(t, stages[0])
-            dist.stage_inputs(t + 0.5 * h, stages[1])
-            dist.stage_inputs(t + h, stages[2])
-            self._kstage_key = (t + h, dist.origin_s)
-        c = self._kcmd
-        c[0], c[1], c[2], c[3] = cmd
-        out = self._kout
-        w = self._kwrench
-        sim_kernels.rk4_step(self._quaternion, self._kp, np.array(s), c, t, self.dt_s, stages, has_ext,
-                             not self._ideal_actuator, self._inv_lag, out, w)  # fmt: skip
-        if has_ext:
-            dist.last_wrench = (float(w[0]), float(w[1]), float(w[2]), float(w[3]), float(w[4]), float(w[5]))
-            if stages[2, 9]:
-                dist.last_air_velocity = (float(stages[2, 6]), float(stages[2, 7]), float(stages[2, 8]))
-        return out.tolist()
+            if dist.turbulence:
+                dist.advance(t)
+                u[3], u[4], u[5] = dist._turbulence_velocity()  # U_TURB
+                u[2] = 1.0  # U_HAS_TURB
+            if not self._kg[9]:
+                h = self.dt_s
+                # The last stage of the step before was at this step's start when t_prev + h == t to
+                # the bit and the disturbances' clock has not moved (turbulence moves at every
+                # advance()): its inputs are this one's first.
+                if self._kstage_key == (t, dist.origin_s) and not dist.turbulence:
+                    stages[0] = stages[2]
+                else:
+                    dist.stage_inputs(t, stages[0])
+                dist.stage_inputs(t + 0.5 * h, stages[1])
+                dist.stage_inputs(t + h, stages[2])
+                self._kstage_key = (t + h, dist.origin_s)
+        self.steps += 1
+        u[0] = t  # U_T
+        u[1] = self.steps * self.dt_s  # U_T_NEXT
+        u[6], u[7], u[8], u[9] = self.command  # U_CMD
+        aux = self._kaux
+        sim_kernels.plant_step(self._quaternion, self._kp, self._kg, self._kx, u, self._ktable, stages, self._kwk,
+                               aux, self._ktruth)  # fmt: skip
+        self._truth_cache = None
+        if aux[sim_kernels.A_STARTED]:
+            dist.start_clock(float(aux[sim_kernels.A_ORIGIN]))
 
     def _lagged_step(self, t0: float, s: list, cmd, ext) -> list:
         """One step with the rotor lag solved exactly: with the command held, each level is
@@ -375,6 +424,15 @@ class Plant:
 
     # -- output ------------------------------------------------------------------------
     def truth(self) -> TruthState:
+        if self._fast:
+            tc = self._truth_cache
+            if tc is None:
+                v = self._ktruth.tolist()
+                tc = TruthState(self.steps * self.dt_s, (v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8]),
+                                (v[9], v[10], v[11], v[12]), (v[13], v[14], v[15]), (v[16], v[17], v[18]),
+                                (v[19], v[20], v[21], v[22]), v[23], (v[24], v[25], v[26]), v[27] != 0.0)  # fmt: skip
+                self._truth_cache = tc
+            return tc
         s = self.state
         lv = self._levels
         levels = tuple(s[lv : lv + 4])

@@ -63,7 +63,7 @@ class PlantScenario:
     # "px4": PX4's simulators' timing — the message carries the previous step's state and the
     # answer acts one step later (two steps from state to effect).
     timing: str = "ideal"
-    kernel: str = "numba"  # the plant's RK4 step: compiled (sim.kernels) or the Python reference
+    kernel: str = "numba"  # the plant's step and the IMU: compiled (sim.kernels) or the Python reference
 
     def build_disturbances(self) -> DisturbanceSet:
         return parse_disturbances(self.disturbances, self.vehicle, self.seed)
@@ -81,7 +81,7 @@ class PlantScenario:
         )
 
     def build_sensors(self) -> SensorSuite:
-        return SensorSuite(self.sensors, self.vehicle.gravity_m_s2, self.home, self.seed)
+        return SensorSuite(self.sensors, self.vehicle.gravity_m_s2, self.home, self.seed, kernel=self.kernel)
 
 
 def parse_plant_scenario(root: Section, base_dir: Path | None = None) -> PlantScenario:

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from firmware_link.samples import BaroSample, GpsSample, ImuSample  # what the board reports (FRD/NED)
+from sim import kernels as sim_kernels
 from sim.config import ConfigError, Section, bundled_path, load_toml
 from sim.plant import TruthState
 
@@ -172,23 +173,40 @@ def load_sensor_profile(name_or_path: str | Path, *, noise: bool | None = None) 
 
 # -- noise ----------------------------------------------------------------------------
 class NormalBlocks:
-    """Seeded standard-normal vectors of a fixed width, drawn in blocks (cheap per call)."""
+    """Seeded standard-normal vectors of a fixed width, drawn in blocks (cheap per call): as Python
+    rows (``next``) or as a row of the block array (``take``, for a compiled model); the draws are
+    the same either way."""
 
     BLOCK = 4096
 
     def __init__(self, seed: int, stream: int, width: int) -> None:
         self._rng = np.random.default_rng([seed, stream])
         self._width = width
-        self._rows: list = []
+        self._block: np.ndarray | None = None
+        self._rows: list | None = None
+        self._i = self.BLOCK
+
+    def _refill(self) -> None:
+        self._block = self._rng.standard_normal((self.BLOCK, self._width))
+        self._rows = None
         self._i = 0
 
     def next(self) -> list:
-        if self._i >= len(self._rows):
-            self._rows = self._rng.standard_normal((self.BLOCK, self._width)).tolist()
-            self._i = 0
+        if self._i >= self.BLOCK:
+            self._refill()
+        if self._rows is None:
+            self._rows = self._block.tolist()
         row = self._rows[self._i]
         self._i += 1
         return row
+
+    def take(self) -> tuple[np.ndarray, int]:
+        """The block and the index of the next row in it."""
+        if self._i >= self.BLOCK:
+            self._refill()
+        i = self._i
+        self._i += 1
+        return self._block, i
 
 
 class _Schedule:
@@ -209,9 +227,13 @@ class _Schedule:
 
 # -- models ---------------------------------------------------------------------------
 class Imu:
-    """Accelerometer, gyroscope and magnetometer, sampled together at ``rate_hz``."""
+    """Accelerometer, gyroscope and magnetometer, sampled together at ``rate_hz``.
 
-    def __init__(self, cfg: ImuConfig, home: Home, gravity_m_s2: float, noise: bool, seed: int) -> None:
+    ``kernel = "numba"``: each sample's arithmetic compiled (:func:`sim.kernels.imu_sample`), the
+    same operations in the same order as the Python reference, so the same samples bit for bit."""
+
+    def __init__(self, cfg: ImuConfig, home: Home, gravity_m_s2: float, noise: bool, seed: int,
+                 kernel: str = "numba") -> None:  # fmt: skip
         self.cfg = cfg
         self.noise = noise
         self.gravity = gravity_m_s2
@@ -230,10 +252,24 @@ class Imu:
             self._sa = self._sg = self._sm = self._wa = self._wg = 0.0
             self.accel_bias = [0.0, 0.0, 0.0]
             self.gyro_bias = [0.0, 0.0, 0.0]
+        if kernel not in ("python", "numba"):
+            raise ConfigError(f"kernel: {kernel!r}; expected python or numba")
+        self._fast = kernel == "numba" and sim_kernels.available()
+        if self._fast:
+            self._kc = np.array([gravity_m_s2, *self._mag_world, self._sa, self._sg, self._sm, self._wa, self._wg,
+                                 cfg.accel_range_m_s2, cfg.gyro_range_rad_s, 1.0 if noise else 0.0])  # fmt: skip
+            self._kbias = np.array([*self.accel_bias, *self.gyro_bias], dtype=float)
+            self._kout = np.zeros(9)
+            self._kzero = np.zeros((1, 15))
+            # Compiled (or loaded from the cache) now, on copies.
+            sim_kernels.imu_sample(1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._kc, self._kbias.copy(),
+                                   self._kzero, 0, self._kout)  # fmt: skip
 
     def sample(self, truth: TruthState) -> ImuSample | None:
         if not self._schedule.due(truth.time_s):
             return None
+        if self._fast:
+            return self._compiled_sample(truth)
         w, x, y, z = truth.quaternion_wxyz
         # Rows of Rᵀ (world → body FLU); then FLU → FRD negates y and z.
         r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)
@@ -260,6 +296,24 @@ class Imu:
         accel = [min(max(v, -ra), ra) for v in accel]
         gyro = [min(max(v, -rg), rg) for v in gyro]
         return ImuSample(truth.time_s, tuple(accel), tuple(gyro), tuple(mag))  # type: ignore[arg-type]
+
+    def _compiled_sample(self, truth: TruthState) -> ImuSample:
+        block, i = self._normals.take() if self.noise else (self._kzero, 0)
+        w, x, y, z = truth.quaternion_wxyz
+        ax, ay, az = truth.accel_m_s2
+        p, q, r = truth.body_rate_rad_s
+        out = self._kout
+        sim_kernels.imu_sample(w, x, y, z, ax, ay, az, p, q, r, self._kc, self._kbias, block, i, out)
+        v = out.tolist()
+        return ImuSample(truth.time_s, (v[0], v[1], v[2]), (v[3], v[4], v[5]), (v[6], v[7], v[8]))
+
+    @property
+    def biases(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """The accelerometer's (m/s²) and gyroscope's (rad/s) biases now, body FRD."""
+        if self._fast:
+            b = self._kbias.tolist()
+            return (b[0], b[1], b[2]), (b[3], b[4], b[5])
+        return tuple(self.accel_bias), tuple(self.gyro_bias)  # type: ignore[return-value]
 
 
 def isa_pressure_pa(altitude_m: float) -> float:
@@ -364,10 +418,11 @@ class Gps:
 class SensorSuite:
     """The board's sensors. ``update(truth)`` returns the samples that are ready now."""
 
-    def __init__(self, profile: SensorProfile, gravity_m_s2: float, home: Home | None = None, seed: int = 0) -> None:
+    def __init__(self, profile: SensorProfile, gravity_m_s2: float, home: Home | None = None, seed: int = 0,
+                 kernel: str = "numba") -> None:  # fmt: skip
         self.profile = profile
         self.home = home or Home()
-        self.imu = Imu(profile.imu, self.home, gravity_m_s2, profile.noise, seed)
+        self.imu = Imu(profile.imu, self.home, gravity_m_s2, profile.noise, seed, kernel)
         self.baro = Barometer(profile.baro, self.home, profile.noise, seed)
         self.gps = Gps(profile.gps, self.home, profile.noise, seed)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -183,7 +185,7 @@ def test_the_compiled_plant_step_is_the_reference_bit_for_bit(scenario, model, l
     off the ground (flat, or holding it), fly it through the paper's disturbance or the fan bench
     (fans and Dryden turbulence: drag on the stage's own velocity and attitude), and set it down
     again, with a non-finite and an out-of-range command on the way: every state, every external
-    wrench and every counter bit for bit the same (same operations in the same order)."""
+    wrench, air velocity, truth and counter bit for bit the same (same operations in the same order)."""
     from dataclasses import replace
 
     from hil.runner import load_scenario
@@ -200,7 +202,7 @@ def test_the_compiled_plant_step_is_the_reference_bit_for_bit(scenario, model, l
         plant.__post_init__()
         assert plant._fast == (kernel == "numba")
         hover = plant.vehicle.hover_level()
-        states, wrenches = [], []
+        states, wrenches, truths = [], [], []
         for k in range(8000):
             lift = 1.15 if k < 3000 else 0.999 if k < 6000 else 0.9
             cmd = [hover * lift * (1.0 + 0.02 * np.sin(0.013 * k + i)) for i in range(4)]
@@ -210,13 +212,68 @@ def test_the_compiled_plant_step_is_the_reference_bit_for_bit(scenario, model, l
                 cmd[1] = 1e9
             plant.step(cmd)
             states.append(list(plant.state))
-            wrenches.append(plant.disturbances.last_wrench)
-        runs.append((np.array(states), np.array(wrenches), plant.counters, plant.truth()))
-    (s_ref, w_ref, c_ref, t_ref), (s_fast, w_fast, c_fast, t_fast) = runs
+            wrenches.append((*plant.disturbances.last_wrench, *plant.disturbances.last_air_velocity))
+            truths.append(plant.truth())
+        runs.append((np.array(states), np.array(wrenches), plant.counters, truths, plant.disturbances.origin_s))
+    (s_ref, w_ref, c_ref, t_ref, o_ref), (s_fast, w_fast, c_fast, t_fast, o_fast) = runs
     assert s_ref[:, 2].max() > 0.5 and s_ref[-1, 2] == 0.0  # it flew and came down
     assert np.array_equal(s_ref, s_fast) and np.array_equal(w_ref, w_fast)
     assert c_ref == c_fast and c_ref.rejected_non_finite == 1 and c_ref.clamped == 1
-    assert t_ref == t_fast
+    assert t_ref == t_fast and o_ref == o_fast
+    assert sum(t.on_ground for t in t_ref) > 1000 and np.ptp(w_ref[:, 0]) > 0  # it sat, and was pushed
+
+
+class _OwnSource:
+    """A disturbance source of the user's own class: the compiled plant takes its stage inputs
+    from Python."""
+
+    def acceleration(self, t):
+        return (0.3 * math.sin(2.0 * t), -0.2, 0.1 * math.cos(t), 0.05, -0.04 * t, 0.02)
+
+
+@pytest.mark.parametrize("model", ["paper", "rigid-body"])
+def test_every_disturbance_source_kind_on_the_compiled_plant_is_the_reference_bit_for_bit(model):
+    """Knocks, the four air-profile shapes, the paper's profile on some axes, Dryden turbulence, a
+    source of the user's own class and the lift-off clock, on the fused step against the reference:
+    every state, wrench, air velocity and truth bit for bit."""
+    from sim.disturbances import AirProfile, DisturbanceSet, DrydenTurbulence, Knock, PaperDisturbance
+    from sim.plant import InitialState, Plant
+    from sim.vehicle import load_vehicle
+
+    v = load_vehicle("paper")
+    hover = v.hover_level()
+
+    def sources(own):
+        direct = [PaperDisturbance(0.2, (True, False, True, False, True, True)),
+                  Knock(1.5, 0.3, (1.0, -2.0, 0.5, 3.0, -1.0, 0.2))] + ([_OwnSource()] if own else [])
+        air = [AirProfile("step", (0.0, 1.0, 0.0), 2.0, 0.5, 1.0),
+               AirProfile("ramp", (1.0, 0.0, 0.0), 3.0, 1.0, 1.0, 0.7),
+               AirProfile("gust", (0.6, 0.8, 0.0), 4.0, 2.0, 1.2),
+               AirProfile("sinusoid", (0.0, 0.0, 1.0), 0.5, 0.2, 0.0, amplitude_m_s=0.4, frequency_hz=1.3)]
+        turb = [DrydenTurbulence(4.0, 2.0, 1.0, (1.0, 0.0, 0.0), 100.0, seed=3)]
+        return DisturbanceSet(v, direct=direct, air=air, turbulence=turb, clock="liftoff")
+
+    for own in (False, True):
+        runs = []
+        for kernel in ("python", "numba"):
+            plant = Plant(v, model=model, disturbances=sources(own), kernel=kernel, initial=InitialState())
+            assert plant._fast == (kernel == "numba") and (plant._kg[9] == (not own) if plant._fast else True)
+            rows = []
+            for k in range(4000):
+                lift = 1.2 if k < 1500 else 0.98
+                plant.step([hover * lift * (1.0 + 0.01 * np.cos(0.01 * k + i)) for i in range(4)])
+                t = plant.truth()
+                d = plant.disturbances
+                rows.append((*plant.state, *d.last_wrench, *d.last_air_velocity, t.time_s, *t.position_m,
+                             *t.velocity_m_s, *t.accel_m_s2, *t.quaternion_wxyz, *t.euler_rad, *t.body_rate_rad_s,
+                             *t.actuator_levels, t.thrust_n, *t.moments_nm, t.on_ground))  # fmt: skip
+            runs.append((np.array(rows), plant.disturbances.origin_s))
+        (ref, o_ref), (fast, o_fast) = runs
+        assert o_ref is not None and o_ref == o_fast  # the lift-off clock started, at the same step
+        assert np.array_equal(ref, fast)
+        n = len(plant.state)
+        assert np.ptp(ref[:, n]) > 0.1 and np.ptp(ref[:, n + 6]) > 0.1  # pushed, and blown on
+
 
 
 def test_the_kernel_flag_selects_the_reference_for_the_controller_and_the_plant(tmp_path):
@@ -238,3 +295,46 @@ def test_the_kernel_flag_selects_the_reference_for_the_controller_and_the_plant(
         a, b = out["python"]["axes"][axis]["rmse"], out["numba"]["axes"][axis]["rmse"]
         assert abs(a - b) < 1e-9
     assert out["python"]["axes"]["z"]["rmse"] > 0  # it flew (the take-off's climb)
+
+
+@pytest.mark.parametrize("profile_name, noise", [("standard", True), ("rtk", True), ("rtk", False)])
+def test_the_compiled_imu_gives_the_reference_samples_bit_for_bit(profile_name, noise):
+    """The IMU's compiled sample against the Python one on a plant's flight (lift-off, a flight
+    through the paper's disturbance, a hard touchdown whose spike clips the accelerometer) and on
+    truths with non-finite and out-of-range fields: the same samples and biases, bit for bit."""
+    from dataclasses import replace
+
+    from sim.disturbances import DisturbanceSet, PaperDisturbance
+    from sim.plant import InitialState, Plant
+    from sim.sensors import SensorSuite, load_sensor_profile
+    from sim.vehicle import load_vehicle
+
+    v = load_vehicle("paper")
+    hover = v.hover_level()
+    plant = Plant(v, model="rigid-body", disturbances=DisturbanceSet(v, direct=[PaperDisturbance(0.5)]),
+                  initial=InitialState(position_m=(0.0, 0.0, 0.3)))  # fmt: skip
+    truths = []
+    for k in range(3000):
+        lift = 1.3 if k < 800 else 0.0  # up, then the motors cut: a fall onto the ground
+        plant.step([hover * lift] * 4)
+        truths.append(plant.truth())
+    odd = truths[100]
+    last = truths[-1].time_s
+    truths += [replace(odd, time_s=last + 0.01 * (i + 1), accel_m_s2=a, body_rate_rad_s=w) for i, (a, w) in
+               enumerate([((math.nan, 0.0, 1.0), (0.0, math.inf, 0.0)), ((1e6, -1e6, 0.0), (40.0, -40.0, 1e9)),
+                          ((-math.inf, 0.0, 0.0), (math.nan, 0.0, 0.0))])]  # fmt: skip
+    prof = load_sensor_profile(profile_name, noise=noise)
+    runs = []
+    for kernel in ("python", "numba"):
+        suite = SensorSuite(prof, v.gravity_m_s2, seed=7, kernel=kernel)
+        assert suite.imu._fast == (kernel == "numba")
+        samples = [s for t in truths for s in [suite.imu.sample(t)] if s is not None]
+        runs.append((samples, suite.imu.biases))
+    (ref, b_ref), (fast, b_fast) = runs
+    assert len(ref) == len(fast) > 2000
+    a_ref = np.array([(*s.accel_frd_m_s2, *s.gyro_frd_rad_s, *s.mag_frd_gauss, s.time_s) for s in ref])
+    a_fast = np.array([(*s.accel_frd_m_s2, *s.gyro_frd_rad_s, *s.mag_frd_gauss, s.time_s) for s in fast])
+    assert np.array_equal(a_ref, a_fast, equal_nan=True) and b_ref == b_fast
+    lim = prof.imu.accel_range_m_s2
+    assert np.sum(np.abs(a_ref[:, :3]) == lim) >= 2 and np.isnan(a_ref).any()  # clipped, and NaN kept
+    assert all(type(x) is float for x in fast[-1].accel_frd_m_s2)

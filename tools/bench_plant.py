@@ -35,7 +35,7 @@ def bench_case(model: str, sensors: bool, seconds: float, rate_hz: float, kernel
     dist = DisturbanceSet(vehicle, direct=[PaperDisturbance(scale=0.01)])
     plant = Plant(vehicle, model=model, rate_hz=rate_hz, disturbances=dist, kernel=kernel,
                   initial=InitialState(position_m=(0, 0, 10), actuator_levels=(h,) * 4))  # fmt: skip
-    suite = SensorSuite(load_sensor_profile("rtk"), vehicle.gravity_m_s2, seed=1) if sensors else None
+    suite = SensorSuite(load_sensor_profile("rtk"), vehicle.gravity_m_s2, seed=1, kernel=kernel) if sensors else None
     cmd = (h, h, h, h)
     steps = int(seconds * rate_hz)
     block = 1000
@@ -93,12 +93,56 @@ def bench_rotorpy(python: str, seconds: float, rate_hz: float) -> dict | None:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def kernel_detail(calls: int = 200_000) -> list[tuple[str, float]]:
+    """Where a compiled step's time goes: ``sim.kernels.plant_step`` called in a compiled loop (no
+    dispatch), called from Python, and a compiled function of the same ten arguments that does
+    nothing (the dispatch alone); µs per call, paper vehicle with the paper's disturbance."""
+    from numba import njit
+
+    from sim import kernels
+
+    @njit
+    def in_loop(n, rigid, p, g, s, u, src, stages, wk, aux, tr):
+        for _ in range(n):
+            kernels.plant_step(rigid, p, g, s, u, src, stages, wk, aux, tr)
+
+    @njit
+    def nothing(rigid, p, g, s, u, src, stages, wk, aux, tr):
+        return 0.0
+
+    vehicle = load_vehicle("paper")
+    h = vehicle.hover_level()
+    out = []
+    for model in ("paper", "rigid-body"):
+        plant = Plant(vehicle, model=model, disturbances=DisturbanceSet(vehicle, direct=[PaperDisturbance(scale=0.01)]),
+                      initial=InitialState(position_m=(0, 0, 10), actuator_levels=(h,) * 4))  # fmt: skip
+        plant.step((h,) * 4)
+        a = (plant._quaternion, plant._kp, plant._kg, plant._kx, plant._ku, plant._ktable, plant._kstages, plant._kwk,
+             plant._kaux, plant._ktruth)  # fmt: skip
+        in_loop(10, *a)
+        nothing(*a)
+        t0 = time.perf_counter()
+        in_loop(calls, *a)
+        t1 = time.perf_counter()
+        for _ in range(calls):
+            kernels.plant_step(*a)
+        t2 = time.perf_counter()
+        for _ in range(calls):
+            nothing(*a)
+        t3 = time.perf_counter()
+        out += [(f"{model}: plant_step in a compiled loop", (t1 - t0) / calls * 1e6),
+                (f"{model}: plant_step called from Python", (t2 - t1) / calls * 1e6),
+                (f"{model}: dispatch of ten arguments (a no-op)", (t3 - t2) / calls * 1e6)]
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seconds", type=float, default=60.0)
     parser.add_argument("--rate", type=float, default=1000.0)
     parser.add_argument("--rotorpy", help="python interpreter with rotorpy 3.0 installed")
     parser.add_argument("--rotorpy-seconds", type=float, default=10.0, help="flight length for rotorpy (it is slow)")
+    parser.add_argument("--detail", action="store_true", help="also where the compiled step's time goes")
     args = parser.parse_args()
     rows = [bench_case(m, s, args.seconds, args.rate, k) for m in ("paper", "rigid-body") for s in (False, True)
             for k in ("python", "numba")]  # fmt: skip
@@ -113,6 +157,9 @@ def main() -> None:
     for r in rows:
         p50, p90, rtf = r["us_per_step_p50"], r["us_per_step_p90"], r["realtime_factor"]
         print(f"{r['case']:<40} {p50:>12.2f} {p90:>12.2f} {rtf:>12.1f}")
+    if args.detail:
+        for name, us in kernel_detail():
+            print(f"{name:<52} {us:>8.2f} us")
 
 
 if __name__ == "__main__":
