@@ -8,6 +8,8 @@ is fed the true state here (``estimator = "truth"``); it sees it through
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import inspect
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -65,11 +67,24 @@ def load_scenario(name_or_path: str | Path, *, model: str | None = None, duratio
         data.setdefault("plant", {})["vehicle"] = str(Path(vehicle).resolve()) if vehicle.endswith(".toml") else vehicle
     if duration_s is not None:
         data["duration_s"] = duration_s
+    return parse_scenario(data, path)
+
+
+def parse_scenario(data: dict, path: Path) -> FlightScenario:
+    """A whole scenario file's data (``path``: where relative files are found), validated: a key
+    no part of the scenario reads is an error naming it and the nearest known one."""
     root = Section(data, "scenario")
     plant = parse_plant_scenario(root, base_dir=path.parent)
     ref = root.table("reference")
     kind = ref.string("kind", choices=tuple(REFERENCES))
-    args = {k: v for k, v in ref.data.items() if k != "kind"}
+    args = ref.items(exclude=("kind",))
+    params = inspect.signature(REFERENCES[kind]).parameters
+    if not any(q.kind is q.VAR_KEYWORD for q in params.values()):
+        for key in args:
+            if key not in params:
+                near = difflib.get_close_matches(key, list(params), n=1, cutoff=0.6)
+                hint = f"did you mean {near[0]!r}?" if near else f"{kind!r} takes {', '.join(params)}"
+                raise ConfigError(f"{ref.path}.{key}: unknown key; {hint}")
     verdict = parse_verdict(root.table("verdict", default=None))
     ctrl = parse_controller_config(root.table("controller")) if root.has("controller") else None
     scenario = FlightScenario(plant, kind, args, verdict, ctrl)
@@ -77,6 +92,7 @@ def load_scenario(name_or_path: str | Path, *, model: str | None = None, duratio
         scenario.build_reference()
     except TypeError as exc:
         raise ConfigError(f"scenario.reference: bad arguments for {kind!r}: {exc}") from exc
+    root.reject_unknown()
     return scenario
 
 

@@ -8,9 +8,10 @@ surfaces seconds into a flight.
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -48,33 +49,95 @@ _MISSING = object()
 
 @dataclass
 class Section:
-    """A TOML table with the dotted path it came from, for error messages."""
+    """A TOML table with the dotted path it came from, for error messages.
+
+    Every key the parser asks for is remembered (present or not), and every table it opens, so
+    that :meth:`reject_unknown` can refuse what no parser asked for — a typo (``mas_kg``,
+    ``[disturbance]``) is an error naming the key and the nearest one the parser knows, never
+    a value silently dropped."""
 
     data: dict[str, Any]
     path: str
+    _asked: set = field(default_factory=set, repr=False, compare=False)
+    _children: list = field(default_factory=list, repr=False, compare=False)
 
     def _name(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
 
+    def _child(self, data: dict, path: str) -> Section:
+        child = Section(data, path)
+        self._children.append(child)
+        return child
+
+    def _missing(self, key: str, what: str) -> ConfigError:
+        """A missing field's error, naming a present key that looks like a typo of it."""
+        near = difflib.get_close_matches(key, [k for k in self.data if k not in self._asked], n=1, cutoff=0.6)
+        hint = f" ({self._name(near[0])} is there: a typo?)" if near else ""
+        return ConfigError(f"{self._name(key)}: missing {what}{hint}")
+
     def has(self, key: str) -> bool:
+        self._asked.add(key)
         return key in self.data
 
+    def raw(self, key: str, default: Any = None) -> Any:
+        """The value as TOML gave it (for a parser that checks it itself)."""
+        self._asked.add(key)
+        return self.data.get(key, default)
+
+    def items(self, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
+        """Every key and value but ``exclude`` (all taken as known: for tables passed on whole)."""
+        self._asked.update(self.data)
+        return {k: v for k, v in self.data.items() if k not in exclude}
+
+    def unknown(self) -> list[tuple[str, str | None]]:
+        """Every key no parser asked for, here and in the tables opened from here: (dotted
+        name, the nearest key that was asked for or None)."""
+        out = []
+        for key in self.data:
+            if key not in self._asked:
+                near = difflib.get_close_matches(key, sorted(self._asked), n=1, cutoff=0.6)
+                out.append((self._name(key), near[0] if near else None))
+        for child in self._children:
+            out += child.unknown()
+        return out
+
+    def reject_unknown(self) -> None:
+        """Raise :class:`ConfigError` for the first key no parser asked for."""
+        bad = self.unknown()
+        if bad:
+            name, near = bad[0]
+            hint = f"; did you mean {near!r}?" if near else f"; known here: {', '.join(sorted(self._known_at(name)))}"
+            more = f" (and {len(bad) - 1} more: {', '.join(n for n, _ in bad[1:4])})" if len(bad) > 1 else ""
+            raise ConfigError(f"{name}: unknown key{hint}{more}")
+
+    def _known_at(self, name: str) -> set:
+        owner = name.rsplit(".", 1)[0] if "." in name else ""
+        stack = [self]
+        while stack:
+            sec = stack.pop()
+            if sec.path == owner:
+                return sec._asked
+            stack += sec._children
+        return set()
+
     def table(self, key: str, default: Any = _MISSING) -> Section:
+        self._asked.add(key)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
-                raise ConfigError(f"{self._name(key)}: missing table")
+                raise self._missing(key, "table")
             value = {} if default is None else default
         if not isinstance(value, dict):
             raise ConfigError(f"{self._name(key)}: must be a table, got {type(value).__name__}")
-        return Section(value, self._name(key))
+        return self._child(value, self._name(key))
 
     def tables(self, key: str) -> list[Section]:
         """An array of tables (``[[key]]``); absent means empty."""
+        self._asked.add(key)
         value = self.data.get(key, [])
         if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
             raise ConfigError(f"{self._name(key)}: must be an array of tables")
-        return [Section(v, f"{self._name(key)}[{i}]") for i, v in enumerate(value)]
+        return [self._child(v, f"{self._name(key)}[{i}]") for i, v in enumerate(value)]
 
     def number(
         self,
@@ -86,28 +149,31 @@ class Section:
         le: float | None = None,
         lt: float | None = None,
     ) -> float:
+        self._asked.add(key)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
-                raise ConfigError(f"{self._name(key)}: missing field")
+                raise self._missing(key, "field")
             value = default
         return check_number(self._name(key), value, gt=gt, ge=ge, le=le, lt=lt)
 
     def vector(self, key: str, size: int, default: Any = _MISSING, **bounds: float) -> tuple[float, ...]:
+        self._asked.add(key)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
-                raise ConfigError(f"{self._name(key)}: missing field")
+                raise self._missing(key, "field")
             value = default
         if not isinstance(value, (list, tuple)) or len(value) != size:
             raise ConfigError(f"{self._name(key)}: must be a list of {size} numbers, got {value!r}")
         return tuple(check_number(f"{self._name(key)}[{i}]", v, **bounds) for i, v in enumerate(value))
 
     def string(self, key: str, default: Any = _MISSING, *, choices: tuple[str, ...] | None = None) -> str:
+        self._asked.add(key)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
-                raise ConfigError(f"{self._name(key)}: missing field")
+                raise self._missing(key, "field")
             value = default
         if not isinstance(value, str):
             raise ConfigError(f"{self._name(key)}: must be a string, got {value!r}")
@@ -116,20 +182,22 @@ class Section:
         return value
 
     def boolean(self, key: str, default: Any = _MISSING) -> bool:
+        self._asked.add(key)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
-                raise ConfigError(f"{self._name(key)}: missing field")
+                raise self._missing(key, "field")
             value = default
         if not isinstance(value, bool):
             raise ConfigError(f"{self._name(key)}: must be true or false, got {value!r}")
         return value
 
     def integer(self, key: str, default: Any = _MISSING, *, ge: int | None = None) -> int:
+        self._asked.add(key)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
-                raise ConfigError(f"{self._name(key)}: missing field")
+                raise self._missing(key, "field")
             value = default
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{self._name(key)}: must be an integer, got {value!r}")

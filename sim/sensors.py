@@ -167,7 +167,9 @@ def parse_sensor_profile(section: Section) -> SensorProfile:
 def load_sensor_profile(name_or_path: str | Path, *, noise: bool | None = None) -> SensorProfile:
     """Load a bundled profile (``rtk``, ``standard``) or a TOML file; ``noise`` overrides the switch."""
     path = bundled_path(name_or_path, PROFILE_DIR, "sensor profile")
-    profile = parse_sensor_profile(Section(load_toml(path), "sensors"))
+    section = Section(load_toml(path), "sensors")
+    profile = parse_sensor_profile(section)
+    section.reject_unknown()
     return profile if noise is None else replace(profile, noise=noise)
 
 

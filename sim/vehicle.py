@@ -188,4 +188,7 @@ def parse_vehicle(section: Section) -> Vehicle:
 def load_vehicle(name_or_path: str | Path) -> Vehicle:
     """Load a vehicle by bundled name (``paper``, ``compact``) or by TOML path."""
     data = load_toml(bundled_path(name_or_path, VEHICLE_DIR, "vehicle"))
-    return parse_vehicle(Section(data, "vehicle"))
+    section = Section(data, "vehicle")
+    vehicle = parse_vehicle(section)
+    section.reject_unknown()
+    return vehicle

@@ -99,6 +99,69 @@ def test_inline_vehicle_with_a_negative_mass_names_the_field(tmp_path):
         load_plant_scenario(_write(tmp_path, "s.toml", text))
 
 
+FLIGHT_SCENARIO = SCENARIO + """\
+[reference]
+kind = "hover"
+position_m = [0.0, 0.0, 1.0]
+[verdict]
+settle_band_m = 0.05
+"""
+
+
+@pytest.mark.parametrize(
+    "kind, old, new, error",
+    [
+        ("vehicle", "mass_kg = 0.74", "mas_kg = 0.74",
+         "vehicle.mass_kg: missing field (vehicle.mas_kg is there: a typo?)"),
+        ("vehicle", "mass_kg = 0.74", "mass_kg = 0.74\ncolour = 'red'", "vehicle.colour: unknown key"),
+        ("vehicle", "[aero]", "[areo]", "vehicle.areo: unknown key; did you mean 'aero'?"),
+        ("scenario", "[disturbances]", "[disturbance]",
+         "scenario.disturbance: unknown key; did you mean 'disturbances'?"),
+        ("scenario", "rate_hz = 1000.0", "rate_hz = 1000.0\nrate_hzz = 500.0",
+         "scenario.plant.rate_hzz: unknown key; did you mean 'rate_hz'?"),
+        ("scenario", "paper = true", '[[disturbances.fan]]\nshape = "step"\ndirection = [1, 0, 0]\nspeed_ms = 2.0',
+         "scenario.disturbances.fan[0].speed_m_s: missing field (scenario.disturbances.fan[0].speed_ms is there"),
+        ("scenario", "position_m = [0.0, 0.0, 1.0]", "positon_m = [0.0, 0.0, 1.0]",
+         "scenario.reference.positon_m: unknown key; did you mean 'position_m'?"),
+        ("scenario", "settle_band_m = 0.05", "setle_band_m = 0.05",
+         "scenario.verdict.setle_band_m: unknown key; did you mean 'settle_band_m'?"),
+        ("scenario", 'profile = "rtk"', 'profile = "rtk"\n[sensors.gps]\ndelay_s = 0.2\ndelay = 0.1',
+         "scenario.sensors.gps.delay: unknown key; did you mean 'delay_s'?"),
+        ("sensors", "rate_hz", "rate_hzz", "sensors.imu.rate_hz: missing field (sensors.imu.rate_hzz is there"),
+        ("sensors", "[baro]", "[barometer]", "sensors.baro: missing table (sensors.barometer is there: a typo?)"),
+        ("sensors", "[gps]", "[gps]\nsatelites = 9", "sensors.gps.satelites: unknown key; did you mean 'satellites'?"),
+    ],
+)
+def test_a_typo_in_any_key_is_an_error_naming_it_and_the_nearest_known_key(tmp_path, kind, old, new, error):
+    """Every file kind refuses what no parser reads (a `[disturbance]` typo flew undisturbed, a
+    `mas_kg` typo was dropped): the error names the key and the one it looks like."""
+    from hil.runner import load_scenario
+    from sim.sensors import PROFILE_DIR, load_sensor_profile
+
+    if kind == "vehicle":
+        text, load = (VEHICLE_DIR / "paper.toml").read_text(), load_vehicle
+    elif kind == "sensors":
+        text, load = (PROFILE_DIR / "rtk.toml").read_text(), load_sensor_profile
+    else:
+        text, load = FLIGHT_SCENARIO, load_scenario
+    assert old in text
+    path = _write(tmp_path, f"{kind}.toml", text.replace(old, new, 1))
+    load(_write(tmp_path, f"good-{kind}.toml", text))  # the file as it was loads
+    with pytest.raises(ConfigError) as info:
+        load(path)
+    assert error in str(info.value)
+
+
+def test_the_plant_command_refuses_a_typo_in_the_companions_part_of_the_scenario(tmp_path, capsys):
+    """``ftfosmc plant`` flies only the plant's part of a scenario but validates the whole file, as
+    ``fly`` would: a typo in ``[verdict]`` is refused before anything listens."""
+    from hil.cli import main as cli
+
+    path = _write(tmp_path, "s.toml", FLIGHT_SCENARIO.replace("settle_band_m", "setle_band_m"))
+    assert cli(["plant", "--scenario", str(path), "--listen", "udpin:127.0.0.1:14599"]) == 2
+    assert "scenario.verdict.setle_band_m: unknown key" in capsys.readouterr().err
+
+
 def test_nan_and_out_of_range_rotor_commands_are_counted_and_never_reach_the_state():
     vehicle = load_vehicle("paper")
     h = vehicle.hover_level()
