@@ -99,6 +99,8 @@ def _check_outputs(args: argparse.Namespace) -> None:
             raise ConfigError(f"{what}: cannot make {folder}: {exc.strerror or exc}") from None
         if not os.access(folder, os.W_OK):
             raise ConfigError(f"{what}: {folder} is not writable")
+    if getattr(args, "run_folder", None) is not None:
+        _link_latest(args.run_folder)
 
 
 def _warmup(args: argparse.Namespace) -> int:
@@ -236,16 +238,56 @@ def _fixed_time(args: argparse.Namespace) -> int:
 
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
-RUNS_DIR = Path("runs")
+
+
+def runs_dir() -> Path:
+    """Where runs go by default: ``runs/`` in the working folder (``FTFOSMC_RUNS_DIR`` to move it;
+    the tests point it at a temporary folder)."""
+    import os
+
+    return Path(os.environ.get("FTFOSMC_RUNS_DIR") or "runs")
+
+
+def _run_folder(command: str, stem: str) -> Path:
+    """A new folder name ``<command>-<scenario>-<UTC time>`` under :func:`runs_dir`, never one that
+    exists (a second run in the same second gets ``-2``)."""
+    import time
+
+    base = runs_dir() / f"{command}-{stem}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}"
+    path, n = base, 1
+    while path.exists():
+        n += 1
+        path = base.with_name(f"{base.name}-{n}")
+    return path
+
+
+def _link_latest(folder: Path) -> None:
+    """``runs/latest`` → the run just started (where the file system allows a link)."""
+    import os
+
+    link = folder.parent / "latest"
+    tmp = folder.parent / f".latest-{os.getpid()}"
+    try:
+        if tmp.is_symlink():
+            tmp.unlink()
+        tmp.symlink_to(folder.name, target_is_directory=True)
+        os.replace(tmp, link)
+    except OSError:
+        pass
 
 
 def _outputs(args, command: str) -> Path:
-    """The metrics path: ``--json``, or ``runs/<command>-<scenario>/metrics.json``; the recording
-    (``.rrd``) and the tlog go beside it unless told otherwise."""
+    """The metrics path: ``--json``; else ``metrics.json`` in ``--out`` or in a new run folder,
+    ``runs/<command>-<scenario>-<UTC time>/`` (never one that exists). The recording (``.rrd``) and
+    the tlog go beside it unless told otherwise."""
     if getattr(args, "json", None):
         return Path(args.json)
-    stem = Path(str(args.scenario)).stem
-    return RUNS_DIR / f"{command}-{stem}" / "metrics.json"
+    if getattr(args, "out", None):
+        return Path(args.out) / "metrics.json"
+    folder = getattr(args, "run_folder", None)
+    if folder is None:
+        folder = args.run_folder = _run_folder(command, Path(str(args.scenario)).stem)
+    return folder / "metrics.json"
 
 
 def _telemetry_config(args, metrics_path: Path, name: str):
@@ -517,7 +559,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("simulate", help="fly a scenario in-process and print its metrics")
     flight_args(sim)
     sim.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
-    sim.add_argument("--json", help="the metrics file (default runs/simulate-<scenario>/metrics.json)")
+    sim.add_argument("--json", help="the metrics file (default: metrics.json in the run's folder)")
+    sim.add_argument("--out", help="the run's folder (default runs/simulate-<scenario>-<UTC time>/)")
     _telemetry_args(sim)
     sim.set_defaults(func=_simulate)
 
@@ -582,7 +625,8 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--mlock", action="store_true",
                     help="lock the process memory (mlockall); off by default: Python allocates pages all the "
                          "time, and pre-faulting each one cost deadlines here (docs/hot-path.md)")
-    fl.add_argument("--json", help="the report (default runs/fly-<scenario>/metrics.json; tlog and rrd beside)")
+    fl.add_argument("--json", help="the report (default: metrics.json in the run's folder; tlog and rrd beside)")
+    fl.add_argument("--out", help="the run's folder (default runs/fly-<scenario>-<UTC time>/)")
     _telemetry_args(fl, connect_alias=False)  # --connect is the MAVLink link here
     fl.set_defaults(func=_fly)
 
@@ -597,7 +641,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
     st.add_argument("--r", type=_number(0.0, 1.0), help="FTFOSMC fractional order")
     st.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
-    st.add_argument("--json", help="the metrics (default runs/sitl-<scenario>/metrics.json; tlog and rrd beside)")
+    st.add_argument("--json", help="the metrics (default: metrics.json in the run's folder; tlog and rrd beside)")
+    st.add_argument("--out", help="the run's folder (default runs/sitl-<scenario>-<UTC time>/)")
     st.add_argument("--tlog", help="the link's tlog (default: beside the metrics)")
     sign = st.add_mutually_exclusive_group()
     sign.add_argument("--key", metavar="FILE", help="MAVLink 2 signing key for both sides (default: a fresh one)")
