@@ -162,7 +162,8 @@ class Circle:
         return ReferenceSample(pos, vel, acc, 0.0)
 
     def step_times(self) -> list[float]:
-        return [0.0]
+        """None: a continuous path has no legs (no step to settle to)."""
+        return []
 
 
 @dataclass(frozen=True)
@@ -195,7 +196,8 @@ class Lemniscate:
         return ReferenceSample(pos, vel, acc, 0.0)
 
     def step_times(self) -> list[float]:
-        return [0.0]
+        """None: a continuous path has no legs (no step to settle to)."""
+        return []
 
 
 REFERENCES = {

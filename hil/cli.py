@@ -85,7 +85,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
     import os
 
     paths = [(f"--{name}", Path(getattr(args, name))) for name in _OUTPUT_FILES if getattr(args, name, None)]
-    if args.command in ("simulate", "sitl", "fly") and not getattr(args, "json", None):
+    if args.command in ("simulate", "sitl", "fly", "compare") and not getattr(args, "json", None):
         paths.append(("the metrics", _outputs(args, args.command)))
     folders = [("--out", Path(args.out))] if getattr(args, "out", None) else []
     for what, path in paths:
@@ -194,7 +194,7 @@ def _compare(args: argparse.Namespace) -> int:
     from hil.reports import format_table, write_figures, write_json
     from hil.runner import load_scenario, run_flight
 
-    out = Path(args.out)
+    out = _outputs(args, "compare").parent
     out.mkdir(parents=True, exist_ok=True)
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
     laws = ("ftfosmc", "fosmc", "bsmc")
@@ -546,12 +546,13 @@ def build_parser() -> argparse.ArgumentParser:
                        help="compiled kernels (numba) or the pure-Python reference, for the control step and the "
                             "bundled plant's step (default: numba, or the gains file's / the scenario's)")
 
-    def flight_args(p):
+    def flight_args(p, estimator="eskf"):
         scenario_args(p)
         p.add_argument("--r", type=_number(0.0, 1.0),
                        help="FTFOSMC fractional order (default 0.68; 0.34 the alternative)")
-        p.add_argument("--estimator", default="eskf", choices=("eskf", "mahony", "truth"),
-                       help="state estimator fed by the simulated sensors (default eskf); truth: the true state")
+        p.add_argument("--estimator", default=estimator, choices=("eskf", "mahony", "truth"),
+                       help=f"state estimator fed by the simulated sensors (default {estimator}); truth: the true "
+                            "state, the paper's conditions")
         p.add_argument("--sensors", help="sensor profile: rtk, standard or a TOML path (default: the scenario's)")
         p.add_argument("--attitude-speedup", type=_POSITIVE,
                        help="attitude gains = position gains time-scaled by this (default 3; 1 = one set for all six)")
@@ -565,8 +566,8 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(func=_simulate)
 
     cmp_ = sub.add_parser("compare", help="fly FTFOSMC, FOSMC and BSMC; write metrics, a table and figures")
-    flight_args(cmp_)
-    cmp_.add_argument("--out", required=True, help="output folder")
+    flight_args(cmp_, estimator="truth")
+    cmp_.add_argument("--out", help="output folder (default runs/compare-<scenario>-<UTC time>/)")
     _telemetry_args(cmp_)
     cmp_.set_defaults(func=_compare)
 

@@ -35,35 +35,64 @@ def hover_thrust_legs(result, mass_kg: float, gravity: float, legs) -> list[dict
     return out
 
 
+def conditions(m: dict) -> str:
+    """What a flight's figures were measured under, in one sentence."""
+    where = f"{m['scenario']}, {m['duration_s']:.0f} s at {m['rate_hz']:.0f} Hz on the {m['model']} model"
+    if m.get("estimator", "truth") == "truth":
+        fed = ("controllers fed the true state (the paper's conditions; `--estimator eskf` flies them on "
+               "simulated sensors)")  # fmt: skip
+    else:
+        fed = (f"controllers fed the {m['estimator']} estimate from the {m.get('sensors')} sensors (not the paper's "
+               "conditions: there the controllers see the true state; `--estimator truth`)")  # fmt: skip
+    return f"{where}; {fed}."
+
+
+UNITS = ("Errors in m (x, y, z) and rad (roll, pitch, yaw); IAE ∫|e| dt in m·s and rad·s. {legs}"
+         "Effort ∫Γ² dt in N²·s (Γ1) and N²·m²·s (Γ2..Γ4); TV Σ|ΔΓ| (chattering) in N and N·m.")  # fmt: skip
+LEG_UNITS = ("Per leg (a step of the reference): settling time in s, from the leg's start until the axis stays "
+             "within 2 % of the step — '-' where it never did before the leg ended; overshoot in % of the step; "
+             "n/a for an axis that has no steps (roll and pitch follow the position loop's demand). ")
+
+
 def format_table(metrics_list: list[dict]) -> str:
-    head = "| controller | model | axis | RMSE | IAE | max abs err | settling (s) per leg | overshoot per leg |"
-    lines = [head, "|" + "---|" * 8]
+    """The comparison's Markdown table: the conditions, the units, tracking per axis (leg metrics
+    only for a reference with legs), then effort and chattering per input."""
+    has_legs = any(m["axes"][a]["settling_time_s"] for m in metrics_list for a in AXES)
+    lines = [conditions(metrics_list[0]), "", UNITS.format(legs=LEG_UNITS if has_legs else ""), ""]
+    head = "| controller | axis | RMSE | IAE | max abs err |" + (" settling (s) per leg | overshoot per leg |"
+                                                                 if has_legs else "")  # fmt: skip
+    lines += [head, "|" + "---|" * (7 if has_legs else 5)]
     for m in metrics_list:
         for axis in AXES:
             a = m["axes"][axis]
-            settle = ", ".join("-" if s is None else f"{s:.2f}" for s in a["settling_time_s"]) or "-"
-            over = ", ".join("-" if o is None else f"{100 * o:.1f}%" for o in a["overshoot"]) or "-"
-            lines.append(f"| {m['controller']} | {m['model']} | {axis} | {a['rmse']:.4f} | {a['iae']:.4f} | "
-                         f"{a['max_abs_error']:.4f} | {settle} | {over} |")  # fmt: skip
-    lines += ["", "| controller | model | " + " | ".join(f"∫{u}² " for u in INPUTS) + " | "
-              + " | ".join(f"TV {u}" for u in INPUTS) + " | Γ1 final (N) | wall (s) | × real time |",
-              "|" + "---|" * 13]  # fmt: skip
+            row = f"| {m['controller']} | {axis} | {a['rmse']:.4f} | {a['iae']:.4f} | {a['max_abs_error']:.4f} |"
+            if has_legs:
+                settle = ", ".join("-" if s is None else f"{s:.2f}" for s in a["settling_time_s"]) or "n/a"
+                over = ", ".join("-" if o is None else f"{100 * o:.1f}%" for o in a["overshoot"]) or "n/a"
+                row += f" {settle} | {over} |"
+            lines.append(row)
+    gammas = [f"Γ{i + 1} ({u})" for i, u in enumerate(INPUTS)]
+    lines += ["", "| controller | " + " | ".join(f"∫{g}² dt" for g in gammas) + " | "
+              + " | ".join(f"TV {g}" for g in gammas) + " | wall (s) | × real time |",
+              "|" + "---|" * 11]  # fmt: skip
     for m in metrics_list:
         eff = " | ".join(f"{m['control_effort'][u]:.4g}" for u in INPUTS)
         tv = " | ".join(f"{m['control_tv'][u]:.4g}" for u in INPUTS)
-        lines.append(f"| {m['controller']} | {m['model']} | {eff} | {tv} | {m['thrust_final_n']:.3f} | "
-                     f"{m['wall_s']:.1f} | {m['realtime_factor']:.1f} |")  # fmt: skip
+        lines.append(f"| {m['controller']} | {eff} | {tv} | {m['wall_s']:.1f} | {m['realtime_factor']:.1f} |")
     return "\n".join(lines) + "\n"
 
 
 def print_table(m: dict) -> str:
     lines = [f"{m['scenario']} · {m['controller']} · model {m['model']} · "
              f"{m['duration_s']:.0f} s at {m['rate_hz']:.0f} Hz"]
-    lines.append(f"{'axis':<6} {'rmse':>9} {'iae':>9} {'max|e|':>9}  settling (s) per leg")
+    has_legs = any(m["axes"][a]["settling_time_s"] for a in AXES)
+    lines.append(f"{'axis':<6} {'rmse':>9} {'iae':>9} {'max|e|':>9}" + ("  settling (s) per leg ('-': never)"
+                                                                         if has_legs else ""))  # fmt: skip
     for axis in AXES:
         a = m["axes"][axis]
-        settle = " ".join("-" if s is None else f"{s:.2f}" for s in a["settling_time_s"])
-        lines.append(f"{axis:<6} {a['rmse']:>9.4f} {a['iae']:>9.4f} {a['max_abs_error']:>9.4f}  {settle}")
+        settle = " ".join("-" if s is None else f"{s:.2f}" for s in a["settling_time_s"]) if has_legs else ""
+        lines.append(f"{axis:<6} {a['rmse']:>9.4f} {a['iae']:>9.4f} {a['max_abs_error']:>9.4f}  {settle}".rstrip())
+    lines.append("errors in m and rad, IAE in m·s and rad·s")
     lines.append("effort ∫u²: " + ", ".join(f"{u} {m['control_effort'][u]:.4g}" for u in INPUTS))
     lines.append("chattering Σ|Δu|: " + ", ".join(f"{u} {m['control_tv'][u]:.4g}" for u in INPUTS))
     for leg in m.get("hover_thrust", []):
