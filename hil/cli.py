@@ -167,7 +167,7 @@ def _simulate(args: argparse.Namespace) -> int:
     try:
         result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
                             estimator=args.estimator, sensors=args.sensors, telemetry=tel,
-                            gains=args.gains, kernel=args.kernel)  # fmt: skip
+                            gains=args.gains, kernel=args.kernel, progress=f"simulate {scenario.name}")  # fmt: skip
     finally:
         if tel:
             tel.close()
@@ -208,7 +208,7 @@ def _compare(args: argparse.Namespace) -> int:
             results.append(run_flight(scenario, law, r=args.r if law == "ftfosmc" else None,
                                       attitude_speedup=args.attitude_speedup, estimator=args.estimator,
                                       sensors=args.sensors, telemetry=tel, gains=args.gains,
-                                      kernel=args.kernel))  # fmt: skip
+                                      kernel=args.kernel, progress=f"compare {scenario.name} {law}"))  # fmt: skip
         finally:
             if tel:
                 tel.close()
@@ -441,8 +441,13 @@ def _fly(args: argparse.Namespace) -> int:
     tel = Telemetry(cfg) if cfg.enabled else None
     if tel:
         attach(companion, tel)
+    from hil.progress import Progress, companion_status
+
+    print(f"fly: connecting to {args.connect}; waiting for the board's first IMU sample (up to "
+          f"{companion.cfg.connect_timeout_s:.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
     try:
-        report = companion.run()
+        with Progress(companion_status("fly", companion, args.connect, scenario.duration_s)):
+            report = companion.run()
     finally:
         link.close()
         if tel:

@@ -26,6 +26,7 @@ from controller.reference import REFERENCES
 from firmware_link.codec import Codec
 from hil.gains import config_summary, load_controller_config, parse_controller_config
 from hil.metrics import flight_metrics
+from hil.progress import Progress, flight_status
 from hil.telemetry import cycle_row
 from hil.verdict import VerdictConfig, judge, parse_verdict
 from sim.config import ConfigError, Section, bundled_path, load_toml
@@ -304,7 +305,8 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
                attitude_speedup: float | None = None, estimator: str = "truth", sensors: str | None = None,
                noise: bool | None = None, wire: bool = False, telemetry=None, gains: str | None = None,
                controller_config: ControllerConfig | None = None, controller_vehicle=None,
-               extra_s: float = 40.0, kernel: str | None = None) -> FlightResult:  # fmt: skip
+               extra_s: float = 40.0, kernel: str | None = None,
+               progress: str | None = None) -> FlightResult:  # fmt: skip
     """Fly the scenario through every flight phase (:mod:`controller.phases`): wait for the
     estimate, arm, spool up, take off, the mission (``duration_s`` of the reference), land.
     The metrics and the verdict are over the mission, on its clock; ``full_record`` has it all.
@@ -319,7 +321,8 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     flight see the same numbers.
 
     ``telemetry``: a :class:`hil.telemetry.Telemetry` that gets each step's cycle and truth
-    rows (it only stores them: the flight is the same with or without it)."""
+    rows (it only stores them: the flight is the same with or without it). ``progress``: a label
+    for a status line on the terminal (:mod:`hil.progress`, drawn off the loop)."""
     if estimator not in ESTIMATORS:
         raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
     loop_delay = 2.0 / scenario.plant.rate_hz if scenario.plant.timing == "px4" else 0.0
@@ -355,51 +358,54 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     held_levels = [controller.model.command_min] * 4
     start = time.perf_counter()
     k = 0
-    while k < n:
-        t = plant.time_s
-        truth = plant.truth()
-        seen = truth
-        if px4:
-            seen, held_truth = (held_truth or truth), truth
-        if est is None:
-            state = StateEstimate(seen.position_m, seen.velocity_m_s, seen.euler_rad, seen.body_rate_rad_s)
-            ready = True
-        else:
-            samples = suite.update(truth)
-            if px4:  # the previous step's samples (none at the first step)
-                samples, held_samples = (held_samples if held_samples is not None else []), samples
-            if wire:
-                samples = wire_round_trip(codec, samples)
-            for sample in samples:
-                est.update(sample)
-            state = est.state()
-            ready = est.ready()
-            # The truth is used for evaluation only: the estimator never sees it.
-        cmd = director.step(t, state, estimate_ok=ready, armed=True, landed=controller.landed)
-        ref = cmd.reference
-        out = director.run(controller, cmd, state)
-        if wire and est is not None:
-            est.finish_cycle()  # the companion runs the covariance step after the setpoint
-        levels = out.levels.tolist()
-        row = [t, *truth.position_m, *ref.position_m, *truth.euler_rad, *out.attitude_ref_rad, out.thrust_n,
-               *out.moments_nm, *levels, *out.sliding]  # fmt: skip
-        if px4:
-            levels, held_levels = held_levels, levels
-        plant.step(levels)
-        row += dist.last_wrench
-        row.append(0.0 if truth.on_ground else 1.0)
-        row.append(phase_index[cmd.phase])
-        if est is not None:
-            row += (*state.position_m, *state.velocity_m_s, *state.euler_rad, *truth.velocity_m_s,
-                    *truth.quaternion_wxyz, *est.q)  # fmt: skip
-        rows[k] = row
-        if telemetry is not None:
-            telemetry.cycle(cycle_row(t, ref, out, state))
-            telemetry.truth((t, *truth.position_m, *truth.euler_rad, *truth.velocity_m_s, *truth.quaternion_wxyz,
-                             *dist.last_wrench))  # fmt: skip
-        k += 1
-        if director.over:
-            break
+    prog = Progress(flight_status(progress or "", lambda: plant.time_s, lambda: director.phase, scenario.duration_s,
+                                  lambda: time.perf_counter() - start), on=None if progress else False)  # fmt: skip
+    with prog:
+        while k < n:
+            t = plant.time_s
+            truth = plant.truth()
+            seen = truth
+            if px4:
+                seen, held_truth = (held_truth or truth), truth
+            if est is None:
+                state = StateEstimate(seen.position_m, seen.velocity_m_s, seen.euler_rad, seen.body_rate_rad_s)
+                ready = True
+            else:
+                samples = suite.update(truth)
+                if px4:  # the previous step's samples (none at the first step)
+                    samples, held_samples = (held_samples if held_samples is not None else []), samples
+                if wire:
+                    samples = wire_round_trip(codec, samples)
+                for sample in samples:
+                    est.update(sample)
+                state = est.state()
+                ready = est.ready()
+                # The truth is used for evaluation only: the estimator never sees it.
+            cmd = director.step(t, state, estimate_ok=ready, armed=True, landed=controller.landed)
+            ref = cmd.reference
+            out = director.run(controller, cmd, state)
+            if wire and est is not None:
+                est.finish_cycle()  # the companion runs the covariance step after the setpoint
+            levels = out.levels.tolist()
+            row = [t, *truth.position_m, *ref.position_m, *truth.euler_rad, *out.attitude_ref_rad, out.thrust_n,
+                   *out.moments_nm, *levels, *out.sliding]  # fmt: skip
+            if px4:
+                levels, held_levels = held_levels, levels
+            plant.step(levels)
+            row += dist.last_wrench
+            row.append(0.0 if truth.on_ground else 1.0)
+            row.append(phase_index[cmd.phase])
+            if est is not None:
+                row += (*state.position_m, *state.velocity_m_s, *state.euler_rad, *truth.velocity_m_s,
+                        *truth.quaternion_wxyz, *est.q)  # fmt: skip
+            rows[k] = row
+            if telemetry is not None:
+                telemetry.cycle(cycle_row(t, ref, out, state))
+                telemetry.truth((t, *truth.position_m, *truth.euler_rad, *truth.velocity_m_s, *truth.quaternion_wxyz,
+                                 *dist.last_wrench))  # fmt: skip
+            k += 1
+            if director.over:
+                break
     wall = time.perf_counter() - start
     failures = ([director.failure] if director.failure else []) + director.upset_failures()
     if k >= n and not director.over:

@@ -29,6 +29,7 @@ from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionCon
 from firmware_link.link import Impairment, Link
 from firmware_link.signing import Signer, read_key, write_key
 from hil.gains import config_summary
+from hil.progress import Progress, companion_status
 from hil.runner import (
     FlightRecord,
     FlightResult,
@@ -293,7 +294,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         if companion_hook:
             companion_hook(companion)
         start = time.perf_counter()
-        comp_report = companion.run()
+        with Progress(companion_status("sitl", companion, connect, scenario.duration_s)):
+            comp_report = companion.run()
         wall = time.perf_counter() - start
         link.close()
         try:
