@@ -81,6 +81,16 @@ def _impairment(args: argparse.Namespace):
 _OUTPUT_FILES = ("json", "rrd", "tlog", "report")
 
 
+def _check_viewer(args: argparse.Namespace) -> None:
+    """``--viewer`` where no native viewer can open: one line, exit 2, before anything flies."""
+    if getattr(args, "viewer", False):
+        from hil.telemetry import display_problem
+
+        why = display_problem()
+        if why:
+            raise ConfigError(f"--viewer: {why}")
+
+
 def _check_outputs(args: argparse.Namespace) -> None:
     import os
 
@@ -681,6 +691,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        _check_viewer(args)
         _check_outputs(args)
         return args.func(args)
     except ConfigError as exc:

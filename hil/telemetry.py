@@ -86,6 +86,7 @@ class TelemetryConfig:
     batch: int = 1000
     batch_s: float = 0.1
     serve_ports: tuple[int, int] = (9876, 9090)  # gRPC, web viewer
+    spawn_port: int = 9876  # the native viewer's gRPC port (127.0.0.1)
 
     @property
     def enabled(self) -> bool:
@@ -203,9 +204,8 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
         sinks.append(rr.GrpcSink(cfg.connect))
     if cfg.serve:
         sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{cfg.serve_ports[0]}/proxy"))
-    if cfg.spawn:
-        rec.spawn(connect=False)  # the native viewer, listening on its default port
-        sinks.append(rr.GrpcSink())
+    if cfg.spawn:  # the native viewer, started by the loop's side on 127.0.0.1 (NativeViewer)
+        sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{cfg.spawn_port}/proxy"))
     rec.set_sinks(*sinks, default_blueprint=bp)
     rec.send_recording_name(cfg.name)
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -248,9 +248,12 @@ class Telemetry:
         self.dropped_rows = 0
         self._backlog = bytearray()
         self.viewer = None
+        self.native = None
         if config.serve:
             self.viewer = serve_web_viewer(None, *config.serve_ports)
             print(f"telemetry: web viewer at {self.viewer.url} (127.0.0.1 only)", flush=True)
+        if config.spawn:
+            self.native = NativeViewer(config.spawn_port)
         ctx = mp.get_context("spawn")  # a fresh interpreter: nothing of the loop's state, no fork hazards
         reader, writer = ctx.Pipe(duplex=False)
         self._proc = ctx.Process(target=_writer_main, args=(reader, config), daemon=True)
@@ -335,6 +338,29 @@ class Telemetry:
     def report(self) -> dict:
         return {"rows_sent": {"cycle": self.sent_rows[1], "truth": self.sent_rows[2], "health": self.sent_rows[3]},
                 "dropped_rows": self.dropped_rows, "rrd": self.config.rrd}  # fmt: skip
+
+
+def display_problem() -> str | None:
+    """Why a native viewer cannot open here (None: it can): on Linux and the BSDs it needs an X11
+    or Wayland display; a headless machine has neither."""
+    if sys.platform.startswith(("linux", "freebsd", "openbsd", "netbsd")) and not (
+            os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):  # fmt: skip
+        return ("no display here (DISPLAY and WAYLAND_DISPLAY are unset): use --serve for the web viewer, "
+                "or open the saved recording on a machine with a screen: rerun FILE.rrd")  # fmt: skip
+    if not shutil.which("rerun"):
+        return "the rerun viewer is not on PATH (pip install rerun-sdk)"
+    return None
+
+
+class NativeViewer:
+    """The native Rerun viewer, listening for the recording on 127.0.0.1 only (Rerun's own
+    ``spawn`` listens on every interface). It outlives the flight: the user closes it."""
+
+    def __init__(self, port: int = 9876) -> None:
+        self.port = port
+        self.proc = subprocess.Popen([shutil.which("rerun") or "rerun", "--bind", "127.0.0.1", "--port", str(port),
+                                      "--expect-data-soon"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                     start_new_session=True)  # fmt: skip
 
 
 class ViewerServer:

@@ -227,3 +227,15 @@ def test_bad_command_line_input_gets_one_line_and_exit_2(tmp_path, capsys, argv,
     assert code == 2 and err, err
     assert "Traceback" not in "\n".join(err) and names in err[-1], err
     assert len([line for line in err if line.startswith("ftfosmc") and "warning:" not in line]) == 1
+
+
+def test_viewer_without_a_display_is_one_line_and_exit_2_before_it_flies(tmp_path, capsys, monkeypatch):
+    from hil.cli import main as cli
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.setenv("FTFOSMC_RUNS_DIR", str(tmp_path / "runs"))
+    assert cli(["simulate", "--scenario", "hover", "--viewer"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ftfosmc: --viewer: no display here") and "--serve" in err[0]
+    assert not (tmp_path / "runs").exists()  # nothing made, nothing flown
