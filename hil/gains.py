@@ -39,7 +39,7 @@ def _table(sec: Section, cls, default):
     for f in dataclasses.fields(cls):
         if f.name in sec.data:
             if f.name == "sigma_clip":
-                kw[f.name] = sec.number(f.name, gt=0.0)
+                kw[f.name] = sec.number(f.name, getattr(default, f.name), gt=0.0)
             else:
                 kw[f.name] = _number(sec, f.name, getattr(default, f.name))
     return dataclasses.replace(default, **kw)
@@ -52,19 +52,21 @@ def parse_controller_config(root: Section, base: ControllerConfig | None = None)
     if unknown:
         raise ConfigError(f"{root.path}: unknown key(s) {', '.join(sorted(unknown))}")
     kw: dict = {}
-    for name in scalars & set(root.data):
+    # In the dataclass's order (a set's order changes from run to run: the reference is generated from this).
+    for name in [f.name for f in dataclasses.fields(ControllerConfig) if f.name in scalars and f.name in root.data]:
+        default = getattr(base, name)
         if name == "law":
-            kw[name] = root.string("law", choices=LAW_NAMES)
+            kw[name] = root.string("law", default, choices=LAW_NAMES)
         elif name == "kernel":
-            kw[name] = root.string("kernel", choices=("python", "numba"))
+            kw[name] = root.string("kernel", default, choices=("python", "numba"))
         elif name == "bandwidth":
-            kw[name] = root.string("bandwidth", choices=("auto", "fixed"))
+            kw[name] = root.string("bandwidth", default, choices=("auto", "fixed"))
         elif name == "disturbance_observer":
-            kw[name] = root.string(name, choices=("auto", "on", "off"))
+            kw[name] = root.string(name, default, choices=("auto", "on", "off"))
         elif name == "measured_accel":
-            kw[name] = root.boolean(name)
+            kw[name] = root.boolean(name, default)
         elif name == "max_tilt_deg":
-            kw[name] = root.number(name, gt=0.0, lt=80.0)
+            kw[name] = root.number(name, default, gt=0.0, lt=80.0)
         else:
             kw[name] = _number(root, name, getattr(base, name))
     for name, cls in _TABLES.items():

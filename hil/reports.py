@@ -130,6 +130,21 @@ def write_json(path: Path, obj) -> None:
     Path(path).write_text(json.dumps(clean(obj), indent=2) + "\n")
 
 
+COLOURS = {"ftfosmc": "tab:blue", "fosmc": "tab:orange", "bsmc": "tab:green"}
+
+
+def _moving_mean(u: np.ndarray, t: np.ndarray, window_s: float = 0.05) -> np.ndarray:
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    n = max(1, int(round(window_s / dt)))
+    if n == 1 or len(u) < n:
+        return u
+    c = np.cumsum(np.insert(u, 0, 0.0))
+    out = np.empty_like(u)
+    out[n - 1 :] = (c[n:] - c[:-n]) / n
+    out[: n - 1] = c[1:n] / np.arange(1, n)
+    return out
+
+
 def write_figures(results, out_dir: Path, scenario: str) -> list[Path]:
     import matplotlib
 
@@ -147,43 +162,72 @@ def write_figures(results, out_dir: Path, scenario: str) -> list[Path]:
         plt.close(fig)
         paths.append(p)
 
+    # FTFOSMC drawn last and on top (the others under it), each law its own fixed colour.
+    ordered = sorted(results, key=lambda r: r.controller.startswith("ftfosmc"))
+    style = {r.controller: {"color": COLOURS.get(r.controller.split("(")[0], None),
+                            "lw": 1.4 if r.controller.startswith("ftfosmc") else 0.9,
+                            "zorder": 3 if r.controller.startswith("ftfosmc") else 2} for r in results}  # fmt: skip
+
     fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
+    legs = sorted(t for t in (getattr(results[0], "legs", None) or []) if t > 0)
     for k, lab in enumerate("xyz"):
-        axs[k].plot(ref.t, ref.position_ref[:, k], "k--", lw=1, label="reference")
-        for r in results:
-            axs[k].plot(r.record.t, r.record.position[:, k], lw=1, label=r.controller)
+        axs[k].plot(ref.t, ref.position_ref[:, k], "--", color="0.45", lw=1, label="reference")
+        for r in ordered:
+            axs[k].plot(r.record.t, r.record.position[:, k], label=r.controller, **style[r.controller])
         axs[k].set_ylabel(f"{lab} (m)")
-    axs[0].legend(loc="upper right", fontsize=8)
+    if legs:  # one leg's start, zoomed: where the laws differ
+        t0 = legs[0]
+        ins = axs[0].inset_axes([0.58, 0.12, 0.3, 0.5])
+        sel = (ref.t >= t0 - 0.5) & (ref.t <= t0 + 4.0)
+        ins.plot(ref.t[sel], ref.position_ref[sel, 0], "--", color="0.45", lw=1)
+        for r in ordered:
+            w = (r.record.t >= t0 - 0.5) & (r.record.t <= t0 + 4.0)
+            ins.plot(r.record.t[w], r.record.position[w, 0], **style[r.controller])
+        ins.set_title(f"x from {t0:.0f} s", fontsize=7)
+        ins.tick_params(labelsize=6)
+    axs[0].legend(loc="upper left", fontsize=8)
     axs[-1].set_xlabel("time (s)")
     axs[0].set_title(f"{scenario}: positions (paper Figs. 3/6)")
     save(fig, "positions")
 
     fig, axs = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for k, lab in enumerate(("roll φ", "pitch θ", "yaw ψ")):
-        for r in results:
-            axs[k].plot(r.record.t, r.record.euler[:, k], lw=1, label=r.controller)
-        axs[k].plot(ref.t, ref.attitude_ref[:, k], "k--", lw=0.8, label=f"reference ({results[0].controller})")
+        for r in ordered:
+            # Only while airborne: on the ground the legs hold the touchdown attitude.
+            air = getattr(r.record, "airborne", None)
+            y = r.record.euler[:, k] if air is None else np.where(air, r.record.euler[:, k], np.nan)
+            axs[k].plot(r.record.t, y, label=r.controller, **style[r.controller])
+        axs[k].plot(ref.t, ref.attitude_ref[:, k], "--", color="0.45", lw=0.8,
+                    label=f"reference ({results[0].controller})")  # fmt: skip
         axs[k].set_ylabel(f"{lab} (rad)")
     axs[0].legend(loc="upper right", fontsize=8)
     axs[-1].set_xlabel("time (s)")
-    axs[0].set_title(f"{scenario}: attitudes (paper Figs. 4/7)")
+    axs[0].set_title(f"{scenario}: attitudes while airborne (paper Figs. 4/7)")
     save(fig, "attitudes")
 
     fig, axs = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for k, lab in enumerate(("Γ1 (N)", "Γ2 (N·m)", "Γ3 (N·m)", "Γ4 (N·m)")):
-        for r in results:
-            axs[k].plot(r.record.t, r.record.inputs[:, k], lw=0.7, label=r.controller)
+        for r in ordered:
+            u = r.record.inputs[:, k]
+            st = style[r.controller]
+            if k == 0:
+                axs[k].plot(r.record.t, u, label=r.controller, **st)
+                continue
+            # The raw moment chatters (faint); its 50 ms mean is what the airframe feels.
+            axs[k].plot(r.record.t, u, color=st["color"], lw=0.5, alpha=0.25, zorder=1)
+            axs[k].plot(r.record.t, _moving_mean(u, r.record.t), label=f"{r.controller} (50 ms mean)", **st)
         axs[k].set_ylabel(lab)
     axs[0].legend(loc="upper right", fontsize=8)
+    axs[1].legend(loc="upper right", fontsize=7)
     axs[-1].set_xlabel("time (s)")
-    axs[0].set_title(f"{scenario}: control inputs (paper Figs. 5/8)")
+    axs[0].set_title(f"{scenario}: control inputs (paper Figs. 5/8; moments raw and 50 ms mean)")
     save(fig, "inputs")
 
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
-    ax.plot(*ref.position_ref.T, "k--", lw=1, label="reference")
-    for r in results:
-        ax.plot(*r.record.position.T, lw=1, label=r.controller)
+    ax.plot(*ref.position_ref.T, "--", color="0.45", lw=1, label="reference")
+    for r in ordered:
+        ax.plot(*r.record.position.T, label=r.controller, **style[r.controller])
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_zlabel("z (m)")

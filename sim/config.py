@@ -8,8 +8,10 @@ surfaces seconds into a flight.
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +48,22 @@ def bundled_path(name_or_path: str | Path, directory: Path, what: str) -> Path:
 
 _MISSING = object()
 
+#: While :func:`recording` is active: every field a parser asks for, as (table path with array
+#: indices as ``[]``, key, kind, default or None, details) — what the configuration reference
+#: (``tools/config_reference.py``) is generated from, so that it is the parsers' own view.
+_RECORD: list | None = None
+
+
+@contextlib.contextmanager
+def recording():
+    """Collect every field the parsers ask for while the block runs (a list of tuples)."""
+    global _RECORD
+    saved, _RECORD = _RECORD, []
+    try:
+        yield _RECORD
+    finally:
+        _RECORD = saved
+
 
 @dataclass
 class Section:
@@ -64,6 +82,16 @@ class Section:
     def _name(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
 
+    def _note(self, key: str, kind: str, default: Any = _MISSING, **details: Any) -> None:
+        if default is _MISSING and key in self._asked:
+            default = "optional"  # asked about with has() first: read only when present
+        elif default is None:
+            default = "none"  # optional, off when absent
+        self._asked.add(key)
+        if _RECORD is not None:
+            _RECORD.append((re.sub(r"\[\d+\]", "[]", self.path), key, kind,
+                            None if default is _MISSING else default, details))  # fmt: skip
+
     def _child(self, data: dict, path: str) -> Section:
         child = Section(data, path)
         self._children.append(child)
@@ -79,9 +107,10 @@ class Section:
         self._asked.add(key)
         return key in self.data
 
-    def raw(self, key: str, default: Any = None) -> Any:
-        """The value as TOML gave it (for a parser that checks it itself)."""
-        self._asked.add(key)
+    def raw(self, key: str, default: Any = None, kind: str = "value") -> Any:
+        """The value as TOML gave it (for a parser that checks it itself; ``kind`` describes it
+        for the reference)."""
+        self._note(key, kind, "optional" if default is None else default)
         return self.data.get(key, default)
 
     def items(self, exclude: tuple[str, ...] = ()) -> dict[str, Any]:
@@ -121,7 +150,7 @@ class Section:
         return set()
 
     def table(self, key: str, default: Any = _MISSING) -> Section:
-        self._asked.add(key)
+        self._note(key, "table", _MISSING if default is _MISSING else "optional")
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
@@ -133,7 +162,7 @@ class Section:
 
     def tables(self, key: str) -> list[Section]:
         """An array of tables (``[[key]]``); absent means empty."""
-        self._asked.add(key)
+        self._note(key, "array of tables", "none")
         value = self.data.get(key, [])
         if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
             raise ConfigError(f"{self._name(key)}: must be an array of tables")
@@ -149,7 +178,7 @@ class Section:
         le: float | None = None,
         lt: float | None = None,
     ) -> float:
-        self._asked.add(key)
+        self._note(key, "number", default, gt=gt, ge=ge, le=le, lt=lt)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
@@ -158,7 +187,7 @@ class Section:
         return check_number(self._name(key), value, gt=gt, ge=ge, le=le, lt=lt)
 
     def vector(self, key: str, size: int, default: Any = _MISSING, **bounds: float) -> tuple[float, ...]:
-        self._asked.add(key)
+        self._note(key, f"{size} numbers", default, **bounds)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
@@ -169,7 +198,7 @@ class Section:
         return tuple(check_number(f"{self._name(key)}[{i}]", v, **bounds) for i, v in enumerate(value))
 
     def string(self, key: str, default: Any = _MISSING, *, choices: tuple[str, ...] | None = None) -> str:
-        self._asked.add(key)
+        self._note(key, "string", default, choices=choices)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
@@ -182,7 +211,7 @@ class Section:
         return value
 
     def boolean(self, key: str, default: Any = _MISSING) -> bool:
-        self._asked.add(key)
+        self._note(key, "boolean", default)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:
@@ -193,7 +222,7 @@ class Section:
         return value
 
     def integer(self, key: str, default: Any = _MISSING, *, ge: int | None = None) -> int:
-        self._asked.add(key)
+        self._note(key, "integer", default, ge=ge)
         value = self.data.get(key, _MISSING)
         if value is _MISSING:
             if default is _MISSING:

@@ -362,13 +362,13 @@ def parse_disturbances(section: Section, vehicle: Vehicle, seed: int) -> Disturb
     air: list = []
     turbulence: list = []
     if section.has("paper"):
-        value = section.raw("paper")
+        value = section.raw("paper", kind="true or a table")
         if isinstance(value, bool):
             if value:
                 direct.append(PaperDisturbance())
         else:
             ps = section.table("paper")
-            axes = ps.raw("axes", [True] * 6)
+            axes = ps.raw("axes", [True] * 6, kind="6 booleans (x y z roll pitch yaw)")
             if not (isinstance(axes, list) and len(axes) == 6 and all(isinstance(a, bool) for a in axes)):
                 raise ConfigError(f"{ps.path}.axes: must be six booleans (x y z roll pitch yaw)")
             direct.append(PaperDisturbance(scale=ps.number("scale", 1.0), axes=tuple(axes)))

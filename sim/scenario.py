@@ -87,7 +87,7 @@ class PlantScenario:
 def parse_plant_scenario(root: Section, base_dir: Path | None = None) -> PlantScenario:
     plant = root.table("plant")
     model = plant.string("model", "rigid-body", choices=MODEL_NAMES)
-    vehicle_value = plant.raw("vehicle", "paper")
+    vehicle_value = plant.raw("vehicle", "paper", kind="vehicle name, TOML path or table")
     if isinstance(vehicle_value, dict):
         vehicle = parse_vehicle(plant.table("vehicle"))
     else:
@@ -108,7 +108,7 @@ def parse_plant_scenario(root: Section, base_dir: Path | None = None) -> PlantSc
         mag_field_ned_gauss=home_s.vector("mag_field_ned_gauss", 3, default=list(defaults.mag_field_ned_gauss)),
     )
     init_s = root.table("initial", default=None)
-    levels = init_s.raw("actuator_levels")
+    levels = init_s.raw("actuator_levels", kind="4 numbers or \"hover\"")
     initial = InitialState(
         position_m=init_s.vector("position_m", 3, default=[0.0, 0.0, 0.0]),
         velocity_m_s=init_s.vector("velocity_m_s", 3, default=[0.0, 0.0, 0.0]),

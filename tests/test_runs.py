@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 from hil.cli import main as cli
 
@@ -42,3 +43,32 @@ def test_compare_flies_the_papers_conditions_by_default_and_its_table_says_so(tm
          str(tmp_path / "eskf")])  # fmt: skip
     assert "controllers fed the eskf estimate from the rtk sensors (not the paper's" in \
         (tmp_path / "eskf" / "table.md").read_text()  # fmt: skip
+
+
+def test_the_readmes_tour_runs_from_an_empty_folder_and_writes_what_it_names(tmp_path, monkeypatch):
+    """Every command of the README's tour, run as the README gives it (shortened with --duration) from
+    an empty folder: each succeeds, and every file the tour names is there afterwards."""
+    import re
+    import shlex
+
+    readme = (Path(__file__).resolve().parent.parent / "README.md").read_text()
+    tour = readme.split("## A five-minute tour", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
+    commands = [shlex.split(line.split("#", 1)[0]) for line in tour.strip().splitlines()]
+    assert [c[:2] for c in commands] == [["ftfosmc", "sitl"], ["rerun", "runs/latest/metrics.rrd"],
+                                         ["ftfosmc", "compare"], ["ftfosmc", "simulate"]]  # fmt: skip
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("FTFOSMC_RUNS_DIR")  # the README's runs/ in the (empty) working folder
+    for argv in commands:
+        if argv[0] == "rerun":  # the viewer: the file it opens must be there
+            assert (tmp_path / argv[1]).is_file()
+            continue
+        assert cli(argv[1:] + ["--duration", "4"]) == 0, argv
+        latest = tmp_path / "runs" / "latest"
+        names = {"sitl": ("metrics.json", "metrics.tlog", "metrics.rrd"), "compare": ("table.md", "metrics.json"),
+                 "simulate": ("metrics.json", "metrics.rrd")}[argv[1]]  # fmt: skip
+        folder = max((p for p in (tmp_path / "runs").iterdir() if p.name.startswith(argv[1])), key=lambda p: p.name)
+        assert all((folder / n).is_file() for n in names), (argv, sorted(q.name for q in folder.iterdir()))
+        if latest.is_symlink():
+            assert latest.resolve() == folder.resolve()
+    for claim in re.findall(r"`(runs/[^`]+)`", readme):
+        assert claim.startswith("runs/latest") or "<" in claim, claim  # only paths the tour makes
