@@ -306,7 +306,8 @@ def _telemetry_config(args, metrics_path: Path, name: str):
     rrd = None if args.no_rrd else (args.rrd or str(metrics_path.with_suffix(".rrd")))
     if rrd:
         Path(rrd).parent.mkdir(parents=True, exist_ok=True)
-    return TelemetryConfig(rrd=rrd, spawn=args.viewer, serve=args.serve, connect=args.viewer_connect, name=name)
+    return TelemetryConfig(rrd=rrd, spawn=args.viewer, serve=args.serve, connect=args.viewer_connect, name=name,
+                           full_rate=args.rrd_full)  # fmt: skip
 
 
 def _hold_viewer(tel) -> None:
@@ -331,6 +332,8 @@ def _telemetry_args(p, connect_alias: bool = True) -> None:
                    help="stream to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
     g.add_argument("--rrd", help="the recording file (default: beside the metrics)")
     g.add_argument("--no-rrd", action="store_true", help="do not save a recording")
+    g.add_argument("--rrd-full", action="store_true",
+                   help="every step in the recording (default: at most 250 Hz, what the dashboard plots)")
 
 
 def _scenario_data(args) -> tuple[dict, Path]:

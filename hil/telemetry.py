@@ -87,10 +87,37 @@ class TelemetryConfig:
     batch_s: float = 0.1
     serve_ports: tuple[int, int] = (9876, 9090)  # gRPC, web viewer
     spawn_port: int = 9876  # the native viewer's gRPC port (127.0.0.1)
+    # The recording's series at most DASHBOARD_HZ (every k-th step of a faster loop: what the
+    # dashboard's plots can show; a 60 s flight at 1 kHz stays under 10 MB); True: every step.
+    full_rate: bool = False
 
     @property
     def enabled(self) -> bool:
         return bool(self.rrd or self.spawn or self.serve or self.connect)
+
+
+MOMENTS = ("moment_roll_nm", "moment_pitch_nm", "moment_yaw_nm")
+FORCES = ("force_x_n", "force_y_n", "force_z_n")
+TORQUES = ("torque_x_nm", "torque_y_nm", "torque_z_nm")
+DASHBOARD_HZ = 250.0
+#: Fixed series styles: the reference grey, the estimate blue, the truth orange; four rotors apart.
+SOURCE_COLOURS = {"reference": (150, 150, 150), "estimate": (31, 119, 180), "truth": (255, 127, 14)}
+ROTOR_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40))
+UNITS = {**{f"position/{a}": "m" for a in AXES}, **{f"attitude/{a}": "rad" for a in ANGLES}}
+
+
+def series_styles() -> list[tuple[str, tuple, str]]:
+    """(entity, colour, legend name with its unit) for every series the writer logs with a fixed style."""
+    out = []
+    for base, unit in UNITS.items():
+        for src, colour in SOURCE_COLOURS.items():
+            out.append((f"{base}/{src}", colour, f"{base.split('/')[1]} {src} ({unit})"))
+    for i, colour in enumerate(ROTOR_COLOURS, 1):
+        out.append((f"inputs/rotor/{i}", colour, f"rotor {i}"))
+    out.append(("inputs/thrust_n", SOURCE_COLOURS["estimate"], "Γ1 thrust (N)"))
+    for m, colour, axis in zip(MOMENTS, ROTOR_COLOURS, ("roll", "pitch", "yaw")):
+        out.append((f"inputs/{m}", colour, f"Γ {axis} moment (N·m)"))
+    return out
 
 
 def blueprint():
@@ -104,24 +131,27 @@ def blueprint():
     attitudes = rrb.Vertical(*(series(f"{a} (rad)", [f"attitude/{a}"]) for a in ANGLES), name="Attitudes (Figs. 4/7)")
     inputs = rrb.Vertical(
         rrb.TimeSeriesView(name="Γ1 thrust (N)", contents=["+ inputs/thrust_n"]),
-        rrb.TimeSeriesView(name="Γ2..Γ4 moments (N·m)", contents=["+ inputs/moment_*"]),
-        rrb.TimeSeriesView(name="rotor commands", contents=["+ inputs/rotor/**"]),
+        rrb.TimeSeriesView(name="Γ2..Γ4 moments (N·m)", contents=[f"+ inputs/{m}" for m in MOMENTS]),
+        rrb.TimeSeriesView(name="rotor commands (rad/s; 0..1 for a linear actuator)", contents=["+ inputs/rotor/**"]),
         name="Inputs (Figs. 5/8)",
     )
     whole_flight = rrb.VisibleTimeRange("sim_time", start=rrb.TimeRangeBoundary.infinite(),
                                         end=rrb.TimeRangeBoundary.cursor_relative())  # fmt: skip
     path = rrb.Spatial3DView(name="3D path (Fig. 9)", origin="world", time_ranges=[whole_flight])
     sliding = rrb.Vertical(rrb.TimeSeriesView(name="sliding variables σ", contents=["+ sliding/**"]),
-                           rrb.TimeSeriesView(name="tracking errors", contents=["+ error/**"]),
+                           rrb.TimeSeriesView(name="tracking errors (m, rad)", contents=["+ error/**"]),
                            name="Sliding & errors")  # fmt: skip
-    estimation = rrb.Vertical(rrb.TimeSeriesView(name="estimate vs truth", contents=["+ estimation/**"]),
-                              rrb.TimeSeriesView(name="disturbance", contents=["+ disturbance/**"]),
-                              name="Estimation & disturbance")  # fmt: skip
-    health = rrb.Vertical(rrb.TimeSeriesView(name="link", contents=["+ link/**"]),
-                          rrb.TimeSeriesView(name="loop timing (µs)", contents=["+ loop/**", "+ telemetry/**"]),
+    disturbance = rrb.Vertical(rrb.TimeSeriesView(name="disturbance force (N, world)",
+                                                  contents=[f"+ disturbance/{n}" for n in FORCES]),
+                               rrb.TimeSeriesView(name="disturbance torque (N·m, body)",
+                                                  contents=[f"+ disturbance/{n}" for n in TORQUES]),
+                               name="Disturbance")  # fmt: skip
+    health = rrb.Vertical(rrb.TimeSeriesView(name="link (messages/s, counts)", contents=["+ link/**"]),
+                          rrb.TimeSeriesView(name="loop timing (µs) and losses",
+                                             contents=["+ loop/**", "+ telemetry/**"]),
                           name="Link & loop")  # fmt: skip
     return rrb.Blueprint(
-        rrb.Tabs(rrb.Horizontal(positions, attitudes, name="Tracking"), inputs, path, sliding, estimation, health),
+        rrb.Tabs(rrb.Horizontal(positions, attitudes, name="Tracking"), inputs, path, sliding, disturbance, health),
         rrb.TimePanel(state="collapsed"),
     )
 
@@ -134,9 +164,28 @@ def _columns(rec, entity: str, t, values) -> None:
                      columns=rr.Scalars.columns(scalars=values))  # fmt: skip
 
 
-def _send_block(rec, kind: int, a: np.ndarray) -> None:
+def decimate(kind: int, a: np.ndarray, hz: float = DASHBOARD_HZ) -> np.ndarray:
+    """A block's rows at most ``hz`` (the first row of each 1/hz bin of ``t``), the loop's cycle
+    and latency as the worst of each bin (a spike is what the timing plot is for)."""
+    if kind not in (1, 2) or len(a) < 2:
+        return a
+    bins = np.floor(a[:, 0] * hz + 1e-9)
+    starts = np.flatnonzero(np.concatenate(([True], bins[1:] != bins[:-1])))
+    if len(starts) == len(a):
+        return a
+    out = a[starts].copy()
+    if kind == 1:
+        for name in ("cycle_us", "latency_us"):
+            i = CYCLE.index(name)
+            out[:, i] = np.fmax.reduceat(a[:, i], starts)
+    return out
+
+
+def _send_block(rec, kind: int, a: np.ndarray, full_rate: bool = True) -> None:
     import rerun as rr
 
+    if not full_rate:
+        a = decimate(kind, a)
     names = KINDS[kind]
     col = {n: a[:, i] for i, n in enumerate(names)}
     t = col["t"]
@@ -156,12 +205,13 @@ def _send_block(rec, kind: int, a: np.ndarray) -> None:
             _columns(rec, f"error/{a_}", t, col[f"error_{a_}"])
         _columns(rec, "loop/cycle_us", t, col["cycle_us"])
         _columns(rec, "loop/latency_us", t, col["latency_us"])
-        # 3D, every 10th step: the pose, and the estimated and reference paths as points over
+        # 3D, every 10th row: the pose, and the estimated and reference paths as points over
         # time (the 3D view shows all of them up to the time cursor): columnar, so the cost per
         # block stays constant however long the flight.
-        est = np.stack([col["est_x"], col["est_y"], col["est_z"]], 1)[::10]
-        ref = np.stack([col["ref_x"], col["ref_y"], col["ref_z"]], 1)[::10]
-        tt = rr.TimeColumn("sim_time", duration=t[::10])
+        k = 10 if full_rate else 3
+        est = np.stack([col["est_x"], col["est_y"], col["est_z"]], 1)[::k]
+        ref = np.stack([col["ref_x"], col["ref_y"], col["ref_z"]], 1)[::k]
+        tt = rr.TimeColumn("sim_time", duration=t[::k])
         rec.send_columns("world/vehicle", indexes=[tt], columns=rr.Transform3D.columns(translation=est))
         rec.send_columns("world/path", indexes=[tt], columns=rr.Points3D.columns(positions=est))
         rec.send_columns("world/reference_path", indexes=[tt], columns=rr.Points3D.columns(positions=ref))
@@ -209,6 +259,8 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
     rec.set_sinks(*sinks, default_blueprint=bp)
     rec.send_recording_name(cfg.name)
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+    for entity, colour, label in series_styles():
+        rec.log(entity, rr.SeriesLines(colors=[colour], names=[label]), static=True)
     rec.log("world/vehicle/body", rr.Boxes3D(half_sizes=[[0.25, 0.25, 0.04]], colors=[[200, 200, 200]]), static=True)
     rec.log("world/path", rr.Points3D.from_fields(colors=[[40, 140, 255]], radii=[0.004]), static=True)
     rec.log("world/reference_path", rr.Points3D.from_fields(colors=[[255, 120, 0]], radii=[0.004]), static=True)
@@ -227,7 +279,7 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
         if kind == 4:
             _send_named(rec, data)
         else:
-            _send_block(rec, kind, np.frombuffer(data, dtype=np.float64).reshape(rows, cols))
+            _send_block(rec, kind, np.frombuffer(data, dtype=np.float64).reshape(rows, cols), cfg.full_rate)
         now = time.monotonic()
         if now - last_flush >= WRITER_FLUSH_S:
             rec.flush(timeout_sec=1.0)  # to the file/viewer now: what a SIGKILL of the group would lose

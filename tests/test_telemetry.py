@@ -30,7 +30,7 @@ def _at(series, t):
 def test_rrd_holds_the_flight_and_telemetry_changes_nothing(tmp_path):
     sc = load_scenario("hover", duration_s=4.0)
     rrd = tmp_path / "f.rrd"
-    tel = Telemetry(TelemetryConfig(rrd=str(rrd)))
+    tel = Telemetry(TelemetryConfig(rrd=str(rrd), full_rate=True))  # every step (--rrd-full)
     with_tel = run_flight(sc, "ftfosmc", estimator="eskf", telemetry=tel)
     tel.close()
     without = run_flight(load_scenario("hover", duration_s=4.0), "ftfosmc", estimator="eskf")
@@ -58,7 +58,7 @@ def test_rrd_holds_the_flight_and_telemetry_changes_nothing(tmp_path):
 
 def test_a_stalled_writer_never_blocks_the_loop_and_drops_are_counted(tmp_path, monkeypatch):
     monkeypatch.setattr(telemetry_mod, "BACKLOG_LIMIT_BYTES", 1 << 20)
-    tel = Telemetry(TelemetryConfig(rrd=str(tmp_path / "s.rrd"), batch=100))
+    tel = Telemetry(TelemetryConfig(rrd=str(tmp_path / "s.rrd"), batch=100, full_rate=True))
     time.sleep(2.0)  # let the writer start, then freeze it
     os.kill(tel._proc.pid, signal.SIGSTOP)
     pushed = 40_000
@@ -118,6 +118,52 @@ def test_tlog_holds_every_message_in_order_with_timestamps(sitl_flight):
         out = subprocess.run([sys.executable, exe, "--types", "HEARTBEAT", str(d / "f.tlog")], capture_output=True,
                              text=True, timeout=120).stdout  # fmt: skip
         assert out.count("HEARTBEAT") == ours["HEARTBEAT"] + theirs["HEARTBEAT"]
+
+
+def test_the_recording_is_decimated_to_the_dashboards_rate_keeping_the_worst_cycle():
+    """By default a block's rows are thinned to 250 Hz (the first row of each 4 ms), the loop's cycle
+    and latency kept as each bin's worst; a 250 Hz loop's rows all stay."""
+    from hil.telemetry import decimate
+
+    t = np.arange(2000) * 1e-3 + 1.0  # 1 kHz
+    a = np.zeros((len(t), len(CYCLE)))
+    a[:, 0] = t
+    a[:, CYCLE.index("ref_x")] = t * 2.0
+    a[:, CYCLE.index("cycle_us")] = 50.0
+    a[777, CYCLE.index("cycle_us")] = 900.0  # one late cycle, not on a bin's first row
+    d = decimate(1, a)
+    assert len(d) == 500 and np.allclose(np.diff(d[:, 0]), 0.004)
+    assert np.array_equal(d[:, CYCLE.index("ref_x")], a[::4, CYCLE.index("ref_x")])
+    assert d[:, CYCLE.index("cycle_us")].max() == 900.0 and np.sum(d[:, CYCLE.index("cycle_us")] == 900.0) == 1
+    slow = a[::4]
+    assert np.array_equal(decimate(1, slow), slow)
+
+
+def test_every_dashboard_view_shows_data_and_the_recording_stays_small(sitl_flight):
+    """Each view of the blueprint selects at least one entity the SITL recording holds (a view whose
+    filter matches nothing is an empty panel), and the default recording is under 10 MB a minute."""
+    from hil.telemetry import blueprint
+
+    d, m, _ = sitl_flight
+    entities = set(rrd_series(d / "f.rrd")) | {"world/path", "world/reference_path", "world/vehicle"}
+    views = []
+
+    def walk(node):
+        if type(node).__name__.endswith("View"):  # a view: its filter, or everything under its origin
+            contents = list(node.contents) if node.contents else [f"+ {str(node.origin).strip('/')}/**"]
+            views.append((node.name, contents))
+            return
+        for child in node.contents:
+            walk(child)
+
+    walk(blueprint().root_container)
+    assert len(views) >= 14
+    for name, contents in views:
+        pats = [c[2:] for c in contents if c.startswith("+ ")]
+        hit = [e for e in entities for p in pats if (e == p or (p.endswith("/**") and e.startswith(p[:-3] + "/")))]
+        assert hit, f"view {name!r} ({contents}) matches nothing in the recording"
+    flown_s = m["plant_report"]["sim_time_s"] if "plant_report" in m else 12.0 + 10.0
+    assert (d / "f.rrd").stat().st_size / flown_s * 60.0 < 10e6
 
 
 def test_replay_rebuilds_the_live_recording(sitl_flight):
