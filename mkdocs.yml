@@ -19,6 +19,7 @@ nav:
       - Software in the loop: sitl.md
       - Telemetry, logs and replay: telemetry.md
       - Configuration reference: configuration.md
+      - Python API: api.md
   - How it works:
       - The paper's equations: paper.md
       - The plant: plant.md

@@ -235,7 +235,8 @@ class CascadeController:
 
     @property
     def fractional_channels(self) -> int:
-        return self.position_law.fractional_channels + self.attitude_law.fractional_channels
+        laws = (self.position_law, self.attitude_law)
+        return sum(getattr(law, "fractional_channels", 0) for law in laws)
 
     @property
     def disturbance_estimate_m_s2(self) -> tuple[float, float]:

@@ -156,10 +156,29 @@ def _floats(x) -> list:
     return x.tolist() if isinstance(x, np.ndarray) else list(x)
 
 
-class _Law:
-    """What every law shares: its fractional memory (if any) and the saturation hook."""
+class Law:
+    """A control law for three axes at once — the position loop's x, y, z or the attitude loop's
+    φ, θ, ψ — and the protocol a law of your own follows (subclass this, ``ftfosmc.Law``).
+
+    ``step(e, de, qdd_ref, f_known, b, u_min, u_max, d_hat=0.0, dde=None)`` is called once a
+    control period with per-axis sequences of three: the error ``e = q − q_ref`` and its rate
+    ``de`` (m, m/s or rad, rad/s), the reference's acceleration ``qdd_ref``, the model's known
+    dynamics ``f_known`` and input gain ``b`` of ``q̈ = f_known + b u + D``, the output's limits,
+    an estimate of D (0 unless the disturbance observer is on) and, when measured, ``ë``. It
+    returns a :class:`LawOutput`: ``u`` within the limits (Γx, Γy, Γz in m/s² for the position
+    loop; Γ2, Γ3, Γ4 in N·m for the attitude loop), a per-axis ``sliding`` value for the logs
+    (any scalar of your law; zeros if none) and which axes saturated. ``reset()`` clears the
+    law's memory (on the ground, before take-off, after an upset); ``mark_saturated(high, low)``
+    says a later stage clipped the output (for conditional integration). The period is the
+    ``dt_s`` a law is built with."""
 
     bank: FractionalIntegralBank | None = None
+
+    def reset(self) -> None:
+        """Forget the past (the laws wait in reset on the ground)."""
+
+    def step(self, e, de, qdd_ref, f_known, b, u_min, u_max, d_hat=0.0, dde=None) -> LawOutput:
+        raise NotImplementedError
 
     @property
     def fractional_channels(self) -> int:
@@ -169,7 +188,7 @@ class _Law:
         """A stage downstream clipped this step's output (high: above, low: below)."""
 
 
-class FtfosmcLaw(_Law):
+class FtfosmcLaw(Law):
     """FTFOSMC on ``axes`` axes. The per-axis arithmetic is plain floats (numpy costs ~1 µs
     per operation on three-element vectors, more than the arithmetic); the fractional
     memories are one numpy bank."""
@@ -264,7 +283,7 @@ class FtfosmcLaw(_Law):
         return LawOutput(us, sigmas, [h or l_ for h, l_ in zip(new_hi, new_lo)])
 
 
-class FosmcLaw(_Law):
+class FosmcLaw(Law):
     name = "fosmc"
 
     def __init__(self, axes: int, dt_s: float, gains: FosmcGains | None = None, horizon_s: float = 3600.0,
@@ -301,7 +320,7 @@ class FosmcLaw(_Law):
         return LawOutput(u_sat.tolist(), s.tolist(), ((u > u_max) | (u < u_min)).tolist())
 
 
-class BsmcLaw(_Law):
+class BsmcLaw(Law):
     name = "bsmc"
 
     def __init__(self, axes: int, dt_s: float, gains: BsmcGains | None = None, horizon_s: float = 3600.0,

@@ -268,6 +268,19 @@ def make_director(scenario: FlightScenario, controller: CascadeController, confi
                           controller.dt_s, 4.0 * m.thrust_max_n)  # fmt: skip
 
 
+def install_laws(controller: CascadeController, position_law=None, attitude_law=None) -> None:
+    """Put laws of your own into a (Python) cascade, each checked to follow the Law protocol."""
+    if controller.kernel != "python":
+        raise ConfigError("laws: a law of your own flies the Python cascade (kernel = \"python\")")
+    for name, law in (("position_law", position_law), ("attitude_law", attitude_law)):
+        if law is None:
+            continue
+        missing = [m for m in ("step", "reset", "mark_saturated") if not callable(getattr(law, m, None))]
+        if missing:
+            raise ConfigError(f"{name}: {type(law).__name__} has no {', '.join(missing)} (see controller.laws.Law)")
+        setattr(controller, name, law)
+
+
 def bandwidth_report(controller: CascadeController) -> dict:
     return {"position_scale": controller.position_scale, "attitude_speedup": controller.attitude_speedup,
             "disturbance_observer_hz": controller.disturbance_observer_hz,
@@ -306,7 +319,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
                noise: bool | None = None, wire: bool = False, telemetry=None, gains: str | None = None,
                controller_config: ControllerConfig | None = None, controller_vehicle=None,
                extra_s: float = 40.0, kernel: str | None = None,
-               progress: str | None = None) -> FlightResult:  # fmt: skip
+               progress: str | None = None, laws: tuple | None = None) -> FlightResult:  # fmt: skip
     """Fly the scenario through every flight phase (:mod:`controller.phases`): wait for the
     estimate, arm, spool up, take off, the mission (``duration_s`` of the reference), land.
     The metrics and the verdict are over the mission, on its clock; ``full_record`` has it all.
@@ -322,7 +335,9 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
 
     ``telemetry``: a :class:`hil.telemetry.Telemetry` that gets each step's cycle and truth
     rows (it only stores them: the flight is the same with or without it). ``progress``: a label
-    for a status line on the terminal (:mod:`hil.progress`, drawn off the loop)."""
+    for a status line on the terminal (:mod:`hil.progress`, drawn off the loop). ``laws``: your own
+    (position law, attitude law) in place of the configured ones (:class:`controller.laws.Law`;
+    None keeps that loop's), flown by the Python cascade."""
     if estimator not in ESTIMATORS:
         raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of {', '.join(ESTIMATORS)}")
     loop_delay = 2.0 / scenario.plant.rate_hz if scenario.plant.timing == "px4" else 0.0
@@ -331,7 +346,11 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     if kernel is not None:
         scenario.plant.kernel = kernel
     plant = scenario.plant.build_plant()
+    if laws is not None:
+        cfg = replace(cfg, kernel="python")  # a law of your own runs in the Python cascade
     controller = make_controller(scenario, config=cfg, vehicle=controller_vehicle)
+    if laws is not None:
+        install_laws(controller, *laws)
     director = make_director(scenario, controller, cfg)
     rate = scenario.plant.rate_hz
     n = int(round((scenario.duration_s + extra_s) * rate))
