@@ -186,7 +186,11 @@ def _simulate(args: argparse.Namespace) -> int:
         m["telemetry"] = tel.report()
     print(print_table(m))
     write_json(out, m)
-    print("wrote", out, *([cfg.rrd] if cfg.rrd else []))
+    from hil.reports import write_figures
+
+    figures = [] if args.no_figures else write_figures([result], out.parent,
+                                                        f"{out.stem}-{scenario.name}" if args.json else scenario.name)
+    print("wrote", out, *([cfg.rrd] if cfg.rrd else []), *figures)
     _hold_viewer(tel)
     return _verdict_status(m)
 
@@ -201,15 +205,26 @@ def _verdict_status(m: dict) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from hil.reports import format_table, write_figures, write_json
-    from hil.runner import load_scenario, run_flight
-
+    """The three laws on one scenario (``--paper``: the paper's scenarios 1 and 2, each in its own
+    subfolder of the one run), a table, the metrics and the figures per scenario."""
     out = _outputs(args, "compare").parent
     out.mkdir(parents=True, exist_ok=True)
-    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
-    laws = ("ftfosmc", "fosmc", "bsmc")
+    if not args.paper:
+        return _compare_one(args, args.scenario, out)
+    status = 0
+    for name in ("paper-1", "paper-2"):
+        (out / name).mkdir(exist_ok=True)
+        status = max(status, _compare_one(args, name, out / name))
+    return status
+
+
+def _compare_one(args: argparse.Namespace, scenario_name: str, out: Path) -> int:
+    from hil.reports import format_table, write_figures, write_json
+    from hil.runner import load_scenario, run_flight
     from hil.telemetry import Telemetry
 
+    scenario = load_scenario(scenario_name, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
+    laws = ("ftfosmc", "fosmc", "bsmc")
     results = []
     for law in laws:
         cfg = _telemetry_config(args, out / f"{law}.json", f"compare {scenario.name} {law}")
@@ -231,7 +246,7 @@ def _compare(args: argparse.Namespace) -> int:
     print("wrote", out / "metrics.json", out / "table.md", *figures)
     failed = [f"{m['controller']}: {'; '.join(m['verdict']['reasons'])}" for m in metrics if not m["flight_ok"]]
     for f in failed:
-        print(f"ftfosmc: flight failed: {f}", file=sys.stderr)
+        print(f"ftfosmc: flight failed: {scenario.name} {f}", file=sys.stderr)
     return 1 if failed else 0
 
 
@@ -296,7 +311,8 @@ def _outputs(args, command: str) -> Path:
         return Path(args.out) / "metrics.json"
     folder = getattr(args, "run_folder", None)
     if folder is None:
-        folder = args.run_folder = _run_folder(command, Path(str(args.scenario)).stem)
+        stem = "paper" if getattr(args, "paper", False) else Path(str(args.scenario)).stem
+        folder = args.run_folder = _run_folder(command, stem)
     return folder / "metrics.json"
 
 
@@ -580,12 +596,15 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
     sim.add_argument("--json", help="the metrics file (default: metrics.json in the run's folder)")
     sim.add_argument("--out", help="the run's folder (default runs/simulate-<scenario>-<UTC time>/)")
+    sim.add_argument("--no-figures", action="store_true", help="do not draw the flight's figures (PNG)")
     _telemetry_args(sim)
     sim.set_defaults(func=_simulate)
 
     cmp_ = sub.add_parser("compare", help="fly FTFOSMC, FOSMC and BSMC; write metrics, a table and figures")
     flight_args(cmp_, estimator="truth")
     cmp_.add_argument("--out", help="output folder (default runs/compare-<scenario>-<UTC time>/)")
+    cmp_.add_argument("--paper", action="store_true",
+                      help="the paper's scenarios 1 and 2 in one run (paper-1/ and paper-2/ in its folder)")
     _telemetry_args(cmp_)
     cmp_.set_defaults(func=_compare)
 

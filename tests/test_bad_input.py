@@ -196,14 +196,14 @@ def test_unknown_model_is_refused():
 
 @pytest.mark.parametrize("argv, names", [
     (["sitl", "--rate", "0"], "--rate"), (["sitl", "--rate", "-250"], "--rate"), (["sitl", "--rate", "nan"], "--rate"),
-    (["sitl", "--r", "5"], "--r"), (["simulate", "--duration", "0"], "--duration"),
+    (["sitl", "--r", "5"], "--r"), (["simulate", "--no-figures", "--duration", "0"], "--duration"),
     (["plant", "--wait", "-1"], "--wait"), (["fly", "--connect", "bogus://x"], "--connect"),
     (["fly", "--connect", "udpout:127.0.0.1:99999"], "--connect"), (["plant", "--listen", "udpin:"], "--listen"),
     (["fly", "--connect", "tcp:127.0.0.1:1", "--scenario", "hover", "--no-rrd", "--json", "{tmp}/m.json"], "refused"),
     (["fly", "--connect", "/dev/ttyNOPE", "--scenario", "hover", "--no-rrd", "--json", "{tmp}/m.json"], "ttyNOPE"),
-    (["simulate", "--scenario", "hover", "--json", "/proc/nope/m.json"], "--json"),
+    (["simulate", "--no-figures", "--scenario", "hover", "--json", "/proc/nope/m.json"], "--json"),
     (["plant", "--listen", "udpin:127.0.0.1:14999", "--report", "/proc/nope/p.json"], "--report"),
-    (["compare", "--out", "/proc/nope"], "--out"), (["simulate", "--json", "{tmp}"], "--json"),
+    (["compare", "--out", "/proc/nope"], "--out"), (["simulate", "--no-figures", "--json", "{tmp}"], "--json"),
     (["replay", "{tmp}/missing.tlog"], "missing.tlog"), (["replay", "{tmp}/x.toml"], "no MAVLink frames"),
     (["fly", "--connect", "udpout:127.0.0.1:14999", "--key", "{tmp}/nokey", "--no-rrd", "--json", "{tmp}/m.json"],
      "--key"),
@@ -235,7 +235,7 @@ def test_viewer_without_a_display_is_one_line_and_exit_2_before_it_flies(tmp_pat
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     monkeypatch.setenv("FTFOSMC_RUNS_DIR", str(tmp_path / "runs"))
-    assert cli(["simulate", "--scenario", "hover", "--viewer"]) == 2
+    assert cli(["simulate", "--no-figures", "--scenario", "hover", "--viewer"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("ftfosmc: --viewer: no display here") and "--serve" in err[0]
     assert not (tmp_path / "runs").exists()  # nothing made, nothing flown

@@ -286,8 +286,8 @@ def test_the_kernel_flag_selects_the_reference_for_the_controller_and_the_plant(
     out = {}
     for kernel in ("python", "numba"):
         path = tmp_path / f"{kernel}.json"
-        assert cli(["simulate", "--scenario", "hover", "--duration", "6", "--estimator", "truth", "--kernel", kernel,
-                    "--json", str(path), "--no-rrd"]) == 0  # fmt: skip
+        assert cli(["simulate", "--no-figures", "--scenario", "hover", "--duration", "6", "--estimator", "truth",
+                    "--kernel", kernel, "--json", str(path), "--no-rrd"]) == 0  # fmt: skip
         out[kernel] = json.loads(path.read_text())
     assert out["python"]["controller_config"]["kernel"] == "python"
     assert out["numba"]["controller_config"]["kernel"] == "numba"

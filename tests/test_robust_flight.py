@@ -281,14 +281,14 @@ def test_a_gps_that_fails_in_flight_is_a_failure_that_lands():
 def test_simulate_exits_non_zero_with_the_reason(tmp_path, capsys):
     gains = tmp_path / "g.toml"
     gains.write_text('bandwidth = "fixed"\n')
-    args = ["simulate", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
+    args = ["simulate", "--no-figures", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
             "--vehicle", str(tmp_path / "v.toml"), "--gains", str(gains), "--json", str(tmp_path / "m.json"),
             "--no-rrd"]  # fmt: skip
     (tmp_path / "v.toml").write_text((VEHICLE_DIR / "paper.toml").read_text()
                                      .replace("time_constant_s = 0.0", "time_constant_s = 0.02"))  # fmt: skip
     assert cli(args) == 1
     assert "flight failed" in capsys.readouterr().err
-    args = ["simulate", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
+    args = ["simulate", "--no-figures", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
             "--json", str(tmp_path / "ok.json"), "--no-rrd"]  # fmt: skip
     assert cli(args) == 0
 

@@ -11,7 +11,7 @@ from hil.cli import main as cli
 
 def test_two_runs_of_a_command_never_share_a_folder_and_latest_names_the_last(tmp_path, monkeypatch):
     monkeypatch.setenv("FTFOSMC_RUNS_DIR", str(tmp_path / "runs"))
-    argv = ["simulate", "--scenario", "hover", "--duration", "3", "--estimator", "truth", "--no-rrd"]
+    argv = ["simulate", "--no-figures", "--scenario", "hover", "--duration", "3", "--estimator", "truth", "--no-rrd"]
     assert cli(argv) == 0
     assert cli(argv + ["--r", "0.34"]) == 0
     runs = sorted(p for p in (tmp_path / "runs").iterdir() if not p.is_symlink())
@@ -64,8 +64,9 @@ def test_the_readmes_tour_runs_from_an_empty_folder_and_writes_what_it_names(tmp
             continue
         assert cli(argv[1:] + ["--duration", "4"]) == 0, argv
         latest = tmp_path / "runs" / "latest"
-        names = {"sitl": ("metrics.json", "metrics.tlog", "metrics.rrd"), "compare": ("table.md", "metrics.json"),
-                 "simulate": ("metrics.json", "metrics.rrd")}[argv[1]]  # fmt: skip
+        names = {"sitl": ("metrics.json", "metrics.tlog", "metrics.rrd"),
+                 "compare": ("table.md", "metrics.json", "paper-2-positions.png"),
+                 "simulate": ("metrics.json", "metrics.rrd", "fan-gust-positions.png")}[argv[1]]  # fmt: skip
         folder = max((p for p in (tmp_path / "runs").iterdir() if p.name.startswith(argv[1])), key=lambda p: p.name)
         assert all((folder / n).is_file() for n in names), (argv, sorted(q.name for q in folder.iterdir()))
         if latest.is_symlink():
