@@ -172,7 +172,7 @@ def _simulate(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
     out = _outputs(args, "simulate")
-    cfg = _telemetry_config(args, out, f"simulate {scenario.name} {args.controller or 'ftfosmc'}")
+    cfg = _telemetry_config(args, out, f"simulate {scenario.name} {args.controller or 'ftfosmc'}", scenario)
     tel = Telemetry(cfg) if cfg.enabled else None
     try:
         result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
@@ -227,7 +227,7 @@ def _compare_one(args: argparse.Namespace, scenario_name: str, out: Path) -> int
     laws = ("ftfosmc", "fosmc", "bsmc")
     results = []
     for law in laws:
-        cfg = _telemetry_config(args, out / f"{law}.json", f"compare {scenario.name} {law}")
+        cfg = _telemetry_config(args, out / f"{law}.json", f"compare {scenario.name} {law}", scenario)
         tel = Telemetry(cfg) if cfg.enabled else None
         try:
             results.append(run_flight(scenario, law, r=args.r if law == "ftfosmc" else None,
@@ -316,14 +316,19 @@ def _outputs(args, command: str) -> Path:
     return folder / "metrics.json"
 
 
-def _telemetry_config(args, metrics_path: Path, name: str):
+def _telemetry_config(args, metrics_path: Path, name: str, scenario=None):
     from hil.telemetry import TelemetryConfig
 
     rrd = None if args.no_rrd else (args.rrd or str(metrics_path.with_suffix(".rrd")))
     if rrd:
         Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+    frame = None
+    if scenario is not None:
+        from hil.telemetry import path_frame
+
+        frame = path_frame(scenario.build_reference(), scenario.duration_s)
     return TelemetryConfig(rrd=rrd, spawn=args.viewer, serve=args.serve, connect=args.viewer_connect, name=name,
-                           full_rate=args.rrd_full)  # fmt: skip
+                           full_rate=args.rrd_full, frame=frame)  # fmt: skip
 
 
 def _hold_viewer(tel) -> None:
@@ -466,7 +471,7 @@ def _fly(args: argparse.Namespace) -> int:
                                 rt_cpu=args.cpu, rt_lock_memory=args.mlock)  # fmt: skip
     write_replay_meta(tlog, args.scenario, scenario, companion.controller_config.law, args.mode, args.profile,
                       args.r, not args.lockstep)  # fmt: skip
-    cfg = _telemetry_config(args, out, f"fly {scenario.name}")
+    cfg = _telemetry_config(args, out, f"fly {scenario.name}", scenario)
     tel = Telemetry(cfg) if cfg.enabled else None
     if tel:
         attach(companion, tel)
@@ -509,7 +514,7 @@ def _sitl(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     from hil.telemetry import Telemetry
 
-    cfg = _telemetry_config(args, out, f"sitl {scenario.name} {args.mode}")
+    cfg = _telemetry_config(args, out, f"sitl {scenario.name} {args.mode}", scenario)
     tel = Telemetry(cfg) if cfg.enabled else None
     tlog = args.tlog or str(out.with_suffix(".tlog"))
     metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,

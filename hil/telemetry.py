@@ -90,6 +90,9 @@ class TelemetryConfig:
     # The recording's series at most DASHBOARD_HZ (every k-th step of a faster loop: what the
     # dashboard's plots can show; a 60 s flight at 1 kHz stays under 10 MB); True: every step.
     full_rate: bool = False
+    # Where the 3D view looks: the centre (m, world) and size (m) of the mission's reference path
+    # (None: a view of the paper's square).
+    frame: tuple | None = None
 
     @property
     def enabled(self) -> bool:
@@ -120,7 +123,15 @@ def series_styles() -> list[tuple[str, tuple, str]]:
     return out
 
 
-def blueprint():
+def path_frame(reference, duration_s: float) -> tuple:
+    """The centre and size (m) of a reference's path over ``duration_s``: what the 3D view frames."""
+    pts = np.array([reference.sample(t).position_m for t in np.linspace(0.0, duration_s, 200)])
+    lo, hi = pts.min(axis=0), np.maximum(pts.max(axis=0), [0.0, 0.0, 0.0])
+    lo = np.minimum(lo, 0.0)  # the take-off point (the origin) in view too
+    return tuple(((lo + hi) / 2).tolist()), float(max(np.max(hi - lo), 0.5))
+
+
+def blueprint(frame: tuple | None = None):
     """The layout: the paper's figures first, then what a person checks next."""
     import rerun.blueprint as rrb
 
@@ -137,7 +148,11 @@ def blueprint():
     )
     whole_flight = rrb.VisibleTimeRange("sim_time", start=rrb.TimeRangeBoundary.infinite(),
                                         end=rrb.TimeRangeBoundary.cursor_relative())  # fmt: skip
-    path = rrb.Spatial3DView(name="3D path (Fig. 9)", origin="world", time_ranges=[whole_flight])
+    centre, size = frame or ((0.3, 0.3, 0.3), 0.6)
+    cx, cy, cz = centre
+    eye = rrb.EyeControls3D(kind=rrb.Eye3DKind.Orbital, look_target=[cx, cy, cz], eye_up=[0.0, 0.0, 1.0],
+                            position=[cx + 1.6 * size, cy - 1.6 * size, cz + 1.2 * size])  # fmt: skip
+    path = rrb.Spatial3DView(name="3D path (Fig. 9)", origin="world", time_ranges=[whole_flight], eye_controls=eye)
     sliding = rrb.Vertical(rrb.TimeSeriesView(name="sliding variables σ", contents=["+ sliding/**"]),
                            rrb.TimeSeriesView(name="tracking errors (m, rad)", contents=["+ error/**"]),
                            name="Sliding & errors")  # fmt: skip
@@ -246,7 +261,7 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
         os.nice(5)  # the control loop (and, in SITL, the plant) come first when cores are short
 
     rec = rr.RecordingStream("ftfosmc")
-    bp = blueprint()
+    bp = blueprint(cfg.frame)
     sinks = []
     if cfg.rrd:
         sinks.append(rr.FileSink(cfg.rrd))
