@@ -354,7 +354,7 @@ def _telemetry_args(p, connect_alias: bool = True) -> None:
     g.add_argument("--rrd", help="the recording file (default: beside the metrics)")
     g.add_argument("--no-rrd", action="store_true", help="do not save a recording")
     g.add_argument("--rrd-full", action="store_true",
-                   help="every step in the recording (default: at most 250 Hz, what the dashboard plots)")
+                   help="every step in the recording (default: at most 100 Hz, what the dashboard plots)")
 
 
 def _scenario_data(args) -> tuple[dict, Path]:

@@ -87,8 +87,8 @@ class TelemetryConfig:
     batch_s: float = 0.1
     serve_ports: tuple[int, int] = (9876, 9090)  # gRPC, web viewer
     spawn_port: int = 9876  # the native viewer's gRPC port (127.0.0.1)
-    # The recording's series at most DASHBOARD_HZ (every k-th step of a faster loop: what the
-    # dashboard's plots can show; a 60 s flight at 1 kHz stays under 10 MB); True: every step.
+    # The recording's series at most DASHBOARD_HZ (100 Hz: a plot 1000 pixels wide shows 17 points
+    # a second of a minute's flight; at 250 Hz a minute in-process was 12 MB, at 100 Hz 9), True: every step.
     full_rate: bool = False
     # Where the 3D view looks: the centre (m, world) and size (m) of the mission's reference path
     # (None: a view of the paper's square).
@@ -102,7 +102,7 @@ class TelemetryConfig:
 MOMENTS = ("moment_roll_nm", "moment_pitch_nm", "moment_yaw_nm")
 FORCES = ("force_x_n", "force_y_n", "force_z_n")
 TORQUES = ("torque_x_nm", "torque_y_nm", "torque_z_nm")
-DASHBOARD_HZ = 250.0
+DASHBOARD_HZ = 100.0
 #: Fixed series styles: the reference grey, the estimate blue, the truth orange; four rotors apart.
 SOURCE_COLOURS = {"reference": (150, 150, 150), "estimate": (31, 119, 180), "truth": (255, 127, 14)}
 ROTOR_COLOURS = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40))

@@ -121,22 +121,24 @@ def test_tlog_holds_every_message_in_order_with_timestamps(sitl_flight):
 
 
 def test_the_recording_is_decimated_to_the_dashboards_rate_keeping_the_worst_cycle():
-    """By default a block's rows are thinned to 250 Hz (the first row of each 4 ms), the loop's cycle
-    and latency kept as each bin's worst; a 250 Hz loop's rows all stay."""
-    from hil.telemetry import decimate
+    """By default a block's rows are thinned to 100 Hz (the first row of each 10 ms), the loop's cycle
+    and latency kept as each bin's worst; rows already at the rate all stay."""
+    from hil.telemetry import DASHBOARD_HZ, decimate
 
+    assert DASHBOARD_HZ == 100.0
     t = np.arange(2000) * 1e-3 + 1.0  # 1 kHz
     a = np.zeros((len(t), len(CYCLE)))
     a[:, 0] = t
     a[:, CYCLE.index("ref_x")] = t * 2.0
     a[:, CYCLE.index("cycle_us")] = 50.0
     a[777, CYCLE.index("cycle_us")] = 900.0  # one late cycle, not on a bin's first row
-    d = decimate(1, a)
+    assert len(decimate(1, a)) == 200
+    d = decimate(1, a, hz=250.0)
     assert len(d) == 500 and np.allclose(np.diff(d[:, 0]), 0.004)
     assert np.array_equal(d[:, CYCLE.index("ref_x")], a[::4, CYCLE.index("ref_x")])
     assert d[:, CYCLE.index("cycle_us")].max() == 900.0 and np.sum(d[:, CYCLE.index("cycle_us")] == 900.0) == 1
     slow = a[::4]
-    assert np.array_equal(decimate(1, slow), slow)
+    assert np.array_equal(decimate(1, slow, hz=250.0), slow)
 
 
 def test_every_dashboard_view_shows_data_and_the_recording_stays_small(sitl_flight):
