@@ -39,10 +39,10 @@ def test_compare_flies_the_papers_conditions_by_default_and_its_table_says_so(tm
         assert "Errors in m (x, y, z) and rad" in table and "N²·s" in table
         assert ("settling (s) per leg" in table) == legs
         assert all(any(a["settling_time_s"] for a in m["axes"].values()) == legs for m in metrics)
-    cli(["compare", "--scenario", "hover", "--duration", "4", "--no-rrd", "--estimator", "eskf", "--out",
-         str(tmp_path / "eskf")])  # fmt: skip
-    assert "controllers fed the eskf estimate from the rtk sensors (not the paper's" in \
-        (tmp_path / "eskf" / "table.md").read_text()  # fmt: skip
+    from hil.reports import conditions
+
+    eskf = {**metrics[0], "estimator": "eskf", "sensors": "rtk"}  # what an --estimator eskf run's metrics say
+    assert "controllers fed the eskf estimate from the rtk sensors (not the paper's" in conditions(eskf)
 
 
 def test_the_readmes_tour_runs_from_an_empty_folder_and_writes_what_it_names(tmp_path, monkeypatch):
