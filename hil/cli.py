@@ -133,10 +133,18 @@ def _warmup(args: argparse.Namespace) -> int:
     t2 = time.perf_counter()
     eskf.warmup()
     t3 = time.perf_counter()
+    from sim.plant import Plant
+    from sim.sensors import SensorSuite, load_sensor_profile
+
+    vehicle = load_vehicle("paper")
+    Plant(vehicle, model="rigid-body")  # each compiles (or loads) its kernels when it is built
+    SensorSuite(load_sensor_profile("rtk"), vehicle.gravity_m_s2)
+    t4 = time.perf_counter()
     where = os.environ.get("NUMBA_CACHE_DIR") or "beside the modules (__pycache__)"
     print(f"fractional bank kernels: {t1 - t0:.2f} s ({', '.join(spent) or 'already loaded'})")
     print(f"FTFOSMC cascade kernel: {t2 - t1:.2f} s")
     print(f"ESKF kernels: {t3 - t2:.2f} s")
+    print(f"plant and IMU kernels: {t4 - t3:.2f} s")
     print(f"numba cache: {where}")
     return 0
 
