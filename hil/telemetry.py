@@ -120,6 +120,21 @@ def series_styles() -> list[tuple[str, tuple, str]]:
     out.append(("inputs/thrust_n", SOURCE_COLOURS["estimate"], "Γ1 thrust (N)"))
     for m, colour, axis in zip(MOMENTS, ROTOR_COLOURS, ("roll", "pitch", "yaw")):
         out.append((f"inputs/{m}", colour, f"Γ {axis} moment (N·m)"))
+    six = ROTOR_COLOURS[:3] * 2
+    for a, colour in zip(SIX, six):
+        unit = "m" if a in AXES else "rad"
+        out.append((f"error/{a}", colour, f"{a} error ({unit})"))
+        out.append((f"sliding/{a}", colour, f"σ {a}"))
+    for n, colour in zip(FORCES + TORQUES, six):
+        out.append((f"disturbance/{n}", colour, f"{n[:-3] if n.endswith('_nm') else n[:-2]} "
+                                                f"({'N·m' if n.endswith('_nm') else 'N'})"))  # fmt: skip
+    out += [("loop/cycle_us", ROTOR_COLOURS[0], "cycle (µs)"), ("loop/latency_us", ROTOR_COLOURS[1], "latency (µs)"),
+            ("loop/deadline_misses", ROTOR_COLOURS[3], "deadline misses (count)"),
+            ("telemetry/dropped_rows", ROTOR_COLOURS[2], "dropped telemetry rows (count)"),
+            ("link/received_per_s", ROTOR_COLOURS[0], "received (messages/s)"),
+            ("link/sent_per_s", ROTOR_COLOURS[1], "sent (messages/s)")]
+    for n, colour in zip(HEALTH[3:8], ROTOR_COLOURS + ROTOR_COLOURS[:1]):
+        out.append((f"link/{n}", colour, f"{n} (count)"))
     return out
 
 

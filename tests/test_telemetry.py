@@ -164,6 +164,13 @@ def test_every_dashboard_view_shows_data_and_the_recording_stays_small(sitl_flig
         pats = [c[2:] for c in contents if c.startswith("+ ")]
         hit = [e for e in entities for p in pats if (e == p or (p.endswith("/**") and e.startswith(p[:-3] + "/")))]
         assert hit, f"view {name!r} ({contents}) matches nothing in the recording"
+    from hil.telemetry import series_styles
+
+    styles = {e: name for e, _, name in series_styles()}
+    scalars = set(rrd_series(d / "f.rrd"))
+    unstyled = sorted(e for e in scalars if e not in styles)
+    assert not unstyled, f"series without a fixed colour and a legend name: {unstyled}"
+    assert all("(" in styles[e] or styles[e].startswith("σ") for e in scalars)  # a unit in every legend
     flown_s = m["plant_report"]["sim_time_s"] if "plant_report" in m else 12.0 + 10.0
     assert (d / "f.rrd").stat().st_size / flown_s * 60.0 < 10e6
 
