@@ -88,7 +88,7 @@ class TelemetryConfig:
     serve_ports: tuple[int, int] = (9876, 9090)  # gRPC, web viewer
     spawn_port: int = 9876  # the native viewer's gRPC port (127.0.0.1)
     # The recording's series at most DASHBOARD_HZ (100 Hz: a plot 1000 pixels wide shows 17 points
-    # a second of a minute's flight; at 250 Hz a minute in-process was 12 MB, at 100 Hz 9), True: every step.
+    # a second of a minute's flight; a minute in-process: 48 MB every step, 15 at 250 Hz, 9 at 100), True: every step.
     full_rate: bool = False
     # Where the 3D view looks: the centre (m, world) and size (m) of the mission's reference path
     # (None: a view of the paper's square).
