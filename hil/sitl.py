@@ -42,6 +42,7 @@ from hil.runner import (
     resolve_controller_config,
 )
 from hil.telemetry import Telemetry, TelemetryConfig, attach, truth_rows, write_truth
+from sim.board_server import read_journal
 from sim.config import ConfigError
 
 TRANSPORTS = ("udp", "tcp", "serial")
@@ -299,7 +300,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         wall = time.perf_counter() - start
         link.close()
         try:
-            proc.wait(timeout=60)
+            proc.wait(timeout=max(60.0, 0.05 * wall))  # a long flight's record takes the plant a while to write
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait()
@@ -307,10 +308,18 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    if not report_path.exists():
+    if report_path.exists():
+        plant_report = json.loads(report_path.read_text())
+        plant_rec = dict(np.load(report_path.with_suffix(".npz")))
+    elif report_path.with_suffix(".status.json").exists():
+        # The plant did not end on its own (killed after the wait): its journal has the flight up to
+        # its last 0.1 s, and the companion's report is kept — a failed flight that says why.
+        status, plant_rec = read_journal(report_path)
+        why = (proc.stderr.read() or "").strip().splitlines()[-1:] or [""]
+        plant_report = {**status, "outcome": f"no_report (status {proc.returncode}, last {status['outcome']})",
+                        "plant_commands": {}, "link": {}, "rtt_us": {}, "stderr": why[0]}  # fmt: skip
+    else:
         raise RuntimeError(f"plant wrote no report (status {proc.returncode}): {proc.stderr.read().strip()}")
-    plant_report = json.loads(report_path.read_text())
-    plant_rec = dict(np.load(report_path.with_suffix(".npz")))
     if not workdir:
         shutil.rmtree(tmp, ignore_errors=True)  # the plant's report and record are loaded: keep no copy
     if tel:
