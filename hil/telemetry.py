@@ -116,7 +116,7 @@ def series_styles() -> list[tuple[str, tuple, str]]:
         for src, colour in SOURCE_COLOURS.items():
             out.append((f"{base}/{src}", colour, f"{base.split('/')[1]} {src} ({unit})"))
     for i, colour in enumerate(ROTOR_COLOURS, 1):
-        out.append((f"inputs/rotor/{i}", colour, f"rotor {i}"))
+        out.append((f"inputs/rotor/{i}", colour, f"rotor {i} (rad/s; 0..1 linear)"))
     out.append(("inputs/thrust_n", SOURCE_COLOURS["estimate"], "Γ1 thrust (N)"))
     for m, colour, axis in zip(MOMENTS, ROTOR_COLOURS, ("roll", "pitch", "yaw")):
         out.append((f"inputs/{m}", colour, f"Γ {axis} moment (N·m)"))
@@ -194,28 +194,38 @@ def _columns(rec, entity: str, t, values) -> None:
                      columns=rr.Scalars.columns(scalars=values))  # fmt: skip
 
 
-def decimate(kind: int, a: np.ndarray, hz: float = DASHBOARD_HZ) -> np.ndarray:
+def decimate(kind: int, a: np.ndarray, hz: float = DASHBOARD_HZ, last: dict | None = None) -> np.ndarray:
     """A block's rows at most ``hz`` (the first row of each 1/hz bin of ``t``), the loop's cycle
-    and latency as the worst of each bin (a spike is what the timing plot is for)."""
-    if kind not in (1, 2) or len(a) < 2:
+    and latency as the worst of each bin (a spike is what the timing plot is for). ``last``: the
+    bin each kind's previous block ended in (updated), so that the rows kept do not depend on
+    where the blocks were cut (a replay cuts them elsewhere)."""
+    if kind not in (1, 2) or len(a) == 0:
         return a
     bins = np.floor(a[:, 0] * hz + 1e-9)
-    starts = np.flatnonzero(np.concatenate(([True], bins[1:] != bins[:-1])))
+    prev = np.concatenate(([(last or {}).get(kind, np.nan)], bins[:-1]))
+    starts = np.flatnonzero(bins != prev)
+    if last is not None:
+        last[kind] = float(bins[-1])
     if len(starts) == len(a):
         return a
+    if len(starts) == 0:
+        return a[:0]
     out = a[starts].copy()
     if kind == 1:
         for name in ("cycle_us", "latency_us"):
             i = CYCLE.index(name)
-            out[:, i] = np.fmax.reduceat(a[:, i], starts)
+            out[:, i] = np.fmax.reduceat(a[:, i], starts) if starts[0] == 0 else \
+                np.fmax.reduceat(a[starts[0]:, i], starts - starts[0])  # fmt: skip
     return out
 
 
-def _send_block(rec, kind: int, a: np.ndarray, full_rate: bool = True) -> None:
+def _send_block(rec, kind: int, a: np.ndarray, full_rate: bool = True, last: dict | None = None) -> None:
     import rerun as rr
 
     if not full_rate:
-        a = decimate(kind, a)
+        a = decimate(kind, a, last=last)
+        if len(a) == 0:
+            return
     names = KINDS[kind]
     col = {n: a[:, i] for i, n in enumerate(names)}
     t = col["t"]
@@ -297,6 +307,7 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
     f = os.fdopen(os.dup(conn.fileno()), "rb")
     conn.close()
     last_flush = time.monotonic()
+    last_bins: dict = {}  # the decimation's state across blocks
     while True:
         head = f.read(_HEADER.size)
         if len(head) < _HEADER.size:
@@ -309,7 +320,7 @@ def _writer_main(conn, cfg: TelemetryConfig) -> None:
         if kind == 4:
             _send_named(rec, data)
         else:
-            _send_block(rec, kind, np.frombuffer(data, dtype=np.float64).reshape(rows, cols), cfg.full_rate)
+            _send_block(rec, kind, np.frombuffer(data, dtype=np.float64).reshape(rows, cols), cfg.full_rate, last_bins)
         now = time.monotonic()
         if now - last_flush >= WRITER_FLUSH_S:
             rec.flush(timeout_sec=1.0)  # to the file/viewer now: what a SIGKILL of the group would lose

@@ -133,6 +133,9 @@ def test_the_recording_is_decimated_to_the_dashboards_rate_keeping_the_worst_cyc
     a[:, CYCLE.index("cycle_us")] = 50.0
     a[777, CYCLE.index("cycle_us")] = 900.0  # one late cycle, not on a bin's first row
     assert len(decimate(1, a)) == 200
+    last = {}  # cut into blocks anywhere, the same rows as in one block
+    cut = np.concatenate([decimate(1, a[i:j], last=last) for i, j in ((0, 7), (7, 333), (333, 1001), (1001, 2000))])
+    assert np.array_equal(cut, decimate(1, a))
     d = decimate(1, a, hz=250.0)
     assert len(d) == 500 and np.allclose(np.diff(d[:, 0]), 0.004)
     assert np.array_equal(d[:, CYCLE.index("ref_x")], a[::4, CYCLE.index("ref_x")])
@@ -152,7 +155,10 @@ def test_every_dashboard_view_shows_data_and_the_recording_stays_small(sitl_flig
 
     def walk(node):
         if type(node).__name__.endswith("View"):  # a view: its filter, or everything under its origin
-            contents = list(node.contents) if node.contents else [f"+ {str(node.origin).strip('/')}/**"]
+            origin = str(node.origin).strip("/")
+            raw = [node.contents] if isinstance(node.contents, str) else list(node.contents or ["$origin/**"])
+            contents = [c if c.startswith(("+ ", "- ")) else f"+ {c}" for c in raw]
+            contents = [c.replace("$origin", origin) for c in contents]
             views.append((node.name, contents))
             return
         for child in node.contents:
