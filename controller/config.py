@@ -91,7 +91,8 @@ class RecoveryConfig:
     rate_gain_per_s: float = 12.0  # × the attitude speed-up: the moment per rate error (× inertia)
     rate_to_angle_gain_ratio: float = 3.0  # the angle gain is the rate gain over this
     rate_limit_rad_s: float = 8.0  # the most body rate asked while levelling
-    timeout_s: float = 5.0  # not level by then: a failure (the recovery goes on)
+    timeout_s: float = 5.0  # not level by then: a failure (upright, the recovery goes on)
+    cut_tilt_deg: float = 90.0  # not level by timeout_s and tilted past this (inverted): the motors are cut
 
 
 @dataclass(frozen=True)

@@ -120,6 +120,7 @@ class FlightDirector:
         self.phase = "wait_estimate"
         self.transitions: list[tuple[float, str, str]] = [(0.0, "wait_estimate", "start")]
         self.failure: str | None = None
+        self.cut = False  # an unrecovered, inverted upset: the motors are to be stopped (in the air too)
         self.mission_start_s: float | None = None
         self.liftoff_s: float | None = None
         self._t_phase = 0.0
@@ -285,6 +286,14 @@ class FlightDirector:
             self._level_since = None
         if t - upset.start_s > rc.timeout_s and self.failure is None:
             self.failure = f"upset_not_recovered: still {tilt:.0f} deg after {rc.timeout_s:g} s"
+        if t - upset.start_s > rc.timeout_s and tilt > rc.cut_tilt_deg:
+            # Inverted after the whole recovery time: the rotors push it down or spin it on the
+            # ground; what is left is to stop them (the runner cuts, the companion force-disarms).
+            self.cut = True
+            self._go(t, "landed", f"upset_not_recovered: {tilt:.0f} deg after {t - upset.start_s:.1f} s, motors cut")
+            p = state.position_m
+            here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
+            return PhaseCommand("landed", here, False, 0.0)
         if level and t - self._level_since >= rc.exit_hold_s:
             upset.end_s = t
             upset.resumed = self._resume

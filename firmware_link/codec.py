@@ -175,9 +175,10 @@ class Codec:
                   status: int = mavlink2.MAV_STATE_ACTIVE):  # fmt: skip
         return self.mav.heartbeat_encode(mav_type, autopilot, ARMED_FLAG if armed else 0, 0, status)
 
-    def arm(self, armed: bool, target_system: int = 1, target_component: int = 1):
+    def arm(self, armed: bool, target_system: int = 1, target_component: int = 1, force: bool = False):
+        """MAV_CMD_COMPONENT_ARM_DISARM; ``force``: param2 = 21196, a disarm the board takes in the air."""
         return self.mav.command_long_encode(target_system, target_component, ARM_DISARM, 0, 1.0 if armed else 0.0,
-                                            0, 0, 0, 0, 0, 0)  # fmt: skip
+                                            21196.0 if force else 0.0, 0, 0, 0, 0, 0)  # fmt: skip
 
     def ack(self, command: int, result: int, target_system: int = 0, target_component: int = 0):
         return self.mav.command_ack_encode(command, result, 0, 0, target_system, target_component)

@@ -303,7 +303,8 @@ class Companion:
 
     def _arm(self, armed: bool) -> None:
         if self.cfg.profile == "board":
-            self.link.send(self.codec.arm(armed, self.cfg.target_system, self.cfg.target_component))
+            force = not armed and self.director.cut  # an inverted, unrecovered upset: stop the motors in the air
+            self.link.send(self.codec.arm(armed, self.cfg.target_system, self.cfg.target_component, force))
 
     def _controls(self, levels) -> tuple:
         """Rotor commands (the actuator's unit) → HIL_ACTUATOR_CONTROLS 0..1, the board's map inverted."""
@@ -606,6 +607,8 @@ class Companion:
         if self.phase == "flying" and director.phase == "landed":
             if director.failure == "landing_timeout":
                 self._fail("landing_timeout", t)
+            if director.cut:
+                self._fail("upset_cut", t, detail=director.transitions[-1][2])
             self.phase = "disarming"
             self.disarmed_at_s = t
             self._disarm_sent_wall = self._disarm_last_sent_wall = time.perf_counter()

@@ -278,6 +278,31 @@ def test_a_gps_that_fails_in_flight_is_a_failure_that_lands():
     assert cmd.reference.position_m[:2] == (0.1, 0.2)
 
 
+@pytest.mark.parametrize("roll_deg, cut", [(160.0, True), (60.0, False)])
+def test_an_upset_not_recovered_in_time_cuts_the_motors_when_inverted(roll_deg, cut):
+    """Past the recovery's timeout, an inverted vehicle (tilt > cut_tilt_deg) has its motors cut —
+    the flight ends, a failure, the companion force-disarms — where an upright one still levels."""
+    from controller.cascade import StateEstimate
+    from controller.phases import FlightDirector
+
+    d = FlightDirector(paper_square(), 60.0, ControllerConfig(), 7.26, 1e-3, 32.0)
+    s = StateEstimate((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    for k in range(3000):
+        t = k * 1e-3
+        up = StateEstimate((0.0, 0.0, 0.2), (0.0, 0.0, 0.3), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) if t > 1.3 else s
+        d.step(t, up)
+    assert d.phase == "mission"
+    upset = StateEstimate((0.0, 0.0, 0.8), (0.0, 0.0, 0.0), (math.radians(roll_deg), 0.0, 0.0), (0.0, 0.0, 0.0))
+    phases = [d.step(3.0 + k * 1e-3, upset).phase for k in range(6000)]
+    assert phases[0] == "recover" and d.failure.startswith("upset_not_recovered")
+    assert d.cut == cut and d.over == cut
+    if cut:
+        assert phases.index("landed") == pytest.approx(5000, abs=2)  # at the timeout, not before
+        assert "motors cut" in d.transitions[-1][2]
+    else:
+        assert set(phases) == {"recover"}
+
+
 def test_simulate_exits_non_zero_with_the_reason(tmp_path, capsys):
     gains = tmp_path / "g.toml"
     gains.write_text('bandwidth = "fixed"\n')
