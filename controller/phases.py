@@ -286,11 +286,16 @@ class FlightDirector:
             self._level_since = None
         if t - upset.start_s > rc.timeout_s and self.failure is None:
             self.failure = f"upset_not_recovered: still {tilt:.0f} deg after {rc.timeout_s:g} s"
-        if t - upset.start_s > rc.timeout_s and tilt > rc.cut_tilt_deg:
-            # Inverted after the whole recovery time: the rotors push it down or spin it on the
-            # ground; what is left is to stop them (the runner cuts, the companion force-disarms).
+        on_ground = (state.position_m[2] - self._ground_z < CRASHED_HEIGHT_M
+                     and abs(state.velocity_m_s[2]) < CRASHED_SPEED_M_S)  # fmt: skip
+        if t - upset.start_s > rc.timeout_s and (tilt > rc.cut_tilt_deg or on_ground):
+            # Inverted, or down on the ground tilted, after the whole recovery time: the rotors push
+            # it down or spin it where it lies (a stall storm left one at 46° on the ground, motors
+            # running, for 230 s); what is left is to stop them (the companion force-disarms).
             self.cut = True
-            self._go(t, "landed", f"upset_not_recovered: {tilt:.0f} deg after {t - upset.start_s:.1f} s, motors cut")
+            where = "inverted" if tilt > rc.cut_tilt_deg else "on the ground"
+            self._go(t, "landed", f"upset_not_recovered: {tilt:.0f} deg {where} after {t - upset.start_s:.1f} s, "
+                                  "motors cut")  # fmt: skip
             p = state.position_m
             here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
             return PhaseCommand("landed", here, False, 0.0)
@@ -346,6 +351,11 @@ class FlightDirector:
         self.mission_start_s = t if clock_s is None else clock_s
         self.governor.start(state.position_m, state.velocity_m_s)
         self._go(t, "mission", reason)
+
+
+#: An upset vehicle this close to where it armed and this still (m, m/s) is down, not flying.
+CRASHED_HEIGHT_M = 0.3
+CRASHED_SPEED_M_S = 0.2
 
 
 def _tilt_deg(euler) -> float:

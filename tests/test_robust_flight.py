@@ -278,10 +278,11 @@ def test_a_gps_that_fails_in_flight_is_a_failure_that_lands():
     assert cmd.reference.position_m[:2] == (0.1, 0.2)
 
 
-@pytest.mark.parametrize("roll_deg, cut", [(160.0, True), (60.0, False)])
-def test_an_upset_not_recovered_in_time_cuts_the_motors_when_inverted(roll_deg, cut):
-    """Past the recovery's timeout, an inverted vehicle (tilt > cut_tilt_deg) has its motors cut —
-    the flight ends, a failure, the companion force-disarms — where an upright one still levels."""
+@pytest.mark.parametrize("roll_deg, z_m, cut", [(160.0, 0.8, True), (60.0, 0.8, False), (46.0, 0.0, True)])
+def test_an_upset_not_recovered_in_time_cuts_the_motors_when_inverted_or_down(roll_deg, z_m, cut):
+    """Past the recovery's timeout, an inverted vehicle (tilt > cut_tilt_deg), or one lying tilted
+    on the ground, has its motors cut — the flight ends, a failure, the companion force-disarms —
+    where one upright in the air still levels."""
     from controller.cascade import StateEstimate
     from controller.phases import FlightDirector
 
@@ -292,8 +293,9 @@ def test_an_upset_not_recovered_in_time_cuts_the_motors_when_inverted(roll_deg, 
         up = StateEstimate((0.0, 0.0, 0.2), (0.0, 0.0, 0.3), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) if t > 1.3 else s
         d.step(t, up)
     assert d.phase == "mission"
-    upset = StateEstimate((0.0, 0.0, 0.8), (0.0, 0.0, 0.0), (math.radians(roll_deg), 0.0, 0.0), (0.0, 0.0, 0.0))
-    phases = [d.step(3.0 + k * 1e-3, upset).phase for k in range(6000)]
+    knocked = StateEstimate((0.0, 0.0, 0.8), (0.0, 0.0, 0.0), (math.radians(70.0), 0.0, 0.0), (0.0, 0.0, 0.0))
+    then = StateEstimate((0.0, 0.0, z_m), (0.0, 0.0, 0.0), (math.radians(roll_deg), 0.0, 0.0), (0.0, 0.0, 0.0))
+    phases = [d.step(3.0 + k * 1e-3, knocked if k < 100 else then).phase for k in range(6000)]
     assert phases[0] == "recover" and d.failure.startswith("upset_not_recovered")
     assert d.cut == cut and d.over == cut
     if cut:
