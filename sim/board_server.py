@@ -493,6 +493,10 @@ def read_journal(path: str | Path) -> tuple[dict, dict]:
     width = RECORD_WIDTH
     a = np.fromfile(path.with_suffix(".rows"), dtype=np.float64)
     a = a[: len(a) // width * width].reshape(-1, width)
+    # The rows as the last status saw them: the flight's RowLog writes a full block to the file
+    # whenever it fills, so the file can be ahead of the status (a fast lockstep plant fills several
+    # blocks in the 0.1 s between two status writes); the status and its rows are one snapshot.
+    a = a[: status.get("rows", len(a))]
     record, col = {}, 0
     for name, w in _RECORD_COLUMNS:
         record[name] = a[:, col] if w == 1 else a[:, col : col + w]
