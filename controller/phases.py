@@ -120,7 +120,7 @@ class FlightDirector:
         self.phase = "wait_estimate"
         self.transitions: list[tuple[float, str, str]] = [(0.0, "wait_estimate", "start")]
         self.failure: str | None = None
-        self.cut = False  # an unrecovered, inverted upset: the motors are to be stopped (in the air too)
+        self.cut = False  # an unrecovered upset, inverted or down: the motors are to be stopped (in the air too)
         self.mission_start_s: float | None = None
         self.liftoff_s: float | None = None
         self._t_phase = 0.0

@@ -303,7 +303,7 @@ class Companion:
 
     def _arm(self, armed: bool) -> None:
         if self.cfg.profile == "board":
-            force = not armed and self.director.cut  # an inverted, unrecovered upset: stop the motors in the air
+            force = not armed and self.director.cut  # an unrecovered upset: stop the motors, in the air too
             self.link.send(self.codec.arm(armed, self.cfg.target_system, self.cfg.target_component, force))
 
     def _controls(self, levels) -> tuple:

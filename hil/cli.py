@@ -413,20 +413,16 @@ def _keygen(args: argparse.Namespace) -> int:
 
 
 def _plant(args: argparse.Namespace) -> int:
-    import copy
     import json
 
     from hil.runner import parse_scenario
     from sim.board import BoardConfig, RateLoopGains
     from sim.board_server import BoardServer, ServeOptions, remove_journal, write_report
-    from sim.config import Section
-    from sim.scenario import parse_plant_scenario
 
     data, path = _scenario_data(args)
     # The whole file validated (the companion's parts too: a typo anywhere is refused here as it
     # would be by fly), the plant's part flown.
-    parse_scenario(copy.deepcopy(data), path)
-    scenario = parse_plant_scenario(Section(data, "scenario"), base_dir=path.parent)
+    scenario = parse_scenario(data, path).plant
     if args.kernel:
         scenario.kernel = args.kernel
     # Loopback unless told: a flight board's socket open to the network is anyone's to fly.

@@ -230,15 +230,15 @@ class DisturbanceSet:
         self._cop = aero.center_of_pressure_m
         self._last_air_velocity = (0.0, 0.0, 0.0)
         self._last_wrench = (0.0,) * 6
-        # A compiled plant's running values (sim.kernels' aux array) while one flies this set: the
-        # wrench and the air velocity it applied are read from there.
-        self._live = None
+        # While a compiled plant flies this set: views of its running values (sim.kernels' aux
+        # array) holding the wrench and the air velocity it applied, read from there.
+        self._live_wrench = self._live_air = None
 
     @property
     def last_wrench(self) -> tuple[float, float, float, float, float, float]:
         """The external wrench the plant's last stage applied: world force (N), body torque (N·m)."""
-        live = self._live
-        return self._last_wrench if live is None else tuple(live[7:13].tolist())
+        live = self._live_wrench
+        return self._last_wrench if live is None else tuple(live.tolist())
 
     @last_wrench.setter
     def last_wrench(self, value) -> None:
@@ -247,8 +247,8 @@ class DisturbanceSet:
     @property
     def last_air_velocity(self) -> tuple[float, float, float]:
         """The air velocity (world, m/s) the plant's last stage with drag saw."""
-        live = self._live
-        return self._last_air_velocity if live is None else tuple(live[13:16].tolist())
+        live = self._live_air
+        return self._last_air_velocity if live is None else tuple(live.tolist())
 
     @last_air_velocity.setter
     def last_air_velocity(self, value) -> None:

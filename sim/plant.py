@@ -176,6 +176,7 @@ class Plant:
             self._kp = sim_kernels.params(self.vehicle, _rotor_constants(self.vehicle), dist._k_drag, dist._cop)
             table = sim_kernels.source_table(dist)
             self._ktable = np.zeros((0, sim_kernels.SRC_COLS)) if table is None else table
+            self._ktable_known = table is not None  # else: stage inputs from Python (a user's own source)
             gm = self.ground_model
             self._kg = np.array([1.0 if self.ground else 0.0, 1.0 if gm.kind == "holding" else 0.0,
                                  gm.release_speed_m_s, gm.max_hold_s, self.vehicle.weight_n, self.vehicle.mass_kg,
@@ -211,7 +212,13 @@ class Plant:
         self.command = tuple(float(v) for v in levels)
         self._accel = (0.0, 0.0, 0.0)
         on_ground = self.ground and float(s[2]) <= 0.0
-        self.disturbances._live = self._kaux if self._fast else None
+        dist = self.disturbances
+        if self._fast:
+            aux = self._kaux
+            dist._live_wrench = aux[sim_kernels.A_WRENCH : sim_kernels.A_WRENCH + 6]
+            dist._live_air = aux[sim_kernels.A_AIR : sim_kernels.A_AIR + 3]
+        else:
+            dist._live_wrench = dist._live_air = None
         if self._fast:
             self._kx[:] = s
             aux = self._kaux
@@ -319,7 +326,7 @@ class Plant:
                 dist.advance(t)
                 u[3], u[4], u[5] = dist._turbulence_velocity()  # U_TURB
                 u[2] = 1.0  # U_HAS_TURB
-            if not self._kg[9]:
+            if not self._ktable_known:
                 h = self.dt_s
                 # The last stage of the step before was at this step's start when t_prev + h == t to
                 # the bit and the disturbances' clock has not moved (turbulence moves at every

@@ -260,8 +260,9 @@ def test_a_lag_the_fixed_gains_cannot_fly_fails_with_its_reasons():
     assert "tilt" in reasons or "flipped" in reasons or "excursion" in reasons
 
 
-def test_a_gps_that_fails_in_flight_is_a_failure_that_lands():
-    """The companion's GPS timeout, planted through the phases: the vehicle lands where it is."""
+def _director_in_mission():
+    """A flight director taken from the ground through take-off into the mission (3 s at 1 kHz),
+    and the resting state it started from."""
     from controller.cascade import StateEstimate
     from controller.phases import FlightDirector
 
@@ -272,6 +273,14 @@ def test_a_gps_that_fails_in_flight_is_a_failure_that_lands():
         up = StateEstimate((0.0, 0.0, 0.2), (0.0, 0.0, 0.3), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) if t > 1.3 else s
         d.step(t, up)
     assert d.phase == "mission"
+    return d, s
+
+
+def test_a_gps_that_fails_in_flight_is_a_failure_that_lands():
+    """The companion's GPS timeout, planted through the phases: the vehicle lands where it is."""
+    from controller.cascade import StateEstimate
+
+    d, s = _director_in_mission()
     d.fail(3.0, "gps_timeout", StateEstimate((0.1, 0.2, 0.5), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)))
     cmd = d.step(3.001, s)
     assert d.phase == "landing" and d.failure == "gps_timeout"
@@ -284,15 +293,8 @@ def test_an_upset_not_recovered_in_time_cuts_the_motors_when_inverted_or_down(ro
     on the ground, has its motors cut — the flight ends, a failure, the companion force-disarms —
     where one upright in the air still levels."""
     from controller.cascade import StateEstimate
-    from controller.phases import FlightDirector
 
-    d = FlightDirector(paper_square(), 60.0, ControllerConfig(), 7.26, 1e-3, 32.0)
-    s = StateEstimate((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    for k in range(3000):
-        t = k * 1e-3
-        up = StateEstimate((0.0, 0.0, 0.2), (0.0, 0.0, 0.3), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) if t > 1.3 else s
-        d.step(t, up)
-    assert d.phase == "mission"
+    d, s = _director_in_mission()
     knocked = StateEstimate((0.0, 0.0, 0.8), (0.0, 0.0, 0.0), (math.radians(70.0), 0.0, 0.0), (0.0, 0.0, 0.0))
     then = StateEstimate((0.0, 0.0, z_m), (0.0, 0.0, 0.0), (math.radians(roll_deg), 0.0, 0.0), (0.0, 0.0, 0.0))
     phases = [d.step(3.0 + k * 1e-3, knocked if k < 100 else then).phase for k in range(6000)]
