@@ -152,7 +152,7 @@ def _kernel_gains(law) -> list[list[float]]:
     if law.name == "ftfosmc":
         return [list(g) for g in law._axis_gains]
     g = law.gains
-    cols = (g.lam_p, g.lam, g.k, g.eta) if law.name == "fosmc" else (g.c1, g.k, g.eta)
+    cols = (g.lam_p, g.lam, g.k, g.eta, g.boundary) if law.name == "fosmc" else (g.c1, g.k, g.eta, g.boundary)
     return [list(axis) for axis in zip(*(_per_axis(c, law.axes) for c in cols))]
 
 
@@ -245,6 +245,18 @@ class CascadeController:
             return float(self._kst[kernels.ST_DOB]), float(self._kst[kernels.ST_DOB + 1])
         return self._dob[0], self._dob[1]
 
+    def resume(self) -> None:
+        """The next step comes after a gap of periods the laws were not stepped through (a paused
+        companion, a burst of loss): the laws' backward differences start afresh (ë across the
+        gap divided by one period was a spike: after a 0.1 s pause at 1 kHz the first command
+        put one rotor at 0 and the others near the top); memories and the reference filter
+        carry on."""
+        self.position_law.forget_differences()
+        self.attitude_law.forget_differences()
+        if self._fast:
+            for law in range(2):
+                self._kst[kernels.ST_PER_LAW * law + kernels.ST_DIFF_VALID] = 0.0
+
     def _reset_laws(self) -> None:
         self.position_law.reset()
         self.attitude_law.reset()
@@ -279,7 +291,7 @@ class CascadeController:
         p = np.zeros(kernels.P_SIZE)
         for law_i, law in enumerate((self.position_law, self.attitude_law)):
             for axis, gains in enumerate(_kernel_gains(law)):
-                start = kernels.P_GAINS + 33 * law_i + 11 * axis
+                start = kernels.P_GAINS + kernels.GAINS_PER_LAW * law_i + kernels.GAINS_PER_AXIS * axis
                 p[start : start + len(gains)] = gains
         f = self.filter
         scalars = [1.0 / self.dt_s, m.mass_kg, m.gravity_m_s2, self._tan_tilt, self._gz_floor, self._gz_tilt_floor,

@@ -14,7 +14,7 @@ slowed. The rule, fitted on those runs with a margin::
 
     a = min(1, 1 / sqrt((τ / lag_margin_s)² + authority_ref / α)),   τ = max(lag + 2 delay, 3 T)
     attitude speed-up k_att = 3 a        (the attitude loop's time scale)
-    position scale    s     = a^1.5      (slower still: the loops keep a ratio k_att/s ≥ 3)
+    position scale    s     = min(a^1.5, position_scale_max)   (the loops keep a ratio k_att/s ≥ 3)
 
 with τ the rotor time constant plus twice the loop's transport delay (a delay costs more phase
 than a lag of the same length), or three control periods T if more (at 250 Hz the rigid body
@@ -25,6 +25,17 @@ because under the paper's 12 rad/s disturbance a cascade slowed as one (ratio 3)
 resonated on ``compact`` (tilt 60°, 5 cm RMSE) where a ratio of 4 flew it (11 mm). What this
 costs the fixed-time argument: the bound T1 of Theorem 1 grows as 1/s; it stays a fixed-time
 bound, just a longer one (figures in ``docs/robust-flight.md``).
+
+**[choice] The position loop at most 0.7 of Table 2's time scale** (``position_scale_max``):
+with a = 1 (the paper vehicle at 1 kHz) the outer loop ran only 3× slower than the attitude
+loop, and a kick of a few degrees — the board holding the last motor command for 0.1 s while
+the companion was paused — set off a second, large limit cycle of the cascade: the tilt target
+swinging between the ±35° limits at ~5 Hz, the motors between 0 and the top, the collective
+climbing (a fly-away in the hour's soak, upsets past 100° in the stall storm). In-process, ESKF-
+fed hover at 1 kHz with 0.1 s holds every 1.5–4 s: at s = 1 eight seeds of eight failed (largest
+tilt 37–176°), at 0.85 two of three, at 0.7 none of eight (4.5–11°); at 250 Hz the rule already
+gives s = 0.51 (5.6–8.2°). What it costs: scenario 2 truth-fed at 1 kHz, 3.1 → 5.0 mm RMSE per
+axis; ``bandwidth = "fixed"`` with ``position_scale = 1`` is Table 2 exactly (docs/controller.md).
 """
 
 from __future__ import annotations
@@ -105,6 +116,7 @@ class ControllerConfig:
     bandwidth: str = "auto"  # "auto": from the actuator (module docstring); "fixed": the two below
     attitude_speedup: float = 3.0  # with bandwidth = "fixed"
     position_scale: float = 1.0  # with bandwidth = "fixed": position gains time-scaled by this
+    position_scale_max: float = 0.7  # with bandwidth = "auto": the position loop's ceiling (module docstring)
     lag_margin_s: float = 0.01
     authority_ref_rad_s2: float = 508.0
     loop_delay_s: float = 0.0  # transport delay from state to effect, beyond the rotor lag
@@ -189,4 +201,4 @@ def cascade_scales(cfg: ControllerConfig, rotor_time_constant_s: float, authorit
         return cfg.position_scale, cfg.attitude_speedup * cfg.position_scale
     a = actuator_scale(rotor_time_constant_s, cfg.loop_delay_s, authority_rad_s2, cfg.lag_margin_s,
                        cfg.authority_ref_rad_s2, period_s)  # fmt: skip
-    return a**1.5, cfg.attitude_speedup * a
+    return min(a**1.5, cfg.position_scale_max), cfg.attitude_speedup * a

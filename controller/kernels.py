@@ -82,25 +82,29 @@ OUT_SIZE = 33
 #: D̂x, D̂y, 0 (D̂z, never set: the slice is the law's D̂ input) at 59, the last period's achieved
 #: collective (N, written by the caller) at 62.
 STATE_SIZE = 63
+ST_PER_LAW, ST_DIFF_VALID = 24, 2  # a law's block, and its 'de_prev valid' flag within it
 ST_FILTER, ST_LEVELS, ST_THRUST, ST_LANDED, ST_DOB, ST_APPLIED = 48, 53, 57, 58, 59, 62
 #: What :func:`cascade_step` answers.
 STEP_OK, STEP_REFUSED, STEP_LANDED = 0, 1, 2
 #: Parameters (controller.cascade.CascadeController._kernel_params writes them): at 0, per law and
-#: axis, δ1 δ2 δ3 δ4 p1 p2 p3 p4 γ λ clip (66); at 66: 1/dt, mass, g, tan(max tilt), the two Γz
+#: axis, δ1 δ2 δ3 δ4 p1 p2 p3 p4 γ λ clip ε (72); at 72: 1/dt, mass, g, tan(max tilt), the two Γz
 #: floors, the thrust ceiling, j1…j11, 1/I (3), the position and moment limits (4 × 3), the filter's
 #: a11 a12 a21 a22 b1 b2 ω² 2ω, linear actuator flag, top speed, rotor spins (4); at 113, the
 #: mixer: inverse and allocation (16 each, row-major), thrust min/max, kf, command min/max.
 P_GAINS = 0
-P_SCALARS = 66
-P_LAND = 150  # land_height_m
-P_DOB_GAIN = 151  # the disturbance observer's gain per period (0: off)
-P_MEASURED_ACCEL = 152  # 1: the position law's ë from the measured acceleration
-P_ZEROS = 153  # three zeros: the attitude law's D̂ (no allocation per step)
-P_LAW = 156  # which law: LAW_KINDS' index
-P_DT = 157  # the period (s): FOSMC differences ė over it by division, as its reference does
-P_SIZE = 158
-#: The laws the fused step runs, by P_LAW. Per law and axis at P_GAINS + 33·law + 11·axis:
-#: FTFOSMC δ1 δ2 δ3 δ4 p1 p2 p3 p4 γ λ clip; FOSMC λp λ k η; BSMC c1 k η.
+GAINS_PER_AXIS = 12
+GAINS_PER_LAW = 3 * GAINS_PER_AXIS
+P_SCALARS = 2 * GAINS_PER_LAW
+P_LAND = P_SCALARS + 84  # land_height_m
+P_DOB_GAIN = P_LAND + 1  # the disturbance observer's gain per period (0: off)
+P_MEASURED_ACCEL = P_LAND + 2  # 1: the position law's ë from the measured acceleration
+P_ZEROS = P_LAND + 3  # three zeros: the attitude law's D̂ (no allocation per step)
+P_LAW = P_LAND + 6  # which law: LAW_KINDS' index
+P_DT = P_LAND + 7  # the period (s): FOSMC differences ė over it by division, as its reference does
+P_SIZE = P_LAND + 8
+#: The laws the fused step runs, by P_LAW. Per law and axis at P_GAINS + GAINS_PER_LAW·law +
+#: GAINS_PER_AXIS·axis: FTFOSMC δ1 δ2 δ3 δ4 p1 p2 p3 p4 γ λ clip ε; FOSMC λp λ k η ε; BSMC c1 k η ε
+#: (ε: the switching term's boundary layer, controller.laws).
 LAW_KINDS = ("ftfosmc", "fosmc", "bsmc")
 #: The bank coefficients per law (a, b0, b1, wa: law × channel × node; local_prev, local_now:
 #: law × channel) are the laws' own FractionalIntegralBank arrays, stacked.
@@ -135,6 +139,13 @@ if njit is not None:
             st[s0 + 12 + c] = fn
         st[s0 + 1] = 1.0
 
+    @njit(cache=True, inline="always")
+    def _relay(s, eps):  # pragma: no cover - compiled
+        """controller.laws.relay_array for one value."""
+        if abs(s) < eps:
+            return s / eps
+        return 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+
     @njit(cache=True)
     def _law_step(law, p, st, y, a, b0, b1, wa, lp, ln, e, de, qdd, fk, dh, bb, lo, hi, dde, use_dde, u, sig):
         """FtfosmcLaw.step for three axes (the reference: controller.laws), its bank inline."""
@@ -150,12 +161,12 @@ if njit is not None:
         f = np.empty(12)
         new_hi = np.zeros(3)
         new_lo = np.zeros(3)
-        g0 = P_GAINS + 33 * law
+        g0 = P_GAINS + GAINS_PER_LAW * law
         for i in range(3):
-            gi = g0 + 11 * i
+            gi = g0 + GAINS_PER_AXIS * i
             d1, d2, d3, d4 = p[gi], p[gi + 1], p[gi + 2], p[gi + 3]
             p1, p2, p3, p4 = p[gi + 4], p[gi + 5], p[gi + 6], p[gi + 7]
-            gm, lm, clip = p[gi + 8], p[gi + 9], p[gi + 10]
+            gm, lm, clip, eps = p[gi + 8], p[gi + 9], p[gi + 10], p[gi + 11]
             ei, dei = e[i], de[i]
             if use_dde:
                 ddei = dde[i]
@@ -169,7 +180,8 @@ if njit is not None:
             if sgm != 0.0:
                 aa = abs(sgm)
                 a3 = aa if aa < clip else clip
-                sw = math.copysign(d3 * a3**p3 + d4 * aa**p4 + lm, sgm)
+                rl = lm if aa >= eps else lm * aa / eps
+                sw = math.copysign(d3 * a3**p3 + d4 * aa**p4 + rl, sgm)
             else:
                 sw = 0.0
             if st[s0 + 6 + i] != 0.0 and sw < 0.0:
@@ -217,13 +229,13 @@ if njit is not None:
         if started:
             for c in range(6):
                 d[c] = _bank_base(law, st, y, wa, lp, c) + ln[law, c] * f[c]
-        g0 = P_GAINS + 33 * law
+        g0 = P_GAINS + GAINS_PER_LAW * law
         for i in range(3):
-            gi = g0 + 11 * i
-            lam_p, lam, kk, eta = p[gi], p[gi + 1], p[gi + 2], p[gi + 3]
+            gi = g0 + GAINS_PER_AXIS * i
+            lam_p, lam, kk, eta, eps = p[gi], p[gi + 1], p[gi + 2], p[gi + 3], p[gi + 4]
             dei = de[i]
             s = dei + lam_p * e[i] + lam * d[i]
-            sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+            sgn = _relay(s, eps)
             bu = -fk[i] - dh[i] + qdd[i] - lam_p * dei - lam * d[3 + i] - kk * s - eta * sgn
             ui = bu / bb[i]
             u[i] = min(max(ui, lo[i]), hi[i])
@@ -236,13 +248,13 @@ if njit is not None:
     @njit(cache=True)
     def _bsmc_step(law, p, e, de, qdd, fk, dh, bb, lo, hi, u, sig):
         """BsmcLaw.step for three axes (the reference: controller.laws): no memory."""
-        g0 = P_GAINS + 33 * law
+        g0 = P_GAINS + GAINS_PER_LAW * law
         for i in range(3):
-            gi = g0 + 11 * i
-            c1, kk, eta = p[gi], p[gi + 1], p[gi + 2]
+            gi = g0 + GAINS_PER_AXIS * i
+            c1, kk, eta, eps = p[gi], p[gi + 1], p[gi + 2], p[gi + 3]
             e1 = -e[i]
             s = de[i] - c1 * e1
-            sgn = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+            sgn = _relay(s, eps)
             bu = -fk[i] - dh[i] + qdd[i] - c1 * de[i] + e1 - kk * s - eta * sgn
             ui = bu / bb[i]
             u[i] = min(max(ui, lo[i]), hi[i])

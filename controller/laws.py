@@ -27,6 +27,18 @@ for the attitude loop) and is pure: ``step`` takes the error ``e = q − qd``, i
 * :class:`BsmcLaw` — Bouabdallah & Siegwart (ICRA 2005): ``e1 = qd − q``,
   ``S = q̇ − q̇d − c1 e1``, ``b u = −F + q̈d + c1 (q̇d − q̇) + e1 − k S − η sign S``.
 
+**[choice] A boundary layer on every switching term** (Slotine's, each law's ``boundary``
+gain): ``sign s`` becomes ``s/ε`` inside ``|s| < ε`` and stays ``sign s`` outside; ``ε = 0`` is
+the pure relay of the papers. Why: a relay in the outer loop limit-cycles wherever the loop's
+phase reaches −180° — through the switching integral, the attitude reference filter, the
+attitude loop and the double integrator that is ~11 Hz — with an amplitude set by the relay's
+height, not by what excites it (gyro noise of 10⁻⁴ rad/s gave the same ±1.4° as 3·10⁻³). At
+1 kHz on the ESKF the hover's motor commands spread 89/253 rad/s (p50/p99) across the four
+rotors, FOSMC and BSMC hit both ends of the range; a command held by the board while the
+companion is paused is then a large torque. Defaults (0.05 for FTFOSMC's σ, 0.02 for the
+FOSMC and BSMC surfaces, at Table 2's time scale, scaled with the gains): the limit cycle is
+gone and scenario 2's tracking is unchanged or better (docs/controller.md, "Boundary layer").
+
 Saturation and anti-windup: ``u`` is clipped to ``[u_min, u_max]``. While an axis
 was saturated at the previous step, the input of its switching integral ``I^(1−r)``
 is clipped so that it cannot push further into the saturation (conditional
@@ -45,6 +57,15 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from controller.fractional import FractionalIntegralBank
+
+
+def relay_array(s, eps) -> np.ndarray:
+    """The switching function over arrays: ``sign s`` outside the boundary layer ``|s| < eps``,
+    ``s/eps`` inside (continuous at ``|s| = eps``; ``eps`` a scalar or one per element, 0: ``sign s``)."""
+    s = np.asarray(s, dtype=float)
+    eps = np.broadcast_to(np.asarray(eps, dtype=float), s.shape)
+    inside = np.abs(s) < eps
+    return np.where(inside, s / np.where(inside, eps, 1.0), np.sign(s))
 
 
 def sig(x, p):
@@ -73,6 +94,8 @@ class FtfosmcGains:
     # t = 20 s) makes δ3 σ^4.52 ~ 1e6 and the 1 kHz loop diverges; below the crossover the
     # law is the paper's exactly. inf switches the guard off.
     sigma_clip: float | None = None
+    # [choice] The boundary layer of λ sign σ (module docstring): λ σ/ε inside |σ| < ε; 0 = the relay.
+    boundary: float | np.ndarray = 0.05
 
     def p3_clip(self) -> np.ndarray:
         if self.sigma_clip is not None:
@@ -96,6 +119,7 @@ class FtfosmcGains:
             p1=self.p1, p2=self.p2, p3=self.p3, p4=self.p4,
             gamma=self.gamma * k, lam=self.lam * k ** (3.0 - r), r=r,
             sigma_clip=None if self.sigma_clip is None else self.sigma_clip * k ** (2.0 - r),
+            boundary=self.boundary * k ** (2.0 - r),
         )  # fmt: skip
 
     def settling_bound_s(self) -> tuple[float, float]:
@@ -114,11 +138,12 @@ class FosmcGains:
     alpha: float = 0.68
     k: float | np.ndarray = 4.0
     eta: float | np.ndarray = 0.82
+    boundary: float | np.ndarray = 0.02  # m/s (position) of s: η s/ε inside |s| < ε; 0 = the relay
 
     def time_scaled(self, k: float) -> FosmcGains:
         """Exact time scaling by k: s scales as k, u as k²."""
         return FosmcGains(lam_p=self.lam_p * k, lam=self.lam * k ** (1.0 - self.alpha), alpha=self.alpha,
-                          k=self.k * k, eta=self.eta * k * k)  # fmt: skip
+                          k=self.k * k, eta=self.eta * k * k, boundary=self.boundary * k)  # fmt: skip
 
 
 @dataclass
@@ -127,10 +152,11 @@ class BsmcGains:
     c1: float | np.ndarray = 4.0
     k: float | np.ndarray = 6.0
     eta: float | np.ndarray = 0.82
+    boundary: float | np.ndarray = 0.02  # m/s (position) of S: η S/ε inside |S| < ε; 0 = the relay
 
     def time_scaled(self, k: float) -> BsmcGains:
         """Time scaling by k (exact but for the law's fixed ``+e1`` term)."""
-        return BsmcGains(c1=self.c1 * k, k=self.k * k, eta=self.eta * k * k)
+        return BsmcGains(c1=self.c1 * k, k=self.k * k, eta=self.eta * k * k, boundary=self.boundary * k)
 
 
 @dataclass
@@ -168,7 +194,8 @@ class Law:
     returns a :class:`LawOutput`: ``u`` within the limits (Γx, Γy, Γz in m/s² for the position
     loop; Γ2, Γ3, Γ4 in N·m for the attitude loop), a per-axis ``sliding`` value for the logs
     (any scalar of your law; zeros if none) and which axes saturated. ``reset()`` clears the
-    law's memory (on the ground, before take-off, after an upset); ``mark_saturated(high, low)``
+    law's memory (on the ground, before take-off, after an upset); ``forget_differences()`` says
+    the next step comes after a gap of skipped periods; ``mark_saturated(high, low)``
     says a later stage clipped the output (for conditional integration). The period is the
     ``dt_s`` a law is built with."""
 
@@ -176,6 +203,11 @@ class Law:
 
     def reset(self) -> None:
         """Forget the past (the laws wait in reset on the ground)."""
+
+    def forget_differences(self) -> None:
+        """The next step is not one period after the last (the caller skipped periods): a
+        difference across the gap, divided by one period, would be a spike — start the
+        differences afresh, keep the memories."""
 
     def step(self, e, de, qdd_ref, f_known, b, u_min, u_max, d_hat=0.0, dde=None) -> LawOutput:
         raise NotImplementedError
@@ -208,9 +240,12 @@ class FtfosmcLaw(Law):
         orders = np.concatenate([np.full(3 * axes, g.r), np.full(axes, 1.0 - g.r)])
         self.bank = FractionalIntegralBank(orders, dt_s, horizon_s, kernel=kernel)
         self._ln = self.bank.local_now.tolist()
-        cols = [g.delta1, g.delta2, g.delta3, g.delta4, g.p1, g.p2, g.p3, g.p4, g.gamma, g.lam, g.p3_clip()]
+        cols = [g.delta1, g.delta2, g.delta3, g.delta4, g.p1, g.p2, g.p3, g.p4, g.gamma, g.lam, g.p3_clip(), g.boundary]
         self._axis_gains = list(zip(*(_per_axis(c, axes) for c in cols)))
         self.reset()
+
+    def forget_differences(self) -> None:
+        self._de_prev = None
 
     def reset(self) -> None:
         self.bank.reset()
@@ -242,7 +277,7 @@ class FtfosmcLaw(Law):
         sat_hi, sat_lo = self._sat_hi, self._sat_lo
         new_hi, new_lo = [False] * n, [False] * n
         for i in range(n):
-            d1, d2, d3, d4, p1, p2, p3, p4, gm, lm, clip = self._axis_gains[i]
+            d1, d2, d3, d4, p1, p2, p3, p4, gm, lm, clip, eps = self._axis_gains[i]
             ei, dei = e[i], de[i]
             if dde_in is not None:
                 ddei = dde_in[i]
@@ -255,7 +290,8 @@ class FtfosmcLaw(Law):
             if sgm != 0.0:
                 a = abs(sgm)
                 a3 = a if a < clip else clip
-                sw = copysign(d3 * a3**p3 + d4 * a**p4 + lm, sgm)
+                rl = lm if a >= eps else lm * a / eps  # the boundary layer of λ sign σ
+                sw = copysign(d3 * a3**p3 + d4 * a**p4 + rl, sgm)
             else:
                 sw = 0.0
             # Conditional integration: no growth into a saturation held at the last step.
@@ -298,6 +334,9 @@ class FosmcLaw(Law):
         self.bank = FractionalIntegralBank(np.full(2 * axes, 1.0 - a), dt_s, horizon_s, kernel=kernel)
         self.reset()
 
+    def forget_differences(self) -> None:
+        self._de_prev = None
+
     def reset(self) -> None:
         self.bank.reset()
         self._de_prev = None
@@ -314,7 +353,7 @@ class FosmcLaw(Law):
         out = self.bank.step(np.concatenate([de, dde]))
         d_e, d_de = out[:n], out[n:]
         s = de + g.lam_p * e + g.lam * d_e
-        bu = -f_known - d_hat + qdd_ref - g.lam_p * de - g.lam * d_de - g.k * s - g.eta * np.sign(s)
+        bu = -f_known - d_hat + qdd_ref - g.lam_p * de - g.lam * d_de - g.k * s - g.eta * relay_array(s, g.boundary)
         u = bu / np.asarray(b, dtype=float)
         u_sat = np.clip(u, u_min, u_max)
         return LawOutput(u_sat.tolist(), s.tolist(), ((u > u_max) | (u < u_min)).tolist())
@@ -336,7 +375,7 @@ class BsmcLaw(Law):
         e, de, qdd_ref, f_known = (np.asarray(v, dtype=float) for v in (e, de, qdd_ref, f_known))
         e1 = -e  # qd − q
         s = de - g.c1 * e1  # q̇ − q̇d − c1 e1
-        bu = -f_known - d_hat + qdd_ref - g.c1 * de + e1 - g.k * s - g.eta * np.sign(s)
+        bu = -f_known - d_hat + qdd_ref - g.c1 * de + e1 - g.k * s - g.eta * relay_array(s, g.boundary)
         u = bu / np.asarray(b, dtype=float)
         u_sat = np.clip(u, u_min, u_max)
         return LawOutput(u_sat.tolist(), s.tolist(), ((u > u_max) | (u < u_min)).tolist())

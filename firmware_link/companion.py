@@ -502,13 +502,15 @@ class Companion:
         the board held the last setpoint over them. Without this, 20 % of the samples lost in real
         time at 250 Hz took the square's tracking from 9-10 mm to 21-23 mm (measured). A gap longer
         than ``CATCH_UP_MAX_S`` is not stepped through (counted in ``loop.long_gaps``): the board
-        did not hold the last setpoint over it, and the laws go on from their memory."""
+        did not hold the last setpoint over it, and the laws go on from their memory, their
+        backward differences started afresh."""
         period = 1.0 / self.rate_hz
         missed = int(round((t - prev_t) / period)) - 1
         if missed <= 0:
             return
         if (t - prev_t) > CATCH_UP_MAX_S + 0.5 * period:
             self.long_gaps += 1
+            self.controller.resume()  # no difference across the gap (CascadeController.resume)
             return
         director = self.director
         for k in range(missed, 0, -1):

@@ -19,7 +19,7 @@ _TABLES = {"ftfosmc": FtfosmcGains, "fosmc": FosmcGains, "bsmc": BsmcGains, "lim
            "takeoff": TakeoffConfig, "recovery": RecoveryConfig}  # fmt: skip
 #: Lower bounds per field (``gt`` 0 unless listed): orders in (0, 1) are checked by the laws too.
 _GE_ZERO = {"delta1", "delta3", "lam", "lam_p", "eta", "k", "idle_thrust_fraction", "spool_up_s", "loop_delay_s",
-            "liftoff_height_m", "liftoff_speed_m_s", "disturbance_observer_hz"}  # fmt: skip
+            "liftoff_height_m", "liftoff_speed_m_s", "disturbance_observer_hz", "boundary"}  # fmt: skip
 _OPEN_UNIT = {"r", "alpha"}
 
 

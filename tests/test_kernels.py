@@ -84,7 +84,7 @@ def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle, m
     """Random states and references, small and large (the tilt limit, moment and mixer saturation
     with its yaw bisection, FTFOSMC's conditional integration), with and without a measured
     acceleration, non-finite inputs and a pitch at 90° (refused and counted, nothing fed), the
-    land detector, and hold/recover between steps: every output within 1e-9 (relative above 1)
+    land detector, hold/recover and a resume after a gap between steps: every output within 1e-9 (relative above 1)
     of the Python cascade, faults and landed flags equal — for each of the three laws."""
     from controller.cascade import StateEstimate
     from controller.reference import ReferenceSample
@@ -109,6 +109,9 @@ def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle, m
             ref = ReferenceSample((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
             state = StateEstimate((0.0, 0.0, 0.01 if k % 1000 < 310 else 0.2), (0.0, 0.0, 0.1), euler,
                                   state.body_rate_rad_s)  # fmt: skip
+        if k % 211 == 100:  # a gap the laws were not stepped through: fresh differences
+            for c in (ref_c, fast_c):
+                c.resume()
         if k % 500 == 499:
             outs = [c.hold(3.0, ref) for c in (ref_c, fast_c)]
         elif k % 700 == 699:

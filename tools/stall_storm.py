@@ -2,7 +2,7 @@
 ``ftfosmc fly`` as two processes, the companion SIGSTOPped for a random 20–120 ms every 0.3–1.2 s.
 
     python tools/stall_storm.py [--seconds 200] [--seed 1] [--out DIR] [--rate HZ]
-                                [--min-ms 20] [--max-ms 120] [--every 0.3 1.2]
+                                [--min-ms 20] [--max-ms 120] [--every 0.3 1.2] [--gains FILE]
 
 What a loaded or paused machine does to a real-time loop, many times a minute (an hour's soak on
 this VM saw 37 board-held setpoints of 20 ms or more, and one ended in a fly-away:
@@ -34,6 +34,7 @@ def main() -> int:
     ap.add_argument("--max-ms", type=float, default=120.0)
     ap.add_argument("--every", type=float, nargs=2, default=(0.3, 1.2), metavar=("MIN_S", "MAX_S"))
     ap.add_argument("--port", type=int, default=14581)
+    ap.add_argument("--gains", help="the companion's controller file (default: the bundled one)")
     args = ap.parse_args()
     rng = random.Random(args.seed)
     out = Path(args.out or tempfile.mkdtemp(prefix="stall-storm-"))
@@ -41,6 +42,7 @@ def main() -> int:
     env = {**os.environ, "FTFOSMC_PROGRESS": "0"}
     cli = [sys.executable, "-m", "hil.cli"]
     rate = ["--rate", str(args.rate)] if args.rate else []
+    gains = ["--gains", args.gains] if args.gains else []
     subprocess.run([*cli, "keygen", str(out / "key"), "--force"], env=env, check=True, capture_output=True)
     url = f"127.0.0.1:{args.port}"
     plant = subprocess.Popen([*cli, "plant", "--scenario", "hover", "--listen", f"udpin:{url}", "--realtime",
@@ -50,7 +52,7 @@ def main() -> int:
     time.sleep(2.0)
     fly = subprocess.Popen([*cli, "fly", "--connect", f"udpout:{url}", "--scenario", "hover", "--duration",
                             str(args.seconds), "--mode", "motors", "--key", str(out / "key"), "--json",
-                            str(out / "fly.json"), "--tlog", str(out / "fly.tlog"), "--no-rrd", *rate], env=env,
+                            str(out / "fly.json"), "--tlog", str(out / "fly.tlog"), "--no-rrd", *rate, *gains], env=env,
                            stdout=open(out / "fly.out", "w"), stderr=subprocess.STDOUT)  # fmt: skip
     time.sleep(15.0)  # in the mission
     stalls = []
