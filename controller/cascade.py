@@ -89,6 +89,41 @@ class StateEstimate:
     accel_m_s2: tuple[float, float, float] | None = None
 
 
+def interpolate_state(a: StateEstimate, b: StateEstimate, w: float) -> StateEstimate:
+    """The state ``w`` of the way from ``a`` to ``b`` (0: a, 1: b), each field linearly; the Euler
+    angles along their shorter way round (yaw across ±π). For the periods between two states the
+    controller did not see (``firmware_link.companion``'s catch-up): stepped on ``b`` alone, the
+    laws saw the whole change in one period — the first backward difference a spike of Δė/T, the
+    rest of the gap an error held constant in their memories (measured: after a 49 ms gap at
+    1 kHz the first command put one rotor at 0 and the others near the top)."""
+    return StateInterpolation(a, b).at(w)
+
+
+class StateInterpolation:
+    """:func:`interpolate_state` for many ``w`` between the same two states (the differences once)."""
+
+    def __init__(self, a: StateEstimate, b: StateEstimate) -> None:
+        self.a = a
+        self._d = [tuple(y - x for x, y in zip(a.position_m, b.position_m)),
+                   tuple(y - x for x, y in zip(a.velocity_m_s, b.velocity_m_s)),
+                   tuple((y - x + math.pi) % (2.0 * math.pi) - math.pi for x, y in zip(a.euler_rad, b.euler_rad)),
+                   tuple(y - x for x, y in zip(a.body_rate_rad_s, b.body_rate_rad_s))]  # fmt: skip
+        both = a.accel_m_s2 is not None and b.accel_m_s2 is not None
+        self._da = tuple(y - x for x, y in zip(a.accel_m_s2, b.accel_m_s2)) if both else None
+
+    def at(self, w: float) -> StateEstimate:
+        a, (dp, dv, de, dw) = self.a, self._d
+        p, v, e, r = a.position_m, a.velocity_m_s, a.euler_rad, a.body_rate_rad_s
+        acc = None
+        if self._da is not None:
+            aa, da = a.accel_m_s2, self._da
+            acc = (aa[0] + w * da[0], aa[1] + w * da[1], aa[2] + w * da[2])
+        return StateEstimate((p[0] + w * dp[0], p[1] + w * dp[1], p[2] + w * dp[2]),
+                             (v[0] + w * dv[0], v[1] + w * dv[1], v[2] + w * dv[2]),
+                             (e[0] + w * de[0], e[1] + w * de[1], e[2] + w * de[2]),
+                             (r[0] + w * dw[0], r[1] + w * dw[1], r[2] + w * dw[2]), acc)  # fmt: skip
+
+
 @dataclass
 class ControlOutput:
     thrust_n: float  # Γ1 demanded

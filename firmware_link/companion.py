@@ -85,7 +85,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from controller.cascade import CascadeController
+from controller.cascade import CascadeController, StateInterpolation
 from controller.phases import FlightDirector
 from firmware_link import realtime
 from firmware_link.codec import ARM_DISARM, ARMED_FLAG, Codec, MotorSetpoint, RateSetpoint, RejectedMessage
@@ -258,6 +258,7 @@ class Companion:
         self.superseded_samples = 0  # IMU samples read with a newer one behind them: estimator only
         self.long_gaps = 0  # gaps between controlled samples too long to step through (CATCH_UP_MAX_S)
         self._last_control_t = -math.inf  # the stamp of the last sample the controller answered
+        self._last_control_state = None  # the state it answered with (the catch-up interpolates from it)
         self._reading_backlog = False  # handling what queued up while this process was stalled
         self.stop_requests = 0  # SIGINT/SIGTERM received (request_stop)
         self._away_since: float | None = None  # the position watchdog's clock
@@ -498,8 +499,10 @@ class Companion:
         """IMU periods that brought the controller no sample since its last (lost on a lossy link,
         or superseded in a late read): the controller is a fixed-step discrete system (its
         fractional memories, the attitude reference filter, its differences all assume one period
-        a step), so it takes the missed periods first, on the newest state, their outputs unused —
-        the board held the last setpoint over them. Without this, 20 % of the samples lost in real
+        a step), so it takes the missed periods first, their outputs unused — the board held the
+        last setpoint over them — on states interpolated between the last one it answered and the
+        newest (``controller.cascade.interpolate_state``: on the newest alone, a 49 ms gap at 1 kHz
+        put one rotor at 0 and the others near the top). Without this, 20 % of the samples lost in real
         time at 250 Hz took the square's tracking from 9-10 mm to 21-23 mm (measured). A gap longer
         than ``CATCH_UP_MAX_S`` is not stepped through (counted in ``loop.long_gaps``): the board
         did not hold the last setpoint over it, and the laws go on from their memory, their
@@ -513,10 +516,12 @@ class Companion:
             self.controller.resume()  # no difference across the gap (CascadeController.resume)
             return
         director = self.director
+        between = None if self._last_control_state is None else StateInterpolation(self._last_control_state, state)
         for k in range(missed, 0, -1):
             t_k = t - k * period
-            cmd = director.step(t_k, state, estimate_ok=self.est.ready(), armed=True, landed=self.controller.landed)
-            director.run(self.controller, cmd, state)
+            s_k = state if between is None else between.at(1.0 - k / (missed + 1))
+            cmd = director.step(t_k, s_k, estimate_ok=self.est.ready(), armed=True, landed=self.controller.landed)
+            director.run(self.controller, cmd, s_k)
             self.catch_up_steps += 1
 
     def _cycle(self, imu, read_wall: float, answer: bool = True) -> None:
@@ -600,6 +605,7 @@ class Companion:
             director.fail(t, "operator_stop", state)
         if self.phase == "flying" and math.isfinite(prev_t):
             self._catch_up(prev_t, t, state)
+        self._last_control_state = state
         cmd = director.step(t, state, estimate_ok=self.est.ready(), armed=self.phase == "flying",
                             landed=self.controller.landed)  # fmt: skip
         ref = cmd.reference

@@ -64,3 +64,56 @@ def test_a_board_holding_the_last_motor_command_does_not_tip_the_1khz_hover(tmp_
     _, _, euler_full = _hover(tmp_path, "position_scale_max = 1.0\n", holds=True, duration_s=30.0)
     tilt_full = np.degrees(np.max(np.abs(euler_full[:, :2]), axis=1))
     assert tilt_full.max() > 30.0, tilt_full.max()
+
+
+def test_a_state_interpolated_between_two_takes_each_field_linearly_and_yaw_the_short_way():
+    from controller.cascade import StateEstimate, interpolate_state
+
+    a = StateEstimate((0.0, 1.0, 2.0), (1.0, 0.0, -1.0), (0.1, -0.2, 3.0), (0.0, 2.0, 0.0), (0.0, 0.0, 1.0))
+    b = StateEstimate((1.0, 1.0, 0.0), (3.0, 0.0, -1.0), (0.3, 0.2, -3.0), (1.0, -2.0, 0.0), (2.0, 0.0, 1.0))
+    h = interpolate_state(a, b, 0.25)
+    assert h.position_m == pytest.approx((0.25, 1.0, 1.5)) and h.velocity_m_s == pytest.approx((1.5, 0.0, -1.0))
+    assert h.body_rate_rad_s == pytest.approx((0.25, 1.0, 0.0)) and h.accel_m_s2 == pytest.approx((0.5, 0.0, 1.0))
+    step = (-3.0 + 2 * np.pi) - 3.0  # 3 → −3 rad is +0.283 rad across π, not −6
+    assert h.euler_rad == pytest.approx((0.15, -0.1, 3.0 + 0.25 * step))
+    assert interpolate_state(a, b, 0.0) == a
+    assert interpolate_state(a, b, 1.0).euler_rad[2] == pytest.approx(3.0 + step)  # b's yaw, unwrapped
+    no_accel = StateEstimate(b.position_m, b.velocity_m_s, b.euler_rad, b.body_rate_rad_s)
+    assert interpolate_state(a, no_accel, 0.5).accel_m_s2 is None
+
+
+def test_periods_caught_up_on_interpolated_states_answer_like_a_controller_that_saw_them():
+    """A 40-period gap while the vehicle rolled up to 1.2 rad/s: stepped through on states between
+    the last one seen and the newest, the answers after the gap are within 5 % of those of a
+    controller that saw every period; stepped through on the newest state alone (the catch-up
+    before) the first backward difference was a spike of Δė/T held in the fractional memories,
+    and the answers are 20 % off."""
+    from controller.cascade import CascadeController, StateEstimate, interpolate_state
+    from controller.model import vehicle_model_from_sim
+    from controller.reference import ReferenceSample
+    from sim.vehicle import load_vehicle
+
+    model = vehicle_model_from_sim(load_vehicle("paper"))
+    ref = ReferenceSample((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
+
+    def state(k):  # hover, then 30 rad/s² of roll for 40 ms, then a steady 1.2 rad/s
+        t = max(k - 200, 0) * 1e-3
+        roll = 15.0 * min(t, 0.04) ** 2 + 1.2 * max(t - 0.04, 0.0)
+        return StateEstimate((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (roll, 0.0, 0.0), (min(30.0 * t, 1.2), 0.0, 0.0))
+
+    ctrls = [CascadeController(model, "ftfosmc", 1e-3, kernel="python") for _ in range(3)]
+    for k in range(210):
+        for c in ctrls:
+            c.step(state(k), ref)
+    seen, interpolated, newest = ctrls
+    for k in range(210, 250):
+        seen.step(state(k), ref)
+    for j in range(1, 41):
+        interpolated.step(interpolate_state(state(209), state(250), j / 41), ref)
+        newest.step(state(250), ref)
+    err_i, err_n = [], []
+    for k in range(250, 262):
+        want, a, b = (c.step(state(k), ref).moments_nm[0] for c in ctrls)
+        err_i.append(abs(a - want) / abs(want))
+        err_n.append(abs(b - want) / abs(want))
+    assert max(err_i) < 0.05 and min(err_n) > 0.15, (err_i, err_n)
