@@ -104,6 +104,10 @@ class RecoveryConfig:
     rate_limit_rad_s: float = 8.0  # the most body rate asked while levelling
     timeout_s: float = 5.0  # not level by then: a failure (upright, the recovery goes on)
     cut_tilt_deg: float = 90.0  # not level by timeout_s and tilted past this (inverted): the motors are cut
+    # The geofence (controller.phases): the mission's reference box (and where it armed) grown by this;
+    # outside it in take-off or the mission → land where it is; outside twice this, in any airborne
+    # phase (the landing or the recovery not bringing it back either) → the motors are cut.
+    fence_margin_m: float = 5.0
 
 
 @dataclass(frozen=True)

@@ -134,6 +134,8 @@ class FlightDirector:
         self._resume = ""  # the phase a recovery interrupted
         self._level_since: float | None = None
         self._yaw0: float | None = None  # the mission's yaw at its start (sampled once: 2 µs a step)
+        self.cut_reason = ""  # why the motors are to be stopped: upset_cut or geofence_cut
+        self._fence = mission_box(mission, mission_duration_s)  # (lo xyz, hi xyz), extended at arming
 
     # -- transitions --------------------------------------------------------------------
     def _go(self, t: float, phase: str, reason: str) -> None:
@@ -178,6 +180,10 @@ class FlightDirector:
         rc = cfg.recovery
         tilt = _tilt_deg(state.euler_rad)
         airborne_phase = self.phase in ("mission", "landing") or (self.phase == "takeoff" and self._climb is not None)
+        if airborne_phase or self.phase == "recover":
+            fenced = self._watch_fence(t, state)
+            if fenced is not None:
+                return fenced
         if airborne_phase and tilt > cfg.max_tilt_deg + rc.enter_margin_deg:
             self._begin_recovery(t, tilt, at_arming=False)
         if self.phase == "recover":
@@ -191,6 +197,9 @@ class FlightDirector:
             if not armed:
                 return PhaseCommand("arming", self._ground(state), False, 0.0)
             self._ground_z = pz
+            lo, hi = self._fence
+            p = state.position_m
+            self._fence = ([min(a, b) for a, b in zip(lo, p)], [max(a, b) for a, b in zip(hi, p)])
             if pz > 0.5:  # armed in the air (a release, a hand launch): level first, then the mission
                 if tilt > cfg.max_tilt_deg + rc.enter_margin_deg:
                     self._begin_recovery(t, tilt, at_arming=True)
@@ -293,6 +302,7 @@ class FlightDirector:
             # it down or spin it where it lies (a stall storm left one at 46° on the ground, motors
             # running, for 230 s); what is left is to stop them (the companion force-disarms).
             self.cut = True
+            self.cut_reason = "upset_cut"
             where = "inverted" if tilt > rc.cut_tilt_deg else "on the ground"
             self._go(t, "landed", f"upset_not_recovered: {tilt:.0f} deg {where} after {t - upset.start_s:.1f} s, "
                                   "motors cut")  # fmt: skip
@@ -342,6 +352,34 @@ class FlightDirector:
             return controller.step(state, cmd.reference)
         return controller.hold(cmd.thrust_n, cmd.reference)
 
+    def _watch_fence(self, t: float, state) -> PhaseCommand | None:
+        """The geofence, like PX4's ``GF_MAX_HOR_DIST``/``GF_MAX_VER_DIST`` around the mission: more
+        than ``fence_margin_m`` outside the mission's box in take-off or the mission → land where it
+        is (``geofence``, a failure); more than twice that in any airborne phase → the motors are cut
+        (``geofence_cut``): the landing or the recovery is not bringing the vehicle back, and a
+        vehicle that climbs away is worse than one that falls (a limit cycle in an hour's soak
+        took one from 1 m to 3 km in 33 s, the landing that followed the position watchdog with it).
+        Below the box is the ground's, not the fence's."""
+        margin = self.cfg.recovery.fence_margin_m
+        lo, hi = self._fence
+        p = state.position_m
+        out = max(lo[0] - p[0], p[0] - hi[0], lo[1] - p[1], p[1] - hi[1], p[2] - hi[2], 0.0)
+        if out <= margin:
+            return None
+        detail = f"{out:.1f} m outside the mission's box"
+        if out > 2.0 * margin:
+            if self.failure is None or self.failure == "geofence":
+                self.failure = "geofence_cut"
+            self.cut = True
+            self.cut_reason = "geofence_cut"
+            self._go(t, "landed", f"geofence_cut: {detail} in {self.phase}, motors cut")
+            here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
+            return PhaseCommand("landed", here, False, 0.0)
+        if self.phase in ("mission", "takeoff"):
+            self.fail(t, "geofence", state)
+            self.transitions[-1] = (t, "landing", f"geofence: {detail}")
+        return None
+
     def _start_mission(self, t: float, state, reason: str, clock_s: float | None = None) -> None:
         """The mission from now, its clock from ``clock_s`` (default now), the governor started at
         the vehicle's state: its acceleration then builds from zero at the jerk limit, where the
@@ -351,6 +389,14 @@ class FlightDirector:
         self.mission_start_s = t if clock_s is None else clock_s
         self.governor.start(state.position_m, state.velocity_m_s)
         self._go(t, "mission", reason)
+
+
+def mission_box(mission, duration_s: float, samples: int = 2000) -> tuple[list[float], list[float]]:
+    """The smallest box (world frame, m) holding the mission's reference positions over its
+    duration, sampled at ``samples`` points (and its start and end): the geofence's core."""
+    n = max(int(samples), 2)
+    pts = [mission.sample(duration_s * k / (n - 1)).position_m for k in range(n)]
+    return [min(q[i] for q in pts) for i in range(3)], [max(q[i] for q in pts) for i in range(3)]
 
 
 #: An upset vehicle this close to where it armed and this still (m, m/s) is down, not flying.

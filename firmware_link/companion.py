@@ -304,7 +304,7 @@ class Companion:
 
     def _arm(self, armed: bool) -> None:
         if self.cfg.profile == "board":
-            force = not armed and self.director.cut  # an unrecovered upset: stop the motors, in the air too
+            force = not armed and self.director.cut  # an unrecovered upset, the fence: stop the motors in the air
             self.link.send(self.codec.arm(armed, self.cfg.target_system, self.cfg.target_component, force))
 
     def _controls(self, levels) -> tuple:
@@ -616,7 +616,7 @@ class Companion:
             if director.failure == "landing_timeout":
                 self._fail("landing_timeout", t)
             if director.cut:
-                self._fail("upset_cut", t, detail=director.transitions[-1][2])
+                self._fail(director.cut_reason, t, detail=director.transitions[-1][2])
             self.phase = "disarming"
             self.disarmed_at_s = t
             self._disarm_sent_wall = self._disarm_last_sent_wall = time.perf_counter()

@@ -427,6 +427,8 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
                 break
     wall = time.perf_counter() - start
     failures = ([director.failure] if director.failure else []) + director.upset_failures()
+    if director.cut_reason == "geofence_cut" and "geofence_cut" not in failures:
+        failures.append("geofence_cut")
     if k >= n and not director.over:
         failures.append("time_limit: the flight had not landed")
     full = record_from_rows(rows[:k])

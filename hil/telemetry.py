@@ -337,6 +337,7 @@ class Telemetry:
         self.config = config
         self.rows = {1: [], 2: [], 3: []}
         self._first_wall = {1: 0.0, 2: 0.0}  # when each kind's pending block got its first row
+        self.optimized: dict | None = None  # optimize_rrd's answer after close (None: not run)
         self.sent_rows = {1: 0, 2: 0, 3: 0}
         self.dropped_rows = 0
         self._backlog = bytearray()
@@ -427,10 +428,36 @@ class Telemetry:
             self._backlog.clear()
         self._conn.close()
         self._proc.join(timeout_s)
+        if self.config.rrd and self._proc.exitcode == 0:
+            self.optimized = optimize_rrd(self.config.rrd)
 
     def report(self) -> dict:
         return {"rows_sent": {"cycle": self.sent_rows[1], "truth": self.sent_rows[2], "health": self.sent_rows[3]},
-                "dropped_rows": self.dropped_rows, "rrd": self.config.rrd}  # fmt: skip
+                "dropped_rows": self.dropped_rows, "rrd": self.config.rrd, "rrd_optimized": self.optimized}  # fmt: skip
+
+
+def optimize_rrd(path: str | Path, timeout_s: float = 120.0) -> dict:
+    """Merge the recording's chunks once it is complete (``rerun rrd optimize``, the viewer's own
+    tool, into a temporary file that then replaces it). While the flight runs the writer sends a
+    chunk per series every ~0.1 s of wall time, so that a killed process loses little; those
+    thousands of small chunks were half of the file (the main job's 60 s: 5006 chunks, 11.4 MB →
+    119 chunks, 6.9 MB, 0.7 s). The answer: ``{"bytes_before", "bytes_after"}``, or ``{"error"}``
+    with the file left as written."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".optimizing")
+    before = path.stat().st_size
+    try:
+        done = subprocess.run([sys.executable, "-m", "rerun", "rrd", "optimize", str(path), "-o", str(tmp)],
+                              capture_output=True, text=True, timeout=timeout_s)  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        tmp.unlink(missing_ok=True)
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    if done.returncode != 0 or not tmp.exists() or tmp.stat().st_size == 0:
+        tmp.unlink(missing_ok=True)
+        lines = (done.stderr or done.stdout).strip().splitlines()
+        return {"error": f"rerun rrd optimize exited {done.returncode}: {lines[-1] if lines else ''}"}
+    os.replace(tmp, path)
+    return {"bytes_before": before, "bytes_after": path.stat().st_size}
 
 
 def display_problem() -> str | None:

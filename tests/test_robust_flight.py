@@ -307,6 +307,38 @@ def test_an_upset_not_recovered_in_time_cuts_the_motors_when_inverted_or_down(ro
         assert set(phases) == {"recover"}
 
 
+def test_the_geofence_lands_a_vehicle_that_leaves_the_mission_and_cuts_one_that_keeps_going():
+    """The fence is the mission's reference box (and where it armed) grown by fence_margin_m (5 m):
+    4.9 m above it nothing happens; 5.5 m above it in the mission the vehicle lands where it is
+    (``geofence``); still climbing while landing, past twice the margin, the motors are cut
+    (``geofence_cut``) — and below the box is the ground's, never the fence's."""
+    from controller.cascade import StateEstimate
+    from controller.phases import mission_box
+
+    d, _ = _director_in_mission()
+    lo, hi = mission_box(d.mission, d.duration)
+    assert lo == [0.0, 0.0, 0.0] and hi == pytest.approx([0.6, 0.6, 0.6])  # the paper's square and climb
+
+    def at(z, x=0.0):
+        return StateEstimate((x, 0.0, z), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+
+    top = hi[2]
+    assert d.step(3.0, at(top + 4.9)).phase == "mission" and d.failure is None
+    cmd = d.step(3.001, at(top + 5.5, x=0.2))
+    assert d.phase == "landing" and d.failure == "geofence" and "outside the mission's box" in d.transitions[-1][2]
+    assert cmd.reference.position_m[0] == pytest.approx(0.2) and not d.cut
+    assert d.step(3.002, at(top + 9.9)).phase == "landing" and not d.cut  # the landing's to bring it back
+    cmd = d.step(3.003, at(top + 10.5))
+    assert d.cut and d.cut_reason == "geofence_cut" and d.failure == "geofence_cut" and d.phase == "landed"
+    assert cmd.phase == "landed" and "motors cut" in d.transitions[-1][2]
+    horizontal, _ = _director_in_mission()  # sideways the same: 10.5 m past the box's edge
+    horizontal.step(3.0, at(1.0, x=hi[0] + 10.5))
+    assert horizontal.cut and horizontal.cut_reason == "geofence_cut"
+    below, _ = _director_in_mission()
+    below.step(3.0, at(lo[2] - 20.0))  # a wrong estimate below the ground is not a fly-away
+    assert not below.cut and below.failure is None
+
+
 def test_simulate_exits_non_zero_with_the_reason(tmp_path, capsys):
     gains = tmp_path / "g.toml"
     gains.write_text('bandwidth = "fixed"\n')

@@ -38,9 +38,11 @@ def test_rrd_holds_the_flight_and_telemetry_changes_nothing(tmp_path):
     for name in ("position", "inputs", "levels", "sliding", "est_position"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name  # same seed, same flight, bit for bit
 
-    series = rrd_series(rrd)
+    series = rrd_series(rrd)  # after rerun's own optimizer merged its chunks: every value still there
     n = len(a.t)
     assert tel.report()["dropped_rows"] == 0
+    opt = tel.report()["rrd_optimized"]
+    assert "error" not in opt and opt["bytes_after"] == rrd.stat().st_size <= opt["bytes_before"], opt
     for key in ("position/x/reference", "position/z/estimate", "position/z/truth", "attitude/yaw/truth",
                 "inputs/thrust_n", "inputs/rotor/3", "sliding/z", "error/roll", "disturbance/force_x_n"):  # fmt: skip
         assert len(series[key][0]) == n, key
