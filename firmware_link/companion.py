@@ -609,6 +609,8 @@ class Companion:
         cmd = director.step(t, state, estimate_ok=self.est.ready(), armed=self.phase == "flying",
                             landed=self.controller.landed)  # fmt: skip
         ref = cmd.reference
+        if director.failure == "geofence" and "geofence" not in self.failures:  # the director's own failsafe
+            self._fail("geofence", t, detail=director.transitions[-1][2])
         if cmd.phase == "mission":
             self._watch_position(t, state, ref)
         out = director.run(self.controller, cmd, state)

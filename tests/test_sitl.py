@@ -268,14 +268,16 @@ def test_a_diverged_estimator_in_flight_hands_the_vehicle_to_the_board():
 def test_blown_away_it_lands_where_it_is(tmp_path):
     """A push of 9 m/s² sideways for 2 s at 1 m (more than the 35° tilt limit can hold: 6.9 m/s²)
     carries the vehicle metres off its hover: the position watchdog lands it there after 1 s
-    beyond 2 m (position_watchdog), a failed flight; the same flight without the push is clean."""
+    beyond 2 m (position_watchdog), or the geofence first if it is past 5 m sooner (geofence): a
+    failed flight, landed by itself."""
     path = tmp_path / "gust.toml"
     path.write_text((SCENARIO_DIR / "hover.toml").read_text().replace("duration_s = 20.0", "duration_s = 15.0")
                     + "[[disturbances.knock]]\nstart_s = 6.0\nduration_s = 2.0\naccel_m_s2 = [9.0, 0.0, 0.0]\n")
     m, _ = run_sitl(load_scenario(path), str(path), duration=15.0, rate=250.0)
     fs = m["companion"]["failsafes"]
-    assert [f["reason"] for f in fs] == ["position_watchdog"] and not m["flight_ok"], fs
-    assert any(t["phase"] == "landing" and t["why"] == "position_watchdog" for t in m["phases"]["transitions"])
+    reasons = [f["reason"] for f in fs]
+    assert reasons in (["position_watchdog"], ["geofence"]) and not m["flight_ok"], fs
+    assert any(t["phase"] == "landing" and t["why"].startswith(reasons[0]) for t in m["phases"]["transitions"])
     assert m["plant"]["outcome"] == "disarmed" and m["plant"]["failsafe"] is None  # it landed itself
 
 
