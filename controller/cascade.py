@@ -89,18 +89,14 @@ class StateEstimate:
     accel_m_s2: tuple[float, float, float] | None = None
 
 
-def interpolate_state(a: StateEstimate, b: StateEstimate, w: float) -> StateEstimate:
-    """The state ``w`` of the way from ``a`` to ``b`` (0: a, 1: b), each field linearly; the Euler
-    angles along their shorter way round (yaw across ±π). For the periods between two states the
-    controller did not see (``firmware_link.companion``'s catch-up): stepped on ``b`` alone, the
-    laws saw the whole change in one period — the first backward difference a spike of Δė/T, the
-    rest of the gap an error held constant in their memories (measured: after a 49 ms gap at
-    1 kHz the first command put one rotor at 0 and the others near the top)."""
-    return StateInterpolation(a, b).at(w)
-
-
 class StateInterpolation:
-    """:func:`interpolate_state` for many ``w`` between the same two states (the differences once)."""
+    """States between ``a`` and ``b``: ``at(w)`` is ``w`` of the way (0: a, 1: b), each field
+    linearly, the Euler angles along their shorter way round (yaw across ±π); the differences are
+    taken once for many ``w``. For the periods between two states the controller did not see
+    (``firmware_link.companion``'s catch-up): stepped on ``b`` alone, the laws saw the whole change
+    in one period — the first backward difference a spike of Δė/T, the rest of the gap an error
+    held constant in their memories (measured: after a 49 ms gap at 1 kHz the first command put
+    one rotor at 0 and the others near the top)."""
 
     def __init__(self, a: StateEstimate, b: StateEstimate) -> None:
         self.a = a

@@ -376,8 +376,9 @@ class FlightDirector:
             here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
             return PhaseCommand("landed", here, False, 0.0)
         if self.phase in ("mission", "takeoff"):
-            self.fail(t, "geofence", state)
-            self.transitions[-1] = (t, "landing", f"geofence: {detail}")
+            if self.failure is None:
+                self.failure = "geofence"
+            self._land_here(t, state, f"geofence: {detail}")
         return None
 
     def _start_mission(self, t: float, state, reason: str, clock_s: float | None = None) -> None:

@@ -501,7 +501,7 @@ class Companion:
         fractional memories, the attitude reference filter, its differences all assume one period
         a step), so it takes the missed periods first, their outputs unused — the board held the
         last setpoint over them — on states interpolated between the last one it answered and the
-        newest (``controller.cascade.interpolate_state``: on the newest alone, a 49 ms gap at 1 kHz
+        newest (``controller.cascade.StateInterpolation``: on the newest alone, a 49 ms gap at 1 kHz
         put one rotor at 0 and the others near the top). Without this, 20 % of the samples lost in real
         time at 250 Hz took the square's tracking from 9-10 mm to 21-23 mm (measured). A gap longer
         than ``CATCH_UP_MAX_S`` is not stepped through (counted in ``loop.long_gaps``): the board

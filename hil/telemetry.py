@@ -440,8 +440,8 @@ def optimize_rrd(path: str | Path, timeout_s: float = 120.0) -> dict:
     """Merge the recording's chunks once it is complete (``rerun rrd optimize``, the viewer's own
     tool, into a temporary file that then replaces it). While the flight runs the writer sends a
     chunk per series every ~0.1 s of wall time, so that a killed process loses little; those
-    thousands of small chunks were half of the file (the main job's 60 s: 5006 chunks, 11.4 MB →
-    119 chunks, 6.9 MB, 0.7 s). The answer: ``{"bytes_before", "bytes_after"}``, or ``{"error"}``
+    thousands of small chunks were nearly half of the file (the main job's: 5006 chunks → 119,
+    12.0 → 6.85 MB in 0.7 s; docs/telemetry.md). The answer: ``{"bytes_before", "bytes_after"}``, or ``{"error"}``
     with the file left as written."""
     path = Path(path)
     tmp = path.with_name(path.name + ".optimizing")

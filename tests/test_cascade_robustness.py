@@ -67,19 +67,19 @@ def test_a_board_holding_the_last_motor_command_does_not_tip_the_1khz_hover(tmp_
 
 
 def test_a_state_interpolated_between_two_takes_each_field_linearly_and_yaw_the_short_way():
-    from controller.cascade import StateEstimate, interpolate_state
+    from controller.cascade import StateEstimate, StateInterpolation
 
     a = StateEstimate((0.0, 1.0, 2.0), (1.0, 0.0, -1.0), (0.1, -0.2, 3.0), (0.0, 2.0, 0.0), (0.0, 0.0, 1.0))
     b = StateEstimate((1.0, 1.0, 0.0), (3.0, 0.0, -1.0), (0.3, 0.2, -3.0), (1.0, -2.0, 0.0), (2.0, 0.0, 1.0))
-    h = interpolate_state(a, b, 0.25)
+    h = StateInterpolation(a, b).at(0.25)
     assert h.position_m == pytest.approx((0.25, 1.0, 1.5)) and h.velocity_m_s == pytest.approx((1.5, 0.0, -1.0))
     assert h.body_rate_rad_s == pytest.approx((0.25, 1.0, 0.0)) and h.accel_m_s2 == pytest.approx((0.5, 0.0, 1.0))
     step = (-3.0 + 2 * np.pi) - 3.0  # 3 → −3 rad is +0.283 rad across π, not −6
     assert h.euler_rad == pytest.approx((0.15, -0.1, 3.0 + 0.25 * step))
-    assert interpolate_state(a, b, 0.0) == a
-    assert interpolate_state(a, b, 1.0).euler_rad[2] == pytest.approx(3.0 + step)  # b's yaw, unwrapped
+    assert StateInterpolation(a, b).at(0.0) == a
+    assert StateInterpolation(a, b).at(1.0).euler_rad[2] == pytest.approx(3.0 + step)  # b's yaw, unwrapped
     no_accel = StateEstimate(b.position_m, b.velocity_m_s, b.euler_rad, b.body_rate_rad_s)
-    assert interpolate_state(a, no_accel, 0.5).accel_m_s2 is None
+    assert StateInterpolation(a, no_accel).at(0.5).accel_m_s2 is None
 
 
 def test_periods_caught_up_on_interpolated_states_answer_like_a_controller_that_saw_them():
@@ -88,7 +88,7 @@ def test_periods_caught_up_on_interpolated_states_answer_like_a_controller_that_
     controller that saw every period; stepped through on the newest state alone (the catch-up
     before) the first backward difference was a spike of Δė/T held in the fractional memories,
     and the answers are 20 % off."""
-    from controller.cascade import CascadeController, StateEstimate, interpolate_state
+    from controller.cascade import CascadeController, StateEstimate, StateInterpolation
     from controller.model import vehicle_model_from_sim
     from controller.reference import ReferenceSample
     from sim.vehicle import load_vehicle
@@ -108,8 +108,9 @@ def test_periods_caught_up_on_interpolated_states_answer_like_a_controller_that_
     seen, interpolated, newest = ctrls
     for k in range(210, 250):
         seen.step(state(k), ref)
+    between = StateInterpolation(state(209), state(250))
     for j in range(1, 41):
-        interpolated.step(interpolate_state(state(209), state(250), j / 41), ref)
+        interpolated.step(between.at(j / 41), ref)
         newest.step(state(250), ref)
     err_i, err_n = [], []
     for k in range(250, 262):
