@@ -10,9 +10,12 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+from pydantic import create_model
+
 from controller.config import LAW_NAMES, ControllerConfig, DemandLimits, RecoveryConfig, TakeoffConfig
 from controller.laws import BsmcGains, FosmcGains, FtfosmcGains
-from sim.config import ConfigError, Section, bundled_path, load_toml
+from sim.config import ConfigError, bundled_path, load_toml
+from sim.schema import Boolean, Schema, choice, number, validate
 
 CONTROLLER_DIR = Path(__file__).parent / "controllers"
 _TABLES = {"ftfosmc": FtfosmcGains, "fosmc": FosmcGains, "bsmc": BsmcGains, "limits": DemandLimits,
@@ -21,69 +24,67 @@ _TABLES = {"ftfosmc": FtfosmcGains, "fosmc": FosmcGains, "bsmc": BsmcGains, "lim
 _GE_ZERO = {"delta1", "delta3", "lam", "lam_p", "eta", "k", "idle_thrust_fraction", "spool_up_s", "loop_delay_s",
             "liftoff_height_m", "liftoff_speed_m_s", "disturbance_observer_hz", "boundary"}  # fmt: skip
 _OPEN_UNIT = {"r", "alpha"}
+#: The string fields' choices and the other fields whose type or range is not the rule above.
+_SPECIAL = {"law": choice(*LAW_NAMES), "kernel": choice("python", "numba"), "bandwidth": choice("auto", "fixed"),
+            "disturbance_observer": choice("auto", "on", "off"), "measured_accel": Boolean,
+            "max_tilt_deg": number(gt=0.0, lt=80.0)}  # fmt: skip
 
 
-def _number(sec: Section, name: str, default: float) -> float:
+def _field_type(name: str):
+    if name in _SPECIAL:
+        return _SPECIAL[name]
     if name in _OPEN_UNIT:
-        return sec.number(name, default, gt=0.0, lt=1.0)
-    if name in _GE_ZERO:
-        return sec.number(name, default, ge=0.0)
-    return sec.number(name, default, gt=0.0)
+        return number(gt=0.0, lt=1.0)
+    return number(ge=0.0) if name in _GE_ZERO else number(gt=0.0)
 
 
-def _table(sec: Section, cls, default):
-    unknown = set(sec.data) - {f.name for f in dataclasses.fields(cls)}
-    if unknown:
-        raise ConfigError(f"{sec.path}: unknown key(s) {', '.join(sorted(unknown))}")
-    kw = {}
-    for f in dataclasses.fields(cls):
-        if f.name in sec.data:
-            if f.name == "sigma_clip":
-                kw[f.name] = sec.number(f.name, getattr(default, f.name), gt=0.0)
-            else:
-                kw[f.name] = _number(sec, f.name, getattr(default, f.name))
-    return dataclasses.replace(default, **kw)
+def _table_model(name: str, cls) -> type[Schema]:
+    """The schema of a dataclass's table: its fields, their defaults, the bounds above."""
+    default = cls()
+    fields = {f.name: (_field_type(f.name), getattr(default, f.name)) for f in dataclasses.fields(cls)}
+    return create_model(f"{cls.__name__}Table", __base__=Schema, __doc__=f"``[{name}]`` ({cls.__name__})", **fields)
 
 
-def parse_controller_config(root: Section, base: ControllerConfig | None = None) -> ControllerConfig:
-    base = base or ControllerConfig()
-    scalars = {f.name for f in dataclasses.fields(ControllerConfig)} - set(_TABLES)
-    unknown = set(root.data) - scalars - set(_TABLES)
-    if unknown:
-        raise ConfigError(f"{root.path}: unknown key(s) {', '.join(sorted(unknown))}")
-    kw: dict = {}
-    # In the dataclass's order (a set's order changes from run to run: the reference is generated from this).
-    for name in [f.name for f in dataclasses.fields(ControllerConfig) if f.name in scalars and f.name in root.data]:
-        default = getattr(base, name)
-        if name == "law":
-            kw[name] = root.string("law", default, choices=LAW_NAMES)
-        elif name == "kernel":
-            kw[name] = root.string("kernel", default, choices=("python", "numba"))
-        elif name == "bandwidth":
-            kw[name] = root.string("bandwidth", default, choices=("auto", "fixed"))
-        elif name == "disturbance_observer":
-            kw[name] = root.string(name, default, choices=("auto", "on", "off"))
-        elif name == "measured_accel":
-            kw[name] = root.boolean(name, default)
-        elif name == "max_tilt_deg":
-            kw[name] = root.number(name, default, gt=0.0, lt=80.0)
+def _controller_model() -> type[Schema]:
+    base = ControllerConfig()
+    fields: dict = {}
+    for f in dataclasses.fields(ControllerConfig):
+        if f.name in _TABLES:
+            model = _table_model(f.name, _TABLES[f.name])
+            fields[f.name] = (model, model())
         else:
-            kw[name] = _number(root, name, getattr(base, name))
-    for name, cls in _TABLES.items():
-        if root.has(name):
-            kw[name] = _table(root.table(name), cls, getattr(base, name))
+            fields[f.name] = (_field_type(f.name), getattr(base, f.name))
+    return create_model("ControllerFile", __base__=Schema, __doc__="A controller file (or a scenario's [controller])",
+                        **fields)  # fmt: skip
+
+
+#: The controller file's schema (every field of :class:`controller.config.ControllerConfig`).
+ControllerFile = _controller_model()
+
+
+def parse_controller_config(data: dict | Schema, base: ControllerConfig | None = None,
+                            path: str = "controller") -> ControllerConfig:  # fmt: skip
+    """A :class:`ControllerConfig`: ``base`` (default: the defaults) with what the file sets."""
+    f = data if isinstance(data, Schema) else validate(ControllerFile, data, path)
+    base = base or ControllerConfig()
+    kw: dict = {}
+    for name in f.given():
+        value = getattr(f, name)
+        if name in _TABLES:
+            kw[name] = dataclasses.replace(getattr(base, name), **{k: getattr(value, k) for k in value.given()})
+        else:
+            kw[name] = value
     try:
         return dataclasses.replace(base, **kw)
     except ValueError as exc:
-        raise ConfigError(str(exc)) from exc
+        raise ConfigError(f"{path}: {exc}") from exc
 
 
 def load_controller_config(name_or_path: str | Path | None = None) -> ControllerConfig:
     """A controller file: a bundled name (``default``) or a path; None: the defaults."""
     if name_or_path is None:
         return ControllerConfig()
-    path = bundled_path(name_or_path, CONTROLLER_DIR, "controller")
-    return parse_controller_config(Section(load_toml(path), "controller"))
+    return parse_controller_config(load_toml(bundled_path(name_or_path, CONTROLLER_DIR, "controller")))
 
 
 def config_summary(cfg: ControllerConfig) -> dict:

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
+from pydantic import ConfigDict, create_model
 
 from controller.cascade import CascadeController, StateEstimate
 from controller.config import ControllerConfig
@@ -24,13 +25,14 @@ from controller.model import vehicle_model_from_sim
 from controller.phases import PHASES, FlightDirector
 from controller.reference import REFERENCES
 from firmware_link.codec import Codec
-from hil.gains import config_summary, load_controller_config, parse_controller_config
+from hil.gains import ControllerFile, config_summary, load_controller_config, parse_controller_config
 from hil.metrics import flight_metrics
 from hil.progress import Progress, flight_status
 from hil.telemetry import cycle_row
 from hil.verdict import VerdictConfig, judge, parse_verdict
-from sim.config import ConfigError, Section, bundled_path, load_toml
-from sim.scenario import PlantScenario, parse_plant_scenario
+from sim.config import ConfigError, bundled_path, load_toml
+from sim.scenario import PlantScenario, PlantScenarioFile, parse_plant_scenario
+from sim.schema import Schema, choice, number, validate
 from sim.sensors import SensorSuite, load_sensor_profile
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
@@ -71,29 +73,51 @@ def load_scenario(name_or_path: str | Path, *, model: str | None = None, duratio
     return parse_scenario(data, path)
 
 
+class ReferenceTable(Schema):
+    """``[reference]``: ``kind`` and that reference's arguments (checked against its signature)."""
+
+    model_config = ConfigDict(extra="allow", frozen=True, allow_inf_nan=False)
+
+    kind: choice(*REFERENCES)
+
+
+#: ``[verdict]``: the bounds of :class:`hil.verdict.VerdictConfig`, each > 0.
+VerdictTable = create_model("VerdictTable", __base__=Schema, __doc__="``[verdict]`` (VerdictConfig)",
+                            **{f.name: (number(gt=0.0), f.default)
+                               for f in dataclasses.fields(VerdictConfig)})  # fmt: skip
+
+
+class ScenarioFile(PlantScenarioFile):
+    """A whole scenario file: the plant's part, the reference, the verdict's bounds, the controller."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    reference: ReferenceTable
+    verdict: VerdictTable = VerdictTable()
+    controller: ControllerFile | None = None
+
+
 def parse_scenario(data: dict, path: Path) -> FlightScenario:
     """A whole scenario file's data (``path``: where relative files are found), validated: a key
     no part of the scenario reads is an error naming it and the nearest known one."""
-    root = Section(data, "scenario")
-    plant = parse_plant_scenario(root, base_dir=path.parent)
-    ref = root.table("reference")
-    kind = ref.string("kind", choices=tuple(REFERENCES))
-    args = ref.items(exclude=("kind",))
+    f = validate(ScenarioFile, data, "scenario")
+    plant = parse_plant_scenario(f, base_dir=path.parent)
+    kind = f.reference.kind
+    args = dict(f.reference.model_extra or {})
     params = inspect.signature(REFERENCES[kind]).parameters
     if not any(q.kind is q.VAR_KEYWORD for q in params.values()):
         for key in args:
             if key not in params:
                 near = difflib.get_close_matches(key, list(params), n=1, cutoff=0.6)
                 hint = f"did you mean {near[0]!r}?" if near else f"{kind!r} takes {', '.join(params)}"
-                raise ConfigError(f"{ref.path}.{key}: unknown key; {hint}")
-    verdict = parse_verdict(root.table("verdict", default=None))
-    ctrl = parse_controller_config(root.table("controller")) if root.has("controller") else None
+                raise ConfigError(f"scenario.reference.{key}: unknown key; {hint}")
+    verdict = parse_verdict(f.verdict)
+    ctrl = parse_controller_config(f.controller, path="scenario.controller") if f.controller is not None else None
     scenario = FlightScenario(plant, kind, args, verdict, ctrl)
     try:
         scenario.build_reference()
     except TypeError as exc:
         raise ConfigError(f"scenario.reference: bad arguments for {kind!r}: {exc}") from exc
-    root.reject_unknown()
     return scenario
 
 

@@ -39,10 +39,9 @@ class VerdictConfig:
     settle_band_m: float = 0.02  # a leg is "settled" inside max(2 % of its step, this)
 
 
-def parse_verdict(section) -> VerdictConfig:
-    d = VerdictConfig()
-    return VerdictConfig(**{k: section.number(k, getattr(d, k), gt=0.0) for k in d.__dataclass_fields__
-                            if section.has(k)})  # fmt: skip
+def parse_verdict(table) -> VerdictConfig:
+    """The verdict's bounds from a validated ``[verdict]`` table (:class:`hil.runner.VerdictTable`)."""
+    return VerdictConfig(**{k: getattr(table, k) for k in table.given()})
 
 
 def tilt_deg(euler: np.ndarray) -> np.ndarray:

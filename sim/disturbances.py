@@ -22,9 +22,11 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import model_validator
 from scipy import linalg
 
-from sim.config import ConfigError, Section
+from sim.config import ConfigError
+from sim.schema import Boolean, Number, Schema, choice, field_error, number, table_or, tagged, validate, vector
 from sim.vehicle import Vehicle
 
 
@@ -349,72 +351,102 @@ class DisturbanceSet:
 CLOCKS = ("plant", "liftoff")
 
 
-def parse_disturbances(section: Section, vehicle: Vehicle, seed: int) -> DisturbanceSet:
-    """Build the disturbance set from a scenario's ``[disturbances]`` table.
+class PaperTable(Schema):
+    """``paper = {…}``: Eqs. 13-14 on some axes, scaled (:class:`PaperDisturbance`)."""
+
+    scale: Number = 1.0
+    axes: tuple[(Boolean,) * 6] = (True,) * 6  # x y z roll pitch yaw
+
+
+class KnockTable(Schema):
+    """One ``[[disturbances.knock]]`` (:class:`Knock`)."""
+
+    start_s: number(ge=0.0)
+    duration_s: number(gt=0.0)
+    accel_m_s2: vector(3) = (0.0, 0.0, 0.0)
+    angular_accel_rad_s2: vector(3) = (0.0, 0.0, 0.0)
+
+
+class FanTable(Schema):
+    """One ``[[disturbances.fan]]``: an air profile (:class:`AirProfile`)."""
+
+    shape: choice(*PROFILE_SHAPES)
+    direction: vector(3)
+    speed_m_s: number(ge=0.0)
+    start_s: number(ge=0.0) = 0.0
+    duration_s: number(ge=0.0) = 0.0
+    rise_s: number(gt=0.0) = 1.0
+    amplitude_m_s: number(ge=0.0) = 0.0
+    frequency_hz: number(ge=0.0) = 0.0
+
+    @model_validator(mode="after")
+    def _check(self):
+        if math.sqrt(sum(c * c for c in self.direction)) == 0.0:
+            raise field_error("direction", "must not be the zero vector")
+        if self.shape == "gust" and self.duration_s <= 0.0:
+            raise field_error("duration_s", "a gust needs a duration > 0")
+        return self
+
+
+class WindTable(Schema):
+    """``[disturbances.wind]``: a constant air velocity (world frame)."""
+
+    velocity_m_s: vector(3)
+
+
+class DrydenTable(Schema):
+    """``[disturbances.dryden]`` (:class:`DrydenTurbulence`)."""
+
+    wind_speed_20ft_m_s: number(ge=0.0)
+    altitude_m: number(gt=0.0) = 10.0
+    airspeed_m_s: number(gt=0.0) = 5.0
+    direction: vector(3) = (1.0, 0.0, 0.0)
+    update_hz: number(gt=0.0) = 100.0
+
+
+class DisturbancesTable(Schema):
+    """A scenario's ``[disturbances]``.
 
     ``clock``: "liftoff" (default: the profiles' t = 0 is the first lift-off) or "plant".
-    ``paper = true`` (or a table with ``scale`` and ``axes``), ``[[disturbances.knock]]`` entries
-    (:class:`Knock`: ``start_s``, ``duration_s``, ``accel_m_s2``, ``angular_accel_rad_s2``), ``[[disturbances.fan]]``
-    entries (an :class:`AirProfile` each), ``[disturbances.wind]`` (constant air
-    velocity, ``velocity_m_s = [x, y, z]``) and ``[disturbances.dryden]``.
-    """
+    ``paper = true`` (or a table with ``scale`` and ``axes``), ``[[disturbances.knock]]`` entries,
+    ``[[disturbances.fan]]`` entries (an :class:`AirProfile` each), ``[disturbances.wind]`` and
+    ``[disturbances.dryden]``."""
+
+    paper: tagged(table_or("bool"), table=PaperTable, bool=Boolean) = False
+    knock: list[KnockTable] = []
+    fan: list[FanTable] = []
+    wind: WindTable | None = None
+    dryden: DrydenTable | None = None
+    clock: choice(*CLOCKS) = "liftoff"
+
+
+def parse_disturbances(data: dict | DisturbancesTable, vehicle: Vehicle, seed: int,
+                       path: str = "disturbances") -> DisturbanceSet:  # fmt: skip
+    """The disturbance set of a scenario's ``[disturbances]`` (its data at ``path``, or the table
+    already validated); a fresh one per flight (the sources keep state)."""
+    t = data if isinstance(data, DisturbancesTable) else validate(DisturbancesTable, data, path)
     direct: list = []
     air: list = []
     turbulence: list = []
-    if section.has("paper"):
-        value = section.raw("paper", kind="true or a table")
-        if isinstance(value, bool):
-            if value:
-                direct.append(PaperDisturbance())
-        else:
-            ps = section.table("paper")
-            axes = ps.raw("axes", [True] * 6, kind="6 booleans (x y z roll pitch yaw)")
-            if not (isinstance(axes, list) and len(axes) == 6 and all(isinstance(a, bool) for a in axes)):
-                raise ConfigError(f"{ps.path}.axes: must be six booleans (x y z roll pitch yaw)")
-            direct.append(PaperDisturbance(scale=ps.number("scale", 1.0), axes=tuple(axes)))
-    for ks in section.tables("knock"):
-        lin = ks.vector("accel_m_s2", 3, default=[0.0, 0.0, 0.0])
-        ang = ks.vector("angular_accel_rad_s2", 3, default=[0.0, 0.0, 0.0])
-        direct.append(Knock(ks.number("start_s", ge=0.0), ks.number("duration_s", gt=0.0), (*lin, *ang)))
-    for fs in section.tables("fan"):
-        air.append(parse_air_profile(fs))
-    if section.has("wind"):
-        ws = section.table("wind")
-        vel = ws.vector("velocity_m_s", 3)
+    if isinstance(t.paper, PaperTable):
+        direct.append(PaperDisturbance(scale=t.paper.scale, axes=tuple(t.paper.axes)))
+    elif t.paper:
+        direct.append(PaperDisturbance())
+    for k in t.knock:
+        direct.append(Knock(k.start_s, k.duration_s, (*k.accel_m_s2, *k.angular_accel_rad_s2)))
+    for f in t.fan:
+        norm = math.sqrt(sum(c * c for c in f.direction))
+        air.append(AirProfile(shape=f.shape, direction=tuple(c / norm for c in f.direction), speed_m_s=f.speed_m_s,
+                              start_s=f.start_s, duration_s=f.duration_s, rise_s=f.rise_s,
+                              amplitude_m_s=f.amplitude_m_s, frequency_hz=f.frequency_hz))  # fmt: skip
+    if t.wind is not None:
+        vel = t.wind.velocity_m_s
         speed = math.sqrt(sum(c * c for c in vel))
         if speed > 0:
             air.append(AirProfile("step", tuple(c / speed for c in vel), speed))
-    if section.has("dryden"):
-        ds = section.table("dryden")
-        turbulence.append(
-            DrydenTurbulence(
-                wind_speed_20ft_m_s=ds.number("wind_speed_20ft_m_s", ge=0.0),
-                altitude_m=ds.number("altitude_m", 10.0, gt=0.0),
-                airspeed_m_s=ds.number("airspeed_m_s", 5.0, gt=0.0),
-                direction=ds.vector("direction", 3, default=[1.0, 0.0, 0.0]),
-                update_hz=ds.number("update_hz", 100.0, gt=0.0),
-                seed=seed,
-            )
-        )
-    return DisturbanceSet(vehicle, direct, air, turbulence, clock=section.string("clock", "liftoff", choices=CLOCKS))
-
-
-def parse_air_profile(section: Section) -> AirProfile:
-    shape = section.string("shape", choices=PROFILE_SHAPES)
-    direction = section.vector("direction", 3)
-    norm = math.sqrt(sum(c * c for c in direction))
-    if norm == 0.0:
-        raise ConfigError(f"{section.path}.direction: must not be the zero vector")
-    duration = section.number("duration_s", 0.0, ge=0.0)
-    if shape == "gust" and duration <= 0.0:
-        raise ConfigError(f"{section.path}.duration_s: a gust needs a duration > 0")
-    return AirProfile(
-        shape=shape,
-        direction=tuple(c / norm for c in direction),
-        speed_m_s=section.number("speed_m_s", ge=0.0),
-        start_s=section.number("start_s", 0.0, ge=0.0),
-        duration_s=duration,
-        rise_s=section.number("rise_s", 1.0, gt=0.0),
-        amplitude_m_s=section.number("amplitude_m_s", 0.0, ge=0.0),
-        frequency_hz=section.number("frequency_hz", 0.0, ge=0.0),
-    )
+    if t.dryden is not None:
+        d = t.dryden
+        turbulence.append(DrydenTurbulence(wind_speed_20ft_m_s=d.wind_speed_20ft_m_s, altitude_m=d.altitude_m,
+                                           airspeed_m_s=d.airspeed_m_s, direction=d.direction,
+                                           update_hz=d.update_hz, seed=seed))  # fmt: skip
+    return DisturbanceSet(vehicle, direct, air, turbulence, clock=t.clock)

@@ -34,13 +34,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import Annotated
 
-from sim.config import Section, load_toml
-from sim.disturbances import DisturbanceSet, parse_disturbances
+from pydantic import ConfigDict, Field
+
+from sim.config import load_toml
+from sim.disturbances import DisturbanceSet, DisturbancesTable, parse_disturbances
 from sim.dynamics import INTEGRATORS, MODEL_NAMES
 from sim.plant import GROUND_KINDS, GroundModel, InitialState, Plant
+from sim.schema import Boolean, Integer, Number, Schema, String, choice, number, table_or, tagged, validate, vector
 from sim.sensors import GPS_STAMPS, Home, SensorProfile, SensorSuite, load_sensor_profile
-from sim.vehicle import Vehicle, load_vehicle, parse_vehicle
+from sim.vehicle import Vehicle, VehicleFile, load_vehicle, parse_vehicle
 
 TIMINGS = ("ideal", "px4")
 
@@ -56,7 +60,7 @@ class PlantScenario:
     integrator: str
     sensors: SensorProfile
     home: Home
-    disturbances: Section  # kept as data: a DisturbanceSet is built fresh per flight
+    disturbances: DisturbancesTable  # kept as data: a DisturbanceSet is built fresh per flight
     initial: InitialState
     ground: GroundModel = field(default_factory=GroundModel)
     # "ideal": each sensor message carries this step's state and its answer acts on this step;
@@ -84,73 +88,125 @@ class PlantScenario:
         return SensorSuite(self.sensors, self.vehicle.gravity_m_s2, self.home, self.seed, kernel=self.kernel)
 
 
-def parse_plant_scenario(root: Section, base_dir: Path | None = None) -> PlantScenario:
-    plant = root.table("plant")
-    model = plant.string("model", "rigid-body", choices=MODEL_NAMES)
-    vehicle_value = plant.raw("vehicle", "paper", kind="vehicle name, TOML path or table")
-    if isinstance(vehicle_value, dict):
-        vehicle = parse_vehicle(plant.table("vehicle"))
+class GroundTable(Schema):
+    """``[plant.ground]`` (:class:`sim.plant.GroundModel`)."""
+
+    kind: choice(*GROUND_KINDS) = "flat"
+    release_speed_m_s: number(gt=0.0) = 0.5
+    max_hold_s: number(gt=0.0) = 1.0
+
+
+class PlantTable(Schema):
+    """``[plant]``: the dynamics, the vehicle (a bundled name, a TOML path or an inline table), the rate."""
+
+    model: choice(*MODEL_NAMES) = "rigid-body"
+    vehicle: tagged(table_or("name"), table=VehicleFile, name=String) = "paper"
+    rate_hz: number(gt=0.0) = 1000.0
+    integrator: choice(*INTEGRATORS) = "rk4"
+    ground: GroundTable = GroundTable()
+    timing: choice(*TIMINGS) = "ideal"
+    kernel: choice("python", "numba") = "numba"
+
+
+class GpsOverrideTable(Schema):
+    """``[sensors.gps]``: the profile's GPS, changed in these fields only."""
+
+    delay_s: number(ge=0.0) | None = None
+    fix_after_s: number(ge=0.0) | None = None
+    rate_hz: number(ge=5.0, le=20.0) | None = None
+    stamp: choice(*GPS_STAMPS) | None = None
+
+
+class SensorsTable(Schema):
+    """``[sensors]``: a profile (bundled name or path) and what the scenario changes in it."""
+
+    profile: String = "rtk"
+    noise: Boolean | None = None  # None: the profile's
+    gps: GpsOverrideTable = GpsOverrideTable()
+
+
+class HomeTable(Schema):
+    """``[home]`` (:class:`sim.sensors.Home`)."""
+
+    lat_deg: number(ge=-90.0, le=90.0) = Home().lat_deg
+    lon_deg: number(ge=-180.0, le=180.0) = Home().lon_deg
+    alt_m: Number = Home().alt_m
+    mag_field_ned_gauss: vector(3) = Home().mag_field_ned_gauss
+
+
+def _levels_kind(value) -> str:
+    return "<hover>" if isinstance(value, str) else "<levels>"
+
+
+class InitialTable(Schema):
+    """``[initial]``: the state the flight starts from (:class:`sim.plant.InitialState`)."""
+
+    position_m: vector(3) = (0.0, 0.0, 0.0)
+    velocity_m_s: vector(3) = (0.0, 0.0, 0.0)
+    euler_rad: vector(3) = (0.0, 0.0, 0.0)
+    body_rate_rad_s: vector(3) = (0.0, 0.0, 0.0)
+    actuator_levels: tagged(_levels_kind, hover=choice("hover"), levels=vector(4, ge=0.0)) | None = None
+
+
+class PlantScenarioFile(Schema):
+    """A scenario file's plant part (the rest, reference, verdict and controller, is ``hil``'s:
+    :class:`hil.runner.ScenarioFile` extends this and refuses what neither reads)."""
+
+    model_config = ConfigDict(extra="ignore", frozen=True, allow_inf_nan=False)
+
+    name: String
+    duration_s: number(gt=0.0)
+    seed: Annotated[Integer, Field(ge=0)] = 0
+    plant: PlantTable
+    sensors: SensorsTable = SensorsTable()
+    home: HomeTable = HomeTable()
+    initial: InitialTable = InitialTable()
+    disturbances: DisturbancesTable = DisturbancesTable()
+
+
+def parse_plant_scenario(f: PlantScenarioFile, base_dir: Path | None = None) -> PlantScenario:
+    """The plant's scenario from a validated file (``base_dir``: where its relative paths are)."""
+    p = f.plant
+    if isinstance(p.vehicle, VehicleFile):
+        vehicle = parse_vehicle(p.vehicle, "scenario.plant.vehicle")
     else:
-        name = plant.string("vehicle")
-        candidate = (base_dir / name) if base_dir and name.endswith(".toml") else name
-        vehicle = load_vehicle(candidate)
-    sensors_s = root.table("sensors", default=None)
-    noise = sensors_s.boolean("noise") if sensors_s.has("noise") else None
-    profile_name = sensors_s.string("profile", "rtk")
+        name = p.vehicle
+        vehicle = load_vehicle((base_dir / name) if base_dir and name.endswith(".toml") else name)
+    profile_name = f.sensors.profile
     if base_dir and profile_name.endswith(".toml"):
         profile_name = str(base_dir / profile_name)
-    home_s = root.table("home", default=None)
-    defaults = Home()
-    home = Home(
-        lat_deg=home_s.number("lat_deg", defaults.lat_deg, ge=-90.0, le=90.0),
-        lon_deg=home_s.number("lon_deg", defaults.lon_deg, ge=-180.0, le=180.0),
-        alt_m=home_s.number("alt_m", defaults.alt_m),
-        mag_field_ned_gauss=home_s.vector("mag_field_ned_gauss", 3, default=list(defaults.mag_field_ned_gauss)),
-    )
-    init_s = root.table("initial", default=None)
-    levels = init_s.raw("actuator_levels", kind="4 numbers or \"hover\"")
-    initial = InitialState(
-        position_m=init_s.vector("position_m", 3, default=[0.0, 0.0, 0.0]),
-        velocity_m_s=init_s.vector("velocity_m_s", 3, default=[0.0, 0.0, 0.0]),
-        euler_rad=init_s.vector("euler_rad", 3, default=[0.0, 0.0, 0.0]),
-        body_rate_rad_s=init_s.vector("body_rate_rad_s", 3, default=[0.0, 0.0, 0.0]),
-        actuator_levels=(init_s.vector("actuator_levels", 4, ge=0.0) if levels != "hover" else
-                         (vehicle.hover_level(),) * 4) if levels is not None else None,
-    )  # fmt: skip
-    ground_s = plant.table("ground", default=None)
-    ground = GroundModel(kind=ground_s.string("kind", "flat", choices=GROUND_KINDS),
-                         release_speed_m_s=ground_s.number("release_speed_m_s", 0.5, gt=0.0),
-                         max_hold_s=ground_s.number("max_hold_s", 1.0, gt=0.0))  # fmt: skip
-    profile = load_sensor_profile(profile_name, noise=noise)
-    if sensors_s.has("gps"):
-        g = sensors_s.table("gps")
-        over = {}
-        for key in ("delay_s", "fix_after_s", "rate_hz"):
-            if g.has(key):
-                over[key] = g.number(key, ge=0.0)
-        if g.has("stamp"):
-            over["stamp"] = g.string("stamp", choices=GPS_STAMPS)
+    profile = load_sensor_profile(profile_name, noise=f.sensors.noise)
+    over = {k: v for k, v in f.sensors.gps.model_dump().items() if v is not None}
+    if over:
         profile = replace(profile, gps=replace(profile.gps, **over))
+    h = f.home
+    home = Home(lat_deg=h.lat_deg, lon_deg=h.lon_deg, alt_m=h.alt_m, mag_field_ned_gauss=h.mag_field_ned_gauss)
+    i = f.initial
+    levels = i.actuator_levels
+    initial = InitialState(position_m=i.position_m, velocity_m_s=i.velocity_m_s, euler_rad=i.euler_rad,
+                           body_rate_rad_s=i.body_rate_rad_s,
+                           actuator_levels=(vehicle.hover_level(),) * 4 if levels == "hover" else levels)  # fmt: skip
+    g = p.ground
     scenario = PlantScenario(
-        name=root.string("name"),
-        duration_s=root.number("duration_s", gt=0.0),
-        seed=root.integer("seed", 0, ge=0),
-        model=model,
+        name=f.name,
+        duration_s=f.duration_s,
+        seed=f.seed,
+        model=p.model,
         vehicle=vehicle,
-        rate_hz=plant.number("rate_hz", 1000.0, gt=0.0),
-        integrator=plant.string("integrator", "rk4", choices=tuple(INTEGRATORS)),
+        rate_hz=p.rate_hz,
+        integrator=p.integrator,
         sensors=profile,
         home=home,
-        disturbances=root.table("disturbances", default=None),
+        disturbances=f.disturbances,
         initial=initial,
-        ground=ground,
-        timing=plant.string("timing", "ideal", choices=TIMINGS),
-        kernel=plant.string("kernel", "numba", choices=("python", "numba")),
+        ground=GroundModel(kind=g.kind, release_speed_m_s=g.release_speed_m_s, max_hold_s=g.max_hold_s),
+        timing=p.timing,
+        kernel=p.kernel,
     )
-    scenario.build_disturbances()  # validate now, not at take-off
+    scenario.build_disturbances()  # a fault in building it shows now, not at take-off
     return scenario
 
 
 def load_plant_scenario(path: str | Path) -> PlantScenario:
     path = Path(path)
-    return parse_plant_scenario(Section(load_toml(path), "scenario"), base_dir=path.parent)
+    return parse_plant_scenario(validate(PlantScenarioFile, load_toml(path), "scenario"), base_dir=path.parent)

@@ -24,13 +24,16 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+from pydantic import Field
 
 from firmware_link.samples import BaroSample, GpsSample, ImuSample  # what the board reports (FRD/NED)
 from sim import kernels as sim_kernels
-from sim.config import ConfigError, Section, bundled_path, load_toml
+from sim.config import ConfigError, bundled_path, load_toml
 from sim.plant import TruthState
+from sim.schema import Boolean, Integer, Schema, String, choice, number, validate, vector
 
 PROFILE_DIR = Path(__file__).parent / "sensor_profiles"
 
@@ -124,52 +127,72 @@ class Home:
     mag_field_ned_gauss: tuple[float, float, float] = (0.21, 0.015, 0.42)
 
 
-def parse_sensor_profile(section: Section) -> SensorProfile:
-    imu = section.table("imu")
-    baro = section.table("baro")
-    gps = section.table("gps")
-    gps_rate = gps.number("rate_hz", gt=0.0)
-    if not 5.0 <= gps_rate <= 20.0:
-        raise ConfigError(f"{gps.path}.rate_hz: a GPS reports at 5-20 Hz, got {gps_rate}")
-    return SensorProfile(
-        name=section.string("name"),
-        noise=section.boolean("noise", True),
-        imu=ImuConfig(
-            rate_hz=imu.number("rate_hz", gt=0.0),
-            accel_noise_density=imu.number("accel_noise_density", ge=0.0),
-            accel_bias_random_walk=imu.number("accel_bias_random_walk", ge=0.0),
-            accel_bias_initial=imu.vector("accel_bias_initial", 3, default=[0.0, 0.0, 0.0]),
-            gyro_noise_density=imu.number("gyro_noise_density", ge=0.0),
-            gyro_bias_random_walk=imu.number("gyro_bias_random_walk", ge=0.0),
-            gyro_bias_initial=imu.vector("gyro_bias_initial", 3, default=[0.0, 0.0, 0.0]),
-            mag_noise_gauss=imu.number("mag_noise_gauss", ge=0.0),
-            accel_range_m_s2=imu.number("accel_range_m_s2", 16 * 9.80665, gt=0.0),
-            gyro_range_rad_s=imu.number("gyro_range_rad_s", 34.9, gt=0.0),
-        ),
-        baro=BaroConfig(rate_hz=baro.number("rate_hz", gt=0.0), noise_pa=baro.number("noise_pa", ge=0.0)),
-        gps=GpsConfig(
-            rate_hz=gps_rate,
-            delay_s=gps.number("delay_s", ge=0.0),
-            horizontal_noise_m=gps.number("horizontal_noise_m", ge=0.0),
-            vertical_noise_m=gps.number("vertical_noise_m", ge=0.0),
-            velocity_noise_m_s=gps.number("velocity_noise_m_s", ge=0.0),
-            correlation_time_s=gps.number("correlation_time_s", 0.0, ge=0.0),
-            fix_type=gps.integer("fix_type", 3, ge=0),
-            satellites=gps.integer("satellites", 12, ge=0),
-            stamp=gps.string("stamp", "validity", choices=GPS_STAMPS),
-            fix_after_s=gps.number("fix_after_s", 0.0, ge=0.0),
-        ),
-        truth_altitude=(section.table("truth").string("altitude", "msl", choices=TRUTH_ALTITUDES)
-                        if section.has("truth") else "msl"),
-    )  # fmt: skip
+class ImuTable(Schema):
+    """``[imu]``: the accelerometer, gyroscope and magnetometer (:class:`ImuConfig`)."""
+
+    rate_hz: number(gt=0.0)
+    accel_noise_density: number(ge=0.0)
+    accel_bias_random_walk: number(ge=0.0)
+    accel_bias_initial: vector(3) = (0.0, 0.0, 0.0)
+    gyro_noise_density: number(ge=0.0)
+    gyro_bias_random_walk: number(ge=0.0)
+    gyro_bias_initial: vector(3) = (0.0, 0.0, 0.0)
+    mag_noise_gauss: number(ge=0.0)
+    accel_range_m_s2: number(gt=0.0) = 16 * 9.80665
+    gyro_range_rad_s: number(gt=0.0) = 34.9
+
+
+class BaroTable(Schema):
+    """``[baro]`` (:class:`BaroConfig`)."""
+
+    rate_hz: number(gt=0.0)
+    noise_pa: number(ge=0.0)
+
+
+class GpsTable(Schema):
+    """``[gps]`` (:class:`GpsConfig`); a GPS reports at 5-20 Hz."""
+
+    rate_hz: number(ge=5.0, le=20.0)
+    delay_s: number(ge=0.0)
+    horizontal_noise_m: number(ge=0.0)
+    vertical_noise_m: number(ge=0.0)
+    velocity_noise_m_s: number(ge=0.0)
+    correlation_time_s: number(ge=0.0) = 0.0
+    fix_type: Annotated[Integer, Field(ge=0)] = 3
+    satellites: Annotated[Integer, Field(ge=0)] = 12
+    stamp: choice(*GPS_STAMPS) = "validity"
+    fix_after_s: number(ge=0.0) = 0.0
+
+
+class TruthTable(Schema):
+    """``[truth]``: what the board's HIL_STATE_QUATERNION.alt holds (:attr:`SensorProfile.truth_altitude`)."""
+
+    altitude: choice(*TRUTH_ALTITUDES) = "msl"
+
+
+class SensorFile(Schema):
+    """A sensor profile file."""
+
+    name: String
+    noise: Boolean = True
+    imu: ImuTable
+    baro: BaroTable
+    gps: GpsTable
+    truth: TruthTable = TruthTable()
+
+
+def parse_sensor_profile(data: dict, path: str = "sensors") -> SensorProfile:
+    """A :class:`SensorProfile` from a sensor file's data (at ``path``), naming the field on any error."""
+    f = validate(SensorFile, data, path)
+    return SensorProfile(name=f.name, noise=f.noise, imu=ImuConfig(**f.imu.model_dump()),
+                         baro=BaroConfig(**f.baro.model_dump()), gps=GpsConfig(**f.gps.model_dump()),
+                         truth_altitude=f.truth.altitude)  # fmt: skip
 
 
 def load_sensor_profile(name_or_path: str | Path, *, noise: bool | None = None) -> SensorProfile:
     """Load a bundled profile (``rtk``, ``standard``) or a TOML file; ``noise`` overrides the switch."""
     path = bundled_path(name_or_path, PROFILE_DIR, "sensor profile")
-    section = Section(load_toml(path), "sensors")
-    profile = parse_sensor_profile(section)
-    section.reject_unknown()
+    profile = parse_sensor_profile(load_toml(path))
     return profile if noise is None else replace(profile, noise=noise)
 
 

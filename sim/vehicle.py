@@ -17,7 +17,10 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from sim.config import ConfigError, Section, bundled_path, load_toml
+from pydantic import model_validator
+
+from sim.config import ConfigError, bundled_path, load_toml
+from sim.schema import Integer, Schema, String, by_kind, choice, field_error, number, tagged, validate, vector
 
 VEHICLE_DIR = Path(__file__).parent / "vehicles"
 
@@ -134,52 +137,90 @@ class Vehicle:
         return act.yaw_moment_per_thrust_m
 
 
-def parse_vehicle(section: Section) -> Vehicle:
-    """Build a :class:`Vehicle` from a TOML table, naming the field on any error."""
-    spin = section.vector("rotor_spin", 4, default=[1, 1, -1, -1])
-    if any(s not in (1.0, -1.0) for s in spin) or sum(spin) != 0:
-        raise ConfigError(f"{section.path}.rotor_spin: must be four of +1/-1 summing to 0, got {list(spin)}")
-    act_s = section.table("actuator")
-    kind = act_s.string("kind", choices=("quadratic", "linear"))
-    if kind == "quadratic":
-        speed_min = act_s.number("speed_min_rad_s", 0.0, ge=0.0)
+class QuadraticActuatorTable(Schema):
+    """``[actuator]`` with ``kind = "quadratic"``: rotors commanded in speed."""
+
+    kind: choice("quadratic")
+    thrust_coefficient_n_per_rad2_s2: number(gt=0.0)
+    moment_coefficient_nm_per_rad2_s2: number(ge=0.0)
+    speed_min_rad_s: number(ge=0.0) = 0.0
+    speed_max_rad_s: number(gt=0.0)
+    time_constant_s: number(ge=0.0) = 0.0
+
+    @model_validator(mode="after")
+    def _speed_range(self):
+        if not self.speed_max_rad_s > self.speed_min_rad_s:
+            raise field_error("speed_max_rad_s", f"must be > speed_min_rad_s ({self.speed_min_rad_s}), "
+                                                 f"got {self.speed_max_rad_s}")  # fmt: skip
+        return self
+
+
+class LinearActuatorTable(Schema):
+    """``[actuator]`` with ``kind = "linear"``: rotors commanded by a level 0..1."""
+
+    kind: choice("linear")
+    max_thrust_per_rotor_n: number(gt=0.0)
+    yaw_moment_per_thrust_m: number(ge=0.0)
+    speed_max_rad_s: number(gt=0.0)
+    time_constant_s: number(ge=0.0) = 0.0
+
+
+class AeroTable(Schema):
+    """``[aero]``: the bluff-body drag the air-driven disturbances act through (:class:`Aero`)."""
+
+    frontal_area_m2: number(ge=0.0) = 0.0
+    drag_coefficient: number(ge=0.0) = 1.0
+    air_density_kg_m3: number(gt=0.0) = 1.225
+    center_of_pressure_m: vector(3) = (0.0, 0.0, 0.0)
+
+
+class VehicleFile(Schema):
+    """A vehicle file (or a scenario's inline ``[plant.vehicle]`` table)."""
+
+    name: String
+    mass_kg: number(gt=0.0)
+    gravity_m_s2: number(gt=0.0)
+    arm_length_m: number(gt=0.0)
+    inertia_kg_m2: vector(3, gt=0.0)
+    rotor_inertia_kg_m2: number(ge=0.0)
+    rotational_drag_nms_rad: vector(3, ge=0.0)
+    translational_drag_ns_m: vector(3, ge=0.0)
+    rotor_spin: tuple[Integer, Integer, Integer, Integer] = (1, 1, -1, -1)
+    actuator: tagged(by_kind, quadratic=QuadraticActuatorTable, linear=LinearActuatorTable)
+    aero: AeroTable = AeroTable()
+
+    @model_validator(mode="after")
+    def _spin(self):
+        if any(s not in (1, -1) for s in self.rotor_spin) or sum(self.rotor_spin) != 0:
+            raise field_error("rotor_spin", f"must be four of +1/-1 summing to 0, got {list(self.rotor_spin)}")
+        return self
+
+
+def parse_vehicle(data: dict | VehicleFile, path: str = "vehicle") -> Vehicle:
+    """Build a :class:`Vehicle` from a TOML table (at ``path`` in its file; or the table already
+    validated), naming the field on any error."""
+    f = data if isinstance(data, VehicleFile) else validate(VehicleFile, data, path)
+    a = f.actuator
+    if a.kind == "quadratic":
         actuator: QuadraticActuator | LinearActuator = QuadraticActuator(
-            thrust_coefficient=act_s.number("thrust_coefficient_n_per_rad2_s2", gt=0.0),
-            moment_coefficient=act_s.number("moment_coefficient_nm_per_rad2_s2", ge=0.0),
-            speed_min_rad_s=speed_min,
-            speed_max_rad_s=act_s.number("speed_max_rad_s", gt=speed_min),
-            time_constant_s=act_s.number("time_constant_s", 0.0, ge=0.0),
-        )
+            thrust_coefficient=a.thrust_coefficient_n_per_rad2_s2,
+            moment_coefficient=a.moment_coefficient_nm_per_rad2_s2, speed_min_rad_s=a.speed_min_rad_s,
+            speed_max_rad_s=a.speed_max_rad_s, time_constant_s=a.time_constant_s)  # fmt: skip
     else:
-        actuator = LinearActuator(
-            max_thrust_per_rotor_n=act_s.number("max_thrust_per_rotor_n", gt=0.0),
-            yaw_moment_per_thrust_m=act_s.number("yaw_moment_per_thrust_m", ge=0.0),
-            speed_max_rad_s=act_s.number("speed_max_rad_s", gt=0.0),
-            time_constant_s=act_s.number("time_constant_s", 0.0, ge=0.0),
-        )
-    aero_s = section.table("aero", default=None)
-    aero = Aero(
-        frontal_area_m2=aero_s.number("frontal_area_m2", 0.0, ge=0.0),
-        drag_coefficient=aero_s.number("drag_coefficient", 1.0, ge=0.0),
-        air_density_kg_m3=aero_s.number("air_density_kg_m3", 1.225, gt=0.0),
-        center_of_pressure_m=aero_s.vector("center_of_pressure_m", 3, default=[0.0, 0.0, 0.0]),
-    )
-    vehicle = Vehicle(
-        name=section.string("name"),
-        mass_kg=section.number("mass_kg", gt=0.0),
-        gravity_m_s2=section.number("gravity_m_s2", gt=0.0),
-        arm_length_m=section.number("arm_length_m", gt=0.0),
-        inertia_kg_m2=section.vector("inertia_kg_m2", 3, gt=0.0),
-        rotor_inertia_kg_m2=section.number("rotor_inertia_kg_m2", ge=0.0),
-        rotational_drag_nms_rad=section.vector("rotational_drag_nms_rad", 3, ge=0.0),
-        translational_drag_ns_m=section.vector("translational_drag_ns_m", 3, ge=0.0),
-        rotor_spin=tuple(int(s) for s in spin),  # type: ignore[arg-type]
-        actuator=actuator,
-        aero=aero,
-    )
+        actuator = LinearActuator(max_thrust_per_rotor_n=a.max_thrust_per_rotor_n,
+                                  yaw_moment_per_thrust_m=a.yaw_moment_per_thrust_m,
+                                  speed_max_rad_s=a.speed_max_rad_s, time_constant_s=a.time_constant_s)  # fmt: skip
+    r = f.aero
+    aero = Aero(frontal_area_m2=r.frontal_area_m2, drag_coefficient=r.drag_coefficient,
+                air_density_kg_m3=r.air_density_kg_m3, center_of_pressure_m=r.center_of_pressure_m)  # fmt: skip
+    vehicle = Vehicle(name=f.name, mass_kg=f.mass_kg, gravity_m_s2=f.gravity_m_s2, arm_length_m=f.arm_length_m,
+                      inertia_kg_m2=f.inertia_kg_m2, rotor_inertia_kg_m2=f.rotor_inertia_kg_m2,
+                      rotational_drag_nms_rad=f.rotational_drag_nms_rad,
+                      translational_drag_ns_m=f.translational_drag_ns_m, rotor_spin=f.rotor_spin,
+                      actuator=actuator, aero=aero)  # fmt: skip
     if 4.0 * actuator.max_thrust_n() <= vehicle.weight_n:
         raise ConfigError(
-            f"{section.path}.actuator: four rotors give at most {4 * actuator.max_thrust_n():.3f} N, "
+            f"{path}.actuator: four rotors give at most {4 * actuator.max_thrust_n():.3f} N, "
             f"which cannot lift the weight {vehicle.weight_n:.3f} N"
         )
     return vehicle
@@ -187,8 +228,4 @@ def parse_vehicle(section: Section) -> Vehicle:
 
 def load_vehicle(name_or_path: str | Path) -> Vehicle:
     """Load a vehicle by bundled name (``paper``, ``compact``) or by TOML path."""
-    data = load_toml(bundled_path(name_or_path, VEHICLE_DIR, "vehicle"))
-    section = Section(data, "vehicle")
-    vehicle = parse_vehicle(section)
-    section.reject_unknown()
-    return vehicle
+    return parse_vehicle(load_toml(bundled_path(name_or_path, VEHICLE_DIR, "vehicle")))

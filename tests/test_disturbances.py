@@ -5,7 +5,6 @@ import math
 import numpy as np
 import pytest
 
-from sim.config import Section
 from sim.disturbances import (
     AirProfile,
     DisturbanceSet,
@@ -111,16 +110,13 @@ def test_dryden_stationary_std_correlation_and_determinism():
 
 
 def test_parse_disturbances_builds_all_kinds(paper):
-    section = Section(
-        {
-            "paper": True,
-            "fan": [{"shape": "gust", "direction": [0, 2, 0], "speed_m_s": 3.0, "duration_s": 2.0}],
-            "wind": {"velocity_m_s": [1.0, 0.0, 0.0]},
-            "dryden": {"wind_speed_20ft_m_s": 4.0},
-        },
-        "scenario.disturbances",
-    )
-    dist = parse_disturbances(section, paper, seed=1)
+    data = {
+        "paper": True,
+        "fan": [{"shape": "gust", "direction": [0, 2, 0], "speed_m_s": 3.0, "duration_s": 2.0}],
+        "wind": {"velocity_m_s": [1.0, 0.0, 0.0]},
+        "dryden": {"wind_speed_20ft_m_s": 4.0},
+    }
+    dist = parse_disturbances(data, paper, seed=1, path="scenario.disturbances")
     assert len(dist.direct) == 1 and len(dist.air) == 2 and len(dist.turbulence) == 1
     assert dist.air[0].direction == (0.0, 1.0, 0.0)
     assert dist.air_velocity(1.0)[:2] == pytest.approx((1.0, 3.0))

@@ -1,5 +1,5 @@
-"""The documentation: the configuration reference is the parsers' own view and current; the site
-builds with MkDocs in strict mode (every link and page resolves)."""
+"""The documentation: the configuration reference and the JSON Schemas are the schema's own and
+current; the site builds with MkDocs in strict mode (every link and page resolves)."""
 
 from __future__ import annotations
 
@@ -15,42 +15,73 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-ACCESSORS = {"number", "vector", "string", "boolean", "integer", "table", "tables", "raw", "has"}
 
 
-def _code_keys() -> set[str]:
-    """Every literal key the parsers read through a Section accessor (``sec.number("mass_kg", …)``)."""
-    keys = set()
+def _schema_fields(schema: dict) -> set[tuple[str, str]]:
+    """(table path, key) of every property in a JSON Schema, ``$ref`` and unions followed: the
+    fields as pydantic's own schema generator sees them (independent of the reference's walk)."""
+    defs = schema.get("$defs", {})
+    out: set = set()
+
+    def walk(node: dict, path: str, depth: int = 0) -> None:
+        if depth > 12:
+            return
+        if "$ref" in node:
+            walk(defs[node["$ref"].rsplit("/", 1)[1]], path, depth + 1)
+            return
+        for key in ("oneOf", "anyOf", "allOf"):
+            for sub in node.get(key, ()):
+                walk(sub, path, depth + 1)
+        if node.get("type") == "array" and isinstance(node.get("items"), dict):
+            walk(node["items"], path + "[]", depth + 1)
+        for name, sub in node.get("properties", {}).items():
+            out.add((path, name))
+            walk(sub, f"{path}.{name}", depth + 1)
+
+    walk(schema, "")
+    return out
+
+
+def _attributes_read() -> set[str]:
+    """Every attribute name the code reads (``f.mass_kg``): where a table's fields are used."""
+    names = set()
     for folder in ("sim", "hil", "controller"):
         for path in (ROOT / folder).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text())):
-                if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
-                        and node.func.attr in ACCESSORS and node.args and isinstance(node.args[0], ast.Constant)
-                        and isinstance(node.args[0].value, str)):  # fmt: skip
-                    keys.add(node.args[0].value)
-    return keys
+                if isinstance(node, ast.Attribute):
+                    names.add(node.attr)
+    return names
 
 
-def test_the_configuration_reference_is_current_and_names_every_field_the_code_reads():
+def test_the_configuration_reference_is_current_and_names_every_field_of_the_schema():
+    """The reference and the JSON Schemas are what the models generate now; every field pydantic's
+    schema has is in the reference (and nothing else is), and every field is read by some code (a
+    field validated and then dropped is a value silently lost, the failure a schema exists for)."""
     sys.path.insert(0, str(ROOT))
     from controller.config import ControllerConfig
     from hil.gains import _TABLES
     from hil.verdict import VerdictConfig
+    from sim.sensors import BaroConfig, GpsConfig, ImuConfig
     from tools import config_reference
 
+    for path, text in config_reference.outputs().items():
+        assert path.read_text() == text, f"{path.name} is out of date: run python tools/config_reference.py"
     kinds = config_reference.collect()
-    text = config_reference.render(kinds)
-    assert text == (ROOT / "docs" / "configuration.md").read_text(), "run python tools/config_reference.py"
-    documented = {key for kind in ("vehicle", "sensors", "controller", "scenario") for _, key, *_ in kinds[kind]}
-    documented |= {arg for _, arg, _ in kinds["reference"]}
-    code = _code_keys() - {"kind"} | {"kind"}
-    missing = code - documented
-    assert not missing, f"read by the code, not in docs/configuration.md: {sorted(missing)}"
-    fields = {f.name for cls in (ControllerConfig, VerdictConfig, *_TABLES.values()) for f in dataclasses.fields(cls)}
-    refs = {arg for _, arg, _ in kinds["reference"]}
-    extra = documented - code - fields - refs
-    assert not extra, f"in docs/configuration.md, read by no parser: {sorted(extra)}"
-    assert len(documented) > 120  # every file kind, every table
+    models = config_reference.models()
+    skip = {("scenario.plant", "vehicle"), ("scenario", "controller")}  # another kind's tables, documented there
+    for kind, model in models.items():
+        documented = {(path, key) for path, key, *_ in kinds[kind]}
+        fields = {(kind + p, k) for p, k in _schema_fields(model.model_json_schema())}
+        fields = {f for f in fields if not any(f[0].startswith(f"{a}.{b}") for a, b in skip)}
+        assert fields - documented == set(), f"{kind}: in the schema, not in docs/configuration.md"
+        assert documented - fields == set(), f"{kind}: in docs/configuration.md, not in the schema"
+    # Read by the code: by name (f.mass_kg), or whole into a dataclass of the same fields.
+    whole = {f.name for cls in (ControllerConfig, VerdictConfig, ImuConfig, BaroConfig, GpsConfig, *_TABLES.values())
+             for f in dataclasses.fields(cls)}  # fmt: skip
+    read = _attributes_read() | whole
+    unread = {key for kind in models for _, key, *_ in kinds[kind]} - read
+    assert not unread, f"fields the schema accepts and no code reads: {sorted(unread)}"
+    assert sum(len(kinds[k]) for k in models) > 150  # every file kind, every table
 
 
 @pytest.mark.skipif(shutil.which("mkdocs") is None and not Path(sys.executable).with_name("mkdocs").exists(),

@@ -62,7 +62,8 @@ def test_the_bundled_controller_file_is_the_defaults():
 
 @pytest.mark.parametrize("text, field", [
     ("[ftfosmc]\np2 = -1.0\n", r"controller\.ftfosmc\.p2"),
-    ("[limits]\nhorizontal_speed = 2.0\n", r"controller\.limits: unknown key"),
+    ("[limits]\nhorizontal_speed = 2.0\n",
+     r"controller\.limits\.horizontal_speed: unknown key; did you mean 'horizontal_speed_m_s'"),
     ('disturbance_observer = "sometimes"\n', r"controller\.disturbance_observer\b"),
     ("disturbance_observer_hz = -1.0\n", r"controller\.disturbance_observer_hz"),
 ])  # fmt: skip

@@ -1,25 +1,31 @@
-"""The configuration reference (docs/configuration.md), generated from the parsers themselves.
+"""The configuration reference (docs/configuration.md) and the JSON Schemas (docs/schemas/), both
+generated from the files' pydantic models (:mod:`sim.schema`).
 
     python tools/config_reference.py [--check]
 
-Every file kind is parsed with :func:`sim.config.recording` on: a vehicle file (both actuator
-kinds), a sensor profile, a controller file (the bundled default, which lists every key) and a
-scenario with every table (``docs/examples/scenario-full.toml``); every field the parsers ask for
-is listed with its type, default, range or choices and the unit its name carries. The reference
-arguments come from the reference functions' signatures. ``--check`` exits 1 when the committed
-file differs from what the parsers say now (the test suite runs it).
+Every field of every model — a vehicle file, a sensor profile, a controller file, a scenario with
+every table — is listed with its type, default, range or choices and the unit its name carries;
+the reference arguments come from the reference functions' signatures. The JSON Schemas are the
+models' own (``model_json_schema``), for an editor's TOML completion (Taplo / Even Better TOML:
+``#:schema ./docs/schemas/vehicle.schema.json`` on a file's first line). ``--check`` exits 1 when a
+committed file differs from what the models say now (the test suite runs it).
 """
 
 from __future__ import annotations
 
 import argparse
 import inspect
+import json
 import sys
+import typing
 from pathlib import Path
+
+import annotated_types
+from pydantic import BaseModel
 
 ROOT = Path(__file__).resolve().parent.parent
 OUT = ROOT / "docs" / "configuration.md"
-FULL_SCENARIO = ROOT / "docs" / "examples" / "scenario-full.toml"
+SCHEMA_DIR = ROOT / "docs" / "schemas"
 
 #: Units from the names' suffixes (longest first).
 UNITS = [("_nm_per_rad2_s2", "N·m/(rad/s)²"), ("_n_per_rad2_s2", "N/(rad/s)²"), ("_nms_rad", "N·m·s/rad"),
@@ -67,36 +73,161 @@ def _allowed(details: dict) -> str:
     return ", ".join(parts)
 
 
-def collect() -> dict[str, list[tuple]]:
-    """Per file kind, the fields in the order the parsers read them, each once."""
-    from controller.reference import REFERENCES
-    from hil.gains import load_controller_config
-    from hil.runner import load_scenario
-    from sim.config import recording
-    from sim.sensors import load_sensor_profile
-    from sim.vehicle import VEHICLE_DIR, load_vehicle
+def models() -> dict[str, type[BaseModel]]:
+    """The schema of each file kind."""
+    from hil.gains import ControllerFile
+    from hil.runner import ScenarioFile
+    from sim.sensors import SensorFile
+    from sim.vehicle import VehicleFile
 
-    kinds: dict[str, list[tuple]] = {}
-    jobs = [("vehicle", lambda: [load_vehicle(VEHICLE_DIR / f) for f in ("paper.toml", "paper-linear.toml")]),
-            ("sensors", lambda: [load_sensor_profile(n) for n in ("rtk", "jmavsim")]),
-            ("controller", lambda: load_controller_config("default")),
-            ("scenario", lambda: load_scenario(FULL_SCENARIO))]  # fmt: skip
-    for kind, job in jobs:
-        with recording() as rec:
-            job()
-        seen, rows = set(), []
-        for path, key, what, default, details in rec:
-            if not path.startswith(kind) or path.startswith(("scenario.plant.vehicle", "scenario.controller")):
-                continue  # the files a scenario names (its vehicle, its sensors) have their own tables
-            if (path, key) in seen:
-                continue
-            seen.add((path, key))
-            rows.append((path, key, what, default, details))
-        # Grouped by table (the file's top level first), in the order the parser reads each table.
-        order = {}
-        for row in rows:
-            order.setdefault(row[0], len(order))
-        kinds[kind] = sorted(rows, key=lambda r: (r[0].count("."), order[r[0]]))
+    return {"vehicle": VehicleFile, "sensors": SensorFile, "controller": ControllerFile, "scenario": ScenarioFile}
+
+
+#: Tables of another file kind inside a scenario: documented with that kind, not again.
+ELSEWHERE = {("plant", "vehicle"): "vehicle", ("", "controller"): "controller"}
+
+
+def _strip(annotation):
+    """The annotation without Annotated and Optional; its metadata; whether None is allowed."""
+    meta, optional = [], False
+    while True:
+        if typing.get_origin(annotation) is typing.Annotated:
+            meta += list(getattr(annotation, "__metadata__", ()))
+            annotation = typing.get_args(annotation)[0]
+            continue
+        args = typing.get_args(annotation)
+        if typing.get_origin(annotation) in (typing.Union, __import__("types").UnionType) and \
+                type(None) in args:  # fmt: skip
+            optional = True
+            rest = [a for a in args if a is not type(None)]
+            annotation = rest[0] if len(rest) == 1 else typing.Union[tuple(rest)]  # noqa: UP007 - a tuple of members
+            continue
+        return annotation, meta, optional
+
+
+def _is_model(t) -> bool:
+    return isinstance(t, type) and issubclass(t, BaseModel)
+
+
+def _members(annotation) -> list:
+    """A union's member types (tagged or not), each stripped."""
+    t, _, _ = _strip(annotation)
+    if typing.get_origin(t) is typing.Union:
+        return [_strip(a)[0] for a in typing.get_args(t)]
+    return [t]
+
+
+def _bounds(meta) -> dict:
+    out = {}
+    for m in meta:
+        for mm in [m, *getattr(m, "metadata", ())]:  # a constraint, or a Field's
+            for op in ("gt", "ge", "lt", "le"):
+                if isinstance(mm, getattr(annotated_types, op.capitalize())):
+                    out[op] = getattr(mm, op)
+    return out
+
+
+def describe_type(annotation, field_meta=()) -> tuple[str, dict]:
+    """(what the field is, its bounds or choices) for the reference (``field_meta``: the
+    constraints pydantic moved from the field's annotation into its FieldInfo)."""
+    t, meta, _ = _strip(annotation)
+    details: dict = _bounds([*field_meta, *meta])
+    origin = typing.get_origin(t)
+    if origin is typing.Literal:
+        details["choices"] = tuple(typing.get_args(t))
+        return "string", details
+    if origin is typing.Union:
+        if all(_is_model(m) for m in _members(t)):
+            return "table", details
+        kinds = []
+        for a in _members(t):
+            if typing.get_origin(a) is typing.Literal:
+                kinds += [f'"{v}"' for v in typing.get_args(a)]
+            else:
+                kinds.append(describe_type(a)[0])
+        return " or ".join(dict.fromkeys(kinds)), details
+    if origin is tuple:
+        items = typing.get_args(t)
+        what, inner = describe_type(items[0])
+        details.update(inner)
+        return f"{len(items)} {what}s", details
+    if origin is list:
+        return "array of tables", details
+    if _is_model(t):
+        return "table", details
+    return {float: "number", int: "integer", bool: "boolean", str: "string"}.get(t, str(t)), details
+
+
+def _default(field):
+    if field.is_required():
+        return None
+    d = field.get_default(call_default_factory=True)
+    if d is None:
+        return "none"
+    if isinstance(d, BaseModel):
+        return "optional"
+    if isinstance(d, list) and not d:
+        return "none"
+    return d
+
+
+def rows(model: type[BaseModel], path: str, variant: str = "") -> list[tuple]:
+    """(table, key, type, default, details) of every field, breadth first: a table's own fields,
+    then its tables' (``path``: the table's, the file kind first)."""
+    out, nested = [], []
+    for key, field in model.model_fields.items():
+        what, details = describe_type(field.annotation, field.metadata)
+        if variant:
+            what += f" ({variant} only)" if key != "kind" else ""
+        out.append((path, key, what, _default(field), details))
+        if (path.partition(".")[2], key) in ELSEWHERE:
+            continue
+        sub = [m for m in _members(field.annotation) if _is_model(m)]
+        t, _, _ = _strip(field.annotation)
+        child = f"{path}.{key}"
+        if typing.get_origin(t) is list:
+            sub = [_strip(typing.get_args(t)[0])[0]]
+            child += "[]"
+        if len(sub) == 1:
+            nested.append((sub[0], child, ""))
+        else:
+            for m in sub:
+                tag = m.model_fields["kind"].annotation if "kind" in m.model_fields else None
+                name = typing.get_args(_strip(tag)[0])[0] if tag is not None else m.__name__
+                nested.append((m, child, str(name)))
+    for m, child, var in nested:
+        out += rows(m, child, var)
+    return _merge_variants(out)
+
+
+def _merge_variants(out: list[tuple]) -> list[tuple]:
+    """A field both variants of a table have is listed once, without "(… only)"."""
+    by_key: dict = {}
+    for r in out:
+        by_key.setdefault((r[0], r[1]), []).append(r)
+    merged, done = [], set()
+    for r in out:
+        k = (r[0], r[1])
+        if k in done:
+            continue
+        done.add(k)
+        group = by_key[k]
+        if len(group) > 1:  # in every variant (kind: its choices together)
+            what = group[0][2].split(" (")[0]
+            details = dict(r[4])
+            if "choices" in details:
+                details["choices"] = tuple(c for g in group for c in g[4]["choices"])
+            merged.append((r[0], r[1], what, r[3], details))
+        else:
+            merged.append(r)
+    return merged
+
+
+def collect() -> dict[str, list[tuple]]:
+    """Per file kind, its fields; and the references' arguments."""
+    from controller.reference import REFERENCES
+
+    kinds = {kind: rows(model, kind) for kind, model in models().items()}
     refs = []
     for name, fn in REFERENCES.items():
         for p in inspect.signature(fn).parameters.values():
@@ -104,6 +235,12 @@ def collect() -> dict[str, list[tuple]]:
             refs.append((name, p.name, default))
     kinds["reference"] = refs
     return kinds
+
+
+def schemas() -> dict[Path, str]:
+    """The JSON Schema of each file kind, as the files to write."""
+    return {SCHEMA_DIR / f"{kind}.schema.json": json.dumps(m.model_json_schema(), indent=1) + "\n"
+            for kind, m in models().items()}  # fmt: skip
 
 
 TITLES = {
@@ -121,10 +258,16 @@ TITLES = {
 
 def render(kinds: dict[str, list[tuple]]) -> str:
     out = ["# Configuration reference", "",
-           "Generated by `python tools/config_reference.py` from the parsers themselves (the test suite checks it",
-           "is current). Every file is TOML. A key that no parser reads is an error naming it and the nearest",
-           "known key (`scenario.plant.rate_hzz: unknown key; did you mean 'rate_hz'?`); a value out of range is",
-           "an error naming the field. *required*: no default; units are those the field's name carries.",
+           "Generated by `python tools/config_reference.py` from the files' schema (the pydantic models of",
+           "`sim/schema.py` and the modules that read each file; the test suite checks it is current). Every",
+           "file is TOML. A key that no model has is an error naming it and the nearest known key",
+           "(`scenario.plant.rate_hzz: unknown key; did you mean 'rate_hz'?`); a value of the wrong type, out of",
+           "range or not finite is an error naming the field (`vehicle.inertia_kg_m2[1]: must be > 0.0, got",
+           "-0.002`). *required*: no default; *optional*/*none*: absent is off or the profile's; units are those",
+           "the field's name carries. The same schema as JSON Schema, for an editor's TOML completion and",
+           "checking (Taplo / Even Better TOML: `#:schema PATH` on a file's first line):",
+           "[vehicle](schemas/vehicle.schema.json), [sensors](schemas/sensors.schema.json),",
+           "[controller](schemas/controller.schema.json), [scenario](schemas/scenario.schema.json).",
            ""]  # fmt: skip
     for kind in ("vehicle", "sensors", "controller", "scenario"):
         title, where = TITLES[kind]
@@ -143,19 +286,25 @@ def render(kinds: dict[str, list[tuple]]) -> str:
     return "\n".join(out)
 
 
+def outputs() -> dict[Path, str]:
+    """Every generated file and its text."""
+    return {OUT: render(collect()), **schemas()}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--check", action="store_true", help="exit 1 if docs/configuration.md is out of date")
+    parser.add_argument("--check", action="store_true", help="exit 1 if a generated file is out of date")
     args = parser.parse_args()
-    text = render(collect())
+    files = outputs()
     if args.check:
-        current = OUT.read_text() if OUT.exists() else ""
-        if current != text:
-            print(f"{OUT} is out of date: run python tools/config_reference.py", file=sys.stderr)
-            return 1
-        return 0
-    OUT.write_text(text)
-    print("wrote", OUT)
+        stale = [p for p, text in files.items() if not p.exists() or p.read_text() != text]
+        for p in stale:
+            print(f"{p} is out of date: run python tools/config_reference.py", file=sys.stderr)
+        return 1 if stale else 0
+    SCHEMA_DIR.mkdir(exist_ok=True)
+    for p, text in files.items():
+        p.write_text(text)
+        print("wrote", p.relative_to(ROOT))
     return 0
 
 
