@@ -431,7 +431,7 @@ def _plant(args: argparse.Namespace) -> int:
     opts = ServeOptions(listen=listen, profile=args.profile, clock="realtime" if args.realtime else "lockstep",
                         truth_hz=args.truth_hz, wait_s=args.wait, baud=args.baud, tlog=args.tlog,
                         gps_off_after_s=args.gps_off_after, key=key, impairment=_impairment(args),
-                        journal=args.report)  # fmt: skip
+                        journal=args.report, rt_priority=args.rt_priority)  # fmt: skip
     p = tuple(args.rate_p)
     board = BoardConfig(rate_gains=RateLoopGains(p=p, i=tuple(args.rate_i), d=tuple(args.rate_d)),
                         failsafe_action=args.failsafe)  # fmt: skip
@@ -636,6 +636,9 @@ def build_parser() -> argparse.ArgumentParser:
                     help="udpin:/tcpin:/udpout:/tcp: URL, a serial device, or pty: for a new pty pair "
                          "(default udpin:127.0.0.1:14560; px4-sim: tcpin:127.0.0.1:4560)")
     pl.add_argument("--realtime", action="store_true", help="step on the wall clock (default: lockstep)")
+    pl.add_argument("--rt-priority", type=_rt_priority, default=0, metavar="N",
+                    help="with --realtime: SCHED_FIFO at N when permitted (default 0: off; sitl gives the plant "
+                         "the companion's)")  # fmt: skip
     pl.add_argument("--truth-hz", type=_NON_NEGATIVE, default=0.0, help="HIL_STATE_QUATERNION rate (default 0: off)")
     pl.add_argument("--wait", type=_NON_NEGATIVE, default=30.0, help="seconds to wait for the companion (default 30)")
     pl.add_argument("--seed", type=int, help="override the scenario's seed")

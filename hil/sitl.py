@@ -101,7 +101,7 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
 
 def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | None, duration: float | None,
                   rate: float | None, profile: str, realtime: bool, noise: bool | None,
-                  extra: list[str] | None = None, kernel: str | None = None) -> list[str]:
+                  extra: list[str] | None = None, kernel: str | None = None, rt_priority: int = 0) -> list[str]:
     cmd = [sys.executable, "-m", "hil.cli", "plant", "--listen", listen, "--scenario", scenario_arg,
            "--profile", profile, "--report", str(report)]  # fmt: skip
     if kernel:
@@ -114,6 +114,8 @@ def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | 
         cmd += ["--rate", str(rate)]
     if realtime:
         cmd.append("--realtime")
+        if rt_priority:
+            cmd += ["--rt-priority", str(rt_priority)]
     if noise is False:
         cmd.append("--no-noise")
     return cmd + (extra or [])
@@ -274,7 +276,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
                   "--link-duplicate", str(impairment.duplicate), "--link-reorder", str(impairment.reorder),
                   "--link-seed", str(impairment.seed + 1)]  # fmt: skip
     cmd = plant_command(scenario_arg, listen, report_path, model=model, duration=duration, rate=rate,
-                        profile=profile, realtime=realtime, noise=noise, extra=extra, kernel=kernel)  # fmt: skip
+                        profile=profile, realtime=realtime, noise=noise, extra=extra, kernel=kernel,
+                        rt_priority=rt_priority)  # fmt: skip
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:

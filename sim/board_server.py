@@ -56,6 +56,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from firmware_link import realtime
 from firmware_link.codec import Codec, RejectedMessage, q_ned_frd_from_nwu_flu
 from firmware_link.link import Impairment, Link
 from firmware_link.rowlog import RowLog
@@ -96,6 +97,10 @@ class ServeOptions:
     key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing key (never in a repr or a log)
     impairment: Impairment | None = None  # faults put on what the plant receives (tests, rehearsal)
     journal: str | None = None  # write the truth rows and a status here as the flight goes (SIGKILL-safe)
+    # Real time only: SCHED_FIFO at this priority (0: off). The plant stands for the flight board, a
+    # processor of its own; in a SITL flight on one machine it takes the companion's priority, so
+    # that load on the machine (the hog test) is the companion computer's, not the board's too.
+    rt_priority: int = 0
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -143,6 +148,7 @@ class BoardServer:
         self._step_echo = 0
         self.rtt_s = RowLog(1)  # lockstep: IMU sent → its answer read, s of wall time
         self.resends = 0
+        self.realtime: dict = {"scheduler": "SCHED_OTHER"}  # what the flight's loop ran under
         self._last_baro = None
         self.record: dict[str, np.ndarray] = {}
         self.outcome = "running"
@@ -287,6 +293,8 @@ class BoardServer:
         try:
             return self._run()
         finally:
+            if self.opts.rt_priority:
+                realtime.release()
             gc.unfreeze()
             gc.enable()
 
@@ -300,6 +308,10 @@ class BoardServer:
             return self._report(0.0, time.perf_counter() - wall0)
         # The flight's wall clock starts with the companion: its start-up (a cold numba cache
         # compiles for seconds) is not the plant's time.
+        if opts.clock == "realtime" and opts.rt_priority:
+            self.realtime = realtime.apply(opts.rt_priority)
+            if self.realtime["scheduler"].startswith("SCHED_FIFO"):
+                self.link.spin_s = 0.0  # a spinning FIFO task is throttled (firmware_link.companion)
         wall0 = time.perf_counter()
         plant, board, dt = self.plant, self.board, self.dt_s
         lockstep = opts.clock == "lockstep"
@@ -442,6 +454,7 @@ class BoardServer:
             "sim_time_s": sim_s,
             "wall_s": wall_s,
             "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
+            "realtime": self.realtime,
             **self.board.report(),
             "setpoint_handling": dict(self.setpoints),
             "ignored_messages": dict(self.ignored),
