@@ -7,7 +7,7 @@ each a :class:`sim.config.ConfigError` naming the field by its path in the file
 (``vehicle.inertia_kg_m2[1]: must be > 0.0, got -0.002``,
 ``scenario.plant.rate_hzz: unknown key; did you mean 'rate_hz'?``). The models are also the
 documentation: ``tools/config_reference.py`` generates ``docs/configuration.md`` and the JSON
-Schemas in ``docs/schemas/`` (for an editor's TOML completion) from them, so neither can drift.
+Schemas in ``docs/schemas/`` (for tools that check TOML against one) from them, so neither can drift.
 
 Why pydantic rather than the hand-written reader this replaced: the schema is typed data (a JSON
 Schema per file kind comes for free), and one library keeps the checks. What it costs: importing

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import ast
 import dataclasses
+import json
 import os
 import re
 import shutil
@@ -95,3 +96,33 @@ def test_the_documentation_site_builds_in_strict_mode(tmp_path):
     pages = {p.relative_to(tmp_path / "site").as_posix() for p in (tmp_path / "site").rglob("index.html")}
     assert "index.html" in pages and "configuration/index.html" in pages
     assert not re.search(r"WARNING", out.stderr)
+
+
+def test_every_bundled_file_validates_against_its_json_schema_and_a_typo_does_not():
+    """The published JSON Schemas say what the readers say: each bundled file passes its kind's
+    schema under an independent validator (jsonschema, draft 2020-12), and the same file with a
+    misspelt key or a value out of range fails it, as the reader refuses it."""
+    jsonschema = pytest.importorskip("jsonschema")
+    import tomllib
+
+    bundled = {"vehicle": sorted((ROOT / "sim" / "vehicles").glob("*.toml")),
+               "sensors": sorted((ROOT / "sim" / "sensor_profiles").glob("*.toml")),
+               "controller": sorted((ROOT / "hil" / "controllers").glob("*.toml")),
+               "scenario": [*sorted((ROOT / "hil" / "scenarios").glob("*.toml")),
+                            ROOT / "docs" / "examples" / "scenario-full.toml"]}  # fmt: skip
+    for kind, files in bundled.items():
+        schema = json.loads((ROOT / "docs" / "schemas" / f"{kind}.schema.json").read_text())
+        validator = jsonschema.Draft202012Validator(schema)
+        assert files, kind
+        for path in files:
+            data = tomllib.loads(path.read_text())
+            errors = [e.message for e in validator.iter_errors(data)]
+            assert not errors, f"{path.name}: {errors[:3]}"
+            typo = {**data, "nmae": 1}
+            assert list(validator.iter_errors(typo)), f"{kind}: an unknown key passed the JSON Schema"
+    vehicle = tomllib.loads((ROOT / "sim" / "vehicles" / "paper.toml").read_text())
+    schema = json.loads((ROOT / "docs" / "schemas" / "vehicle.schema.json").read_text())
+    bad = {**vehicle, "inertia_kg_m2": [2.24e-3, -2.98e-3, 4.8e-3]}
+    assert not jsonschema.Draft202012Validator(schema).is_valid(bad)
+    bad = {**vehicle, "actuator": {**vehicle["actuator"], "kind": "turbine"}}
+    assert not jsonschema.Draft202012Validator(schema).is_valid(bad)

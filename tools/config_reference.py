@@ -6,8 +6,8 @@ generated from the files' pydantic models (:mod:`sim.schema`).
 Every field of every model — a vehicle file, a sensor profile, a controller file, a scenario with
 every table — is listed with its type, default, range or choices and the unit its name carries;
 the reference arguments come from the reference functions' signatures. The JSON Schemas are the
-models' own (``model_json_schema``), for an editor's TOML completion (Taplo / Even Better TOML:
-``#:schema ./docs/schemas/vehicle.schema.json`` on a file's first line). ``--check`` exits 1 when a
+models' own (``model_json_schema``, draft 2020-12), for tools that check or complete a TOML file
+against a JSON Schema (the tests validate every bundled file with them). ``--check`` exits 1 when a
 committed file differs from what the models say now (the test suite runs it).
 """
 
@@ -264,8 +264,8 @@ def render(kinds: dict[str, list[tuple]]) -> str:
            "(`scenario.plant.rate_hzz: unknown key; did you mean 'rate_hz'?`); a value of the wrong type, out of",
            "range or not finite is an error naming the field (`vehicle.inertia_kg_m2[1]: must be > 0.0, got",
            "-0.002`). *required*: no default; *optional*/*none*: absent is off or the profile's; units are those",
-           "the field's name carries. The same schema as JSON Schema, for an editor's TOML completion and",
-           "checking (Taplo / Even Better TOML: `#:schema PATH` on a file's first line):",
+           "the field's name carries. The same schema as JSON Schema (draft 2020-12, as pydantic writes it),",
+           "for tools that check or complete a TOML file against one (the tests validate every bundled file):",
            "[vehicle](schemas/vehicle.schema.json), [sensors](schemas/sensors.schema.json),",
            "[controller](schemas/controller.schema.json), [scenario](schemas/scenario.schema.json).",
            ""]  # fmt: skip
