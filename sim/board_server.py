@@ -76,6 +76,10 @@ CLOCKS = ("lockstep", "realtime")
 #: s. The board's HEARTBEAT period (its failsafe state rides in it: a companion back from a stall
 #: learns of it within half a second, and loss tolerance matches the companion's 2 Hz beat).
 HEARTBEAT_PERIOD_S = 0.5
+#: Under SCHED_FIFO the plant busy-polls at most this long before it sleeps in select(): a FIFO task
+#: that spins through whole periods uses up its real-time budget and the kernel stops it for 50 ms
+#: (firmware_link.companion); a short spin still catches the companion's answer without a wake-up.
+FIFO_SPIN_S = 0.0002
 
 
 @dataclass(frozen=True)
@@ -311,7 +315,7 @@ class BoardServer:
         if opts.clock == "realtime" and opts.rt_priority:
             self.realtime = realtime.apply(opts.rt_priority)
             if self.realtime["scheduler"].startswith("SCHED_FIFO"):
-                self.link.spin_s = 0.0  # a spinning FIFO task is throttled (firmware_link.companion)
+                self.link.spin_s = min(self.link.spin_s, FIFO_SPIN_S)  # never a whole period: RT throttling
         wall0 = time.perf_counter()
         plant, board, dt = self.plant, self.board, self.dt_s
         lockstep = opts.clock == "lockstep"
