@@ -709,6 +709,17 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"))
     rp.set_defaults(func=_replay)
 
+    cp = sub.add_parser("campaign", help="fly a campaign (a grid or a random sample of conditions) on Dask")
+    cp.add_argument("spec", help="a campaign TOML file, or a bundled one (paper-seeds)")
+    cp.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler, tcp://HOST:8786 (default: a "
+                    "local cluster of one worker per core)")  # fmt: skip
+    cp.add_argument("--workers", type=_number(1, integer=True, lo_open=False),
+                    help="local cluster size (default: this machine's cores)")
+    cp.add_argument("--out", help="the campaign's folder (default runs/campaign-<name>-<UTC time>/); an existing "
+                    "one of the same campaign resumes where it stopped")  # fmt: skip
+    cp.add_argument("--fly", metavar="ID", help="fly one flight of the campaign (f0007) in-process and print its row")
+    cp.set_defaults(func=_campaign)
+
     ft = sub.add_parser("fixed-time", help="settling time vs initial error on the ideal single axis")
     ft.add_argument("--out", required=True)
     ft.add_argument("--points", type=_number(1, integer=True, lo_open=False), default=7)
@@ -717,6 +728,52 @@ def build_parser() -> argparse.ArgumentParser:
     for p in sub.choices.values():  # the subcommands' parsers are made apart: told too
         p.allow_abbrev = False
     return parser
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    """Fly a campaign on Dask (or ``--fly ID``: one of its flights, exactly, in-process)."""
+    import json
+    import math
+    import time
+
+    from hil.campaign import expand, fly, load_campaign, run_campaign
+    from hil.progress import Progress
+
+    c = load_campaign(args.spec)
+    flights = expand(c)
+    if args.fly:
+        match = [f for f in flights if f["id"] == args.fly]
+        if not match:
+            raise ConfigError(f"--fly: {c.name} has no flight {args.fly!r} (f0000..{flights[-1]['id']})")
+        row = fly(c, match[0])
+        print(json.dumps({k: v for k, v in row.items() if k != "traceback"}, indent=1, default=str))
+        return 0 if row["flight_ok"] else 1
+    out = Path(args.out) if args.out else _run_folder("campaign", c.name)
+    previous = out / "campaign.toml"
+    if previous.exists() and previous.read_bytes() != c.path.read_bytes():
+        raise ConfigError(f"--out: {out} holds another campaign (its campaign.toml differs); resume it with its "
+                          "own file")  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.out:
+        _link_latest(out)
+    state = {"done": 0, "total": len(flights), "failed": 0}
+    start = time.monotonic()
+
+    def status() -> str:
+        d, n = state["done"], state["total"]
+        rate = d / max(time.monotonic() - start, 1e-9)
+        left = (n - d) / rate if rate > 0 else math.inf
+        eta = f"{left:.0f} s left" if math.isfinite(left) else "starting"
+        return f"campaign {c.name}: {d}/{n} flights, {state['failed']} failed, {eta}"
+
+    def progress(done: int, total: int, failed: int) -> None:
+        state.update(done=done, total=total, failed=failed)
+
+    with Progress(status):
+        summary = run_campaign(c, out, scheduler=args.scheduler, workers=args.workers, progress=progress)
+    print((out / "summary.md").read_text())
+    print("wrote", out / "flights.parquet", out / "summary.md")
+    return 0 if summary["flights"] == len(flights) else 1
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,24 +30,27 @@ from sim.schema import Boolean, Number, Schema, choice, field_error, number, tab
 from sim.vehicle import Vehicle
 
 
-def paper_profile(t: float) -> float:
-    """The paper's disturbance D(t) (Eqs. 13–14), the same on every axis."""
+def paper_profile(t: float, phase_rad: float = 0.0) -> float:
+    """The paper's disturbance D(t) (Eqs. 13–14), the same on every axis; ``phase_rad`` shifts each
+    segment's sinusoid (sin(ωt + φ)), the segments staying at 10 and 20 s (a campaign's variation)."""
     if t < 10.0:
-        return math.sin(t)
+        return math.sin(t + phase_rad)
     if t < 20.0:
-        return 2.0 * math.sin(10.0 * t)
-    return 2.0 * math.sin(12.0 * t)
+        return 2.0 * math.sin(10.0 * t + phase_rad)
+    return 2.0 * math.sin(12.0 * t + phase_rad)
 
 
 @dataclass
 class PaperDisturbance:
-    """Eqs. 13–14 on the axes selected by ``axes`` (x y z roll pitch yaw), times ``scale``."""
+    """Eqs. 13–14 on the axes selected by ``axes`` (x y z roll pitch yaw), times ``scale``, each
+    sinusoid shifted by ``phase_rad``."""
 
     scale: float = 1.0
     axes: tuple[bool, bool, bool, bool, bool, bool] = (True,) * 6
+    phase_rad: float = 0.0
 
     def acceleration(self, t: float) -> tuple[float, ...]:
-        d = self.scale * paper_profile(t)
+        d = self.scale * paper_profile(t, self.phase_rad)
         a = self.axes
         return (d if a[0] else 0.0, d if a[1] else 0.0, d if a[2] else 0.0, d if a[3] else 0.0,
                 d if a[4] else 0.0, d if a[5] else 0.0)  # fmt: skip
@@ -352,10 +355,11 @@ CLOCKS = ("plant", "liftoff")
 
 
 class PaperTable(Schema):
-    """``paper = {…}``: Eqs. 13-14 on some axes, scaled (:class:`PaperDisturbance`)."""
+    """``paper = {…}``: Eqs. 13-14 on some axes, scaled, phase-shifted (:class:`PaperDisturbance`)."""
 
     scale: Number = 1.0
     axes: tuple[(Boolean,) * 6] = (True,) * 6  # x y z roll pitch yaw
+    phase_rad: Number = 0.0
 
 
 class KnockTable(Schema):
@@ -429,7 +433,7 @@ def parse_disturbances(data: dict | DisturbancesTable, vehicle: Vehicle, seed: i
     air: list = []
     turbulence: list = []
     if isinstance(t.paper, PaperTable):
-        direct.append(PaperDisturbance(scale=t.paper.scale, axes=tuple(t.paper.axes)))
+        direct.append(PaperDisturbance(scale=t.paper.scale, axes=tuple(t.paper.axes), phase_rad=t.paper.phase_rad))
     elif t.paper:
         direct.append(PaperDisturbance())
     for k in t.knock:

@@ -60,7 +60,7 @@ def source_table(dist) -> np.ndarray | None:
     rows = []
     for d in dist.direct:
         if type(d) is PaperDisturbance:
-            rows.append([SRC_PAPER, d.scale, *(1.0 if a else 0.0 for a in d.axes), 0.0, 0.0, 0.0, 0.0])
+            rows.append([SRC_PAPER, d.scale, *(1.0 if a else 0.0 for a in d.axes), d.phase_rad, 0.0, 0.0, 0.0])
         elif type(d) is Knock:
             rows.append([SRC_KNOCK, d.start_s, d.duration_s, *d.accel, 0.0, 0.0, 0.0])
         else:
@@ -294,11 +294,11 @@ if njit is not None:
                 continue
             if kind == 0.0:
                 if tt < 10.0:
-                    base = math.sin(tt)
+                    base = math.sin(tt + r[8])
                 elif tt < 20.0:
-                    base = 2.0 * math.sin(10.0 * tt)
+                    base = 2.0 * math.sin(10.0 * tt + r[8])
                 else:
-                    base = 2.0 * math.sin(12.0 * tt)
+                    base = 2.0 * math.sin(12.0 * tt + r[8])
                 d = r[1] * base
                 ax = d if r[2] != 0.0 else 0.0
                 ay = d if r[3] != 0.0 else 0.0
