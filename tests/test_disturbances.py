@@ -29,6 +29,10 @@ def paper():
 def test_paper_profile_equals_eqs_13_14(t):
     expected = math.sin(t) if t < 10 else 2 * math.sin(10 * t) if t < 20 else 2 * math.sin(12 * t)
     assert paper_profile(t) == expected
+    # A phase shifts each segment's sinusoid; the segments stay at 10 and 20 s.
+    phi = 1.1
+    shifted = math.sin(t + phi) if t < 10 else 2 * math.sin(10 * t + phi) if t < 20 else 2 * math.sin(12 * t + phi)
+    assert paper_profile(t, phi) == shifted
 
 
 def test_paper_disturbance_enters_as_acceleration_on_six_axes(paper):

@@ -236,9 +236,9 @@ class _OwnSource:
 
 @pytest.mark.parametrize("model", ["paper", "rigid-body"])
 def test_every_disturbance_source_kind_on_the_compiled_plant_is_the_reference_bit_for_bit(model):
-    """Knocks, the four air-profile shapes, the paper's profile on some axes, Dryden turbulence, a
-    source of the user's own class and the lift-off clock, on the fused step against the reference:
-    every state, wrench, air velocity and truth bit for bit."""
+    """Knocks, the four air-profile shapes, the paper's profile on some axes with a phase, Dryden
+    turbulence, a source of the user's own class and the lift-off clock, on the fused step against
+    the reference: every state, wrench, air velocity and truth bit for bit."""
     from sim.disturbances import AirProfile, DisturbanceSet, DrydenTurbulence, Knock, PaperDisturbance
     from sim.plant import InitialState, Plant
     from sim.vehicle import load_vehicle
@@ -247,7 +247,7 @@ def test_every_disturbance_source_kind_on_the_compiled_plant_is_the_reference_bi
     hover = v.hover_level()
 
     def sources(own):
-        direct = [PaperDisturbance(0.2, (True, False, True, False, True, True)),
+        direct = [PaperDisturbance(0.2, (True, False, True, False, True, True), phase_rad=0.9),
                   Knock(1.5, 0.3, (1.0, -2.0, 0.5, 3.0, -1.0, 0.2))] + ([_OwnSource()] if own else [])
         air = [AirProfile("step", (0.0, 1.0, 0.0), 2.0, 0.5, 1.0),
                AirProfile("ramp", (1.0, 0.0, 0.0), 3.0, 1.0, 1.0, 0.7),
