@@ -18,6 +18,7 @@ nav:
       - Flight phases and verdict: flight.md
       - Software in the loop: sitl.md
       - Telemetry, logs and replay: telemetry.md
+      - Campaigns: campaigns.md
       - Configuration reference: configuration.md
       - Python API: api.md
   - How it works:

@@ -26,25 +26,29 @@ import math
 import os
 import time
 import traceback
+import typing
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, create_model, model_validator
 
 from sim.config import ConfigError, bundled_path, load_toml
-from sim.schema import Integer, Number, Schema, String, choice, number, validate
+from sim.schema import Integer, Number, Schema, String, choice, field_error, number, table_or, tagged, validate
 
 CAMPAIGN_DIR = Path(__file__).parent / "campaigns"
 
 
 class SampleTable(Schema):
     """``[sample]``: ``grid`` (every combination of the axes' lists) or ``random`` (``count``
-    flights, each axis drawn from its list or its range with the sampler's ``seed``)."""
+    draws, each axis drawn from its list or its range with the sampler's ``seed``). ``cross``:
+    axes flown at every one of their values for each draw (``["controller"]``: the laws compared
+    on the same conditions, paired)."""
 
     mode: choice("grid", "random") = "grid"
     count: Annotated[Integer, Field(ge=1)] = 40
     seed: Annotated[Integer, Field(ge=0)] = 0
+    cross: list[String] = []
 
 
 class RangeTable(Schema):
@@ -53,10 +57,16 @@ class RangeTable(Schema):
     min: Number
     max: Number
 
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.max >= self.min:
+            raise field_error("max", f"must be >= min ({self.min}), got {self.max}")
+        return self
+
 
 def _axis(item):
     """An axis: a list of values, or (random sampling) a ``{min, max}`` range."""
-    return list[item] | RangeTable | None
+    return tagged(table_or("list"), table=RangeTable, list=list[item]) | None
 
 
 class AxesTable(Schema):
@@ -76,6 +86,23 @@ class AxesTable(Schema):
     rotor_lag_s: _axis(number(ge=0.0)) = None
     mass_error: _axis(number(gt=-1.0)) = None  # the controller believes m (1 + e)
     inertia_error: _axis(number(gt=-1.0)) = None  # ... and I (1 + e)
+
+
+def _item(annotation):
+    """The value type of an axis (``list[T]``, alone or in a union with a range, → T)."""
+    stack = [annotation]
+    while stack:
+        a = stack.pop()
+        if typing.get_origin(a) is list:
+            return typing.get_args(a)[0]
+        stack += list(typing.get_args(a))
+    raise TypeError(annotation)
+
+
+#: One flight's parameters, each checked as its axis's values are (a range's ends included).
+FlightParams = create_model("FlightParams", __base__=Schema,
+                            **{k: (_item(f.annotation) | None, None)
+                               for k, f in AxesTable.model_fields.items()})  # fmt: skip
 
 
 class CampaignFile(Schema):
@@ -125,16 +152,27 @@ def expand(c: Campaign) -> list[dict]:
         for combo in itertools.product(*(axes[k] for k in names)):
             flights.append(dict(zip(names, combo)))
     else:
+        for k in s.cross:
+            if k not in axes or isinstance(axes[k], RangeTable):
+                raise ConfigError(f"campaign.sample.cross: {k!r} is not a list in [axes]")
+        for k, v in axes.items():  # a range's ends within the axis's own bounds
+            if isinstance(v, RangeTable):
+                for end in ("min", "max"):
+                    validate(FlightParams, {k: getattr(v, end)}, "campaign.axes")
         rng = np.random.default_rng(s.seed)
+        crossed = list(itertools.product(*(axes[k] for k in s.cross)))
         for _ in range(s.count):
             f = {}
             for k, v in axes.items():  # the schema's order: the same draws for the same file
+                if k in s.cross:
+                    continue
                 if isinstance(v, RangeTable):
                     x = float(rng.uniform(v.min, v.max))
                     f[k] = int(round(x)) if k in INTEGER_AXES else x
                 else:
                     f[k] = v[int(rng.integers(len(v)))]
-            flights.append(f)
+            for combo in crossed:
+                flights.append({**dict(zip(s.cross, combo)), **f})
     return [{"id": f"f{i:04d}", **f} for i, f in enumerate(flights)]
 
 
@@ -341,7 +379,7 @@ def summarize(c: Campaign, rows: list[dict]) -> dict:
     by: dict[str, list[dict]] = {}
     for r in rows:
         by.setdefault(str(r.get("controller") or "?"), []).append(r)
-    out = {"campaign": c.name, "flights": len(rows), "controllers": {}}
+    out = {"campaign": c.name, "flights": len(rows), "controllers": {}, "paired": paired(rows)}
     for law, rs in sorted(by.items()):
         ok = [r for r in rs if r.get("flight_ok")]
         rmse = np.array([r["rmse_m"] for r in rs if _finite(r.get("rmse_m"))])
@@ -358,6 +396,53 @@ def summarize(c: Campaign, rows: list[dict]) -> dict:
                        "command": _refly_command(c, r)} for r in worst],  # fmt: skip
         }
     return out
+
+
+def paired(rows: list[dict], resamples: int = 2000, seed: int = 0) -> dict | None:
+    """The laws on the same conditions (flights equal in every parameter but the controller): per
+    pair of laws, how often the first's RMSE is lower (with a 95 % Wilson interval) and the mean
+    RMSE difference (with a 95 % bootstrap interval, ``resamples`` draws seeded by ``seed``); a
+    failed flight counts as a loss. None when no condition was flown by two laws."""
+    skip = {"id", "controller", "r", "campaign"}
+    groups: dict = {}
+    for r in rows:
+        params = tuple(sorted((k, r[k]) for k in r if k in _PARAM_KEYS and k not in skip))
+        groups.setdefault(params, {})[str(r.get("controller"))] = r
+    laws = sorted({law for g in groups.values() for law in g})
+    if len(laws) < 2:
+        return None
+    rng = np.random.default_rng(seed)
+    out = {"conditions": sum(1 for g in groups.values() if len(g) > 1), "pairs": {}}
+    for a, b in itertools.combinations(laws, 2):
+        wins, diffs = [], []
+        for g in groups.values():
+            if a in g and b in g:
+                ra, rb = g[a], g[b]
+                ea = ra["rmse_m"] if ra.get("flight_ok") and _finite(ra.get("rmse_m")) else math.inf
+                eb = rb["rmse_m"] if rb.get("flight_ok") and _finite(rb.get("rmse_m")) else math.inf
+                wins.append(1.0 if ea < eb else 0.0 if ea > eb else 0.5)
+                if math.isfinite(ea) and math.isfinite(eb):
+                    diffs.append(ea - eb)
+        n = len(wins)
+        if n == 0:
+            continue
+        p = float(np.mean(wins))
+        z = 1.959964
+        centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+        half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+        d = np.array(diffs)
+        ci = None
+        if d.size:
+            means = d[rng.integers(0, d.size, size=(resamples, d.size))].mean(axis=1)
+            ci = [float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))]
+        out["pairs"][f"{a} vs {b}"] = {"conditions": n, "first_better": p, "first_better_ci95": [centre - half,
+                                       centre + half], "mean_rmse_difference_m": float(d.mean()) if d.size else None,
+                                       "mean_rmse_difference_ci95_m": ci}  # fmt: skip
+    return out
+
+
+#: The keys of a row that are a flight's parameters (its axes).
+_PARAM_KEYS = set(AxesTable.model_fields)
 
 
 def _finite(v) -> bool:
@@ -386,6 +471,16 @@ def summary_markdown(s: dict) -> str:
         r, st = v["rmse_m"], v["settling_s"]
         lines.append(f"| {law} | {v['flights']} | {100 * v['success_rate']:.0f} % | {mm(r['p50'])} | {mm(r['p95'])} "
                      f"| {mm(r['max'])} | {sec(st['p50'])} | {sec(st['p95'])} |")  # fmt: skip
+    pairs = (s.get("paired") or {}).get("pairs", {})
+    if pairs:
+        lines += ["", f"The laws on the same conditions ({s['paired']['conditions']} conditions; a failed flight "
+                  "loses; 95 % intervals):", "",
+                  "| pair | first better | mean RMSE difference (mm) |", "|---|---:|---:|"]  # fmt: skip
+        for name, v in pairs.items():
+            lo, hi = v["first_better_ci95"]
+            d, ci = v["mean_rmse_difference_m"], v["mean_rmse_difference_ci95_m"]
+            diff = "-" if d is None else f"{1000 * d:+.2f} [{1000 * ci[0]:+.2f}, {1000 * ci[1]:+.2f}]"
+            lines.append(f"| {name} | {100 * v['first_better']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] | {diff} |")
     lines += ["", "Worst flights (re-fly one exactly with its command):", ""]
     for law, v in s["controllers"].items():
         for w in v["worst"]:

@@ -52,6 +52,14 @@ def test_a_grid_is_every_combination_and_a_random_sample_is_reproducible(tmp_pat
     assert 0.5 <= min(scales) and max(scales) <= 1.5 and len(set(scales)) == 50
     other = expand(load_campaign(_write(tmp_path, rand.replace("seed = 4", "seed = 5"), "r3.toml")))
     assert other != a
+    # Crossed: each draw flown by every law, on the same conditions.
+    crossed = expand(load_campaign(_write(tmp_path, rand.replace("seed = 4", 'seed = 4\ncross = ["controller"]'),
+                                          "x.toml")))  # fmt: skip
+    assert len(crossed) == 100
+    for f, g in zip(crossed[0::2], crossed[1::2]):
+        assert {f["controller"], g["controller"]} == {"ftfosmc", "bsmc"}
+        assert {k: v for k, v in f.items() if k not in ("id", "controller")} == \
+            {k: v for k, v in g.items() if k not in ("id", "controller")}  # fmt: skip
     with pytest.raises(ConfigError, match=r"campaign.axes.disturbance_scale: a range needs \[sample\] mode"):
         expand(load_campaign(_write(tmp_path, TINY.replace("[0.5, 1.5]", "{min = 0.5, max = 1.5}"), "g.toml")))
     with pytest.raises(ConfigError, match="campaign.axes.disturbance_scael: unknown key; did you mean"):
@@ -112,6 +120,11 @@ def test_a_real_cluster_gives_the_local_rows_and_a_killed_worker_loses_no_flight
     # The metrics say the flights differ: the disturbance's scale and the law show in the RMSE.
     rm = {(r["controller"], r["disturbance_scale"], r["seed"]): r["rmse_m"] for r in a}
     assert rm[("bsmc", 1.5, 1)] > rm[("bsmc", 0.5, 1)] > rm[("ftfosmc", 0.5, 1)] > 0.0
+    # Paired on the same conditions (seed, scale): FTFOSMC's RMSE lower on all four.
+    pair = local["paired"]["pairs"]["bsmc vs ftfosmc"]
+    assert local["paired"]["conditions"] == 4 and pair["conditions"] == 4 and pair["first_better"] == 0.0
+    lo, hi = pair["mean_rmse_difference_ci95_m"]
+    assert 0.0 < lo <= pair["mean_rmse_difference_m"] <= hi
 
 
 def test_a_crash_and_a_failure_are_rows_and_an_interrupted_campaign_resumes(tmp_path):

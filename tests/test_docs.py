@@ -18,8 +18,9 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def _schema_fields(schema: dict) -> set[tuple[str, str]]:
-    """(table path, key) of every property in a JSON Schema, ``$ref`` and unions followed: the
+def _schema_fields(schema: dict, inline=()) -> set[tuple[str, str]]:
+    """(table path, key) of every property in a JSON Schema, ``$ref`` and unions followed (but
+    into the ``inline`` definitions, which the reference describes in their field's type): the
     fields as pydantic's own schema generator sees them (independent of the reference's walk)."""
     defs = schema.get("$defs", {})
     out: set = set()
@@ -28,7 +29,9 @@ def _schema_fields(schema: dict) -> set[tuple[str, str]]:
         if depth > 12:
             return
         if "$ref" in node:
-            walk(defs[node["$ref"].rsplit("/", 1)[1]], path, depth + 1)
+            name = node["$ref"].rsplit("/", 1)[1]
+            if name not in inline:
+                walk(defs[name], path, depth + 1)
             return
         for key in ("oneOf", "anyOf", "allOf"):
             for sub in node.get(key, ()):
@@ -44,13 +47,16 @@ def _schema_fields(schema: dict) -> set[tuple[str, str]]:
 
 
 def _attributes_read() -> set[str]:
-    """Every attribute name the code reads (``f.mass_kg``): where a table's fields are used."""
+    """Every attribute name the code reads (``f.mass_kg``), and every name it uses as a string
+    (``params.get("rotor_lag_s")``): where a table's fields are used."""
     names = set()
     for folder in ("sim", "hil", "controller"):
         for path in (ROOT / folder).rglob("*.py"):
             for node in ast.walk(ast.parse(path.read_text())):
                 if isinstance(node, ast.Attribute):
                     names.add(node.attr)
+                elif isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.isidentifier():
+                    names.add(node.value)
     return names
 
 
@@ -72,7 +78,7 @@ def test_the_configuration_reference_is_current_and_names_every_field_of_the_sch
     skip = {("scenario.plant", "vehicle"), ("scenario", "controller")}  # another kind's tables, documented there
     for kind, model in models.items():
         documented = {(path, key) for path, key, *_ in kinds[kind]}
-        fields = {(kind + p, k) for p, k in _schema_fields(model.model_json_schema())}
+        fields = {(kind + p, k) for p, k in _schema_fields(model.model_json_schema(), config_reference.INLINE)}
         fields = {f for f in fields if not any(f[0].startswith(f"{a}.{b}") for a, b in skip)}
         assert fields - documented == set(), f"{kind}: in the schema, not in docs/configuration.md"
         assert documented - fields == set(), f"{kind}: in docs/configuration.md, not in the schema"
@@ -109,7 +115,8 @@ def test_every_bundled_file_validates_against_its_json_schema_and_a_typo_does_no
                "sensors": sorted((ROOT / "sim" / "sensor_profiles").glob("*.toml")),
                "controller": sorted((ROOT / "hil" / "controllers").glob("*.toml")),
                "scenario": [*sorted((ROOT / "hil" / "scenarios").glob("*.toml")),
-                            ROOT / "docs" / "examples" / "scenario-full.toml"]}  # fmt: skip
+                            ROOT / "docs" / "examples" / "scenario-full.toml"],
+               "campaign": sorted((ROOT / "hil" / "campaigns").glob("*.toml"))}  # fmt: skip
     for kind, files in bundled.items():
         schema = json.loads((ROOT / "docs" / "schemas" / f"{kind}.schema.json").read_text())
         validator = jsonschema.Draft202012Validator(schema)

@@ -75,14 +75,18 @@ def _allowed(details: dict) -> str:
 
 def models() -> dict[str, type[BaseModel]]:
     """The schema of each file kind."""
+    from hil.campaign import CampaignFile
     from hil.gains import ControllerFile
     from hil.runner import ScenarioFile
     from sim.sensors import SensorFile
     from sim.vehicle import VehicleFile
 
-    return {"vehicle": VehicleFile, "sensors": SensorFile, "controller": ControllerFile, "scenario": ScenarioFile}
+    return {"vehicle": VehicleFile, "sensors": SensorFile, "controller": ControllerFile, "scenario": ScenarioFile,
+            "campaign": CampaignFile}
 
 
+#: Small tables described in their field's type, not row by row (a campaign axis's range).
+INLINE = {"RangeTable": "{min, max}"}
 #: Tables of another file kind inside a scenario: documented with that kind, not again.
 ELSEWHERE = {("plant", "vehicle"): "vehicle", ("", "controller"): "controller"}
 
@@ -143,8 +147,12 @@ def describe_type(annotation, field_meta=()) -> tuple[str, dict]:
         for a in _members(t):
             if typing.get_origin(a) is typing.Literal:
                 kinds += [f'"{v}"' for v in typing.get_args(a)]
+            elif _is_model(a) and a.__name__ in INLINE:
+                kinds.append(INLINE[a.__name__])
             else:
-                kinds.append(describe_type(a)[0])
+                what, inner = describe_type(a)
+                details.update(inner)
+                kinds.append(what)
         return " or ".join(dict.fromkeys(kinds)), details
     if origin is tuple:
         items = typing.get_args(t)
@@ -152,7 +160,12 @@ def describe_type(annotation, field_meta=()) -> tuple[str, dict]:
         details.update(inner)
         return f"{len(items)} {what}s", details
     if origin is list:
-        return "array of tables", details
+        item = _strip(typing.get_args(t)[0])[0]
+        if _is_model(item):
+            return "array of tables", details
+        what, inner = describe_type(typing.get_args(t)[0])
+        details.update(inner)
+        return f"list of {what}s", details
     if _is_model(t):
         return "table", details
     return {float: "number", int: "integer", bool: "boolean", str: "string"}.get(t, str(t)), details
@@ -182,11 +195,12 @@ def rows(model: type[BaseModel], path: str, variant: str = "") -> list[tuple]:
         out.append((path, key, what, _default(field), details))
         if (path.partition(".")[2], key) in ELSEWHERE:
             continue
-        sub = [m for m in _members(field.annotation) if _is_model(m)]
+        sub = [m for m in _members(field.annotation) if _is_model(m) and m.__name__ not in INLINE]
         t, _, _ = _strip(field.annotation)
         child = f"{path}.{key}"
         if typing.get_origin(t) is list:
-            sub = [_strip(typing.get_args(t)[0])[0]]
+            item = _strip(typing.get_args(t)[0])[0]
+            sub = [item] if _is_model(item) else []
             child += "[]"
         if len(sub) == 1:
             nested.append((sub[0], child, ""))
@@ -253,6 +267,8 @@ TITLES = {
     "scenario": ("Scenario files", "`--scenario FILE`; bundled: `paper-1`, `paper-2`, `hover`, `circle`, `fan-gust` "
                  "(`hil/scenarios/`); every table at once: `docs/examples/scenario-full.toml`. An inline "
                  "`[plant.vehicle]` is a vehicle file's tables, `[controller]` a controller file's."),
+    "campaign": ("Campaign files", "`ftfosmc campaign FILE`; bundled: `paper-seeds`, `paper-comparison` "
+                 "(`hil/campaigns/`); what each axis varies: [campaigns.md](campaigns.md)."),
 }  # fmt: skip
 
 
@@ -267,9 +283,10 @@ def render(kinds: dict[str, list[tuple]]) -> str:
            "the field's name carries. The same schema as JSON Schema (draft 2020-12, as pydantic writes it),",
            "for tools that check or complete a TOML file against one (the tests validate every bundled file):",
            "[vehicle](schemas/vehicle.schema.json), [sensors](schemas/sensors.schema.json),",
-           "[controller](schemas/controller.schema.json), [scenario](schemas/scenario.schema.json).",
+           "[controller](schemas/controller.schema.json), [scenario](schemas/scenario.schema.json),",
+           "[campaign](schemas/campaign.schema.json).",
            ""]  # fmt: skip
-    for kind in ("vehicle", "sensors", "controller", "scenario"):
+    for kind in ("vehicle", "sensors", "controller", "scenario", "campaign"):
         title, where = TITLES[kind]
         out += [f"## {title}", "", where, "", "| field | type | default | allowed | unit |", "|---|---|---|---|---|"]
         for path, key, what, default, details in kinds[kind]:
