@@ -176,8 +176,10 @@ def expand(c: Campaign) -> list[dict]:
     return [{"id": f"f{i:04d}", **f} for i, f in enumerate(flights)]
 
 
-def _build(c: Campaign, params: dict):
-    """The scenario, controller settings and believed vehicle of one flight."""
+def _build(c: Campaign, params: dict, gains: dict | None = None):
+    """The scenario, controller settings and believed vehicle of one flight (``gains``: a
+    controller file's data, applied over the scenario's controller: a tuning trial's)."""
+    from hil.gains import parse_controller_config
     from hil.runner import load_scenario, resolve_controller_config
 
     spec = c.spec
@@ -223,6 +225,8 @@ def _build(c: Campaign, params: dict):
         believed = dataclasses.replace(v, mass_kg=v.mass_kg * (1.0 + em),
                                        inertia_kg_m2=tuple(i * (1.0 + ei) for i in v.inertia_kg_m2))  # fmt: skip
     cfg = resolve_controller_config(scenario, params.get("controller"), params.get("r"))
+    if gains:
+        cfg = parse_controller_config(gains, base=cfg, path="gains")
     return scenario, cfg, believed
 
 
@@ -230,16 +234,17 @@ def _build(c: Campaign, params: dict):
 WALL_COLUMNS = ("wall_s", "worker")
 
 
-def fly(c: Campaign, params: dict) -> dict:
+def fly(c: Campaign, params: dict, gains: dict | None = None) -> dict:
     """One flight's row: its parameters, the outcome, the verdict's and the metrics' figures. A
-    flight that raises is a row too (``outcome`` says why, the figures are NaN)."""
+    flight that raises is a row too (``outcome`` says why, the figures are null). ``gains``: a
+    controller file's data over the scenario's controller."""
     from hil.runner import run_flight
 
     row: dict = {"campaign": c.name, **params, "outcome": "", "flight_ok": False,
                  "controller": params.get("controller")}  # fmt: skip
     start = time.perf_counter()
     try:
-        scenario, cfg, believed = _build(c, params)
+        scenario, cfg, believed = _build(c, params, gains)
         row["controller"] = cfg.law
         row["r"] = cfg.ftfosmc.r if cfg.law == "ftfosmc" else None
         res = run_flight(scenario, estimator=params.get("estimator", "truth"), sensors=params.get("sensors"),

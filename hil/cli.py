@@ -720,6 +720,16 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--fly", metavar="ID", help="fly one flight of the campaign (f0007) in-process and print its row")
     cp.set_defaults(func=_campaign)
 
+    tu = sub.add_parser("tune", help="tune the controller's gains with Optuna over a campaign's conditions")
+    tu.add_argument("spec", help="a tuning TOML file, or a bundled one (fan-gusts)")
+    tu.add_argument("--trials", type=_number(1, integer=True, lo_open=False), help="trials (default: the file's)")
+    tu.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler (default: a local cluster)")
+    tu.add_argument("--workers", type=_number(1, integer=True, lo_open=False),
+                    help="local cluster size (default: this machine's cores)")
+    tu.add_argument("--out", help="the run's folder (default runs/tune-<name>-<UTC time>/); an existing one of "
+                    "the same file resumes its study")  # fmt: skip
+    tu.set_defaults(func=_tune)
+
     ft = sub.add_parser("fixed-time", help="settling time vs initial error on the ideal single axis")
     ft.add_argument("--out", required=True)
     ft.add_argument("--points", type=_number(1, integer=True, lo_open=False), default=7)
@@ -774,6 +784,28 @@ def _campaign(args: argparse.Namespace) -> int:
     print((out / "summary.md").read_text())
     print("wrote", out / "flights.parquet", out / "summary.md")
     return 0 if summary["flights"] == len(flights) else 1
+
+
+def _tune(args: argparse.Namespace) -> int:
+    """Tune the controller's gains with Optuna over a campaign's conditions."""
+    from hil.progress import Progress
+    from hil.tune import load_tuning, run_tuning
+
+    t = load_tuning(args.spec)
+    out = Path(args.out) if args.out else _run_folder("tune", t.spec.name)
+    previous = out / "tune.toml"
+    if previous.exists() and previous.read_bytes() != t.path.read_bytes():
+        raise ConfigError(f"--out: {out} holds another tuning run (its tune.toml differs)")
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.out:
+        _link_latest(out)
+    state = {"done": 0, "total": args.trials or t.spec.trials}
+    with Progress(lambda: f"tune {t.spec.name}: trial {state['done']}/{state['total']}"):
+        run_tuning(t, out, trials=args.trials, scheduler=args.scheduler, workers=args.workers,
+                   progress=lambda done, total: state.update(done=done, total=total))  # fmt: skip
+    print((out / "tune.md").read_text())
+    print("wrote", out / "gains.toml", out / "tune.md")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

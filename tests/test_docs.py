@@ -75,11 +75,12 @@ def test_the_configuration_reference_is_current_and_names_every_field_of_the_sch
         assert path.read_text() == text, f"{path.name} is out of date: run python tools/config_reference.py"
     kinds = config_reference.collect()
     models = config_reference.models()
-    skip = {("scenario.plant", "vehicle"), ("scenario", "controller")}  # another kind's tables, documented there
     for kind, model in models.items():
+        # Another kind's tables inside this one (a scenario's inline vehicle) are documented there.
+        skip = {f"{kind}.{a}.{b}" if a else f"{kind}.{b}" for a, b in config_reference.ELSEWHERE}
         documented = {(path, key) for path, key, *_ in kinds[kind]}
         fields = {(kind + p, k) for p, k in _schema_fields(model.model_json_schema(), config_reference.INLINE)}
-        fields = {f for f in fields if not any(f[0].startswith(f"{a}.{b}") for a, b in skip)}
+        fields = {f for f in fields if not any(f[0] == s or f[0].startswith(s + ".") for s in skip)}
         assert fields - documented == set(), f"{kind}: in the schema, not in docs/configuration.md"
         assert documented - fields == set(), f"{kind}: in docs/configuration.md, not in the schema"
     # Read by the code: by name (f.mass_kg), or whole into a dataclass of the same fields.
@@ -116,7 +117,8 @@ def test_every_bundled_file_validates_against_its_json_schema_and_a_typo_does_no
                "controller": sorted((ROOT / "hil" / "controllers").glob("*.toml")),
                "scenario": [*sorted((ROOT / "hil" / "scenarios").glob("*.toml")),
                             ROOT / "docs" / "examples" / "scenario-full.toml"],
-               "campaign": sorted((ROOT / "hil" / "campaigns").glob("*.toml"))}  # fmt: skip
+               "campaign": sorted((ROOT / "hil" / "campaigns").glob("*.toml")),
+               "tune": sorted((ROOT / "hil" / "tuning").glob("*.toml"))}  # fmt: skip
     for kind, files in bundled.items():
         schema = json.loads((ROOT / "docs" / "schemas" / f"{kind}.schema.json").read_text())
         validator = jsonschema.Draft202012Validator(schema)

@@ -78,17 +78,19 @@ def models() -> dict[str, type[BaseModel]]:
     from hil.campaign import CampaignFile
     from hil.gains import ControllerFile
     from hil.runner import ScenarioFile
+    from hil.tune import TuneFile
     from sim.sensors import SensorFile
     from sim.vehicle import VehicleFile
 
     return {"vehicle": VehicleFile, "sensors": SensorFile, "controller": ControllerFile, "scenario": ScenarioFile,
-            "campaign": CampaignFile}
+            "campaign": CampaignFile, "tune": TuneFile}
 
 
 #: Small tables described in their field's type, not row by row (a campaign axis's range).
-INLINE = {"RangeTable": "{min, max}"}
-#: Tables of another file kind inside a scenario: documented with that kind, not again.
-ELSEWHERE = {("plant", "vehicle"): "vehicle", ("", "controller"): "controller"}
+INLINE = {"RangeTable": "{min, max}", "SearchRange": "{min, max, log}"}
+#: Tables of another file kind inside a scenario or a tuning file: documented with that kind, not again.
+ELSEWHERE = {("plant", "vehicle"): "vehicle", ("", "controller"): "controller", ("", "train"): "campaign",
+             ("", "test"): "campaign"}
 
 
 def _strip(annotation):
@@ -159,6 +161,10 @@ def describe_type(annotation, field_meta=()) -> tuple[str, dict]:
         what, inner = describe_type(items[0])
         details.update(inner)
         return f"{len(items)} {what}s", details
+    if origin is dict:
+        item = _strip(typing.get_args(t)[1])[0]
+        what = INLINE.get(item.__name__, "table") if _is_model(item) else describe_type(item)[0]
+        return f"table of name = {what}", details
     if origin is list:
         item = _strip(typing.get_args(t)[0])[0]
         if _is_model(item):
@@ -269,6 +275,9 @@ TITLES = {
                  "`[plant.vehicle]` is a vehicle file's tables, `[controller]` a controller file's."),
     "campaign": ("Campaign files", "`ftfosmc campaign FILE`; bundled: `paper-seeds`, `paper-comparison` "
                  "(`hil/campaigns/`); what each axis varies: [campaigns.md](campaigns.md)."),
+    "tune": ("Tuning files", "`ftfosmc tune FILE`; bundled: `fan-gusts` (`hil/tuning/`). `[train]` and `[test]` "
+             "are a campaign's `[axes]`; `[search]` maps controller-file fields (`\"ftfosmc.gamma\"`) to "
+             "`{min, max, log}`: [campaigns.md](campaigns.md#tuning)."),
 }  # fmt: skip
 
 
@@ -284,9 +293,9 @@ def render(kinds: dict[str, list[tuple]]) -> str:
            "for tools that check or complete a TOML file against one (the tests validate every bundled file):",
            "[vehicle](schemas/vehicle.schema.json), [sensors](schemas/sensors.schema.json),",
            "[controller](schemas/controller.schema.json), [scenario](schemas/scenario.schema.json),",
-           "[campaign](schemas/campaign.schema.json).",
+           "[campaign](schemas/campaign.schema.json), [tune](schemas/tune.schema.json).",
            ""]  # fmt: skip
-    for kind in ("vehicle", "sensors", "controller", "scenario", "campaign"):
+    for kind in ("vehicle", "sensors", "controller", "scenario", "campaign", "tune"):
         title, where = TITLES[kind]
         out += [f"## {title}", "", where, "", "| field | type | default | allowed | unit |", "|---|---|---|---|---|"]
         for path, key, what, default, details in kinds[kind]:

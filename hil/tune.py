@@ -1,0 +1,258 @@
+"""Gain tuning with Optuna: the controller's gains searched against a campaign statistic.
+
+A tuning file (``ftfosmc tune SPEC.toml``) names a scenario, the training conditions and the
+held-out ones (each a campaign's ``[axes]``: seeds, fans, disturbances, ...), the search space
+(controller-file fields, ``"ftfosmc.delta2" = {min = .., max = ..}``) and the objective. Every
+trial is one controller; its flights are the training conditions, flown on the Dask cluster the
+campaigns use (:mod:`hil.campaign`), and its value is the objective over them: a percentile (or
+the mean, or the largest) of the 3D position RMSE, a failed flight counted as ``failed_rmse_m``,
+plus ``effort_weight`` times the mean moment effort. Trial 0 is the starting controller (the
+scenario's, Table 2 for FTFOSMC), so the study says how much the search gained over it; the
+sampler is TPE (seeded: the same file, the same trials), and a trial whose running mean RMSE is
+worse than the median of the earlier trials at the same number of flights is pruned (Optuna's
+median pruner, on the partial campaign). The study lives in ``study.db`` (Optuna's SQLite
+storage): a stopped tuning run resumes.
+
+At the end the best controller is written as a controller file (``gains.toml``, every field: it
+flies with ``--gains``), and both it and the starting controller are flown on the held-out
+conditions, which the search never saw (``tune.json``, ``tune.md``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+from pydantic import Field
+
+from hil.campaign import AxesTable, Campaign, CampaignFile, RangeTable, expand, fly
+from sim.config import ConfigError, bundled_path, load_toml
+from sim.schema import Boolean, Integer, Schema, String, choice, number, validate
+
+TUNE_DIR = Path(__file__).parent / "tuning"
+
+
+class SearchRange(RangeTable):
+    """One gain's range; ``log``: sampled on a log scale (for gains over decades)."""
+
+    log: Boolean = False
+
+
+class TuneFile(Schema):
+    """A tuning file."""
+
+    name: String
+    scenario: String = "paper-2"
+    duration_s: number(gt=0.0) | None = None
+    model: choice("paper", "rigid-body") | None = None
+    controller: choice("ftfosmc", "fosmc", "bsmc") = "ftfosmc"
+    trials: Annotated[Integer, Field(ge=1)] = 20
+    seed: Annotated[Integer, Field(ge=0)] = 0
+    objective: choice("rmse_p95", "rmse_mean", "rmse_max") = "rmse_p95"
+    failed_rmse_m: number(gt=0.0) = 1.0
+    effort_weight: number(ge=0.0) = 0.0
+    search: dict[str, SearchRange]
+    train: AxesTable
+    test: AxesTable
+
+
+@dataclasses.dataclass(frozen=True)
+class Tuning:
+    spec: TuneFile
+    path: Path
+
+    def campaign(self, which: str) -> Campaign:
+        """The training or the held-out conditions as a campaign (a grid of the axes' lists)."""
+        s = self.spec
+        axes = getattr(s, which).model_copy(update={"controller": [s.controller]})
+        spec = CampaignFile(name=f"{s.name}-{which}", scenario=s.scenario, duration_s=s.duration_s, model=s.model,
+                            axes=axes)  # fmt: skip
+        return Campaign(spec, self.path)
+
+
+def load_tuning(name_or_path: str | Path) -> Tuning:
+    path = bundled_path(name_or_path, TUNE_DIR, "tuning file")
+    t = Tuning(validate(TuneFile, load_toml(path), "tune"), path.resolve())
+    from hil.gains import parse_controller_config
+
+    if not t.spec.search:
+        raise ConfigError("tune.search: no gain to search")
+    for key, rng in t.spec.search.items():  # each searched name a controller field, its ends in its range
+        for end in (rng.min, rng.max):
+            parse_controller_config(_gains({key: end}), path="tune.search")
+    return t
+
+
+def _gains(values: dict[str, float]) -> dict:
+    """``{"ftfosmc.delta2": 16.3, "max_tilt_deg": 30}`` as a controller file's data."""
+    out: dict = {}
+    for key, v in values.items():
+        table, _, field = key.rpartition(".")
+        (out.setdefault(table, {}) if table else out)[field] = float(v)
+    return out
+
+
+def objective(spec: TuneFile, rows: list[dict]) -> float:
+    """The statistic a trial is judged by (lower is better)."""
+    rmse = np.array([r["rmse_m"] if r.get("flight_ok") and r.get("rmse_m") is not None else spec.failed_rmse_m
+                     for r in rows])  # fmt: skip
+    if spec.objective == "rmse_p95":
+        value = float(np.percentile(rmse, 95))
+    elif spec.objective == "rmse_mean":
+        value = float(rmse.mean())
+    else:
+        value = float(rmse.max())
+    if spec.effort_weight:
+        value += spec.effort_weight * float(np.mean([r.get("effort_moments") or 0.0 for r in rows]))
+    return value
+
+
+def _tune_task(tune_path: str, which: str, params: dict, gains: dict) -> dict:
+    t = load_tuning(tune_path)
+    return fly(t.campaign(which), params, gains)
+
+
+def _fly_all(client, t: Tuning, which: str, gains: dict, report=None) -> list[dict]:
+    """Every flight of one set with ``gains``; ``report(rows so far)`` after each (it may raise to
+    stop: the rest are cancelled)."""
+    from distributed import as_completed
+
+    flights = expand(t.campaign(which))
+    futures = [client.submit(_tune_task, str(t.path), which, f, gains, pure=False) for f in flights]
+    rows: list[dict] = []
+    try:
+        for fut in as_completed(futures):
+            rows.append(fut.result())
+            if report:
+                report(rows)
+    except BaseException:
+        for f in futures:
+            f.cancel()
+        raise
+    return sorted(rows, key=lambda r: r["id"])
+
+
+def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: str | None = None,
+               workers: int | None = None, client=None, progress=None) -> dict:  # fmt: skip
+    """The study (resumed from ``out/study.db`` if there), the best gains written as a controller
+    file, and the held-out evaluation of it against the starting controller."""
+    import optuna
+    from distributed import Client, LocalCluster
+
+    from hil.gains import config_summary, parse_controller_config
+    from hil.runner import load_scenario, resolve_controller_config
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tune.toml").write_bytes(t.path.read_bytes())
+    s = t.spec
+    name = s.scenario if not s.scenario.endswith(".toml") else t.path.parent / s.scenario
+    base = resolve_controller_config(load_scenario(name), s.controller)
+    start = {}
+    for key in s.search:
+        table, _, field = key.rpartition(".")
+        start[key] = getattr(getattr(base, table), field) if table else getattr(base, field)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    study = optuna.create_study(study_name=s.name, storage=f"sqlite:///{out / 'study.db'}", load_if_exists=True,
+                                direction="minimize", sampler=optuna.samplers.TPESampler(seed=s.seed),
+                                pruner=optuna.pruners.MedianPruner(n_startup_trials=3, n_warmup_steps=1))  # fmt: skip
+    if not study.trials:
+        study.enqueue_trial(start)  # trial 0: the starting controller
+    cluster = own = None
+    if client is None:
+        if scheduler:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(n_workers=workers or os.cpu_count() or 1, threads_per_worker=1, processes=True,
+                                   dashboard_address=None, host="127.0.0.1")  # fmt: skip
+            client = Client(cluster)
+        own = client
+    total = trials or s.trials
+
+    def run_trial(trial) -> float:
+        values = {k: trial.suggest_float(k, r.min, r.max, log=r.log) for k, r in s.search.items()}
+
+        def report(rows):
+            step = len(rows)
+            trial.report(objective(s, rows), step)
+            if step < len(expand(t.campaign("train"))) and trial.should_prune():
+                raise optuna.TrialPruned()
+
+        rows = _fly_all(client, t, "train", _gains(values), report)
+        if progress:
+            progress(trial.number + 1, total)
+        return objective(s, rows)
+
+    try:
+        done = sum(1 for tr in study.trials if tr.state.is_finished())
+        if done < total:
+            study.optimize(run_trial, n_trials=total - done)
+        best = study.best_trial
+        baseline = next(tr for tr in study.trials if tr.number == 0)
+        tuned_gains = _gains(best.params)
+        cfg = parse_controller_config(tuned_gains, base=base, path="tune")
+        write_gains(cfg, out / "gains.toml", f"tuned by ftfosmc tune {t.path.name}, trial {best.number}")
+        held_base = _fly_all(client, t, "test", _gains(start))
+        held_best = _fly_all(client, t, "test", tuned_gains)
+    finally:
+        if own is not None:
+            own.close()
+        if cluster is not None:
+            cluster.close()
+    trials_out = [{"number": tr.number, "state": tr.state.name, "value": tr.value, "params": tr.params}
+                  for tr in study.trials]  # fmt: skip
+    result = {
+        "name": s.name, "objective": s.objective, "trials": len(study.trials),
+        "pruned": sum(1 for tr in study.trials if tr.state.name == "PRUNED"),
+        "start": {"params": start, "train": baseline.value, "test": objective(s, held_base)},
+        "best": {"trial": best.number, "params": best.params, "train": best.value, "test": objective(s, held_best)},
+        "gains_file": str(out / "gains.toml"), "controller": config_summary(cfg), "history": trials_out,
+    }  # fmt: skip
+    (out / "tune.json").write_text(json.dumps(result, indent=1, default=str))
+    (out / "tune.md").write_text(tune_markdown(result))
+    return result
+
+
+def tune_markdown(r: dict) -> str:
+    def mm(v):
+        return "-" if v is None or not math.isfinite(v) else f"{1000 * v:.2f}"
+
+    lines = [f"# Tuning {r['name']}", "",
+             f"{r['trials']} trials ({r['pruned']} pruned), objective `{r['objective']}` of the position RMSE (mm; "
+             "a failed flight counts as `failed_rmse_m`).", "",
+             "| controller | training conditions | held-out conditions |", "|---|---:|---:|",
+             f"| starting (trial 0) | {mm(r['start']['train'])} | {mm(r['start']['test'])} |",
+             f"| tuned (trial {r['best']['trial']}) | {mm(r['best']['train'])} | {mm(r['best']['test'])} |", "",
+             "| gain | starting | tuned |", "|---|---:|---:|"]  # fmt: skip
+    for k, v in r["best"]["params"].items():
+        lines.append(f"| `{k}` | {r['start']['params'][k]:.4g} | {v:.4g} |")
+    lines += ["", f"Fly it: `ftfosmc simulate --gains {r['gains_file']}`."]
+    return "\n".join(lines) + "\n"
+
+
+def write_gains(cfg, path: Path, comment: str) -> None:
+    """A controller file with every field of ``cfg`` (what ``--gains`` reads back)."""
+    from hil.gains import config_summary
+
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return json.dumps(v)
+        return repr(float(v))
+
+    data = config_summary(cfg)
+    lines = [f"# {comment}"]
+    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
+    for k, v in data.items():
+        if not isinstance(v, dict) and v is not None:
+            lines.append(f"{k} = {value(v)}")
+    for name, table in tables.items():
+        lines += ["", f"[{name}]"]
+        lines += [f"{k} = {value(v)}" for k, v in table.items() if v is not None]
+    path.write_text("\n".join(lines) + "\n")
+

@@ -1,0 +1,76 @@
+"""Gain tuning: a 20-trial Optuna study improves on Table 2 on its training conditions, writes a
+controller file that ``simulate --gains`` flies, evaluates both on held-out conditions, resumes."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+
+import pytest
+
+from sim.config import ConfigError
+
+pytest.importorskip("optuna")
+pytest.importorskip("distributed")
+
+SPEC = """\
+name = "t"
+scenario = "hover"
+duration_s = 6.0
+controller = "ftfosmc"
+trials = 20
+seed = 3
+objective = "rmse_mean"
+[search]
+"ftfosmc.gamma" = { min = 4.0, max = 40.0 }
+"ftfosmc.delta2" = { min = 5.0, max = 60.0 }
+[train]
+fan_speed_m_s = [5.0]
+fan_start_s = [2.0]
+[test]
+fan_speed_m_s = [4.0]
+fan_start_s = [2.5]
+"""
+
+
+def test_a_twenty_trial_study_beats_table_2_and_writes_a_gains_file_that_flies(tmp_path):
+    from distributed import Client, LocalCluster
+
+    from hil.cli import main
+    from hil.tune import load_tuning, run_tuning
+
+    spec = tmp_path / "t.toml"
+    spec.write_text(SPEC)
+    t = load_tuning(spec)
+    out = tmp_path / "run"
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        with Client(cluster) as client:
+            r = run_tuning(t, out, client=client)
+            assert r["trials"] == 20
+            assert r["start"]["params"] == {"ftfosmc.gamma": 12.0, "ftfosmc.delta2": 16.3}  # trial 0: Table 2
+            assert r["best"]["train"] < 0.9 * r["start"]["train"], r  # a real gain on the training conditions
+            assert r["best"]["test"] is not None and r["start"]["test"] is not None
+            again = run_tuning(t, out, client=client)  # resumed: the study is done, nothing flown again
+    assert again["trials"] == 20 and again["best"] == r["best"]
+    gains = tomllib.loads((out / "gains.toml").read_text())
+    assert gains["ftfosmc"]["gamma"] == pytest.approx(r["best"]["params"]["ftfosmc.gamma"])
+    assert gains["law"] == "ftfosmc" and gains["ftfosmc"]["p1"] == 3.96  # every field, the rest untouched
+    assert json.loads((out / "tune.json").read_text())["best"]["trial"] == r["best"]["trial"]
+    assert "| tuned (trial" in (out / "tune.md").read_text()
+    assert main(["simulate", "--scenario", "hover", "--duration", "4", "--estimator", "truth",
+                 "--gains", str(out / "gains.toml"), "--out", str(tmp_path / "sim"), "--no-rrd",
+                 "--no-figures"]) == 0  # fmt: skip
+    flown = json.loads((tmp_path / "sim" / "metrics.json").read_text())
+    assert flown["controller_config"]["ftfosmc"]["gamma"] == pytest.approx(r["best"]["params"]["ftfosmc.gamma"])
+
+
+def test_a_search_over_a_field_the_controller_lacks_or_out_of_its_range_is_refused(tmp_path):
+    from hil.tune import load_tuning
+
+    bad = tmp_path / "b.toml"
+    bad.write_text(SPEC.replace('"ftfosmc.gamma"', '"ftfosmc.gama"'))
+    with pytest.raises(ConfigError, match="tune.search.ftfosmc.gama: unknown key; did you mean 'gamma'"):
+        load_tuning(bad)
+    bad.write_text(SPEC.replace('"ftfosmc.gamma" = { min = 4.0', '"ftfosmc.r" = { min = 0.3, max = 1.2 }\n#'))
+    with pytest.raises(ConfigError, match=r"tune.search.ftfosmc.r: must be < 1.0, got 1.2"):
+        load_tuning(bad)
