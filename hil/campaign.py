@@ -193,9 +193,7 @@ def _build(c: Campaign, params: dict, gains: dict | None = None):
     if "disturbance_scale" in params or "disturbance_phase_rad" in params:
         from sim.disturbances import PaperTable
 
-        paper = dist.paper if isinstance(dist.paper, PaperTable) else PaperTable()
-        if dist.paper is False and "disturbance_scale" not in params:
-            paper = paper.model_copy(update={"scale": 1.0})
+        paper = dist.paper if isinstance(dist.paper, PaperTable) else PaperTable()  # on, if it was off
         update["paper"] = paper.model_copy(update={
             "scale": float(params.get("disturbance_scale", paper.scale)),
             "phase_rad": float(params.get("disturbance_phase_rad", paper.phase_rad))})  # fmt: skip
