@@ -472,7 +472,7 @@ def summary_markdown(s: dict) -> str:
              "|---|---:|---:|---:|---:|---:|---:|---:|"]  # fmt: skip
     for law, v in s["controllers"].items():
         r, st = v["rmse_m"], v["settling_s"]
-        lines.append(f"| {law} | {v['flights']} | {100 * v['success_rate']:.0f} % | {mm(r['p50'])} | {mm(r['p95'])} "
+        lines.append(f"| {law} | {v['flights']} | {100 * v['success_rate']:.1f} % | {mm(r['p50'])} | {mm(r['p95'])} "
                      f"| {mm(r['max'])} | {sec(st['p50'])} | {sec(st['p95'])} |")  # fmt: skip
     pairs = (s.get("paired") or {}).get("pairs", {})
     if pairs:
@@ -483,7 +483,7 @@ def summary_markdown(s: dict) -> str:
             lo, hi = v["first_better_ci95"]
             d, ci = v["mean_rmse_difference_m"], v["mean_rmse_difference_ci95_m"]
             diff = "-" if d is None else f"{1000 * d:+.2f} [{1000 * ci[0]:+.2f}, {1000 * ci[1]:+.2f}]"
-            lines.append(f"| {name} | {100 * v['first_better']:.0f} % [{100 * lo:.0f}, {100 * hi:.0f}] | {diff} |")
+            lines.append(f"| {name} | {100 * v['first_better']:.1f} % [{100 * lo:.1f}, {100 * hi:.1f}] | {diff} |")
     lines += ["", "Worst flights (re-fly one exactly with its command):", ""]
     for law, v in s["controllers"].items():
         for w in v["worst"]:

@@ -160,7 +160,7 @@ def test_a_crash_and_a_failure_are_rows_and_an_interrupted_campaign_resumes(tmp_
     assert blown["flight_ok"] is False and blown["outcome"].startswith("failed: ")
     assert "position_excursion" in blown["outcome"] or "tracking" in blown["outcome"]
     md = (out / "summary.md").read_text()
-    assert "| ftfosmc | 4 | 25 % |" in md and "--fly f0" in md
+    assert "| ftfosmc | 4 | 25.0 % |" in md and "--fly f0" in md
     assert (out / "rmse_by_controller.png").stat().st_size > 1000 and (out / "rmse_vs_fan_speed_m_s.png").exists()
     assert json.loads((out / "summary.json").read_text())["controllers"]["ftfosmc"]["success_rate"] == 0.25
 
