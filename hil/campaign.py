@@ -124,19 +124,24 @@ FAN_DEFAULTS = {"fan_direction_deg": 90.0, "fan_start_s": 5.0}
 
 @dataclasses.dataclass(frozen=True)
 class Campaign:
-    """A validated campaign and where its relative paths are."""
+    """A validated campaign and where its relative paths are; ``duration_s``: the mission's length
+    set on the command line (``--duration``) over the file's."""
 
     spec: CampaignFile
     path: Path
+    duration_s: float | None = None
 
     @property
     def name(self) -> str:
         return self.spec.name
 
 
-def load_campaign(name_or_path: str | Path) -> Campaign:
+def load_campaign(name_or_path: str | Path, duration_s: float | None = None) -> Campaign:
     path = bundled_path(name_or_path, CAMPAIGN_DIR, "campaign")
-    return Campaign(validate(CampaignFile, load_toml(path), "campaign"), path.resolve())
+    spec = validate(CampaignFile, load_toml(path), "campaign")
+    if duration_s is not None:
+        spec = spec.model_copy(update={"duration_s": float(duration_s)})
+    return Campaign(spec, path.resolve(), duration_s)
 
 
 def expand(c: Campaign) -> list[dict]:
@@ -272,10 +277,10 @@ def fly(c: Campaign, params: dict, gains: dict | None = None) -> dict:
 
 
 # -- running ------------------------------------------------------------------------------
-def _fly_task(campaign_path: str, params: dict) -> dict:
+def _fly_task(campaign_path: str, params: dict, duration_s: float | None = None) -> dict:
     """What a worker runs: the campaign read from its file (workers share the file system or
     the installed package's bundled campaigns), then :func:`fly`."""
-    return fly(load_campaign(campaign_path), params)
+    return fly(load_campaign(campaign_path, duration_s), params)
 
 
 def _done(rows_dir: Path) -> dict[str, dict]:
@@ -315,6 +320,7 @@ def run_campaign(c: Campaign, out: Path, *, scheduler: str | None = None, worker
     rows_dir = out / "rows"
     rows_dir.mkdir(exist_ok=True)
     (out / "campaign.toml").write_bytes(c.path.read_bytes())
+    (out / "overrides.json").write_text(json.dumps({"duration_s": c.duration_s}))
     flights = expand(c)
     done = _done(rows_dir)
     todo = [f for f in flights if f["id"] not in done]
@@ -330,7 +336,8 @@ def run_campaign(c: Campaign, out: Path, *, scheduler: str | None = None, worker
         own = client
     failed = sum(1 for r in done.values() if not r.get("flight_ok"))
     try:
-        futures = [client.submit(_fly_task, str(c.path), f, key=f"{c.name}-{f['id']}", pure=False) for f in todo]
+        futures = [client.submit(_fly_task, str(c.path), f, c.duration_s, key=f"{c.name}-{f['id']}", pure=False)
+                   for f in todo]  # fmt: skip
         if progress:
             progress(len(done), len(flights), failed)
         for fut in as_completed(futures):
@@ -373,7 +380,8 @@ def read_table(path: Path) -> list[dict]:
 
 
 def _refly_command(c: Campaign, row: dict) -> str:
-    return f"ftfosmc campaign {c.path} --fly {row['id']}"
+    duration = f" --duration {c.duration_s:g}" if c.duration_s is not None else ""
+    return f"ftfosmc campaign {c.path}{duration} --fly {row['id']}"
 
 
 def summarize(c: Campaign, rows: list[dict]) -> dict:

@@ -718,6 +718,7 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--out", help="the campaign's folder (default runs/campaign-<name>-<UTC time>/); an existing "
                     "one of the same campaign resumes where it stopped")  # fmt: skip
     cp.add_argument("--fly", metavar="ID", help="fly one flight of the campaign (f0007) in-process and print its row")
+    cp.add_argument("--duration", type=_POSITIVE, metavar="S", help="the mission's length (default: the file's)")
     cp.set_defaults(func=_campaign)
 
     tu = sub.add_parser("tune", help="tune the controller's gains with Optuna over a campaign's conditions")
@@ -749,7 +750,7 @@ def _campaign(args: argparse.Namespace) -> int:
     from hil.campaign import expand, fly, load_campaign, run_campaign
     from hil.progress import Progress
 
-    c = load_campaign(args.spec)
+    c = load_campaign(args.spec, args.duration)
     flights = expand(c)
     if args.fly:
         match = [f for f in flights if f["id"] == args.fly]
@@ -759,10 +760,11 @@ def _campaign(args: argparse.Namespace) -> int:
         print(json.dumps({k: v for k, v in row.items() if k != "traceback"}, indent=1, default=str))
         return 0 if row["flight_ok"] else 1
     out = Path(args.out) if args.out else _run_folder("campaign", c.name)
-    previous = out / "campaign.toml"
-    if previous.exists() and previous.read_bytes() != c.path.read_bytes():
-        raise ConfigError(f"--out: {out} holds another campaign (its campaign.toml differs); resume it with its "
-                          "own file")  # fmt: skip
+    previous, over = out / "campaign.toml", out / "overrides.json"
+    if previous.exists() and (previous.read_bytes() != c.path.read_bytes() or
+                              (over.exists() and json.loads(over.read_text()).get("duration_s") != c.duration_s)):
+        raise ConfigError(f"--out: {out} holds another campaign (its campaign.toml or --duration differs); resume "
+                          "it with its own")  # fmt: skip
     out.mkdir(parents=True, exist_ok=True)
     if not args.out:
         _link_latest(out)

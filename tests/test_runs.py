@@ -55,7 +55,8 @@ def test_the_readmes_tour_runs_from_an_empty_folder_and_writes_what_it_names(tmp
     tour = readme.split("## A five-minute tour", 1)[1].split("```bash", 1)[1].split("```", 1)[0]
     commands = [shlex.split(line.split("#", 1)[0]) for line in tour.strip().splitlines()]
     assert [c[:2] for c in commands] == [["ftfosmc", "sitl"], ["rerun", "runs/latest/metrics.rrd"],
-                                         ["ftfosmc", "compare"], ["ftfosmc", "simulate"]]  # fmt: skip
+                                         ["ftfosmc", "compare"], ["ftfosmc", "simulate"],
+                                         ["ftfosmc", "campaign"]]  # fmt: skip
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv("FTFOSMC_RUNS_DIR")  # the README's runs/ in the (empty) working folder
     for argv in commands:
@@ -66,7 +67,8 @@ def test_the_readmes_tour_runs_from_an_empty_folder_and_writes_what_it_names(tmp
         latest = tmp_path / "runs" / "latest"
         names = {"sitl": ("metrics.json", "metrics.tlog", "metrics.rrd"),
                  "compare": ("table.md", "metrics.json", "paper-2-positions.png"),
-                 "simulate": ("metrics.json", "metrics.rrd", "fan-gust-positions.png")}[argv[1]]  # fmt: skip
+                 "simulate": ("metrics.json", "metrics.rrd", "fan-gust-positions.png"),
+                 "campaign": ("flights.parquet", "summary.md", "rmse_by_controller.png")}[argv[1]]  # fmt: skip
         folder = max((p for p in (tmp_path / "runs").iterdir() if p.name.startswith(argv[1])), key=lambda p: p.name)
         assert all((folder / n).is_file() for n in names), (argv, sorted(q.name for q in folder.iterdir()))
         if latest.is_symlink():
