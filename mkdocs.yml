@@ -18,7 +18,8 @@ nav:
       - Flight phases and verdict: flight.md
       - Software in the loop: sitl.md
       - Telemetry, logs and replay: telemetry.md
-      - Campaigns: campaigns.md
+      - Campaigns and tuning: campaigns.md
+      - Fan bench: bench.md
       - Configuration reference: configuration.md
       - Python API: api.md
   - How it works:

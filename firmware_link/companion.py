@@ -243,6 +243,10 @@ class Companion:
         # Observers (telemetry): called after each cycle's setpoint is out, and once a second.
         self.on_cycle = None  # f(t, reference, control output, state estimate, cycle_s, latency_s)
         self.on_health = None  # f(t, companion)
+        # Tasks that act on the flight (a bench's fan schedule), each called after every cycle's
+        # setpoint: f(t, companion, state estimate). They may send commands and fail the flight.
+        self.tasks: list = []
+        self.command_acks: list[tuple[float, int, int]] = []  # (IMU time s, command, result) beyond arming
         self.ignored: dict[str, int] = {}
         self.armed_at_s: float | None = None
         self.disarmed_at_s: float | None = None
@@ -369,6 +373,8 @@ class Companion:
         if kind == "COMMAND_ACK":
             if msg.command == ARM_DISARM:
                 self._on_arm_ack(msg.result == mavlink2.MAV_RESULT_ACCEPTED)
+            else:
+                self.command_acks.append((self._last_imu_t, int(msg.command), int(msg.result)))
             return
         if kind in ("HIL_GPS", "SCALED_PRESSURE"):
             sample = self._decode(msg)
@@ -643,6 +649,8 @@ class Companion:
         self.loop.timing.append((end - start, end - read_wall, time.perf_counter() - start))
         if self.on_cycle is not None:
             self.on_cycle(t, ref, out, state, end - start, end - read_wall)
+        for task in self.tasks:
+            task(t, self, state)
 
     # -- the loop -----------------------------------------------------------------------
     def run(self) -> dict:

@@ -721,6 +721,16 @@ def build_parser() -> argparse.ArgumentParser:
     cp.add_argument("--duration", type=_POSITIVE, metavar="S", help="the mission's length (default: the file's)")
     cp.set_defaults(func=_campaign)
 
+    be = sub.add_parser("bench", help="a fan-disturbance bench plan: the fan switched through the board, each run "
+                        "judged")  # fmt: skip
+    be.add_argument("plan", help="a bench plan TOML file, or a bundled one (fan-bench)")
+    where = be.add_mutually_exclusive_group()
+    where.add_argument("--sitl", action="store_true", help="against the bundled plant over MAVLink (the default)")
+    where.add_argument("--connect", metavar="URL", help="a real vehicle's board (not built yet)")
+    be.add_argument("--out", help="the report's folder (default runs/bench-<plan>-<UTC time>/)")
+    be.add_argument("--no-rrd", action="store_true", help="no recording of the flight")
+    be.set_defaults(func=_bench)
+
     tu = sub.add_parser("tune", help="tune the controller's gains with Optuna over a campaign's conditions")
     tu.add_argument("spec", help="a tuning TOML file, or a bundled one (fan-gusts)")
     tu.add_argument("--trials", type=_number(1, integer=True, lo_open=False), help="trials (default: the file's)")
@@ -786,6 +796,26 @@ def _campaign(args: argparse.Namespace) -> int:
     print((out / "summary.md").read_text())
     print("wrote", out / "flights.parquet", out / "summary.md")
     return 0 if summary["flights"] == len(flights) else 1
+
+
+def _bench(args: argparse.Namespace) -> int:
+    """Fly a fan bench plan against the bundled plant and report each run's criteria."""
+    from hil.bench import load_bench, run_bench
+    from hil.progress import Progress
+
+    b = load_bench(args.plan)
+    if args.connect:
+        raise ConfigError("--connect: a bench on a real vehicle is not built yet; --sitl flies the plan against "
+                          "the bundled plant")  # fmt: skip
+    out = Path(args.out) if args.out else _run_folder("bench", b.plan.name)
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.out:
+        _link_latest(out)
+    with Progress(lambda: f"bench {b.plan.name}: flying the plan (SITL, lockstep)"):
+        report = run_bench(b, out, rrd=not args.no_rrd)
+    print((out / "bench.md").read_text())
+    print("wrote", out / "bench.md", out / "bench.json", out / "runs.parquet", out / "bench.png")
+    return 0 if report["passed"] and report["flight_ok"] else 1
 
 
 def _tune(args: argparse.Namespace) -> int:

@@ -31,7 +31,7 @@ import numpy as np
 from pydantic import Field
 
 from hil.campaign import AxesTable, Campaign, CampaignFile, RangeTable, expand, fly
-from sim.config import ConfigError, bundled_path, load_toml
+from sim.config import ConfigError, bundled_path, dump_toml, load_toml
 from sim.schema import Boolean, Integer, Schema, String, choice, number, validate
 
 TUNE_DIR = Path(__file__).parent / "tuning"
@@ -238,21 +238,4 @@ def write_gains(cfg, path: Path, comment: str) -> None:
     """A controller file with every field of ``cfg`` (what ``--gains`` reads back)."""
     from hil.gains import config_summary
 
-    def value(v) -> str:
-        if isinstance(v, bool):
-            return "true" if v else "false"
-        if isinstance(v, str):
-            return json.dumps(v)
-        return repr(float(v))
-
-    data = config_summary(cfg)
-    lines = [f"# {comment}"]
-    tables = {k: v for k, v in data.items() if isinstance(v, dict)}
-    for k, v in data.items():
-        if not isinstance(v, dict) and v is not None:
-            lines.append(f"{k} = {value(v)}")
-    for name, table in tables.items():
-        lines += ["", f"[{name}]"]
-        lines += [f"{k} = {value(v)}" for k, v in table.items() if v is not None]
-    path.write_text("\n".join(lines) + "\n")
-
+    path.write_text(dump_toml(config_summary(cfg), comment))

@@ -9,8 +9,9 @@ because the companion runs its loop on it and should have fused the rest first):
 
 * ``board`` — HEARTBEAT at 1 Hz (MAV_TYPE_QUADROTOR, the armed bit), SCALED_PRESSURE and
   HIL_GPS when the sensors have a new sample, HIL_STATE_QUATERNION at ``truth_hz`` if
-  asked for, HIGHRES_IMU every step. In: HEARTBEAT, COMMAND_LONG (ARM_DISARM, answered
-  by COMMAND_ACK), SET_ATTITUDE_TARGET (rates) or HIL_ACTUATOR_CONTROLS (motors).
+  asked for, HIGHRES_IMU every step. In: HEARTBEAT, COMMAND_LONG (ARM_DISARM; DO_SET_RELAY and
+  DO_SET_SERVO for a bench's fan; each answered by COMMAND_ACK), SET_ATTITUDE_TARGET (rates) or
+  HIL_ACTUATOR_CONTROLS (motors).
 * ``px4-sim`` — what PX4's simulators speak on TCP 4560: HEARTBEAT, HIL_GPS and
   HIL_SENSOR (the barometer group flagged when fresh) out; HIL_ACTUATOR_CONTROLS in, its
   mode's armed bit arming the vehicle (no COMMAND_LONG).
@@ -181,6 +182,8 @@ class BoardServer:
                     self._truth_period = None if interval_us == -1 else max(interval_us * 1e-6, self.dt_s)
                     self._next_truth = t
                     result = mavlink2.MAV_RESULT_ACCEPTED
+            elif msg.command in (mavlink2.MAV_CMD_DO_SET_RELAY, mavlink2.MAV_CMD_DO_SET_SERVO):
+                result = self._switch_fan(msg, t)
             else:
                 result = mavlink2.MAV_RESULT_UNSUPPORTED
             self.link.send(self.codec.ack(msg.command, result, msg.get_srcSystem(), msg.get_srcComponent()))
@@ -433,6 +436,22 @@ class BoardServer:
         truth = plant.truth()
         rows.append(_record_row(truth, plant.disturbances.last_wrench, not truth.on_ground))
 
+    def _switch_fan(self, msg, t: float) -> int:
+        """A relay or servo output: the bench's fan if it is on that one (switched at this step's
+        time ``t``), else unsupported (no fan there); a non-finite or negative value is refused."""
+        fan = self.plant.disturbances.switched
+        if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)) or msg.param1 < 0 or msg.param2 < 0:
+            self.link.reject("COMMAND_LONG.param2" if math.isfinite(msg.param1) else "COMMAND_LONG.param1")
+            return mavlink2.MAV_RESULT_DENIED
+        if fan is None:
+            return mavlink2.MAV_RESULT_UNSUPPORTED
+        instance = int(round(msg.param1))
+        if msg.command == mavlink2.MAV_CMD_DO_SET_RELAY:
+            ok = fan.command_relay(t, instance, msg.param2 >= 0.5)
+        else:
+            ok = fan.command_servo(t, instance, float(msg.param2))
+        return mavlink2.MAV_RESULT_ACCEPTED if ok else mavlink2.MAV_RESULT_UNSUPPORTED
+
     def _drain_rt(self, t: float, timeout_s: float, sent_wall: float) -> None:
         for msg in self.link.receive(timeout_s):
             was = self._answered
@@ -459,6 +478,9 @@ class BoardServer:
             "wall_s": wall_s,
             "realtime_factor": sim_s / wall_s if wall_s > 0 else None,
             "realtime": self.realtime,
+            **({"fan": {"events": [{"t_s": e[0], "switch": e[1], "value": e[2], "speed_m_s": e[3]}
+                                   for e in self.plant.disturbances.switched.events]}}
+               if self.plant.disturbances.switched is not None else {}),  # fmt: skip
             **self.board.report(),
             "setpoint_handling": dict(self.setpoints),
             "ignored_messages": dict(self.ignored),

@@ -8,6 +8,8 @@ flight instead of as a NaN seconds into one, the TOML loader and the bundled-nam
 
 from __future__ import annotations
 
+import json
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -39,3 +41,43 @@ def bundled_path(name_or_path: str | Path, directory: Path, what: str) -> Path:
         known = ", ".join(sorted(p.stem for p in directory.glob("*.toml")))
         raise ConfigError(f"{what.split()[-1]}: unknown {what} {str(name_or_path)!r}; bundled: {known}")
     return path
+
+
+def dump_toml(data: dict, comment: str | None = None) -> str:
+    """Plain data (tables of numbers, strings, booleans and lists of them; lists of tables) as TOML
+    text that :func:`load_toml` reads back to the same data (None values are left out)."""
+
+    def value(v) -> str:
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, (int, float)):
+            return repr(v) if isinstance(v, int) else repr(float(v))
+        if isinstance(v, str):
+            return json.dumps(v)
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(value(x) for x in v) + "]"
+        raise TypeError(f"{type(v).__name__} is not a TOML value")
+
+    def key(k: str) -> str:
+        return k if re.fullmatch(r"[A-Za-z0-9_-]+", k) else json.dumps(k)
+
+    def table(d: dict, prefix: str, lines: list[str]) -> None:
+        subs = []
+        for k, v in d.items():
+            if v is None:
+                continue
+            if isinstance(v, dict):
+                subs.append((k, v, False))
+            elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
+                subs.append((k, v, True))
+            else:
+                lines.append(f"{key(k)} = {value(v)}")
+        for k, v, many in subs:
+            name = f"{prefix}.{key(k)}" if prefix else key(k)
+            for item in (v if many else [v]):
+                lines += ["", f"[[{name}]]" if many else f"[{name}]"]
+                table(item, name, lines)
+
+    lines = [f"# {comment}"] if comment else []
+    table(data, "", lines)
+    return "\n".join(lines) + "\n"

@@ -20,13 +20,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
-from pydantic import model_validator
+from pydantic import Field, model_validator
 from scipy import linalg
 
 from sim.config import ConfigError
-from sim.schema import Boolean, Number, Schema, choice, field_error, number, table_or, tagged, validate, vector
+from sim.schema import Boolean, Integer, Number, Schema, choice, field_error, number, table_or, tagged, validate, vector
 from sim.vehicle import Vehicle
 
 
@@ -209,6 +210,55 @@ class DrydenTurbulence:
         return self.velocity
 
 
+@dataclass
+class SwitchedFan:
+    """A fan the flight board switches, as on the paper's Figure 10 bench: a relay (on at
+    ``max_speed_m_s``, or off) or a servo output whose PWM sets the speed linearly between
+    ``pwm_off_us`` (stopped) and ``pwm_full_us`` (``max_speed_m_s``). The air's speed follows the
+    command with the fan's first-order spin-up ``time_constant_s``; ``profile`` is the air source the
+    plant flies (its speed changed in place, step by step). ``events``: every command taken, as
+    (plant time s, "relay" or "servo", the value, the speed it asked for)."""
+
+    direction: tuple[float, float, float]
+    max_speed_m_s: float
+    time_constant_s: float = 0.3
+    relay: int | None = 0
+    servo: int | None = None
+    pwm_off_us: float = 1000.0
+    pwm_full_us: float = 2000.0
+
+    def __post_init__(self) -> None:
+        self.profile = AirProfile("step", self.direction, 0.0)
+        self.target_m_s = 0.0
+        self.events: list[tuple[float, str, float, float]] = []
+
+    def command_relay(self, t: float, instance: int, on: bool) -> bool:
+        """MAV_CMD_DO_SET_RELAY: False if the relay is not this fan's."""
+        if self.relay is None or instance != self.relay:
+            return False
+        self.target_m_s = self.max_speed_m_s if on else 0.0
+        self.events.append((t, "relay", 1.0 if on else 0.0, self.target_m_s))
+        return True
+
+    def command_servo(self, t: float, instance: int, pwm_us: float) -> bool:
+        """MAV_CMD_DO_SET_SERVO: False if the output is not this fan's."""
+        if self.servo is None or instance != self.servo:
+            return False
+        span = self.pwm_full_us - self.pwm_off_us
+        frac = min(max((pwm_us - self.pwm_off_us) / span, 0.0), 1.0)
+        self.target_m_s = frac * self.max_speed_m_s
+        self.events.append((t, "servo", float(pwm_us), self.target_m_s))
+        return True
+
+    def advance(self, dt: float) -> None:
+        """One plant step of the spin-up lag (exact for a constant command over the step)."""
+        p = self.profile
+        if self.time_constant_s <= 0.0:
+            p.speed_m_s = self.target_m_s
+        else:
+            p.speed_m_s += (self.target_m_s - p.speed_m_s) * (1.0 - math.exp(-dt / self.time_constant_s))
+
+
 class DisturbanceSet:
     """All disturbances acting on one vehicle, as the plant's external wrench.
 
@@ -230,6 +280,7 @@ class DisturbanceSet:
         self.direct = list(direct)
         self.air = list(air)
         self.turbulence = list(turbulence)
+        self.switched: SwitchedFan | None = None  # a fan the board switches (add_switched_fan)
         aero = vehicle.aero
         self._k_drag = 0.5 * aero.air_density_kg_m3 * aero.drag_coefficient * aero.frontal_area_m2
         self._cop = aero.center_of_pressure_m
@@ -262,6 +313,11 @@ class DisturbanceSet:
     @property
     def empty(self) -> bool:
         return not (self.direct or self.air or self.turbulence)
+
+    def add_switched_fan(self, fan: SwitchedFan) -> None:
+        """The board's fan (one): its air source joins the others (still, until it is switched on)."""
+        self.switched = fan
+        self.air.append(fan.profile)
 
     def advance(self, t: float) -> None:
         """Advance the random processes to time ``t`` (once per plant step)."""
@@ -408,6 +464,29 @@ class DrydenTable(Schema):
     update_hz: number(gt=0.0) = 100.0
 
 
+class BenchFanTable(Schema):
+    """``[disturbances.bench_fan]``: a fan the board switches (:class:`SwitchedFan`), by a relay
+    (``MAV_CMD_DO_SET_RELAY`` on ``relay``) or a servo output (``MAV_CMD_DO_SET_SERVO`` on ``servo``)."""
+
+    direction: vector(3)
+    max_speed_m_s: number(gt=0.0)
+    time_constant_s: number(ge=0.0) = 0.3
+    relay: Annotated[Integer, Field(ge=0)] | None = None
+    servo: Annotated[Integer, Field(ge=0)] | None = None
+    pwm_off_us: number(ge=0.0) = 1000.0
+    pwm_full_us: number(gt=0.0) = 2000.0
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.relay is None and self.servo is None:
+            raise field_error("relay", "a bench fan needs a relay or a servo output to be switched by")
+        if math.sqrt(sum(c * c for c in self.direction)) == 0.0:
+            raise field_error("direction", "must not be the zero vector")
+        if not self.pwm_full_us > self.pwm_off_us:
+            raise field_error("pwm_full_us", f"must be > pwm_off_us ({self.pwm_off_us}), got {self.pwm_full_us}")
+        return self
+
+
 class DisturbancesTable(Schema):
     """A scenario's ``[disturbances]``.
 
@@ -421,6 +500,7 @@ class DisturbancesTable(Schema):
     fan: list[FanTable] = []
     wind: WindTable | None = None
     dryden: DrydenTable | None = None
+    bench_fan: BenchFanTable | None = None
     clock: choice(*CLOCKS) = "liftoff"
 
 
@@ -453,4 +533,10 @@ def parse_disturbances(data: dict | DisturbancesTable, vehicle: Vehicle, seed: i
         turbulence.append(DrydenTurbulence(wind_speed_20ft_m_s=d.wind_speed_20ft_m_s, altitude_m=d.altitude_m,
                                            airspeed_m_s=d.airspeed_m_s, direction=d.direction,
                                            update_hz=d.update_hz, seed=seed))  # fmt: skip
-    return DisturbanceSet(vehicle, direct, air, turbulence, clock=t.clock)
+    out = DisturbanceSet(vehicle, direct, air, turbulence, clock=t.clock)
+    if t.bench_fan is not None:
+        b = t.bench_fan
+        norm = math.sqrt(sum(c * c for c in b.direction))
+        out.add_switched_fan(SwitchedFan(tuple(c / norm for c in b.direction), b.max_speed_m_s, b.time_constant_s,
+                                         b.relay, b.servo, b.pwm_off_us, b.pwm_full_us))  # fmt: skip
+    return out

@@ -36,6 +36,7 @@ STAGE_COLS = 10
 #: Disturbance sources the kernel evaluates itself, one row each (:func:`source_table`).
 SRC_COLS = 12
 SRC_PAPER, SRC_KNOCK, SRC_AIR = 0.0, 1.0, 2.0
+SRC_AIR_SPEED = 5  # an air row's speed column (a switched fan's is written there each step)
 AIR_SHAPE_CODES = {"step": 0.0, "ramp": 1.0, "gust": 2.0, "sinusoid": 3.0}
 #: Ground and step constants: ground on, holding, release speed, max hold, weight, mass, dt, rate,
 #: ideal actuator, sources from the table, lagged actuator, 1/τ of the lag, external wrench on.

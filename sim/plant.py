@@ -177,6 +177,10 @@ class Plant:
             table = sim_kernels.source_table(dist)
             self._ktable = np.zeros((0, sim_kernels.SRC_COLS)) if table is None else table
             self._ktable_known = table is not None  # else: stage inputs from Python (a user's own source)
+            # The switched fan's row in the table: its speed is written there each step.
+            fan = dist.switched
+            self._fan_row = (len(dist.direct) + dist.air.index(fan.profile)) if fan is not None and table is not None \
+                else None  # fmt: skip
             gm = self.ground_model
             self._kg = np.array([1.0 if self.ground else 0.0, 1.0 if gm.kind == "holding" else 0.0,
                                  gm.release_speed_m_s, gm.max_hold_s, self.vehicle.weight_n, self.vehicle.mass_kg,
@@ -282,6 +286,11 @@ class Plant:
         """Advance one step with ``command`` (or the last accepted one) held."""
         if command is not None:
             self.set_command(command)
+        fan = self.disturbances.switched
+        if fan is not None:  # the board's fan spins up or down over the step, then the step flies it
+            fan.advance(self.dt_s)
+            if self._fast and self._fan_row is not None:
+                self._ktable[self._fan_row, sim_kernels.SRC_AIR_SPEED] = fan.profile.speed_m_s
         if self._fast:
             self._fused_step()
             return

@@ -118,7 +118,8 @@ def test_every_bundled_file_validates_against_its_json_schema_and_a_typo_does_no
                "scenario": [*sorted((ROOT / "hil" / "scenarios").glob("*.toml")),
                             ROOT / "docs" / "examples" / "scenario-full.toml"],
                "campaign": sorted((ROOT / "hil" / "campaigns").glob("*.toml")),
-               "tune": sorted((ROOT / "hil" / "tuning").glob("*.toml"))}  # fmt: skip
+               "tune": sorted((ROOT / "hil" / "tuning").glob("*.toml")),
+               "bench": sorted((ROOT / "hil" / "bench").glob("*.toml"))}  # fmt: skip
     for kind, files in bundled.items():
         schema = json.loads((ROOT / "docs" / "schemas" / f"{kind}.schema.json").read_text())
         validator = jsonschema.Draft202012Validator(schema)

@@ -74,10 +74,12 @@ def _rmse(m):
 
 def test_twenty_percent_loss_both_ways_in_real_time_flies_the_square():
     """The paper's square in real time at 250 Hz, 20 % of every side's datagrams dropped (the IMU,
-    GPS, baro samples and the setpoints): it flies, within twice the clean flight's tracking, and
-    every datagram the companion sent is either received or counted as dropped."""
+    GPS, baro samples and the setpoints): it flies, within twice the clean flight's tracking (the
+    clean flight in lockstep: the same flight without loss or the wall clock's jitter, 13.7 against
+    13.9 mm RMSE in real time in docs/benchmarks.md), and every datagram the companion sent is
+    either received or counted as dropped."""
     sc = lambda: load_scenario("paper-2", model="rigid-body", duration_s=10.0)  # noqa: E731
-    clean, _ = run_sitl(sc(), "paper-2", model="rigid-body", duration=10.0, rate=250.0, realtime=True)
+    clean, _ = run_sitl(sc(), "paper-2", model="rigid-body", duration=10.0, rate=250.0)
     lossy, _ = run_sitl(sc(), "paper-2", model="rigid-body", duration=10.0, rate=250.0, realtime=True,
                         impairment=Impairment(loss=0.2, seed=11))  # fmt: skip
     assert clean["flight_ok"] and lossy["flight_ok"], (lossy["verdict"]["reasons"], lossy["companion"]["failsafes"])

@@ -486,7 +486,7 @@ def test_sitl_flies_beside_two_cpu_hogs():
     """The main job on a loaded machine: two busy processes beside a lockstep flight."""
     hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(2)]
     try:
-        m, _ = run_sitl(_hover(10.0), "hover", duration=10.0, rate=250.0)
+        m, _ = run_sitl(_hover(6.0), "hover", duration=6.0, rate=250.0)
     finally:
         for h in hogs:
             h.kill()

@@ -1,6 +1,7 @@
 """Telemetry: the .rrd read back with Rerun's own reader, the tlog with pymavlink's tools,
 replay equal to the live recording, the web viewer in a real (headless) browser."""
 
+import io
 import os
 import shutil
 import signal
@@ -215,18 +216,26 @@ def test_the_web_viewer_loads_the_recording_in_a_real_browser(sitl_flight, tmp_p
     d, _, _ = sitl_flight
     from hil.sitl import free_port
 
+    def measure(png: bytes) -> tuple[int, float]:
+        img = (mpimg.imread(io.BytesIO(png), format="png")[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
+        saturated = float(np.mean(img.max(axis=1).astype(int) - img.min(axis=1) > 100))
+        return len(np.unique(img, axis=0)), saturated
+
+    # The loading screen is two colours on black; the loaded viewer draws the blueprint's panels,
+    # text and coloured plot lines.
+    def loaded(png: bytes) -> bool:
+        colours, saturated = measure(png)
+        return colours > 1000 and saturated > 0.002
+
     grpc, web = free_port(), free_port()
     server = serve_web_viewer(str(d / "f.rrd"), grpc, web)
     try:
         time.sleep(3.0)
         out = tmp_path / "viewer.png"
-        screenshot(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy", str(out), 25.0)
+        screenshot(f"http://127.0.0.1:{web}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{grpc}%2Fproxy", str(out), 25.0,
+                   ready=loaded)  # fmt: skip
     finally:
         server.stop()
-    img = (mpimg.imread(out)[..., :3] * 255).astype(np.uint8).reshape(-1, 3)
-    colours = len(np.unique(img, axis=0))
-    saturated = np.mean(img.max(axis=1).astype(int) - img.min(axis=1) > 100)
-    # The loading screen is two colours on black; the loaded viewer draws the blueprint's panels,
-    # text and coloured plot lines.
+    colours, saturated = measure(out.read_bytes())
     assert colours > 1000, colours
     assert saturated > 0.002, saturated

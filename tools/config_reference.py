@@ -75,6 +75,7 @@ def _allowed(details: dict) -> str:
 
 def models() -> dict[str, type[BaseModel]]:
     """The schema of each file kind."""
+    from hil.bench import BenchPlan
     from hil.campaign import CampaignFile
     from hil.gains import ControllerFile
     from hil.runner import ScenarioFile
@@ -83,7 +84,7 @@ def models() -> dict[str, type[BaseModel]]:
     from sim.vehicle import VehicleFile
 
     return {"vehicle": VehicleFile, "sensors": SensorFile, "controller": ControllerFile, "scenario": ScenarioFile,
-            "campaign": CampaignFile, "tune": TuneFile}
+            "campaign": CampaignFile, "tune": TuneFile, "bench": BenchPlan}
 
 
 #: Small tables described in their field's type, not row by row (a campaign axis's range).
@@ -278,6 +279,8 @@ TITLES = {
     "tune": ("Tuning files", "`ftfosmc tune FILE`; bundled: `fan-gusts` (`hil/tuning/`). `[train]` and `[test]` "
              "are a campaign's `[axes]`; `[search]` maps controller-file fields (`\"ftfosmc.gamma\"`) to "
              "`{min, max, log}`: [campaigns.md](campaigns.md#tuning)."),
+    "bench": ("Bench plans", "`ftfosmc bench FILE`; bundled: `fan-bench` (`hil/bench/`); how a plan is flown and "
+              "judged: [bench.md](bench.md)."),
 }  # fmt: skip
 
 
@@ -293,9 +296,10 @@ def render(kinds: dict[str, list[tuple]]) -> str:
            "for tools that check or complete a TOML file against one (the tests validate every bundled file):",
            "[vehicle](schemas/vehicle.schema.json), [sensors](schemas/sensors.schema.json),",
            "[controller](schemas/controller.schema.json), [scenario](schemas/scenario.schema.json),",
-           "[campaign](schemas/campaign.schema.json), [tune](schemas/tune.schema.json).",
+           "[campaign](schemas/campaign.schema.json), [tune](schemas/tune.schema.json),",
+           "[bench](schemas/bench.schema.json).",
            ""]  # fmt: skip
-    for kind in ("vehicle", "sensors", "controller", "scenario", "campaign", "tune"):
+    for kind in ("vehicle", "sensors", "controller", "scenario", "campaign", "tune", "bench"):
         title, where = TITLES[kind]
         out += [f"## {title}", "", where, "", "| field | type | default | allowed | unit |", "|---|---|---|---|---|"]
         for path, key, what, default, details in kinds[kind]:

@@ -34,7 +34,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def screenshot(url: str, out: str, wait_s: float = 20.0, size=(1400, 900)) -> bytes:
+def screenshot(url: str, out: str, wait_s: float = 20.0, size=(1400, 900), ready=None) -> bytes:
+    """A PNG of ``url`` after ``wait_s`` — or, with ``ready`` (a test of the PNG's bytes), the first
+    screenshot, taken once a second, that passes it (the last one if none does by ``wait_s``)."""
     import websocket  # websocket-client
 
     exe = chromium_path()
@@ -73,8 +75,16 @@ def screenshot(url: str, out: str, wait_s: float = 20.0, size=(1400, 900)) -> by
         call("Page.enable")
         call("Emulation.setDeviceMetricsOverride", width=size[0], height=size[1], deviceScaleFactor=1, mobile=False)
         call("Page.navigate", url=url)
-        time.sleep(wait_s)
-        png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
+        if ready is None:
+            time.sleep(wait_s)
+            png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
+        else:
+            end = time.monotonic() + wait_s
+            while True:
+                time.sleep(1.0)
+                png = base64.b64decode(call("Page.captureScreenshot", format="png")["data"])
+                if ready(png) or time.monotonic() >= end:
+                    break
         ws.close()
     finally:
         proc.kill()

@@ -1,0 +1,439 @@
+"""Fan-disturbance bench tests: the paper's Figure 10 rig as a procedure (``ftfosmc bench PLAN``).
+
+A plan (``hil/bench/*.toml``) holds the vehicle at a hover point and runs a fan on it: each run a
+speed profile (a step, a ramp, a 1 − cos gust, a sinusoid) for ``on_s`` seconds, then ``recovery_s``
+with the fan off, every run repeated ``repetitions`` times, each judged by its criteria — the
+largest deviation from the hover point, the time back into a band after the fan stops, the
+largest tilt, the moments' effort. The fan is switched the way a rig's is, through the flight
+board: a relay (``MAV_CMD_DO_SET_RELAY``: on at the fan's one speed, off) or a servo output
+(``MAV_CMD_DO_SET_SERVO``: the PWM sets the speed, streamed at ``update_hz`` through the
+profile), sent by the companion at the plan's times and acknowledged by the board.
+
+``--sitl`` (the default, and what exists today) flies the plan against the bundled plant over
+MAVLink, the plant's board owning the fan (``[disturbances.bench_fan]``): the report has, per run,
+what was commanded and when, when the board switched the fan (its own clock) and the criteria
+from the plant's truth.
+
+Bench safety, as a rig needs it: a plan must say the vehicle is tethered or give a geofence
+(``[safety]``), or it is refused; a run that crosses its criteria's ``hard_deviation_m`` stops the
+fan and lands the vehicle (``bench_hard_limit``, a failed flight), the runs after it not flown.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+from pydantic import Field, model_validator
+
+from sim.config import ConfigError, bundled_path, dump_toml, load_toml
+from sim.disturbances import PROFILE_SHAPES, AirProfile
+from sim.schema import Boolean, Integer, Schema, String, choice, field_error, number, validate, vector
+
+BENCH_DIR = Path(__file__).parent / "bench"
+MAV_CMD_DO_SET_RELAY = 181
+MAV_CMD_DO_SET_SERVO = 183
+
+
+class FanPlan(Schema):
+    """``[fan]``: where the fan stands, how fast it can blow, how the board switches it."""
+
+    position_m: vector(3)  # world frame (z up); it blows toward the hover point
+    max_speed_m_s: number(gt=0.0) = 8.0  # at the nozzle, as every speed of a plan
+    time_constant_s: number(ge=0.0) = 0.3  # its spin-up
+    nozzle_area_m2: number(gt=0.0) = 0.05  # sets how the jet slows before it reaches the vehicle
+    switch: choice("relay", "servo") = "relay"
+    relay: Annotated[Integer, Field(ge=0)] = 0
+    servo: Annotated[Integer, Field(ge=0)] = 9
+    pwm_off_us: number(ge=0.0) = 1000.0
+    pwm_full_us: number(gt=0.0) = 2000.0
+    update_hz: number(gt=0.0, le=50.0) = 10.0  # servo: how often the profile's PWM is sent
+
+
+class Criteria(Schema):
+    """A run's pass criteria (each repetition judged on its own)."""
+
+    max_deviation_m: number(gt=0.0) = 0.2
+    recovery_band_m: number(gt=0.0) = 0.05
+    max_recovery_s: number(gt=0.0) = 3.0
+    max_tilt_deg: number(gt=0.0) = 30.0
+    max_effort: number(gt=0.0) | None = None  # ∫ (Γ2² + Γ3² + Γ4²) dt over the run, N²·m²·s
+    hard_deviation_m: number(gt=0.0) = 1.0  # crossed: the fan stops and the vehicle lands
+
+
+class RunPlan(Schema):
+    """One ``[[runs]]``: the fan's profile while it is on (an :class:`sim.disturbances.AirProfile`
+    from the switch-on), then the recovery with it off."""
+
+    name: String
+    shape: choice(*PROFILE_SHAPES) = "step"
+    speed_m_s: number(ge=0.0) | None = None  # default: the fan's max (a relay's only speed)
+    on_s: number(gt=0.0)
+    recovery_s: number(gt=0.0) = 5.0
+    rise_s: number(gt=0.0) = 1.0
+    amplitude_m_s: number(ge=0.0) = 0.0
+    frequency_hz: number(ge=0.0) = 0.0
+    criteria: Criteria = Criteria()
+
+
+class SafetyPlan(Schema):
+    """``[safety]``: what holds the vehicle if the controller does not."""
+
+    tether: Boolean = False  # the operator confirms the vehicle is tethered
+    geofence_m: number(gt=0.0) | None = None  # or: land beyond this from the hover point
+
+
+class BenchPlan(Schema):
+    """A bench plan file."""
+
+    name: String
+    vehicle: String = "paper"
+    model: choice("paper", "rigid-body") = "rigid-body"
+    rate_hz: number(gt=0.0) = 250.0
+    sensors: String = "rtk"
+    seed: Annotated[Integer, Field(ge=0)] = 1
+    hover_m: vector(3) = (0.0, 0.0, 1.0)
+    settle_s: number(gt=0.0) = 5.0  # hover before the first run
+    repetitions: Annotated[Integer, Field(ge=1)] = 1
+    fan: FanPlan
+    runs: Annotated[list[RunPlan], Field(min_length=1)]
+    safety: SafetyPlan = SafetyPlan()
+
+    @model_validator(mode="after")
+    def _check(self):
+        if self.fan.switch == "relay":
+            for i, r in enumerate(self.runs):
+                if r.shape != "step" or (r.speed_m_s is not None and r.speed_m_s != self.fan.max_speed_m_s):
+                    raise field_error(f"runs[{i}]", "a relay switches the fan on at its one speed "
+                                      "(fan.max_speed_m_s): a step at that speed, or switch = \"servo\"")  # fmt: skip
+        for i, r in enumerate(self.runs):
+            if (r.speed_m_s or 0.0) + r.amplitude_m_s > self.fan.max_speed_m_s + 1e-9:
+                raise field_error(f"runs[{i}]", f"asks for more than the fan's {self.fan.max_speed_m_s} m/s")
+            if r.shape == "gust" and r.on_s <= 0.0:
+                raise field_error(f"runs[{i}]", "a gust needs on_s > 0")
+        if self.hover_m[2] <= 0.2:
+            raise field_error("hover_m", f"the hover point must be above 0.2 m, got {self.hover_m[2]}")
+        return self
+
+
+@dataclasses.dataclass(frozen=True)
+class Bench:
+    plan: BenchPlan
+    path: Path
+
+
+def load_bench(name_or_path: str | Path) -> Bench:
+    path = bundled_path(name_or_path, BENCH_DIR, "bench plan")
+    return Bench(validate(BenchPlan, load_toml(path), "bench"), path.resolve())
+
+
+@dataclasses.dataclass
+class Window:
+    """One repetition of one run on the mission's clock (s)."""
+
+    run: int
+    repetition: int
+    on_s: float
+    off_s: float
+    end_s: float
+
+
+def schedule(plan: BenchPlan) -> list[Window]:
+    """Every run's repetitions, in order, after the settling hover."""
+    out, t = [], plan.settle_s
+    for rep in range(plan.repetitions):
+        for i, r in enumerate(plan.runs):
+            out.append(Window(i, rep, t, t + r.on_s, t + r.on_s + r.recovery_s))
+            t += r.on_s + r.recovery_s
+    return out
+
+
+def fan_direction(plan: BenchPlan) -> tuple[float, float, float]:
+    d = np.subtract(plan.hover_m, plan.fan.position_m)
+    n = float(np.linalg.norm(d))
+    if n == 0.0:
+        raise ConfigError("bench.fan.position_m: the fan stands at the hover point")
+    return tuple(float(c) for c in d / n)
+
+
+#: A round free jet's centreline speed past its core: u(x) = u0 · JET_DECAY · d / x (d the nozzle's
+#: diameter), the core (u = u0) reaching about JET_DECAY diameters out (Rajaratnam, Turbulent Jets, 1976).
+JET_DECAY = 6.0
+
+
+def jet_factor(plan: BenchPlan) -> float:
+    """The fraction of the nozzle's speed that reaches the hover point."""
+    d = math.sqrt(4.0 * plan.fan.nozzle_area_m2 / math.pi)
+    x = float(np.linalg.norm(np.subtract(plan.hover_m, plan.fan.position_m)))
+    return min(1.0, JET_DECAY * d / x) if x > 0.0 else 1.0
+
+
+def scenario_data(plan: BenchPlan, duration_s: float) -> dict:
+    """The SITL scenario the plan flies: a hover at the plan's point, the board's fan (its speeds as
+    they reach the vehicle: :func:`jet_factor`)."""
+    f = plan.fan
+    worst = max(r.criteria.hard_deviation_m for r in plan.runs)
+    return {
+        "name": f"bench-{plan.name}", "duration_s": duration_s, "seed": plan.seed,
+        "plant": {"model": plan.model, "vehicle": plan.vehicle, "rate_hz": plan.rate_hz},
+        "sensors": {"profile": plan.sensors},
+        "reference": {"kind": "hover", "position_m": list(plan.hover_m)},
+        "disturbances": {"bench_fan": {"direction": list(fan_direction(plan)),
+                                       "max_speed_m_s": f.max_speed_m_s * jet_factor(plan),
+                                       "time_constant_s": f.time_constant_s,
+                                       **({"relay": f.relay} if f.switch == "relay" else {"servo": f.servo}),
+                                       "pwm_off_us": f.pwm_off_us, "pwm_full_us": f.pwm_full_us}},
+        # The flight's own verdict is about flying (the runs' criteria judge the bench): the fan
+        # is meant to push the vehicle off its point.
+        "verdict": {"tracking_rmse_m": worst, "max_error_m": worst + 0.5},
+    }  # fmt: skip
+
+
+class FanSchedule:
+    """The companion's task that runs the plan: switches the fan at the plan's times (mission
+    clock), streams a servo fan's PWM through the run's profile, and stops the fan and lands the
+    vehicle when a run crosses its hard limit. ``commands``: what it sent, (IMU time s, command,
+    instance, value, window index)."""
+
+    def __init__(self, plan: BenchPlan, windows: list[Window]) -> None:
+        self.plan = plan
+        self.windows = windows
+        self.commands: list[tuple[float, int, int, float, int]] = []
+        self.aborted: tuple[float, int, float] | None = None  # (mission s, window, deviation m)
+        self._k = 0  # the window now or next
+        self._on = False
+        self._next_servo = -math.inf
+        self.companion = None
+
+    def _send(self, comp, t: float, command: int, instance: int, value: float, k: int) -> None:
+        c = comp.cfg
+        comp.link.send(comp.codec.mav.command_long_encode(c.target_system, c.target_component, command, 0,
+                                                          float(instance), float(value), 0, 0, 0, 0, 0))  # fmt: skip
+        self.commands.append((t, command, instance, value, k))
+
+    def _switch(self, comp, t: float, k: int, speed_m_s: float) -> None:
+        f = self.plan.fan
+        if f.switch == "relay":
+            self._send(comp, t, MAV_CMD_DO_SET_RELAY, f.relay, 1.0 if speed_m_s > 0.0 else 0.0, k)
+        else:
+            frac = min(max(speed_m_s / f.max_speed_m_s, 0.0), 1.0)
+            pwm = round(f.pwm_off_us + frac * (f.pwm_full_us - f.pwm_off_us))
+            self._send(comp, t, MAV_CMD_DO_SET_SERVO, f.servo, pwm, k)
+
+    def profile(self, k: int) -> AirProfile:
+        r = self.plan.runs[self.windows[k].run]
+        speed = self.plan.fan.max_speed_m_s if r.speed_m_s is None else r.speed_m_s
+        return AirProfile(r.shape, (1.0, 0.0, 0.0), speed, 0.0, r.on_s, r.rise_s, r.amplitude_m_s, r.frequency_hz)
+
+    def __call__(self, t: float, comp, state) -> None:
+        self.companion = comp
+        d = comp.director
+        if d.mission_start_s is None or d.phase != "mission" or self._k >= len(self.windows):
+            if self._on and d.phase != "mission":  # the mission ended (or a failsafe): the fan off
+                self._switch(comp, t, self._k, 0.0)
+                self._on = False
+            return
+        tm = t - d.mission_start_s
+        w = self.windows[self._k]
+        if not self._on and tm >= w.on_s and tm < w.off_s:
+            self._on = True
+            self._next_servo = -math.inf
+        if self._on:
+            if tm >= w.off_s:
+                self._switch(comp, t, self._k, 0.0)
+                self._on = False
+            elif self.plan.fan.switch == "relay":
+                if not self.commands or self.commands[-1][4] != self._k:
+                    self._switch(comp, t, self._k, 1.0)
+            elif tm >= self._next_servo:
+                self._switch(comp, t, self._k, self.profile(self._k).speed(tm - w.on_s))
+                self._next_servo = tm + 1.0 / self.plan.fan.update_hz
+        hover = self.plan.hover_m
+        p = state.position_m
+        dev = math.sqrt(sum((p[i] - hover[i]) ** 2 for i in range(3)))
+        hard = self.plan.runs[w.run].criteria.hard_deviation_m
+        fence = self.plan.safety.geofence_m
+        if tm >= w.on_s and (dev > hard or (fence is not None and dev > fence)):
+            self.aborted = (tm, self._k, dev)
+            if self._on:
+                self._switch(comp, t, self._k, 0.0)
+                self._on = False
+            why = "bench_hard_limit" if dev > hard else "bench_geofence"
+            comp._fail(why, t, detail=f"{dev:.2f} m from the hover point in run {self._k}")
+            d.fail(t, why, state)
+            self._k = len(self.windows)
+            return
+        if tm >= w.end_s:
+            self._k += 1
+
+
+def judge(plan: BenchPlan, windows: list[Window], rec, aborted) -> list[dict]:
+    """Each repetition's criteria from the record (mission clock, truth), pass or fail each."""
+    t = rec.t
+    dev = np.linalg.norm(rec.position - np.asarray(plan.hover_m), axis=1)
+    c_tilt = np.cos(rec.euler[:, 0]) * np.cos(rec.euler[:, 1])
+    tilt = np.degrees(np.arccos(np.clip(c_tilt, -1.0, 1.0)))
+    dt = float(t[1] - t[0]) if len(t) > 1 else 0.0
+    out = []
+    for k, w in enumerate(windows):
+        r = plan.runs[w.run]
+        c = r.criteria
+        row = {"window": k, "run": r.name, "repetition": w.repetition, "on_s": w.on_s, "off_s": w.off_s,
+               "end_s": w.end_s}  # fmt: skip
+        sel = (t >= w.on_s) & (t < w.end_s)
+        if aborted is not None and k > aborted[1]:
+            row.update({"flown": False, "passed": False, "failed": ["not_flown: the bench stopped before it"]})
+            out.append(row)
+            continue
+        if not sel.any():
+            row.update({"flown": False, "passed": False, "failed": ["not_flown: no record of it"]})
+            out.append(row)
+            continue
+        after = (t >= w.off_s) & (t < w.end_s)
+        inside = dev[after] <= c.recovery_band_m
+        recovery = None
+        if inside.size and inside[-1]:
+            outside = np.nonzero(~inside)[0]
+            recovery = float(t[after][outside[-1] + 1] - w.off_s) if outside.size else 0.0
+        effort = float(np.sum(rec.inputs[sel, 1:4] ** 2) * dt)
+        row.update({"flown": True, "max_deviation_m": float(dev[sel].max()), "recovery_s": recovery,
+                    "max_tilt_deg": float(tilt[sel].max()), "effort": effort,
+                    "wind_force_max_n": float(np.linalg.norm(rec.disturbance[sel, :3], axis=1).max())})  # fmt: skip
+        failed = []
+        if row["max_deviation_m"] > c.max_deviation_m:
+            failed.append(f"max_deviation: {row['max_deviation_m']:.3f} m > {c.max_deviation_m} m")
+        if recovery is None or recovery > c.max_recovery_s:
+            got = "never" if recovery is None else f"{recovery:.2f} s"
+            failed.append(f"recovery: {got} into {c.recovery_band_m} m > {c.max_recovery_s} s")
+        if row["max_tilt_deg"] > c.max_tilt_deg:
+            failed.append(f"max_tilt: {row['max_tilt_deg']:.1f} deg > {c.max_tilt_deg} deg")
+        if c.max_effort is not None and effort > c.max_effort:
+            failed.append(f"effort: {effort:.4g} > {c.max_effort}")
+        if aborted is not None and k == aborted[1]:
+            failed.append(f"hard_limit: {aborted[2]:.2f} m > {c.hard_deviation_m} m (the bench stopped)")
+        row["passed"] = not failed
+        row["failed"] = failed
+        out.append(row)
+    return out
+
+
+def fan_timing(windows: list[Window], commands: list, events: list[dict], mission_start_s: float) -> list[dict]:
+    """Each command with the board's switch of it: the commanded time (the IMU sample it was sent
+    after), the board's time of the switch, both on the mission clock."""
+    out = []
+    ev = list(events)
+    for t_cmd, command, _instance, value, k in commands:
+        match = next((e for e in ev if e["t_s"] >= t_cmd - 1e-9), None)
+        if match is not None:
+            ev.remove(match)
+        out.append({"window": k, "command": "relay" if command == MAV_CMD_DO_SET_RELAY else "servo",
+                    "value": value, "commanded_s": t_cmd - mission_start_s,
+                    "switched_s": None if match is None else match["t_s"] - mission_start_s,
+                    "speed_m_s": None if match is None else match["speed_m_s"]})  # fmt: skip
+    return out
+
+
+def run_bench(b: Bench, out: Path, *, rrd: bool = True) -> dict:
+    """Fly the plan against the bundled plant over MAVLink (lockstep SITL) and write the report:
+    ``bench.json``, ``runs.parquet``, ``bench.md``, ``bench.png``, the scenario flown, and the
+    flight's recording (``metrics.rrd``) and tlog."""
+    from hil.campaign import write_table
+    from hil.runner import parse_scenario
+    from hil.sitl import run_sitl
+    from hil.telemetry import TelemetryConfig
+
+    plan = b.plan
+    if not plan.safety.tether and plan.safety.geofence_m is None:
+        raise ConfigError("bench.safety: confirm a tether (tether = true) or give a geofence (geofence_m): a bench "
+                          "run pushes the vehicle by design")  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    windows = schedule(plan)
+    duration = windows[-1].end_s + 1.0
+    data = scenario_data(plan, duration)
+    path = out / "scenario.toml"
+    path.write_text(dump_toml(data, f"the scenario of bench plan {b.path.name}"))
+    scenario = parse_scenario(data, path)
+    task = FanSchedule(plan, windows)
+    tel = TelemetryConfig(rrd=str(out / "metrics.rrd"), name=f"bench {plan.name}") if rrd else None
+    metrics, result = run_sitl(scenario, str(path), mode="motors", companion_hook=lambda c: c.tasks.append(task),
+                               telemetry=tel, tlog=str(out / "metrics.tlog"), workdir=out / "plant")  # fmt: skip
+    t0 = metrics["phases"]["mission_start_s"]
+    runs = judge(plan, windows, result.record, task.aborted) if result is not None and len(result.record.t) else \
+        [{"window": k, "run": plan.runs[w.run].name, "repetition": w.repetition, "flown": False, "passed": False,
+          "failed": ["not_flown: the flight has no record"]} for k, w in enumerate(windows)]  # fmt: skip
+    events = metrics["plant"].get("fan", {}).get("events", [])
+    timing = fan_timing(windows, task.commands, events, t0 or 0.0)
+    acks = task.companion.command_acks if task.companion is not None else []
+    report = {
+        "plan": plan.name, "plan_file": str(b.path), "switch": plan.fan.switch, "jet_factor": jet_factor(plan),
+        "flight_ok": metrics["flight_ok"],
+        "flight_failures": metrics["verdict"].get("reasons", []), "aborted": task.aborted,
+        "passed": all(r["passed"] for r in runs), "runs": runs, "fan": timing,
+        "acks": [{"t_s": a[0], "command": a[1], "result": a[2]} for a in acks],
+        "files": {"rrd": str(out / "metrics.rrd") if rrd else None, "tlog": str(out / "metrics.tlog")},
+    }  # fmt: skip
+    (out / "bench.json").write_text(json.dumps(report, indent=1, default=str))
+    write_table([{k: (", ".join(v) if isinstance(v, list) else v) for k, v in r.items()} for r in runs],
+                out / "runs.parquet")
+    (out / "bench.md").write_text(bench_markdown(report))
+    figure(plan, windows, result.record if result is not None else None, out / "bench.png")
+    return report
+
+
+def bench_markdown(r: dict) -> str:
+    lines = [f"# Bench {r['plan']}: {'passed' if r['passed'] else 'FAILED'}", "",
+             f"Fan switched by {r['switch']}; the flight itself {'flew' if r['flight_ok'] else 'failed: '}"
+             f"{'' if r['flight_ok'] else '; '.join(r['flight_failures'])}.", "",
+             "| run | rep | passed | deviation max (m) | recovery (s) | tilt max (deg) | effort | failed |",
+             "|---|---:|---|---:|---:|---:|---:|---|"]  # fmt: skip
+    for x in r["runs"]:
+        if not x.get("flown"):
+            lines.append(f"| {x['run']} | {x['repetition']} | no | - | - | - | - | {'; '.join(x['failed'])} |")
+            continue
+        rec = "never" if x["recovery_s"] is None else f"{x['recovery_s']:.2f}"
+        lines.append(f"| {x['run']} | {x['repetition']} | {'yes' if x['passed'] else 'no'} | "
+                     f"{x['max_deviation_m']:.3f} | {rec} | {x['max_tilt_deg']:.1f} | {x['effort']:.3g} | "
+                     f"{'; '.join(x['failed'])} |")  # fmt: skip
+    lines += ["", "Fan commands per run (mission clock, s; every one in bench.json):", "",
+              "| run | commands | first commanded → switched | last commanded → switched | largest delay (ms) |",
+              "|---:|---:|---|---|---:|"]  # fmt: skip
+    by: dict = {}
+    for f in r["fan"]:
+        by.setdefault(f["window"], []).append(f)
+
+    def pair(f) -> str:
+        return f"{f['commanded_s']:.3f} → " + ("never" if f["switched_s"] is None else f"{f['switched_s']:.3f}")
+
+    for k, fs in by.items():
+        delays = [f["switched_s"] - f["commanded_s"] for f in fs if f["switched_s"] is not None]
+        worst = f"{1000 * max(delays):.1f}" if len(delays) == len(fs) else "not switched"
+        lines.append(f"| {k} | {len(fs)} | {pair(fs[0])} | {pair(fs[-1])} | {worst} |")
+    return "\n".join(lines) + "\n"
+
+
+def figure(plan: BenchPlan, windows: list[Window], rec, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(9, 4))
+    if rec is not None and len(rec.t):
+        dev = np.linalg.norm(rec.position - np.asarray(plan.hover_m), axis=1)
+        ax.plot(rec.t, 100 * dev, lw=0.8, color="tab:blue", label="distance from the hover point")
+    for k, w in enumerate(windows):
+        ax.axvspan(w.on_s, w.off_s, color="tab:orange", alpha=0.2, label="fan on" if k == 0 else None)
+        c = plan.runs[w.run].criteria
+        ax.hlines(100 * c.max_deviation_m, w.on_s, w.end_s, colors="tab:red", lw=0.8, linestyles="dashed",
+                  label="max deviation" if k == 0 else None)  # fmt: skip
+    ax.set_xlabel("mission time (s)")
+    ax.set_ylabel("cm")
+    ax.set_title(f"bench {plan.name}")
+    ax.legend(loc="upper right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)

@@ -1,0 +1,153 @@
+"""Fan bench plans against the SITL plant: the fan switched through the board (relay and servo
+commands, acknowledged, switched at the commanded step), every run's criteria computed, a fan
+too strong for the vehicle reported as failed by the right criterion, the report files written."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from hil.bench import MAV_CMD_DO_SET_RELAY, MAV_CMD_DO_SET_SERVO, load_bench, run_bench
+from hil.campaign import read_table
+from hil.telemetry import rrd_series
+from sim.config import ConfigError
+
+SERVO_PLAN = """\
+name = "t"
+rate_hz = 250.0
+hover_m = [0.0, 0.0, 1.0]
+settle_s = 3.0
+[safety]
+geofence_m = 3.0
+[fan]
+position_m = [0.0, 1.5, 1.0]
+max_speed_m_s = 14.0
+switch = "servo"
+servo = 9
+[[runs]]
+name = "gentle"
+shape = "ramp"
+speed_m_s = 2.0
+rise_s = 1.0
+on_s = 3.0
+recovery_s = 4.0
+[[runs]]
+name = "steep"
+speed_m_s = 7.0
+on_s = 3.0
+recovery_s = 4.0
+[runs.criteria]
+max_tilt_deg = 10.0
+[[runs]]
+name = "too strong"
+speed_m_s = 14.0
+on_s = 3.0
+recovery_s = 4.0
+[runs.criteria]
+hard_deviation_m = 1.0
+"""
+
+RELAY_PLAN = """\
+name = "r"
+rate_hz = 250.0
+settle_s = 3.0
+[safety]
+tether = true
+[fan]
+position_m = [1.5, 0.0, 1.0]
+max_speed_m_s = 3.0
+switch = "relay"
+relay = 2
+[[runs]]
+name = "step"
+on_s = 2.0
+recovery_s = 3.0
+"""
+
+
+def _plan(tmp_path, text, name="p.toml"):
+    p = tmp_path / name
+    p.write_text(text)
+    return load_bench(p)
+
+
+def test_a_plan_flies_end_to_end_and_a_fan_too_strong_fails_by_its_criterion(tmp_path):
+    """Three runs: a gentle ramp that passes; a 7 m/s step the vehicle holds (2.5 cm) but only by
+    tilting past its run's 10° criterion — failed by that criterion alone; and a fan too strong for
+    the vehicle (14 m/s: more than its 35° tilt limit can hold), failed by its deviation and stopped
+    at the hard limit, which stops the fan and lands the vehicle."""
+    out = tmp_path / "out"
+    report = run_bench(_plan(tmp_path, SERVO_PLAN), out)
+    assert report["flight_failures"] == ["bench_hard_limit", "mission_incomplete"] and not report["flight_ok"]
+    gentle, steep, strong = report["runs"]
+    assert gentle["flown"] and gentle["passed"], gentle
+    assert 0.0 < gentle["max_deviation_m"] < 0.2 and gentle["recovery_s"] is not None
+    assert steep["flown"] and len(steep["failed"]) == 1 and steep["failed"][0].startswith("max_tilt"), steep
+    assert steep["max_deviation_m"] < 0.2 and steep["max_tilt_deg"] > 10.0
+    assert strong["flown"] and not strong["passed"]
+    assert strong["failed"][0].startswith("max_deviation") and strong["failed"][-1].startswith("hard_limit")
+    assert report["aborted"][1] == 2 and 1.0 < report["aborted"][2] < 1.5  # caught as it crossed 1 m
+    # The wind the plant applied grows with the fan: drag ∝ speed².
+    assert strong["wind_force_max_n"] > 3 * steep["wind_force_max_n"] > 30 * gentle["wind_force_max_n"] > 0.0
+    # Servo commands streamed through the ramp, acknowledged, each switched by the board.
+    servo = [f for f in report["fan"] if f["command"] == "servo"]
+    assert len(servo) > 10 and all(f["switched_s"] is not None for f in servo)
+    assert {a["command"] for a in report["acks"]} == {MAV_CMD_DO_SET_SERVO}
+    assert all(a["result"] == 0 for a in report["acks"]) and len(report["acks"]) == len(servo)
+    ramp = [f["speed_m_s"] for f in servo if f["window"] == 0]
+    assert ramp == sorted(ramp[:-1]) + [0.0] and max(ramp) == pytest.approx(2.0, abs=0.02)  # up, then off
+    # The files, read back.
+    saved = json.loads((out / "bench.json").read_text())
+    assert saved["runs"][1]["passed"] is False and saved["passed"] is False and saved["aborted"][1] == 2
+    rows = read_table(out / "runs.parquet")
+    assert [r["run"] for r in rows] == ["gentle", "steep", "too strong"]
+    assert rows[1]["failed"].startswith("max_tilt") and rows[0]["passed"] and not rows[2]["passed"]
+    assert (out / "bench.png").stat().st_size > 5000 and "FAILED" in (out / "bench.md").read_text()
+    series = rrd_series(out / "metrics.rrd")
+    assert len(series["position/y/estimate"][0]) > 100
+
+
+def test_the_board_switches_a_relay_fan_at_the_commanded_step_and_says_so(tmp_path):
+    out = tmp_path / "out"
+    b = _plan(tmp_path, RELAY_PLAN)
+    report = run_bench(b, out, rrd=False)
+    assert report["flight_ok"] and report["passed"], report
+    on, off = report["fan"]
+    assert (on["command"], on["value"], off["value"]) == ("relay", 1.0, 0.0)
+    step = 1.0 / b.plan.rate_hz
+    for f in (on, off):  # sent after a cycle, taken by the board at its next step
+        assert 0.0 <= f["switched_s"] - f["commanded_s"] <= step + 1e-9, f
+    assert on["commanded_s"] == pytest.approx(3.0, abs=step + 1e-9)  # the plan's time: after the settling
+    assert off["commanded_s"] - on["commanded_s"] == pytest.approx(2.0, abs=step + 1e-9)
+    assert (on["speed_m_s"], off["speed_m_s"]) == (3.0, 0.0)
+    assert [a["command"] for a in report["acks"]] == [MAV_CMD_DO_SET_RELAY] * 2
+    assert all(a["result"] == 0 for a in report["acks"])
+    run = report["runs"][0]
+    assert run["wind_force_max_n"] > 0.0  # the fan blew while on
+
+
+def test_the_jet_slows_past_six_nozzle_diameters_as_a_round_free_jet_does(tmp_path):
+    import math
+
+    from hil.bench import jet_factor, scenario_data
+
+    near = _plan(tmp_path, RELAY_PLAN).plan  # 1.5 m from a 0.05 m² nozzle (d = 0.252 m): inside its core
+    assert jet_factor(near) == 1.0
+    far = _plan(tmp_path, RELAY_PLAN.replace("position_m = [1.5, 0.0, 1.0]", "position_m = [3.0, 0.0, 1.0]"),
+                "far.toml").plan  # fmt: skip
+    d = math.sqrt(4 * 0.05 / math.pi)
+    assert jet_factor(far) == pytest.approx(6 * d / 3.0)
+    fan = scenario_data(far, 10.0)["disturbances"]["bench_fan"]
+    assert fan["max_speed_m_s"] == pytest.approx(3.0 * 6 * d / 3.0) and fan["direction"] == [-1.0, 0.0, 0.0]
+
+
+def test_a_plan_without_a_tether_or_a_geofence_is_refused_and_a_relay_cannot_ramp(tmp_path):
+    b = _plan(tmp_path, RELAY_PLAN.replace("tether = true", "tether = false"))
+    with pytest.raises(ConfigError, match="bench.safety: confirm a tether"):
+        run_bench(b, tmp_path / "out")
+    assert not (tmp_path / "out" / "scenario.toml").exists()
+    with pytest.raises(ConfigError, match=r"bench.runs\[0\]: a relay switches the fan on at its one speed"):
+        _plan(tmp_path, RELAY_PLAN.replace('name = "step"', 'name = "step"\nshape = "ramp"'), "q.toml")
+    with pytest.raises(ConfigError, match=r"bench.fan.swich: unknown key; did you mean 'switch'"):
+        _plan(tmp_path, RELAY_PLAN.replace('switch = "relay"', 'swich = "relay"'), "s.toml")
