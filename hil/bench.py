@@ -271,8 +271,10 @@ class FanSchedule:
             self._k += 1
 
 
-def judge(plan: BenchPlan, windows: list[Window], rec, aborted) -> list[dict]:
-    """Each repetition's criteria from the record (mission clock, truth), pass or fail each."""
+def judge(plan: BenchPlan, windows: list[Window], rec, aborted, implied: np.ndarray | None = None) -> list[dict]:
+    """Each repetition's criteria from the record (mission clock, truth), pass or fail each; with
+    ``implied`` (:func:`implied_force`) the horizontal wind force the estimate implies beside the
+    plant's."""
     t = rec.t
     dev = np.linalg.norm(rec.position - np.asarray(plan.hover_m), axis=1)
     c_tilt = np.cos(rec.euler[:, 0]) * np.cos(rec.euler[:, 1])
@@ -303,6 +305,13 @@ def judge(plan: BenchPlan, windows: list[Window], rec, aborted) -> list[dict]:
         row.update({"flown": True, "max_deviation_m": float(dev[sel].max()), "recovery_s": recovery,
                     "max_tilt_deg": float(tilt[sel].max()), "effort": effort,
                     "wind_force_max_n": float(np.linalg.norm(rec.disturbance[sel, :3], axis=1).max())})  # fmt: skip
+        if implied is not None:
+            true_h = np.linalg.norm(rec.disturbance[sel, :2], axis=1)
+            est_h = np.linalg.norm(implied[sel, :2], axis=1)
+            row["implied_force_max_n"] = float(est_h.max())
+            err = implied[sel, :2] - rec.disturbance[sel, :2]
+            row["implied_force_rms_error_n"] = float(np.sqrt(np.mean(err**2)))
+            row["wind_force_horizontal_max_n"] = float(true_h.max())
         failed = []
         if row["max_deviation_m"] > c.max_deviation_m:
             failed.append(f"max_deviation: {row['max_deviation_m']:.3f} m > {c.max_deviation_m} m")
@@ -319,6 +328,29 @@ def judge(plan: BenchPlan, windows: list[Window], rec, aborted) -> list[dict]:
         row["failed"] = failed
         out.append(row)
     return out
+
+
+def implied_force(rec, mass_kg: float, gravity_m_s2: float, smooth_s: float = 0.1) -> np.ndarray:
+    """The external force (world, N) the companion's own view implies, step by step: its estimated
+    acceleration (the estimated velocity differenced, averaged over ``smooth_s``) against what its
+    thrust along its estimated attitude gives, ``m (a + g e3) − T R e3`` — the fan's push as the
+    estimator sees it, for the report beside the plant's true wind force."""
+    t = rec.t
+    n = len(t)
+    if n < 3:
+        return np.zeros((n, 3))
+    dt = float(t[1] - t[0])
+    a = np.gradient(rec.est_velocity, dt, axis=0)
+    k = max(int(round(smooth_s / dt)), 1)
+    if k > 1:
+        kernel = np.ones(k) / k
+        a = np.column_stack([np.convolve(a[:, i], kernel, mode="same") for i in range(3)])
+    phi, theta, psi = rec.est_euler[:, 0], rec.est_euler[:, 1], rec.est_euler[:, 2]
+    body_z = np.column_stack([np.cos(phi) * np.sin(theta) * np.cos(psi) + np.sin(phi) * np.sin(psi),
+                              np.cos(phi) * np.sin(theta) * np.sin(psi) - np.sin(phi) * np.cos(psi),
+                              np.cos(phi) * np.cos(theta)])  # fmt: skip
+    gravity = np.array([0.0, 0.0, gravity_m_s2])
+    return mass_kg * (a + gravity) - rec.inputs[:, :1] * body_z
 
 
 def fan_timing(windows: list[Window], commands: list, events: list[dict], mission_start_s: float) -> list[dict]:
@@ -339,8 +371,9 @@ def fan_timing(windows: list[Window], commands: list, events: list[dict], missio
 
 def run_bench(b: Bench, out: Path, *, rrd: bool = True) -> dict:
     """Fly the plan against the bundled plant over MAVLink (lockstep SITL) and write the report:
-    ``bench.json``, ``runs.parquet``, ``bench.md``, ``bench.png``, the scenario flown, and the
-    flight's recording (``metrics.rrd``) and tlog."""
+    ``bench.json``, ``runs.parquet``, ``forces.parquet`` (the plant's wind force and the one the
+    estimate implies, 50 Hz), ``bench.md``, ``bench.png``, the scenario flown, and the flight's
+    recording (``metrics.rrd``) and tlog."""
     from hil.campaign import write_table
     from hil.runner import parse_scenario
     from hil.sitl import run_sitl
@@ -362,7 +395,17 @@ def run_bench(b: Bench, out: Path, *, rrd: bool = True) -> dict:
     metrics, result = run_sitl(scenario, str(path), mode="motors", companion_hook=lambda c: c.tasks.append(task),
                                telemetry=tel, tlog=str(out / "metrics.tlog"), workdir=out / "plant")  # fmt: skip
     t0 = metrics["phases"]["mission_start_s"]
-    runs = judge(plan, windows, result.record, task.aborted) if result is not None and len(result.record.t) else \
+    rec = result.record if result is not None else None
+    implied = None
+    if rec is not None and len(rec.t):
+        v = scenario.plant.vehicle
+        implied = implied_force(rec, v.mass_kg, v.gravity_m_s2)
+        step = max(int(round(scenario.plant.rate_hz / 50.0)), 1)  # the series at 50 Hz
+        axes = tuple(enumerate("xyz"))
+        write_table([{"t_s": float(rec.t[i]), **{f"wind_{a}_n": float(rec.disturbance[i, j]) for j, a in axes},
+                      **{f"implied_{a}_n": float(implied[i, j]) for j, a in axes}}
+                     for i in range(0, len(rec.t), step)], out / "forces.parquet")  # fmt: skip
+    runs = judge(plan, windows, rec, task.aborted, implied) if rec is not None and len(rec.t) else \
         [{"window": k, "run": plan.runs[w.run].name, "repetition": w.repetition, "flown": False, "passed": False,
           "failed": ["not_flown: the flight has no record"]} for k, w in enumerate(windows)]  # fmt: skip
     events = metrics["plant"].get("fan", {}).get("events", [])
@@ -380,7 +423,7 @@ def run_bench(b: Bench, out: Path, *, rrd: bool = True) -> dict:
     write_table([{k: (", ".join(v) if isinstance(v, list) else v) for k, v in r.items()} for r in runs],
                 out / "runs.parquet")
     (out / "bench.md").write_text(bench_markdown(report))
-    figure(plan, windows, result.record if result is not None else None, out / "bench.png")
+    figure(plan, windows, rec, out / "bench.png", implied)
     return report
 
 
@@ -388,15 +431,18 @@ def bench_markdown(r: dict) -> str:
     lines = [f"# Bench {r['plan']}: {'passed' if r['passed'] else 'FAILED'}", "",
              f"Fan switched by {r['switch']}; the flight itself {'flew' if r['flight_ok'] else 'failed: '}"
              f"{'' if r['flight_ok'] else '; '.join(r['flight_failures'])}.", "",
-             "| run | rep | passed | deviation max (m) | recovery (s) | tilt max (deg) | effort | failed |",
-             "|---|---:|---|---:|---:|---:|---:|---|"]  # fmt: skip
+             "| run | rep | passed | deviation max (m) | recovery (s) | tilt max (deg) | effort | wind force max (N): "
+             "the plant's / implied by the estimate | failed |",
+             "|---|---:|---|---:|---:|---:|---:|---:|---|"]  # fmt: skip
     for x in r["runs"]:
         if not x.get("flown"):
-            lines.append(f"| {x['run']} | {x['repetition']} | no | - | - | - | - | {'; '.join(x['failed'])} |")
+            lines.append(f"| {x['run']} | {x['repetition']} | no | - | - | - | - | - | {'; '.join(x['failed'])} |")
             continue
         rec = "never" if x["recovery_s"] is None else f"{x['recovery_s']:.2f}"
+        force = (f"{x['wind_force_horizontal_max_n']:.2f} / {x['implied_force_max_n']:.2f}"
+                 if "implied_force_max_n" in x else "-")
         lines.append(f"| {x['run']} | {x['repetition']} | {'yes' if x['passed'] else 'no'} | "
-                     f"{x['max_deviation_m']:.3f} | {rec} | {x['max_tilt_deg']:.1f} | {x['effort']:.3g} | "
+                     f"{x['max_deviation_m']:.3f} | {rec} | {x['max_tilt_deg']:.1f} | {x['effort']:.3g} | {force} | "
                      f"{'; '.join(x['failed'])} |")  # fmt: skip
     lines += ["", "Fan commands per run (mission clock, s; every one in bench.json):", "",
               "| run | commands | first commanded → switched | last commanded → switched | largest delay (ms) |",
@@ -415,13 +461,21 @@ def bench_markdown(r: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def figure(plan: BenchPlan, windows: list[Window], rec, path: Path) -> None:
+def figure(plan: BenchPlan, windows: list[Window], rec, path: Path, implied: np.ndarray | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(9, 4))
+    fig, (ax, af) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    if rec is not None and len(rec.t) and implied is not None:
+        af.plot(rec.t, np.linalg.norm(rec.disturbance[:, :2], axis=1), lw=0.8, color="tab:green",
+                label="wind force (the plant's)")  # fmt: skip
+        af.plot(rec.t, np.linalg.norm(implied[:, :2], axis=1), lw=0.8, color="tab:purple", alpha=0.8,
+                label="implied by the estimate")  # fmt: skip
+        af.set_ylabel("horizontal force (N)")
+        af.legend(loc="upper right", fontsize=8)
+    af.set_xlabel("mission time (s)")
     if rec is not None and len(rec.t):
         dev = np.linalg.norm(rec.position - np.asarray(plan.hover_m), axis=1)
         ax.plot(rec.t, 100 * dev, lw=0.8, color="tab:blue", label="distance from the hover point")
@@ -430,7 +484,7 @@ def figure(plan: BenchPlan, windows: list[Window], rec, path: Path) -> None:
         c = plan.runs[w.run].criteria
         ax.hlines(100 * c.max_deviation_m, w.on_s, w.end_s, colors="tab:red", lw=0.8, linestyles="dashed",
                   label="max deviation" if k == 0 else None)  # fmt: skip
-    ax.set_xlabel("mission time (s)")
+        af.axvspan(w.on_s, w.off_s, color="tab:orange", alpha=0.2)
     ax.set_ylabel("cm")
     ax.set_title(f"bench {plan.name}")
     ax.legend(loc="upper right", fontsize=8)

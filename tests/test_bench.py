@@ -90,6 +90,11 @@ def test_a_plan_flies_end_to_end_and_a_fan_too_strong_fails_by_its_criterion(tmp
     assert report["aborted"][1] == 2 and 1.0 < report["aborted"][2] < 1.5  # caught as it crossed 1 m
     # The wind the plant applied grows with the fan: drag ∝ speed².
     assert strong["wind_force_max_n"] > 3 * steep["wind_force_max_n"] > 30 * gentle["wind_force_max_n"] > 0.0
+    # The force the estimate implies (its acceleration against its thrust) is the plant's wind force.
+    assert steep["implied_force_max_n"] == pytest.approx(steep["wind_force_horizontal_max_n"], rel=0.15)
+    assert steep["implied_force_rms_error_n"] < 0.1 * steep["wind_force_horizontal_max_n"]
+    forces = read_table(out / "forces.parquet")
+    assert len(forces) > 500 and {"wind_y_n", "implied_y_n"} <= set(forces[0])
     # Servo commands streamed through the ramp, acknowledged, each switched by the board.
     servo = [f for f in report["fan"] if f["command"] == "servo"]
     assert len(servo) > 10 and all(f["switched_s"] is not None for f in servo)
