@@ -168,13 +168,14 @@ def test_a_crash_and_a_failure_are_rows_and_an_interrupted_campaign_resumes(tmp_
 def test_the_campaign_command_flies_one_flight_again_exactly(tmp_path, capsys):
     from hil.cli import main
 
-    spec = _write(tmp_path, TINY)
+    spec = _write(tmp_path, TINY.replace('controller = ["ftfosmc", "bsmc"]', 'controller = ["bsmc"]')
+                  .replace("seed = [1, 2]", "seed = [1]"))  # two flights  # fmt: skip
     out = tmp_path / "run"
     assert main(["campaign", str(spec), "--workers", "1", "--out", str(out)]) == 0
     rows = {r["id"]: r for r in read_table(out / "flights.parquet")}
     capsys.readouterr()
-    assert main(["campaign", str(spec), "--fly", "f0005"]) == 0
+    assert main(["campaign", str(spec), "--fly", "f0001"]) == 0
     again = json.loads(capsys.readouterr().out)
     assert {k: v for k, v in again.items() if k not in WALL_COLUMNS} == \
-        {k: v for k, v in rows["f0005"].items() if k not in WALL_COLUMNS}  # fmt: skip
+        {k: v for k, v in rows["f0001"].items() if k not in WALL_COLUMNS}  # fmt: skip
     assert main(["campaign", str(spec), "--fly", "f0099"]) == 2

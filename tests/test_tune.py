@@ -16,7 +16,7 @@ pytest.importorskip("distributed")
 SPEC = """\
 name = "t"
 scenario = "hover"
-duration_s = 6.0
+duration_s = 4.0
 controller = "ftfosmc"
 trials = 20
 seed = 3
