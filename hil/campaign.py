@@ -266,7 +266,7 @@ def fly(c: Campaign, params: dict, gains: dict | None = None) -> dict:
             row[f"settling_{ax}_s"] = float(max(settle)) if settle else None
         effort = m.get("control_effort", {})
         row["effort_moments"] = float(sum(effort.get(k, 0.0) for k in ("roll", "pitch", "yaw")))
-        row["sim_s"] = float(res.duration_s)
+        row["mission_s"] = float(res.duration_s)
     except Exception as exc:  # noqa: BLE001 - a flight that crashes is a result, not a lost campaign
         row["outcome"] = f"error: {type(exc).__name__}: {exc}"
         row["traceback"] = traceback.format_exc(limit=8)
@@ -320,7 +320,7 @@ def run_campaign(c: Campaign, out: Path, *, scheduler: str | None = None, worker
     rows_dir = out / "rows"
     rows_dir.mkdir(exist_ok=True)
     (out / "campaign.toml").write_bytes(c.path.read_bytes())
-    (out / "overrides.json").write_text(json.dumps({"duration_s": c.duration_s}))
+    (out / "campaign.json").write_text(json.dumps({"duration_s": c.duration_s}))  # what --out checks to resume
     flights = expand(c)
     done = _done(rows_dir)
     todo = [f for f in flights if f["id"] not in done]

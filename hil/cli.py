@@ -751,6 +751,24 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _run_out(args: argparse.Namespace, command: str, name: str, spec: Path, extra: dict | None = None) -> Path:
+    """The folder of a campaign, tuning or bench run: ``--out`` (an existing one resumes, if the copy
+    of the file the run wrote there, ``<command>.toml``, is ``spec``'s and its ``<command>.json``, if
+    any, holds the same ``extra`` settings), else a new run folder linked as ``runs/latest``."""
+    import json
+
+    out = Path(args.out) if args.out else _run_folder(command, name)
+    copy, kept = out / f"{command}.toml", out / f"{command}.json"
+    if copy.exists() and (copy.read_bytes() != spec.read_bytes()
+                          or (kept.exists() and json.loads(kept.read_text()) != (extra or {}))):  # fmt: skip
+        raise ConfigError(f"--out: {out} holds another {command} run (its {copy.name} or its settings differ); "
+                          "resume it with its own")  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    if not args.out:
+        _link_latest(out)
+    return out
+
+
 def _campaign(args: argparse.Namespace) -> int:
     """Fly a campaign on Dask (or ``--fly ID``: one of its flights, exactly, in-process)."""
     import json
@@ -769,15 +787,7 @@ def _campaign(args: argparse.Namespace) -> int:
         row = fly(c, match[0])
         print(json.dumps({k: v for k, v in row.items() if k != "traceback"}, indent=1, default=str))
         return 0 if row["flight_ok"] else 1
-    out = Path(args.out) if args.out else _run_folder("campaign", c.name)
-    previous, over = out / "campaign.toml", out / "overrides.json"
-    if previous.exists() and (previous.read_bytes() != c.path.read_bytes() or
-                              (over.exists() and json.loads(over.read_text()).get("duration_s") != c.duration_s)):
-        raise ConfigError(f"--out: {out} holds another campaign (its campaign.toml or --duration differs); resume "
-                          "it with its own")  # fmt: skip
-    out.mkdir(parents=True, exist_ok=True)
-    if not args.out:
-        _link_latest(out)
+    out = _run_out(args, "campaign", c.name, c.path, {"duration_s": c.duration_s})
     state = {"done": 0, "total": len(flights), "failed": 0}
     start = time.monotonic()
 
@@ -807,10 +817,7 @@ def _bench(args: argparse.Namespace) -> int:
     if args.connect:
         raise ConfigError("--connect: a bench on a real vehicle is not built yet; --sitl flies the plan against "
                           "the bundled plant")  # fmt: skip
-    out = Path(args.out) if args.out else _run_folder("bench", b.plan.name)
-    out.mkdir(parents=True, exist_ok=True)
-    if not args.out:
-        _link_latest(out)
+    out = _run_out(args, "bench", b.plan.name, b.path)
     with Progress(lambda: f"bench {b.plan.name}: flying the plan (SITL, lockstep)"):
         report = run_bench(b, out, rrd=not args.no_rrd)
     print((out / "bench.md").read_text())
@@ -824,13 +831,7 @@ def _tune(args: argparse.Namespace) -> int:
     from hil.tune import load_tuning, run_tuning
 
     t = load_tuning(args.spec)
-    out = Path(args.out) if args.out else _run_folder("tune", t.spec.name)
-    previous = out / "tune.toml"
-    if previous.exists() and previous.read_bytes() != t.path.read_bytes():
-        raise ConfigError(f"--out: {out} holds another tuning run (its tune.toml differs)")
-    out.mkdir(parents=True, exist_ok=True)
-    if not args.out:
-        _link_latest(out)
+    out = _run_out(args, "tune", t.spec.name, t.path)
     state = {"done": 0, "total": args.trials or t.spec.trials}
     with Progress(lambda: f"tune {t.spec.name}: trial {state['done']}/{state['total']}"):
         run_tuning(t, out, trials=args.trials, scheduler=args.scheduler, workers=args.workers,

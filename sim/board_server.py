@@ -440,9 +440,11 @@ class BoardServer:
         """A relay or servo output: the bench's fan if it is on that one (switched at this step's
         time ``t``), else unsupported (no fan there); a non-finite or negative value is refused."""
         fan = self.plant.disturbances.switched
-        if not (math.isfinite(msg.param1) and math.isfinite(msg.param2)) or msg.param1 < 0 or msg.param2 < 0:
-            self.link.reject("COMMAND_LONG.param2" if math.isfinite(msg.param1) else "COMMAND_LONG.param1")
-            return mavlink2.MAV_RESULT_DENIED
+        for param in ("param1", "param2"):
+            v = getattr(msg, param)
+            if not math.isfinite(v) or v < 0:
+                self.link.reject(f"COMMAND_LONG.{param}")
+                return mavlink2.MAV_RESULT_DENIED
         if fan is None:
             return mavlink2.MAV_RESULT_UNSUPPORTED
         instance = int(round(msg.param1))

@@ -178,6 +178,13 @@ def _item_type(annotation: Any) -> Any:
     return args[0] if args else None
 
 
+#: pydantic's type errors: what the value must be.
+_MUST_BE = {"float_type": "a number", "float_parsing": "a number", "int_type": "an integer",
+            "int_parsing": "an integer", "int_from_float": "an integer", "bool_type": "true or false",
+            "bool_parsing": "true or false", "string_type": "a string", "tuple_type": "a list",
+            "list_type": "a list"}  # fmt: skip
+
+
 def describe(err: dict, data: Any, path: str, model: type[BaseModel]) -> str:
     """One pydantic error in the project's words (``name: what is wrong, got VALUE``)."""
     kind, loc, ctx = err["type"], tuple(err["loc"]), err.get("ctx") or {}
@@ -211,23 +218,13 @@ def describe(err: dict, data: Any, path: str, model: type[BaseModel]) -> str:
         return f"{name}: must be {op} {bound}, got {value!r}"
     if kind == "finite_number":
         return f"{name}: must be finite, got {value}"
-    if kind in ("float_type", "float_parsing"):
-        return f"{name}: must be a number, got {value!r}"
-    if kind in ("int_type", "int_parsing", "int_from_float"):
-        return f"{name}: must be an integer, got {value!r}"
-    if kind in ("bool_type", "bool_parsing"):
-        return f"{name}: must be true or false, got {value!r}"
-    if kind == "string_type":
-        return f"{name}: must be a string, got {value!r}"
+    if kind in _MUST_BE:
+        return f"{name}: must be {_MUST_BE[kind]}, got {value!r}"
     if kind == "literal_error":
         return f"{name}: unknown value {value!r}; expected one of {ctx.get('expected', '')}"
     if kind == "too_long":
         return f"{name}: must be a list of {ctx.get('max_length')} values, got {value!r}"
-    if kind in ("tuple_type", "list_type"):
-        return f"{name}: must be a list, got {value!r}"
-    if kind in ("model_type", "model_attributes_type", "dict_type"):
-        return f"{name}: must be a table, got {type(value).__name__}"
-    if kind == "union_tag_not_found":
+    if kind in ("model_type", "model_attributes_type", "dict_type", "union_tag_not_found"):
         return f"{name}: must be a table, got {type(value).__name__}"
     if kind == "union_tag_invalid":
         tag = str(ctx.get("tag", ""))[1:-1]

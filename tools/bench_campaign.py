@@ -44,7 +44,7 @@ def main() -> int:
     row = fly(c, first)
     alone = time.perf_counter() - t
     print(f"| in-process, one flight | {alone:.2f} s | {60.0 / alone:.1f} flights/min | "
-          f"{row['sim_s'] / alone:.1f}× real time (mission only) |")  # fmt: skip
+          f"{row['mission_s'] / alone:.1f}× real time (mission only) |")  # fmt: skip
     for n in (1, 2):
         t0 = time.perf_counter()
         with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
