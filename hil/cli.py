@@ -726,9 +726,18 @@ def build_parser() -> argparse.ArgumentParser:
     be.add_argument("plan", help="a bench plan TOML file, or a bundled one (fan-bench)")
     where = be.add_mutually_exclusive_group()
     where.add_argument("--sitl", action="store_true", help="against the bundled plant over MAVLink (the default)")
-    where.add_argument("--connect", metavar="URL", help="a real vehicle's board (not built yet)")
+    where.add_argument("--connect", metavar="URL", type=_connection,
+                       help="a vehicle's board (any pymavlink connection: /dev/ttyACM0, udpout:HOST:PORT, …): "
+                       "flown through the companion in real time, then its simulated twin in SITL")  # fmt: skip
     be.add_argument("--out", help="the report's folder (default runs/bench-<plan>-<UTC time>/)")
     be.add_argument("--no-rrd", action="store_true", help="no recording of the flight")
+    vg = be.add_argument_group("on a vehicle (--connect)")
+    vg.add_argument("--key", metavar="FILE", help="MAVLink 2 signing key of the board link")
+    vg.add_argument("--baud", type=_number(0, integer=True), default=921600, help="serial baud (default 921600)")
+    vg.add_argument("--lockstep", action="store_true", help="the board is a lockstep simulator (default: real time)")
+    vg.add_argument("--rt-priority", type=_rt_priority, default=50, metavar="N",
+                    help="the loop's SCHED_FIFO priority (default 50; 0: the default scheduler)")
+    vg.add_argument("--no-twin", action="store_true", help="no simulated twin beside the vehicle's runs")
     be.set_defaults(func=_bench)
 
     tu = sub.add_parser("tune", help="tune the controller's gains with Optuna over a campaign's conditions")
@@ -809,17 +818,30 @@ def _campaign(args: argparse.Namespace) -> int:
 
 
 def _bench(args: argparse.Namespace) -> int:
-    """Fly a fan bench plan against the bundled plant and report each run's criteria."""
-    from hil.bench import load_bench, run_bench
-    from hil.progress import Progress
+    """Fly a fan bench plan (against the bundled plant, or on a vehicle) and report each run's criteria."""
+    from hil.bench import load_bench, run_bench, run_bench_connected
+    from hil.progress import Progress, companion_status
 
     b = load_bench(args.plan)
-    if args.connect:
-        raise ConfigError("--connect: a bench on a real vehicle is not built yet; --sitl flies the plan against "
-                          "the bundled plant")  # fmt: skip
     out = _run_out(args, "bench", b.plan.name, b.path)
-    with Progress(lambda: f"bench {b.plan.name}: flying the plan (SITL, lockstep)"):
-        report = run_bench(b, out, rrd=not args.no_rrd)
+    if args.connect:
+        key = _link_key(args, args.connect)
+        state: dict = {}
+        duration = b.plan.settle_s + b.plan.repetitions * sum(r.on_s + r.recovery_s for r in b.plan.runs)
+
+        def line() -> str:
+            return state["status"]() if "status" in state else f"bench: connecting to {args.connect}"
+
+        def watch(companion) -> None:
+            state["status"] = companion_status(f"bench {b.plan.name}", companion, args.connect, duration)
+
+        with Progress(line):
+            report = run_bench_connected(b, args.connect, out, lockstep=args.lockstep, key=key, baud=args.baud,
+                                         rrd=not args.no_rrd, twin=not args.no_twin, rt_priority=args.rt_priority,
+                                         status=watch)  # fmt: skip
+    else:
+        with Progress(lambda: f"bench {b.plan.name}: flying the plan (SITL, lockstep)"):
+            report = run_bench(b, out, rrd=not args.no_rrd)
     print((out / "bench.md").read_text())
     print("wrote", out / "bench.md", out / "bench.json", out / "runs.parquet", out / "bench.png")
     return 0 if report["passed"] and report["flight_ok"] else 1

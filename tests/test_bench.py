@@ -156,3 +156,91 @@ def test_a_plan_without_a_tether_or_a_geofence_is_refused_and_a_relay_cannot_ram
         _plan(tmp_path, RELAY_PLAN.replace('name = "step"', 'name = "step"\nshape = "ramp"'), "q.toml")
     with pytest.raises(ConfigError, match=r"bench.fan.swich: unknown key; did you mean 'switch'"):
         _plan(tmp_path, RELAY_PLAN.replace('switch = "relay"', 'swich = "relay"'), "s.toml")
+
+
+OPERATOR_PLAN = """\
+name = "op"
+rate_hz = 250.0
+settle_s = 2.0
+[safety]
+tether = true
+[fan]
+position_m = [1.5, 0.0, 1.0]
+max_speed_m_s = 4.0
+switch = "operator"
+[[runs]]
+name = "step"
+speed_m_s = 4.0
+on_s = 2.0
+recovery_s = 3.0
+"""
+
+
+def test_a_vehicle_bench_waits_for_the_operator_and_flies_its_twin_at_the_confirmed_times(tmp_path):
+    """``ftfosmc bench --connect`` on a board (the plant process, lockstep) with an operator plan:
+    the bench prompts at the run's on- and off-times and waits for each Enter; the run's times are
+    the confirmed ones (on-time from the confirmation, never shorter); judged on the companion's
+    estimate. No one switched the plant's fan (the operator only pressed Enter), so the vehicle held
+    still, and its simulated twin — the same plan in SITL, its fan switched at those confirmed
+    times — was pushed: the report sets the two side by side."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from hil.bench import scenario_data
+    from hil.sitl import _wait_ready, endpoints, plant_command
+    from sim.config import dump_toml
+
+    b = _plan(tmp_path, OPERATOR_PLAN)
+    scenario = tmp_path / "board.toml"  # the board's plant: the plan's hover and fan, long enough for the waits
+    scenario.write_text(dump_toml(scenario_data(b.plan, 60.0)))
+    listen, connect = endpoints("udp")
+    board = subprocess.Popen(plant_command(str(scenario), listen, tmp_path / "plant.json", model=None, duration=None,
+                                           rate=None, profile="board", realtime=False, noise=None),
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+    out = tmp_path / "out"
+    try:
+        _wait_ready(board)
+        bench = subprocess.Popen([sys.executable, "-m", "hil.cli", "bench", str(b.path), "--connect", connect,
+                                  "--lockstep", "--out", str(out), "--no-rrd"], stdin=subprocess.PIPE,
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+        prompts = []
+        for line in bench.stderr:
+            if "press Enter" in line:
+                prompts.append(line.strip())
+                time.sleep(0.2)  # the operator takes a moment
+                bench.stdin.write("\n")
+                bench.stdin.flush()
+        code = bench.wait(60)
+        board.wait(60)
+    finally:
+        for p in (board, *([bench] if "bench" in locals() else [])):
+            if p.poll() is None:
+                p.kill()
+    assert len(prompts) == 2 and "ON at 4 m/s" in prompts[0] and "OFF" in prompts[1], prompts
+    report = json.loads((out / "bench.json").read_text())
+    assert code == 0 and report["passed"] and report["flight_ok"], report
+    assert report["judged_on"] == "estimate" and report["clock"] == "lockstep"
+    on, off = report["fan"]
+    assert (on["command"], on["value"], off["value"]) == ("operator", 4.0, 0.0)
+    assert on["result"] == off["result"] == "operator"
+    step = 1.0 / b.plan.rate_hz
+    assert on["commanded_s"] == pytest.approx(2.0, abs=step + 1e-9)  # prompted at the plan's time
+    assert on["confirmed_s"] > on["commanded_s"] + 10 * step  # the operator's wait (lockstep: sim time ran on)
+    run = report["runs"][0]
+    assert run["on_s"] == pytest.approx(on["confirmed_s"], abs=1e-9)  # the run began when the fan did
+    assert off["commanded_s"] == pytest.approx(on["confirmed_s"] + 2.0, abs=step + 1e-9)  # on_s from then
+    assert run["off_s"] == pytest.approx(off["confirmed_s"], abs=1e-9)
+    assert run["end_s"] == pytest.approx(run["off_s"] + 3.0)
+    # The twin, flown at the confirmed times, was pushed by its fan; the vehicle, with no fan, was not.
+    twin = json.loads((out / "twin" / "bench.json").read_text())
+    t_on, t_off = twin["fan"][0], twin["fan"][-1]
+    assert t_on["commanded_s"] == pytest.approx(on["confirmed_s"], abs=step + 1e-9)
+    assert t_off["commanded_s"] == pytest.approx(off["confirmed_s"], abs=step + 1e-9) and t_off["speed_m_s"] == 0.0
+    side = report["twin"]["runs"][0]
+    assert side["max_deviation_m_twin"] > 2 * side["max_deviation_m_real"] > 0.0, side
+    assert side["implied_force_max_n_twin"] > 2 * side["implied_force_max_n_real"], side
+    assert json.loads((tmp_path / "plant.json").read_text())["fan"]["events"] == []
+    assert "simulated twin" in (out / "bench.md").read_text() and (out / "bench.png").stat().st_size > 5000
