@@ -320,10 +320,7 @@ class CascadeController:
             raise ValueError("kernel: numba is not installed")
         m, mx = self.model, self.mixer
         p = np.zeros(kernels.P_SIZE)
-        for law_i, law in enumerate((self.position_law, self.attitude_law)):
-            for axis, gains in enumerate(_kernel_gains(law)):
-                start = kernels.P_GAINS + kernels.GAINS_PER_LAW * law_i + kernels.GAINS_PER_AXIS * axis
-                p[start : start + len(gains)] = gains
+        self._write_kernel_gains(p)
         f = self.filter
         scalars = [1.0 / self.dt_s, m.mass_kg, m.gravity_m_s2, self._tan_tilt, self._gz_floor, self._gz_tilt_floor,
                    self._thrust_max, *self._j, *self._b_att, *self._pos_lo, *self._pos_hi, *self._mom_lo,
@@ -357,6 +354,33 @@ class CascadeController:
         st = self._kst.copy()
         st[kernels.ST_LEVELS : kernels.ST_LEVELS + 4] = self.mixer.hover_levels()
         kernels.cascade_step(self._kp, st, self._ky.copy(), *self._kcoef, x, self._kout.copy())
+
+    def _write_kernel_gains(self, p: np.ndarray) -> None:
+        for law_i, law in enumerate((self.position_law, self.attitude_law)):
+            for axis, gains in enumerate(_kernel_gains(law)):
+                start = kernels.P_GAINS + kernels.GAINS_PER_LAW * law_i + kernels.GAINS_PER_AXIS * axis
+                p[start : start + len(gains)] = gains
+
+    def retune(self, gains) -> None:
+        """Fly the law's base gains ``gains`` (Table 2's form, before the time scaling) from the next
+        step: both loops' laws get them scaled as at construction, every memory, filter and the
+        disturbance estimate carried on — the same law, the same fractional order (a ValueError
+        otherwise, nothing changed). Called between two steps, it changes the whole set at once."""
+        if not isinstance(gains, DEFAULT_GAINS[self.law_name]):
+            raise ValueError(f"gains: {type(gains).__name__} for the {self.law_name} law")
+        pos = gains.time_scaled(self.position_scale) if self.position_scale != 1.0 else gains
+        att = gains.time_scaled(self.attitude_speedup) if self.attitude_speedup != 1.0 else gains
+        old = (self.position_law.gains, self.attitude_law.gains)
+        try:
+            self.position_law.retune(pos)
+            self.attitude_law.retune(att)
+        except ValueError:
+            self.position_law.retune(old[0])
+            self.attitude_law.retune(old[1])
+            raise
+        self.position_gains, self.attitude_gains = pos, att
+        if self._fast:
+            self._write_kernel_gains(self._kp)
 
     def reset(self) -> None:
         self._reset_laws()

@@ -219,6 +219,11 @@ class Law:
     def mark_saturated(self, high, low) -> None:
         """A stage downstream clipped this step's output (high: above, low: below)."""
 
+    def retune(self, gains) -> None:
+        """Fly ``gains`` (the law's own gains type) from the next step on, its memory kept (a ground
+        station's set between two cycles). A law that cannot must raise ValueError saying why."""
+        self.gains = gains
+
 
 class FtfosmcLaw(Law):
     """FTFOSMC on ``axes`` axes. The per-axis arithmetic is plain floats (numpy costs ~1 µs
@@ -240,9 +245,19 @@ class FtfosmcLaw(Law):
         orders = np.concatenate([np.full(3 * axes, g.r), np.full(axes, 1.0 - g.r)])
         self.bank = FractionalIntegralBank(orders, dt_s, horizon_s, kernel=kernel)
         self._ln = self.bank.local_now.tolist()
-        cols = [g.delta1, g.delta2, g.delta3, g.delta4, g.p1, g.p2, g.p3, g.p4, g.gamma, g.lam, g.p3_clip(), g.boundary]
-        self._axis_gains = list(zip(*(_per_axis(c, axes) for c in cols)))
+        self._set_axis_gains(g)
         self.reset()
+
+    def _set_axis_gains(self, g: FtfosmcGains) -> None:
+        cols = [g.delta1, g.delta2, g.delta3, g.delta4, g.p1, g.p2, g.p3, g.p4, g.gamma, g.lam, g.p3_clip(), g.boundary]
+        self._axis_gains = list(zip(*(_per_axis(c, self.axes) for c in cols)))
+
+    def retune(self, gains: FtfosmcGains) -> None:
+        """New gains from the next step, the memories kept: the order (their coefficients) must stay."""
+        if gains.r != self.gains.r:
+            raise ValueError(f"gains.r: the fractional order cannot change in flight ({self.gains.r} → {gains.r})")
+        self.gains = gains
+        self._set_axis_gains(gains)
 
     def forget_differences(self) -> None:
         self._de_prev = None
@@ -333,6 +348,13 @@ class FosmcLaw(Law):
         # D^α e = I^(1−α) ė and D^α ė = I^(1−α) ë.
         self.bank = FractionalIntegralBank(np.full(2 * axes, 1.0 - a), dt_s, horizon_s, kernel=kernel)
         self.reset()
+
+    def retune(self, gains: FosmcGains) -> None:
+        """New gains from the next step, the memories kept: the order (their coefficients) must stay."""
+        if gains.alpha != self.gains.alpha:
+            raise ValueError(f"gains.alpha: the fractional order cannot change in flight ({self.gains.alpha} → "
+                             f"{gains.alpha})")  # fmt: skip
+        self.gains = gains
 
     def forget_differences(self) -> None:
         self._de_prev = None

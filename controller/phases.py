@@ -25,6 +25,11 @@ implementation runs in the in-process runner and in the companion's real-time lo
   (started at the vehicle's state). Its clock is what the metrics use.
 * ``landing`` — after the mission's duration: descend where the mission ended (minimum-jerk,
   peak ``land_speed_m_s``), or where the vehicle is after a failsafe.
+* ``hold`` — on a ground station's command (:meth:`FlightDirector.command_hold`), from the
+  mission or take-off's climb: hold where the vehicle was, through the governor; the mission's
+  clock stops and runs on from where it stopped at :meth:`FlightDirector.command_resume`.
+* ``return`` — on command (:meth:`FlightDirector.command_return`): a minimum-jerk move at the
+  altitude it has to above where it armed, then the landing there.
 * ``recover`` — from take-off's climb, the mission or landing (or straight after arming in
   the air) when the tilt passes the limit plus ``recovery.enter_margin_deg``: the cascade
   levels the vehicle and stops its vertical speed (:meth:`CascadeController.recover`), then
@@ -51,7 +56,10 @@ from controller.reference import ReferenceSample, min_jerk
 #: that lets go later gets its own lift-off time).
 LIFTOFF_BACKDATE_S = 0.3
 
-PHASES = ("wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing", "landed", "disarmed", "recover")
+PHASES = ("wait_estimate", "arming", "spool_up", "takeoff", "mission", "hold", "return", "landing", "landed",
+          "disarmed", "recover")
+#: The phases in which the vehicle flies a reference in the air (the fence and the upset watch them).
+FLYING_PHASES = ("mission", "hold", "return", "landing")
 
 
 @dataclass(frozen=True)
@@ -136,6 +144,10 @@ class FlightDirector:
         self._yaw0: float | None = None  # the mission's yaw at its start (sampled once: 2 µs a step)
         self.cut_reason = ""  # why the motors are to be stopped: upset_cut or geofence_cut
         self._fence = mission_box(mission, mission_duration_s)  # (lo xyz, hi xyz), extended at arming
+        self._hold: ReferenceSample | None = None  # where a hold holds
+        self._hold_since: float | None = None  # when the mission's clock stopped
+        self._home: tuple[float, float, float] | None = None  # where it armed
+        self._return: MinJerkMove | None = None
 
     # -- transitions --------------------------------------------------------------------
     def _go(self, t: float, phase: str, reason: str) -> None:
@@ -147,7 +159,7 @@ class FlightDirector:
         """A failsafe from the runner (GPS lost, a sensor timeout): land where the vehicle is."""
         if self.failure is None:
             self.failure = reason
-        if self.phase in ("mission", "takeoff"):
+        if self.phase in ("mission", "takeoff", "hold", "return"):
             self._land_here(t, state, reason)
         elif self.phase in ("wait_estimate", "arming", "spool_up"):
             self._go(t, "landed", reason)
@@ -161,6 +173,78 @@ class FlightDirector:
             here = self._last_ref or self.mission.sample(0.0)
         self._descent = MinJerkMove.descent(here, t, self.cfg.land_speed_m_s)
         self._go(t, "landing", reason)
+
+    # -- commands (a ground station's): each returns None if taken, else why not --------------------
+    def command_land(self, t: float, state, reason: str = "commanded") -> str | None:
+        """Land where the vehicle is (not a failure of the flight: the mission is just not complete)."""
+        if self.phase in ("landing", "landed", "disarmed"):
+            return None if self.phase == "landing" else "on the ground"
+        if self.phase in ("mission", "takeoff", "hold", "return"):
+            self._land_here(t, state, reason)
+            return None
+        if self.phase in ("wait_estimate", "arming", "spool_up"):
+            self._go(t, "landed", reason)
+            return None
+        return f"not now: {self.phase}"
+
+    def command_hold(self, t: float, state, reason: str = "commanded") -> str | None:
+        """Hold where the vehicle is; the mission's clock stops."""
+        if self.phase == "hold":
+            return None
+        if self.phase != "mission" and not (self.phase == "takeoff" and self._climb is not None):
+            return f"not in flight: {self.phase}" if self.phase not in ("return", "landing", "recover") \
+                else f"not now: {self.phase}"  # fmt: skip
+        p = state.position_m
+        yaw = self._last_ref.yaw_rad if self._last_ref else state.euler_rad[2]
+        self._hold = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw)
+        if self.phase == "mission":
+            self._hold_since = t
+        else:  # the climb: the mission starts after the hold
+            self._climb = None
+            self.governor.start(state.position_m, state.velocity_m_s)
+        self._go(t, "hold", reason)
+        return None
+
+    def command_resume(self, t: float, state, reason: str = "commanded") -> str | None:
+        """From a hold, the mission from where its clock stopped (or its start)."""
+        if self.phase == "mission":
+            return None
+        if self.phase != "hold":
+            return f"not holding: {self.phase}"
+        if self.mission_start_s is None:
+            self._start_mission(t, state, reason)
+        else:
+            self.mission_start_s += t - self._hold_since
+            self._hold_since = None
+            self._go(t, "mission", reason)
+        return None
+
+    def command_return(self, t: float, state, reason: str = "commanded") -> str | None:
+        """Fly back above where it armed, at the altitude it has, and land there."""
+        if self._home is None or self.phase not in ("mission", "hold", "takeoff"):
+            return f"not in flight: {self.phase}"
+        if self.phase == "takeoff" and self._climb is None:
+            return "not airborne yet"
+        p = state.position_m
+        yaw = self._last_ref.yaw_rad if self._last_ref else state.euler_rad[2]
+        target = (self._home[0], self._home[1], max(p[2], self._home[2] + 1.0))
+        self._return = MinJerkMove(p, target, yaw, t, self.cfg.limits.climb_speed_m_s)
+        dist = math.hypot(target[0] - p[0], target[1] - p[1])
+        # Horizontally the move takes at least what the horizontal speed limit allows (its peak 1.875× the mean).
+        need = 1.875 * dist / self.cfg.limits.horizontal_speed_m_s
+        if need > self._return.duration:
+            self._return.duration = need
+            self._return.t_end = t + need
+        self._climb = None
+        self._go(t, "return", reason)
+        return None
+
+    def command_kill(self, t: float, reason: str = "commanded") -> None:
+        """Stop the motors wherever the vehicle is (a forced disarm: the runner disarms with force)."""
+        self.cut = True
+        self.cut_reason = "kill"
+        self.failure = self.failure or "kill"
+        self._go(t, "landed", f"kill ({reason}): motors cut")
 
     def disarmed(self, t: float) -> None:
         if self.phase != "disarmed":
@@ -179,7 +263,7 @@ class FlightDirector:
         pz, vz = state.position_m[2], state.velocity_m_s[2]
         rc = cfg.recovery
         tilt = _tilt_deg(state.euler_rad)
-        airborne_phase = self.phase in ("mission", "landing") or (self.phase == "takeoff" and self._climb is not None)
+        airborne_phase = self.phase in FLYING_PHASES or (self.phase == "takeoff" and self._climb is not None)
         if airborne_phase or self.phase == "recover":
             fenced = self._watch_fence(t, state)
             if fenced is not None:
@@ -197,6 +281,7 @@ class FlightDirector:
             if not armed:
                 return PhaseCommand("arming", self._ground(state), False, 0.0)
             self._ground_z = pz
+            self._home = tuple(state.position_m)
             lo, hi = self._fence
             p = state.position_m
             self._fence = ([min(a, b) for a, b in zip(lo, p)], [max(a, b) for a, b in zip(hi, p)])
@@ -256,6 +341,18 @@ class FlightDirector:
                 ref = self.governor.sample(self.mission.sample(tm))
                 self._last_ref = ref
                 return PhaseCommand("mission", ref, True, mission_time_s=tm)
+        if self.phase == "hold":
+            ref = self.governor.sample(self._hold)
+            self._last_ref = ref
+            return PhaseCommand("hold", ref, True)
+        if self.phase == "return":
+            ref = self._return.sample(t)
+            self._last_ref = ref
+            if t >= self._return.t_end:
+                self._descent = MinJerkMove.descent(ref, t, cfg.land_speed_m_s)
+                self._go(t, "landing", "returned above the take-off point")
+            else:
+                return PhaseCommand("return", ref, True)
         if self.phase == "landing":
             ref = self._descent.sample(t)
             self._last_ref = ref
@@ -326,6 +423,9 @@ class FlightDirector:
         elif phase == "mission":
             self.governor.start(state.position_m, state.velocity_m_s)
             self._go(t, "mission", "level after the upset")
+        elif phase == "hold":
+            self.governor.start(state.position_m, state.velocity_m_s)
+            self._go(t, "hold", "level after the upset")
         elif phase == "takeoff":
             start = self.mission.sample(0.0)
             speed = self.cfg.takeoff.climb_speed_m_s
@@ -375,7 +475,7 @@ class FlightDirector:
             self._go(t, "landed", f"geofence_cut: {detail} in {self.phase}, motors cut")
             here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
             return PhaseCommand("landed", here, False, 0.0)
-        if self.phase in ("mission", "takeoff"):
+        if self.phase in ("mission", "takeoff", "hold", "return"):
             if self.failure is None:
                 self.failure = "geofence"
             self._land_here(t, state, f"geofence: {detail}")
