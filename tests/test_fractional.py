@@ -13,13 +13,20 @@ H = 1e-3
 
 
 def test_closed_forms_at_1_10_and_600_s():
-    """I^a 1 = t^a/Γ(a+1); D^a t = I^(1-a) 1; D^a t² = I^(1-a) 2t, all to 1e-4 absolute."""
-    bank = FractionalIntegralBank(np.concatenate([ORDERS, 1 - ORDERS, 1 - ORDERS]), H)
+    """I^a 1 = t^a/Γ(a+1); D^a t = I^(1-a) 1; D^a t² = I^(1-a) 2t, all to 1e-4 absolute. On the
+    compiled bank where numba is installed (600 000 steps: 3 s against 15 s; test_kernels holds it
+    to the Python bank, its modes bit for bit), else on the Python one."""
+    from controller import kernels
+
+    kernel = "numba" if kernels.available() else "python"
+    bank = FractionalIntegralBank(np.concatenate([ORDERS, 1 - ORDERS, 1 - ORDERS]), H, kernel=kernel)
     checks = {1000: 1.0, 10_000: 10.0, 600_000: 600.0}
     worst = {}
+    f = np.ones(12)
     for k in range(600_001):
         t = k * H
-        out = bank.step(np.concatenate([np.ones(4), np.ones(4), np.full(4, 2 * t)]))
+        f[8:] = 2 * t
+        out = bank.step(f)
         if k in checks:
             want = np.concatenate([t**ORDERS / gamma(ORDERS + 1), t ** (1 - ORDERS) / gamma(2 - ORDERS),
                                    2 * t ** (2 - ORDERS) / gamma(3 - ORDERS)])  # fmt: skip
