@@ -20,6 +20,8 @@ nav:
       - Telemetry, logs and replay: telemetry.md
       - Campaigns and tuning: campaigns.md
       - Fan bench: bench.md
+      - The ground-station link: ground-station.md
+      - Parameters: parameters.md
       - Configuration reference: configuration.md
       - Python API: api.md
   - How it works:

@@ -164,10 +164,16 @@ class CompanionConfig:
     rt_priority: int = 50
     rt_cpu: int | None = None
     rt_lock_memory: bool = False
+    # The tlog's timestamps in lockstep: "flight", the flight's clock from the first IMU sample on (a log
+    # reviewer's tools — mavflighttime, a plot against time — see the flight as flown, not the 20× of a
+    # lockstep run); "wall", the wall clock's. Real time: the wall clock either way.
+    tlog_clock: str = "flight"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: {self.mode!r}; expected one of {', '.join(MODES)}")
+        if self.tlog_clock not in ("flight", "wall"):
+            raise ValueError(f"tlog_clock: {self.tlog_clock!r}; expected flight or wall")
         if not 0 <= self.rt_priority <= 99:
             raise ValueError(f"rt_priority: {self.rt_priority}; expected 1..99 (SCHED_FIFO) or 0 (off)")
         if self.profile == "px4-sim" and self.mode != "motors":
@@ -247,6 +253,15 @@ class Companion:
         # setpoint: f(t, companion, state estimate). They may send commands and fail the flight.
         self.tasks: list = []
         self.command_acks: list[tuple[float, int, int]] = []  # (IMU time s, command, result) beyond arming
+        # What a ground station is told (firmware_link.gcs): the last cycle's output and busy time, the
+        # last GPS message as it came (and how many), and how to rebuild the flight for another
+        # controller configuration before arming (``reconfigure(config) -> (controller, director)``).
+        self.last_output = None
+        self.last_busy_s = 0.0
+        self.last_gps_msg = None
+        self.gps_fixes = 0
+        self.reconfigure = None
+        self.ground_station = None  # a firmware_link.gcs.GroundStation, when one is attached
         self.ignored: dict[str, int] = {}
         self.armed_at_s: float | None = None
         self.disarmed_at_s: float | None = None
@@ -380,8 +395,11 @@ class Companion:
             sample = self._decode(msg)
             if sample is None:
                 return
-            if kind == "HIL_GPS" and sample.fix_type >= 3:
-                self._last_gps_t = sample.time_s  # a fix arrived (whether the estimator's gate takes it or not)
+            if kind == "HIL_GPS":
+                self.last_gps_msg = msg
+                self.gps_fixes += 1
+                if sample.fix_type >= 3:
+                    self._last_gps_t = sample.time_s  # a fix arrived (whether the estimator's gate takes it or not)
             self.est.update(sample)
             return
         if kind in ("HIGHRES_IMU", "HIL_SENSOR"):
@@ -548,6 +566,10 @@ class Companion:
         if self._first_imu_t is None:
             self._first_imu_t = t
             self.startup["first_imu_s"] = realtime.process_age_s()
+            tlog = getattr(self.link, "tlog", None)
+            if self.cfg.lockstep and self.cfg.tlog_clock == "flight" and tlog is not None:
+                origin = time.time() - t  # the flight's clock from here, on the wall clock's epoch
+                tlog.clock = lambda: origin + self._last_imu_t
         if self._imu_timed_out:
             self._imu_timed_out = False
             if self._imu_failed:
@@ -646,7 +668,10 @@ class Companion:
         # tracking error at 250 Hz (9.8/10.9/13.7 → 18.7/18.9/21.9 mm, in-process; no change at
         # 1 kHz), so a GPS cycle keeps its ~0.6 ms of fusion on the latency path.
         self.est.finish_cycle()
-        self.loop.timing.append((end - start, end - read_wall, time.perf_counter() - start))
+        busy = time.perf_counter() - start
+        self.loop.timing.append((end - start, end - read_wall, busy))
+        self.last_busy_s = busy
+        self.last_output = out
         if self.on_cycle is not None:
             self.on_cycle(t, ref, out, state, end - start, end - read_wall)
         for task in self.tasks:
@@ -824,6 +849,7 @@ class Companion:
             "controller_faults": self.controller.faults,
             "realtime": self.realtime,
             "startup": dict(self.startup),
+            **({"ground_station": self.ground_station.report()} if self.ground_station is not None else {}),
         }
 
     def record(self) -> dict:

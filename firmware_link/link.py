@@ -18,7 +18,8 @@ application refuses (a NaN field, a timestamp going backwards) are counted by it
 :attr:`LinkStats.rejected`, keyed by ``MESSAGE.field`` or ``MESSAGE.reason``.
 
 A tlog (``tlog=PATH``) records every message in both directions as MAVProxy writes it: a
-64-bit big-endian microsecond wall-clock timestamp, then the frame's bytes; readable by
+64-bit big-endian microsecond timestamp (the wall clock; a lockstep flight's own clock from its
+first IMU sample on, :attr:`Tlog.clock`), then the frame's bytes; readable by
 ``mavutil.mavlink_connection(PATH)`` and ``mavlogdump.py``. It is flushed at least every
 100 ms, so a killed process loses no more than that.
 """
@@ -163,9 +164,14 @@ class Tlog:
     def __init__(self, path) -> None:
         self.file = open(path, "wb")  # noqa: SIM115 - closed in close()
         self._last_flush = time.monotonic()
+        # What stamps a frame (s since the epoch): None, the wall clock; a lockstep companion sets its
+        # flight's clock here (Companion), so that a log reviewer's tools see the flight's time.
+        self.clock = None
 
     def write(self, frame: bytes, now_s: float | None = None) -> None:
-        self.file.write(struct.pack(">Q", int((now_s if now_s is not None else time.time()) * 1e6)) + frame)
+        if now_s is None:
+            now_s = self.clock() if self.clock is not None else time.time()
+        self.file.write(struct.pack(">Q", int(now_s * 1e6)) + frame)
         mono = time.monotonic()
         if mono - self._last_flush >= TLOG_FLUSH_S:
             self.file.flush()
@@ -253,15 +259,20 @@ class Link:
 
     # -- sending ------------------------------------------------------------------------
     def send(self, msg) -> None:
+        self.write(self.pack(msg))
+
+    def pack(self, msg) -> bytes:
+        """The frame ``send`` would write (signed, its sequence number taken), counted as sent and
+        in the tlog — for a writer of its own (:class:`firmware_link.gcs.GroundStation` never blocks)."""
         mav = self._mav
         if self.signer is not None:
             mav.signing.timestamp = self.signer.next_timestamp()
         data = msg.pack(mav)
         mav.seq = (mav.seq + 1) % 256  # pack() stamps the sequence number; MAVLink.send() would advance it
-        self.write(data)
         self.stats.sent[msg.get_type()] += 1
         if self.tlog:
             self.tlog.write(data)
+        return data
 
     def send_hot(self, name: str, flat) -> None:
         """A hot message (:mod:`firmware_link.fastwire`) from its values in wire order: the bytes

@@ -633,7 +633,7 @@ def run_bench_connected(b: Bench, url: str, out: Path, *, lockstep: bool = False
     from firmware_link.companion import COMPANION_COMPONENT
     from firmware_link.link import Link
     from firmware_link.signing import Signer
-    from hil.sitl import build_companion, fly_result, write_replay_meta
+    from hil.sitl import attach_ground_station, build_companion, fly_result, write_replay_meta
     from hil.telemetry import Telemetry, TelemetryConfig, attach
 
     plan = b.plan
@@ -651,6 +651,7 @@ def run_bench_connected(b: Bench, url: str, out: Path, *, lockstep: bool = False
                           not lockstep)  # fmt: skip
         task = FanSchedule(plan, windows, operator if plan.fan.switch == "operator" else None)
         companion.tasks.append(task)
+        attach_ground_station(companion)  # the vehicle's streams into the tlog
         if rrd:
             tel = Telemetry(TelemetryConfig(rrd=str(out / "metrics.rrd"), name=f"bench {plan.name} (vehicle)"))
             attach(companion, tel)

@@ -453,11 +453,12 @@ def _fly(args: argparse.Namespace) -> int:
     from firmware_link.companion import COMPANION_COMPONENT
     from firmware_link.link import Link
     from hil.runner import load_scenario
-    from hil.sitl import build_companion
+    from hil.sitl import attach_ground_station, build_companion
 
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
     if args.rate:
         scenario.plant.rate_hz = args.rate
+    _params_as_gains(args)
     from hil.sitl import write_replay_meta
     from hil.telemetry import Telemetry, attach
 
@@ -472,9 +473,10 @@ def _fly(args: argparse.Namespace) -> int:
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
                                 loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
-                                rt_cpu=args.cpu, rt_lock_memory=args.mlock)  # fmt: skip
+                                rt_cpu=args.cpu, rt_lock_memory=args.mlock, tlog_clock=args.tlog_clock)  # fmt: skip
     write_replay_meta(tlog, args.scenario, scenario, companion.controller_config.law, args.mode, args.profile,
                       args.r, not args.lockstep)  # fmt: skip
+    ground = attach_ground_station(companion, args.gcs, key=key, baud=args.gcs_baud, params_path=args.params)
     cfg = _telemetry_config(args, out, f"fly {scenario.name}", scenario)
     tel = Telemetry(cfg) if cfg.enabled else None
     if tel:
@@ -487,6 +489,7 @@ def _fly(args: argparse.Namespace) -> int:
         with Progress(companion_status("fly", companion, args.connect, scenario.duration_s)):
             report = companion.run()
     finally:
+        ground.close()
         link.close()
         if tel:
             tel.close()
@@ -505,6 +508,22 @@ def _fly(args: argparse.Namespace) -> int:
     return _verdict_status(report)
 
 
+def _params_as_gains(args: argparse.Namespace) -> None:
+    """``--params FILE`` that exists, without ``--gains``: the vehicle's saved parameters are its gains."""
+    if args.params and not args.gains and Path(args.params).exists():
+        args.gains = args.params
+
+
+def _gcs_args(p) -> None:
+    g = p.add_argument_group("ground station")
+    g.add_argument("--gcs", metavar="URL", type=_connection,
+                   help="a ground station's link (QGroundControl, MAVProxy, MAVSDK): udpout:127.0.0.1:14550, "
+                   "/dev/ttyUSB0,57600, …; signed when the board link is")  # fmt: skip
+    g.add_argument("--gcs-baud", type=_number(0, integer=True), default=57600, help="its serial baud (default 57600)")
+    g.add_argument("--params", metavar="FILE", help="the vehicle's parameter file (a controller file): saved to on "
+                   "PREFLIGHT_STORAGE, flown when it exists and --gains is not given")  # fmt: skip
+
+
 def _sitl(args: argparse.Namespace) -> int:
     from hil.reports import print_table, write_json
     from hil.runner import load_scenario
@@ -521,11 +540,13 @@ def _sitl(args: argparse.Namespace) -> int:
     cfg = _telemetry_config(args, out, f"sitl {scenario.name} {args.mode}", scenario)
     tel = Telemetry(cfg) if cfg.enabled else None
     tlog = args.tlog or str(out.with_suffix(".tlog"))
+    _params_as_gains(args)
     metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,
                           transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
                           rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=tel,
                           tlog=tlog, gains=args.gains, vehicle=args.vehicle, kernel=args.kernel,
-                          key_file=args.key, signed=not args.unsigned, impairment=_impairment(args))  # fmt: skip
+                          key_file=args.key, signed=not args.unsigned, impairment=_impairment(args), gcs=args.gcs,
+                          gcs_baud=args.gcs_baud, params_path=args.params)  # fmt: skip
     if "rmse_m" in metrics or "finite" in metrics:
         print(print_table(metrics))
     loop = metrics["loop"]
@@ -675,9 +696,12 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--mlock", action="store_true",
                     help="lock the process memory (mlockall); off by default: Python allocates pages all the "
                          "time, and pre-faulting each one cost deadlines here (docs/hot-path.md)")
+    fl.add_argument("--tlog-clock", choices=("flight", "wall"), default="flight",
+                    help="the tlog's timestamps with --lockstep: the flight's clock (default) or the wall's")
     fl.add_argument("--json", help="the report (default: metrics.json in the run's folder; tlog and rrd beside)")
     fl.add_argument("--out", help="the run's folder (default runs/fly-<scenario>-<UTC time>/)")
     _telemetry_args(fl, connect_alias=False)  # --connect is the MAVLink link here
+    _gcs_args(fl)
     fl.set_defaults(func=_fly)
 
     st = sub.add_parser("sitl", help="plant process + companion over MAVLink: arm, fly the scenario, land")
@@ -699,6 +723,7 @@ def build_parser() -> argparse.ArgumentParser:
     sign.add_argument("--unsigned", action="store_true", help="an unsigned link (default: signed, a fresh key)")
     _impairment_args(st)
     _telemetry_args(st)
+    _gcs_args(st)
     st.set_defaults(func=_sitl)
 
     rp = sub.add_parser("replay", help="rebuild the Rerun recording of a flight from its tlog")

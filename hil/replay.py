@@ -30,6 +30,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from firmware_link import fastwire
 from firmware_link.codec import Codec, q_ned_frd_from_nwu_flu
 from firmware_link.companion import COMPANION_COMPONENT
+from firmware_link.gcs import LOG_COMPONENT
 from firmware_link.link import LinkStats
 from hil.runner import load_scenario
 from hil.telemetry import Telemetry, TelemetryConfig, attach, write_truth
@@ -109,6 +110,8 @@ def replay(tlog, rrd: str, overrides: dict | None = None) -> dict:
     home: list = []  # the first truth fix: the local origin
     for m in msgs:
         kind = m.get_type()
+        if m.get_srcComponent() == LOG_COMPONENT:
+            continue  # the companion's copy of what it told a ground station: not the board's
         if m.get_srcComponent() == COMPANION_COMPONENT:
             if kind in SETPOINTS:
                 logged_sp.append(_setpoint_values(m))

@@ -73,7 +73,7 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
                     lockstep: bool = True, gains: str | None = None, loop_delay_s: float | None = None,
                     attitude_speedup: float | None = None, adopt_rate: bool = True,
                     kernel: str | None = None, rt_priority: int = 50, rt_cpu: int | None = None,
-                    rt_lock_memory: bool = False) -> Companion:  # fmt: skip
+                    rt_lock_memory: bool = False, tlog_clock: str = "flight") -> Companion:  # fmt: skip
     """The companion for a scenario: its controller (``--gains`` and overrides, the vehicle model
     from the scenario's vehicle file), estimator (tuned for the scenario's sensor profile) and
     flight phases. ``loop_delay_s``: the transport delay the controller is told of (default:
@@ -84,19 +84,43 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
     cfg = resolve_controller_config(scenario, law, r, attitude_speedup, gains, loop_delay_s=loop_delay_s,
                                     kernel=kernel)  # fmt: skip
 
-    def flight(rate_hz: float):
+    def flight(rate_hz: float, config=None):
+        config = config or companion.controller_config
         sc = replace(scenario, plant=replace(scenario.plant, rate_hz=rate_hz))
-        controller = make_controller(sc, config=cfg)
-        return controller, make_director(sc, controller, cfg)
+        controller = make_controller(sc, config=config)
+        return controller, make_director(sc, controller, config)
 
-    controller, director = flight(scenario.plant.rate_hz)
+    companion = None
+    controller = make_controller(scenario, config=cfg)
+    director = make_director(scenario, controller, cfg)
     est = make_estimator(scenario, scenario.plant.sensors, estimator, cfg.kernel)
     ccfg = CompanionConfig(mode=mode, profile=profile, duration_s=scenario.duration_s, rate_hz=scenario.plant.rate_hz,
                            board_rate_p=tuple(board_rate_p), lockstep=lockstep, rt_priority=rt_priority,
-                           rt_cpu=rt_cpu, rt_lock_memory=rt_lock_memory)  # fmt: skip
+                           rt_cpu=rt_cpu, rt_lock_memory=rt_lock_memory, tlog_clock=tlog_clock)  # fmt: skip
     companion = Companion(link, controller, est, director, ccfg, rebuild=flight if adopt_rate else None)
     companion.controller_config = cfg
+    companion.reconfigure = lambda config: flight(companion.rate_hz, config)
     return companion
+
+
+def attach_ground_station(companion: Companion, url: str | None = None, *, key: bytes | None = None,
+                          baud: int = 57600, params_path: str | None = None):
+    """The ground-station side (:class:`firmware_link.gcs.GroundStation`): on ``url`` (any pymavlink
+    connection; signed with ``key`` if given) when there is one, and a copy of its streams in the
+    companion's tlog either way. Close it after the flight."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    from firmware_link.gcs import GCS_COMPONENT, GroundStation
+
+    try:
+        release = version("ftfosmc")
+    except PackageNotFoundError:
+        release = "0"
+
+    link = None
+    if url:
+        link = Link(url, system_id=1, component_id=GCS_COMPONENT, baud=baud, signer=Signer(key) if key else None)
+    return GroundStation(link, tlog=companion.link.tlog, params_path=params_path, version=release).attach(companion)
 
 
 def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | None, duration: float | None,
@@ -246,7 +270,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
              telemetry: TelemetryConfig | Telemetry | None = None, tlog: str | Path | None = None,
              gains: str | None = None, vehicle: str | None = None,
              kernel: str | None = None, rt_priority: int = 50, key_file: str | Path | None = None,
-             signed: bool = True, impairment: Impairment | None = None) -> tuple[dict, FlightResult | None]:
+             signed: bool = True, impairment: Impairment | None = None, gcs: str | None = None,
+             gcs_baud: int = 57600, params_path: str | None = None) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
     whether it armed, flew the scenario, landed and disarmed with no failsafe.
 
@@ -254,7 +279,9 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
     plant's truth record after landing); ``tlog``: the companion's link traffic, both
     directions, with a ``.meta.json`` beside it that ``ftfosmc replay`` reads. The link is signed
     (MAVLink 2) with ``key_file``'s key, or with a fresh one for this flight, unless ``signed`` is
-    False. ``impairment``: faults put on what each side receives (the plant's with the next seed)."""
+    False. ``impairment``: faults put on what each side receives (the plant's with the next seed).
+    ``gcs``: a ground station's link (:func:`attach_ground_station`, signed as the board link is);
+    ``params_path``: where it saves the parameters."""
     if rate is not None:
         scenario.plant.rate_hz = rate
     if noise is not None:
@@ -295,11 +322,16 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
             tel = Telemetry(telemetry) if telemetry and telemetry.enabled else None
         if tel:
             attach(companion, tel)
+        ground = attach_ground_station(companion, gcs, key=signer.key if signer else None, baud=gcs_baud,
+                                       params_path=params_path)  # fmt: skip
         if companion_hook:
             companion_hook(companion)
         start = time.perf_counter()
-        with Progress(companion_status("sitl", companion, connect, scenario.duration_s)):
-            comp_report = companion.run()
+        try:
+            with Progress(companion_status("sitl", companion, connect, scenario.duration_s)):
+                comp_report = companion.run()
+        finally:
+            ground.close()
         wall = time.perf_counter() - start
         link.close()
         try:

@@ -353,7 +353,8 @@ def test_killed_companion_the_plant_lands_and_reports(tmp_path):
     proc, connect, report = _start_plant(tmp_path, duration=300.0)
     rrd = tmp_path / "fly.rrd"
     fly = subprocess.Popen([sys.executable, "-m", "hil.cli", "fly", "--connect", connect, "--scenario", "hover",
-                            "--duration", "300", "--rate", "250", "--lockstep", "--json", str(tmp_path / "fly.json"),
+                            "--duration", "300", "--rate", "250", "--lockstep", "--tlog-clock", "wall",
+                            "--json", str(tmp_path / "fly.json"),
                             "--rrd", str(rrd)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
     try:
         tlog, deadline = tmp_path / "fly.tlog", time.perf_counter() + 90.0

@@ -100,7 +100,7 @@ def test_tlog_holds_every_message_in_order_with_timestamps(sitl_flight):
     d, m, _ = sitl_flight
     assert m["flight_ok"]
     log = mavutil.mavlink_connection(str(d / "f.tlog"), dialect="common")
-    ours, theirs, stamps, seqs = {}, {}, [], []
+    ours, theirs, view, stamps, seqs, view_seqs = {}, {}, {}, [], [], []
     while (msg := log.recv_match()) is not None:
         kind = msg.get_type()
         assert kind != "BAD_DATA"
@@ -108,19 +108,25 @@ def test_tlog_holds_every_message_in_order_with_timestamps(sitl_flight):
         if msg.get_srcComponent() == 191:
             ours[kind] = ours.get(kind, 0) + 1
             seqs.append(msg.get_seq())
+        elif msg.get_srcComponent() == 192:  # the copy of the vehicle's ground-station streams
+            view[kind] = view.get(kind, 0) + 1
+            view_seqs.append(msg.get_seq())
         else:
             theirs[kind] = theirs.get(kind, 0) + 1
     link = m["link"]["companion"]
     assert ours == link["sent"]
     assert theirs == link["received"]
-    assert np.all(np.diff(stamps) >= 0) and stamps[0] > 1.7e9  # µs wall clock, in order
+    assert view == m["companion"]["ground_station"]["sent"] and view["GPS_RAW_INT"] > 0
+    # µs, in order: the wall clock's until the first IMU sample, then the lockstep flight's own clock
+    assert np.all(np.diff(stamps) >= 0) and stamps[0] > 1.7e9
     assert np.all(np.diff(seqs) % 256 == 1)  # every message the companion sent, none missing, in order
+    assert np.all(np.diff(view_seqs) % 256 == 1)
     # and MAVProxy's dump tool reads it
     exe = shutil.which("mavlogdump.py")
     if exe:
         out = subprocess.run([sys.executable, exe, "--types", "HEARTBEAT", str(d / "f.tlog")], capture_output=True,
                              text=True, timeout=120).stdout  # fmt: skip
-        assert out.count("HEARTBEAT") == ours["HEARTBEAT"] + theirs["HEARTBEAT"]
+        assert out.count("HEARTBEAT") == ours["HEARTBEAT"] + theirs["HEARTBEAT"] + view["HEARTBEAT"]
 
 
 def test_the_recording_is_decimated_to_the_dashboards_rate_keeping_the_worst_cycle():

@@ -1,0 +1,742 @@
+"""The ground-station link: the companion as a vehicle that QGroundControl, MAVProxy and MAVSDK
+see, tune and command (``ftfosmc fly … --gcs URL``, ``ftfosmc sitl --gcs URL``).
+
+A second MAVLink link, apart from the board's: any pymavlink connection string
+(``udpout:127.0.0.1:14550`` as QGroundControl and MAVProxy listen, a serial radio
+``/dev/ttyUSB0,57600``), signed when the board link is. On it the companion is the vehicle's
+autopilot (system 1, component 1, ``MAV_TYPE_QUADROTOR``, ``MAV_AUTOPILOT_GENERIC``).
+
+It runs as one of the companion's tasks: after each cycle's setpoint is out, never on the
+latency path, with bounded work per cycle (at most :data:`MAX_IN_PER_CYCLE` messages taken from
+the ground station, :data:`MAX_OUT_PER_CYCLE` stream frames sent). The streams are timed on the
+flight's clock (the IMU's: lockstep flights give the same log every time). Without a link it
+still writes its streams into the companion's tlog, so that a log reviewer's tools
+(``mavsummarize``, ``mavtogpx``, ``mavflighttime``) find the vehicle's GPS, track and state there.
+
+**Modes** (HEARTBEAT ``custom_mode``, ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED``; :data:`CUSTOM_MODES`):
+0 idle (on the ground), 4 take-off, 3 mission, 5 hold, 6 return, 9 land, 30 failsafe (a landing or
+an upset recovery a failsafe started). Set with ``MAV_CMD_DO_SET_MODE`` or ``SET_MODE``.
+
+**Commands**, each answered with ``COMMAND_ACK``: ``NAV_LAND`` (21), ``NAV_LOITER_UNLIM`` (17,
+hold), ``MISSION_START`` (300, from a hold), ``NAV_RETURN_TO_LAUNCH`` (20), ``DO_SET_MODE`` (176),
+``COMPONENT_ARM_DISARM`` (400: a disarm in the air is refused unless forced, param2 = 21196 —
+then the motors are cut), ``NAV_TAKEOFF`` (22: the companion takes off on its own when its
+estimate is ready; answered DENIED with why), ``REQUEST_MESSAGE`` (512), ``SET_MESSAGE_INTERVAL``
+(511), ``REQUEST_AUTOPILOT_CAPABILITIES`` (520 → AUTOPILOT_VERSION), ``PREFLIGHT_STORAGE`` (245:
+param1 = 1 saves the parameters to the vehicle's parameter file), anything else UNSUPPORTED.
+
+**Parameters**: the whole protocol (``PARAM_REQUEST_LIST`` paced at :data:`PARAM_LIST_HZ`,
+``PARAM_REQUEST_READ`` by name or index, ``PARAM_SET`` → ``PARAM_VALUE`` with index and count) over
+:class:`firmware_link.params.ParamTable`; a refused set echoes the old value and says why in a
+STATUSTEXT. A set is applied here, between two cycles, whole.
+
+**STATUSTEXT** for every phase change, failsafe and new class of rejected message, at most
+:data:`STATUSTEXT_PER_S` a second (the rest counted, and said in the next one that goes).
+
+A ground station that floods the link is rate-limited (:data:`IN_RATE_HZ`, a token bucket on
+the wall clock): what is over is dropped and counted (``report()["rate_limited"]``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections import Counter, deque
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from firmware_link.params import ParamError, ParamTable
+
+M = mavlink2
+GCS_COMPONENT = M.MAV_COMP_ID_AUTOPILOT1
+#: The component of the tlog's copy of what the ground station is sent: neither the board's (1) nor
+#: the companion's board-link identity (191), so that a replay or a count of either stays exact.
+LOG_COMPONENT = M.MAV_COMP_ID_ONBOARD_COMPUTER2
+#: The custom modes. Numbered as ArduCopter numbers its nearest mode, so that the tools that name a
+#: quadrotor's custom modes by ArduCopter's table (pymavlink's ``mode_string_v10``: MAVProxy,
+#: ``mavflightmodes``) name these sensibly and MAVProxy's ``mode LOITER`` commands a hold; the
+#: failsafe has no ArduCopter counterpart (shown as ``Mode(30)``).
+CUSTOM_MODES = {"idle": 0, "takeoff": 4, "mission": 3, "hold": 5, "return": 6, "land": 9, "failsafe": 30}
+MODE_NAMES = {v: k for k, v in CUSTOM_MODES.items()}
+PHASE_MODES = {"wait_estimate": "idle", "arming": "idle", "spool_up": "takeoff", "takeoff": "takeoff",
+               "mission": "mission", "hold": "hold", "return": "return", "landing": "land", "landed": "idle",
+               "disarmed": "idle", "recover": "failsafe"}  # fmt: skip
+#: Hz of the flight's clock. Sized for a 57 600 baud radio with margin (the README's budget table).
+DEFAULT_RATES_HZ = {"HEARTBEAT": 1.0, "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0, "ATTITUDE": 10.0,
+                    "LOCAL_POSITION_NED": 5.0, "GLOBAL_POSITION_INT": 5.0, "GPS_RAW_INT": 10.0, "VFR_HUD": 2.0,
+                    "ESTIMATOR_STATUS": 1.0, "DEBUG_VECT": 4.0, "NAMED_VALUE_FLOAT": 3.0}  # fmt: skip
+#: Messages a ground station may ask for (REQUEST_MESSAGE, SET_MESSAGE_INTERVAL).
+STREAMABLE = set(DEFAULT_RATES_HZ) | {"AUTOPILOT_VERSION", "HOME_POSITION"}
+MAX_RATE_HZ = 50.0
+PARAM_LIST_HZ = 40.0
+STATUSTEXT_PER_S = 5
+IN_RATE_HZ = 100.0  # messages a second from the ground station, a burst of IN_BURST
+IN_BURST = 50
+INBOX_MAX = 64  # messages admitted and waiting for a cycle
+OUT_QUEUE_MAX = 4096  # bytes waiting for a stream link's line: 0.7 s of 57 600 baud
+MAX_IN_PER_CYCLE = 2
+MAX_OUT_PER_CYCLE = 2  # frames of the streams a cycle (a burst of them would sit in one cycle's idle time)
+FORCE_MAGIC = 21196.0
+SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL | M.MAV_SYS_STATUS_SENSOR_3D_MAG
+           | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | M.MAV_SYS_STATUS_SENSOR_GPS
+           | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+           | M.MAV_SYS_STATUS_AHRS)  # fmt: skip
+COUNTERS = ("LNK_LOST", "LNK_BAD", "LNK_REJECT")
+LANDED_STATES = {"landing": M.MAV_LANDED_STATE_LANDING, "mission": M.MAV_LANDED_STATE_IN_AIR,
+                 "hold": M.MAV_LANDED_STATE_IN_AIR, "return": M.MAV_LANDED_STATE_IN_AIR,
+                 "recover": M.MAV_LANDED_STATE_IN_AIR}  # fmt: skip  # NAMED_VALUE_FLOAT: the board link's loss counters
+
+
+def mode_of(director) -> str:
+    mode = PHASE_MODES.get(director.phase, "idle")
+    if mode == "land" and director.failure is not None:
+        return "failsafe"
+    return mode
+
+
+def _id(name: str) -> int:
+    return getattr(M, f"MAVLINK_MSG_ID_{name}")
+
+
+class GroundStation:
+    """The ground-station side of one flight: ``link`` (a :class:`firmware_link.link.Link`, None:
+    the streams into ``tlog`` only), the parameter table, where ``PREFLIGHT_STORAGE`` saves it
+    (``params_path``, a controller file). Attach with :meth:`attach`; :meth:`report` after."""
+
+    def __init__(self, link=None, *, tlog=None, params_path: str | None = None, rates_hz: dict | None = None,
+                 version: str = "0") -> None:  # fmt: skip
+        """``tlog``: a :class:`firmware_link.link.Tlog` that gets a copy of everything sent (the
+        companion's, so that a log holds the vehicle's view; None: no copy)."""
+        from firmware_link.codec import Codec
+
+        self.link = link
+        self.tlog = tlog
+        self.mav = link.codec.mav if link is not None else Codec(1, GCS_COMPONENT).mav
+        self._log_mav = Codec(1, LOG_COMPONENT).mav  # the tlog's copy (LOG_COMPONENT)
+        self.params_path = params_path
+        self.version = version
+        self.rates_hz = dict(DEFAULT_RATES_HZ if rates_hz is None else rates_hz)
+        self._next: dict[str, float] = {}
+        self.companion = None
+        self.table: ParamTable | None = None
+        self._list_queue: list[int] = []
+        self._next_param_t = -math.inf
+        self._phase_seen = 0
+        self._failsafe_seen = 0
+        self._rejected_seen: Counter = Counter()
+        self._text_window: list[float] = []
+        self.texts_suppressed = 0
+        self._text_id = 0
+        self._texts_since = 0
+        self._gps_seen = 0
+        self._landed_sent: int | None = None
+        self._mode_sent: str | None = None
+        self._tokens = float(IN_BURST)
+        self._tokens_wall = time.monotonic()
+        self._inbox: deque = deque()
+        self._outq = bytearray()  # a stream link's frames waiting for the line (OUT_QUEUE_MAX at most)
+        self.dropped_out = 0  # frames the link could not take (its buffer full, no peer yet), counted
+        if link is not None:
+            self._open_writer()
+        self._turn: dict[str, int] = {}  # the set of frames a message name takes in turn
+        self.rate_limited = 0
+        self.received: Counter = Counter()
+        self.ignored: Counter = Counter()
+        self.commands: list[dict] = []  # (t, command, result, why)
+        self.param_sets: list[dict] = []  # every PARAM_SET: t (the cycle after which), name, old, new, result
+        self.texts: list[tuple[float, int, str]] = []
+        self.gcs_system: int | None = None
+        self.sent: Counter = Counter()
+        self.service_s: deque = deque(maxlen=100_000)  # s, each cycle's ground-station work (the latest)
+        self.faults = 0  # exceptions caught in the task (first_fault: the first one's text)
+        self.first_fault: str | None = None
+        self._t = 0.0
+
+    # -- wiring ------------------------------------------------------------------------------
+    def attach(self, companion) -> GroundStation:
+        """One of ``companion``'s tasks — unless it has neither a link nor a tlog to write to."""
+        self.companion = companion
+        est_cfg = getattr(companion.est, "cfg", None)
+        self.table = ParamTable(companion.controller_config, companion.cfg, est_cfg)
+        if self.link is not None or self.tlog is not None:
+            companion.tasks.append(self)
+            companion.ground_station = self
+        return self
+
+    def close(self) -> None:
+        if self.link is not None:
+            self._flush()
+            self.link.close()
+
+    # -- the writer: never blocks --------------------------------------------------------------
+    def _open_writer(self) -> None:
+        """A serial or TCP link's descriptor non-blocking (a radio whose buffer is full, or whose
+        flow control holds it, must not stall the control loop); a UDP one is already."""
+        import fcntl
+        import os
+
+        link = self.link
+        self._datagram = link.url.startswith("udp")
+        self._fd = None if self._datagram else link.conn.fd
+        if self._fd is not None:
+            fcntl.fcntl(self._fd, fcntl.F_SETFL, fcntl.fcntl(self._fd, fcntl.F_GETFL) | os.O_NONBLOCK)
+
+    def _write(self, frame: bytes) -> None:
+        """A frame out without blocking: a UDP datagram now, or dropped (counted) if the socket's
+        buffer is full or no ground station has been heard from yet (``udpin``); on a stream (a
+        serial radio, TCP) queued behind what is waiting, up to OUT_QUEUE_MAX bytes (a whole frame
+        or none: dropped, counted), written as far as the line takes it each cycle."""
+        if self._datagram:
+            conn = self.link.conn
+            if conn.udp_server:  # udpin / udp: to the ground station it has heard from
+                addr = self.link.peer_addr or getattr(conn, "last_address", None)
+            else:
+                addr = conn.destination_addr
+            if addr is None:
+                self.dropped_out += 1
+                return
+            try:
+                conn.port.sendto(frame, addr)
+                self.link.stats.bytes_sent += len(frame)
+            except OSError:
+                self.dropped_out += 1
+            return
+        if len(self._outq) + len(frame) > OUT_QUEUE_MAX:
+            self.dropped_out += 1
+            return
+        self._outq += frame
+        self._flush()
+
+    def _flush(self) -> None:
+        import os
+
+        if self._datagram or not self._outq:
+            return
+        try:
+            n = os.write(self._fd, self._outq)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            self.dropped_out += 1  # the device went away: what waited is lost, counted as one
+            self._outq.clear()
+            return
+        self.link.stats.bytes_sent += n
+        del self._outq[:n]
+
+    def _send(self, msg) -> None:
+        if self.link is not None:
+            self._write(self.link.pack(msg))
+        if self.tlog is not None:
+            log = self._log_mav
+            self.tlog.write(msg.pack(log))
+            log.seq = (log.seq + 1) % 256
+        self.sent[msg.get_type()] += 1
+
+    # -- the task --------------------------------------------------------------------------
+    def __call__(self, t: float, comp, state) -> None:
+        """After a cycle. A fault here (a message it cannot build, a link that went away) is counted
+        and reported, never the flight's: the ground station is not in the control loop."""
+        self._t = t
+        start = time.perf_counter()
+        try:
+            if self.link is not None:
+                self._flush()
+                self._receive(t, comp, state)
+            self._announce(t, comp)
+            self._stream(t, comp, state)
+            self._param_list(t)
+        except Exception as exc:  # noqa: BLE001 - the flight goes on; the fault is in the report
+            self.faults += 1
+            if self.first_fault is None:
+                self.first_fault = f"{type(exc).__name__}: {exc}"
+        self.service_s.append(time.perf_counter() - start)
+
+    def _receive(self, t: float, comp, state) -> None:
+        """What came is admitted while the token bucket has tokens and the inbox room (the rest is
+        dropped, counted in ``rate_limited``); at most MAX_IN_PER_CYCLE of the inbox handled."""
+        msgs = self.link.receive(0.0)
+        if msgs:
+            now = time.monotonic()
+            self._tokens = min(float(IN_BURST), self._tokens + (now - self._tokens_wall) * IN_RATE_HZ)
+            self._tokens_wall = now
+            for msg in msgs:
+                if self._tokens < 1.0 or len(self._inbox) >= INBOX_MAX:
+                    self.rate_limited += 1
+                    continue
+                self._tokens -= 1.0
+                self._inbox.append(msg)
+        for _ in range(min(MAX_IN_PER_CYCLE, len(self._inbox))):
+            self._handle(t, comp, state, self._inbox.popleft())
+
+    def _handle(self, t: float, comp, state, msg) -> None:
+        kind = msg.get_type()
+        self.received[kind] += 1
+        if kind == "HEARTBEAT":
+            self.gcs_system = msg.get_srcSystem()
+        elif kind == "PARAM_REQUEST_LIST":
+            self._list_queue = list(range(len(self.table)))
+        elif kind == "PARAM_REQUEST_READ":
+            self._param_read(msg)
+        elif kind == "PARAM_SET":
+            self._param_set(t, comp, state, msg)
+        elif kind == "COMMAND_LONG":
+            self._command(t, comp, state, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4,
+                                                         msg.param5, msg.param6, msg.param7], msg)  # fmt: skip
+        elif kind == "COMMAND_INT":
+            self._command(t, comp, state, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4,
+                                                         msg.x, msg.y, msg.z], msg)  # fmt: skip
+        elif kind == "SET_MODE":
+            self._set_mode(t, comp, state, msg.custom_mode)
+        elif kind == "MISSION_REQUEST_LIST":
+            self._send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
+                                                     getattr(msg, "mission_type", 0)))  # fmt: skip
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                self._send(self.mav.timesync_encode(int(t * 1e9), msg.ts1))
+        elif kind == "REQUEST_DATA_STREAM":
+            pass  # the legacy request: the streams are SET_MESSAGE_INTERVAL's (counted as received)
+        else:
+            self.ignored[kind] += 1
+
+    # -- parameters ------------------------------------------------------------------------
+    def _param_value(self, index: int) -> None:
+        p = self.table.params[index]
+        self._send(self.mav.param_value_encode(p.name.encode(), self.table.value(p), M.MAV_PARAM_TYPE_REAL32,
+                                               len(self.table), index))  # fmt: skip
+
+    def _param_list(self, t: float) -> None:
+        if self._list_queue and t >= self._next_param_t:
+            self._param_value(self._list_queue.pop(0))
+            self._next_param_t = t + 1.0 / PARAM_LIST_HZ
+
+    @staticmethod
+    def _name(raw) -> str:
+        if isinstance(raw, bytes):
+            raw = raw.decode("latin-1")
+        return raw.split("\x00", 1)[0]
+
+    def _param_read(self, msg) -> None:
+        name = self._name(msg.param_id)
+        if msg.param_index >= 0:
+            if msg.param_index < len(self.table):
+                self._param_value(msg.param_index)
+            else:
+                self.text(M.MAV_SEVERITY_WARNING, f"param index {msg.param_index}: no such parameter")
+            return
+        if name in self.table.by_name:
+            self._param_value(self.table.index(name))
+        else:
+            self.text(M.MAV_SEVERITY_WARNING, f"{name}: no such parameter")
+
+    def airborne(self, comp) -> bool:
+        return comp.phase in ("arming", "flying") and comp.director.phase not in ("landed", "disarmed")
+
+    def _param_set(self, t: float, comp, state, msg) -> None:
+        name = self._name(msg.param_id)
+        p = self.table.by_name.get(name)
+        old = self.table.value(p) if p is not None else None
+        entry = {"t_s": t, "name": name, "old": old, "new": float(msg.param_value), "result": "accepted"}
+        try:
+            controller, failsafe = self.table.with_value(name, float(msg.param_value), self.airborne(comp))
+            self._apply(comp, controller, failsafe, p)
+        except ParamError as exc:
+            entry.update(result="refused", why=str(exc))
+            self.text(M.MAV_SEVERITY_WARNING, f"refused: {exc}")
+        self.param_sets.append(entry)
+        if p is not None:
+            self._param_value(self.table.index(name))  # the value now (the old one if refused)
+
+    def _apply(self, comp, controller, failsafe, p) -> None:
+        """Into the flight, between two cycles: a law's gains retuned in place; before arming the
+        controller and phases rebuilt; failsafes into the companion's config."""
+        if failsafe is not self.table.failsafe:
+            comp.cfg = failsafe
+        elif p.when == "flight" and comp.phase in ("arming", "flying"):
+            try:
+                comp.controller.retune(controller.gains)
+            except ValueError as exc:
+                raise ParamError(f"{p.name}: {exc}") from None
+            comp.director.cfg = dataclasses.replace(comp.director.cfg, **{controller.law: controller.gains})
+        elif comp.phase in ("connecting", "ready") and getattr(comp, "reconfigure", None) is not None:
+            comp.controller, comp.director = comp.reconfigure(controller)
+        comp.controller_config = controller
+        self.table.controller, self.table.failsafe = controller, failsafe
+
+    def save(self) -> str | None:
+        """The parameters into the vehicle's parameter file (a complete controller file). None if
+        saved, else why not."""
+        from hil.gains import config_summary
+        from sim.config import dump_toml
+
+        if not self.params_path:
+            return "no parameter file (fly with --params FILE)"
+        try:
+            with open(self.params_path, "w") as f:
+                f.write(dump_toml(config_summary(self.table.controller),
+                                  "the vehicle's parameters, saved by PREFLIGHT_STORAGE (a controller file: --gains)"))
+        except OSError as exc:
+            return f"{self.params_path}: {exc.strerror}"
+        return None
+
+    # -- commands --------------------------------------------------------------------------
+    def _ack(self, t: float, command: int, result: int, msg, why: str = "") -> None:
+        self._send(self.mav.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))
+        self.commands.append({"t_s": t, "command": command, "result": result, **({"why": why} if why else {})})
+        if why:
+            self.text(M.MAV_SEVERITY_WARNING if result != M.MAV_RESULT_ACCEPTED else M.MAV_SEVERITY_INFO, why)
+
+    def _mode_command(self, t: float, comp, state, mode: str) -> str | None:
+        d = comp.director
+        if mode == "land":
+            return d.command_land(t, state, "ground station")
+        if mode == "hold":
+            return d.command_hold(t, state, "ground station")
+        if mode == "mission":
+            return d.command_resume(t, state, "ground station")
+        if mode == "return":
+            return d.command_return(t, state, "ground station")
+        if mode == mode_of(d):
+            return None
+        return f"mode {mode}: not a mode to command (the companion enters it itself)"
+
+    def _set_mode(self, t: float, comp, state, custom: int) -> str | None:
+        mode = MODE_NAMES.get(int(custom))
+        if mode is None:
+            return f"mode {custom}: no such mode"
+        return self._mode_command(t, comp, state, mode)
+
+    def _command(self, t: float, comp, state, command: int, p: list, msg) -> None:
+        A, D, U, T = (M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_UNSUPPORTED,
+                      M.MAV_RESULT_TEMPORARILY_REJECTED)  # fmt: skip
+        why = None
+        if command == M.MAV_CMD_NAV_LAND:
+            why = self._mode_command(t, comp, state, "land")
+        elif command == M.MAV_CMD_NAV_LOITER_UNLIM:
+            why = self._mode_command(t, comp, state, "hold")
+        elif command == M.MAV_CMD_MISSION_START:
+            why = self._mode_command(t, comp, state, "mission")
+        elif command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            why = self._mode_command(t, comp, state, "return")
+        elif command == M.MAV_CMD_DO_SET_MODE:
+            why = self._set_mode(t, comp, state, p[1])
+        elif command == M.MAV_CMD_COMPONENT_ARM_DISARM:
+            why = self._arm_disarm(t, comp, p)
+            if why == "":
+                return self._ack(t, command, A, msg, "kill: the motors are cut")
+        elif command == M.MAV_CMD_NAV_TAKEOFF:
+            return self._ack(t, command, D, msg, "take-off is the companion's: it takes off when its estimate is "
+                                                 "ready and flies its scenario")  # fmt: skip
+        elif command == M.MAV_CMD_REQUEST_MESSAGE:
+            name = self._message_name(p[0])
+            if name is None or name not in STREAMABLE:
+                return self._ack(t, command, U, msg)
+            self._send_named(name, t, comp, comp.est.state())
+        elif command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            name = self._message_name(p[0])
+            if name is None or name not in DEFAULT_RATES_HZ:
+                return self._ack(t, command, U, msg)
+            us = p[1]
+            if us < 0:
+                self.rates_hz[name] = 0.0
+            elif us == 0:
+                self.rates_hz[name] = DEFAULT_RATES_HZ[name]
+            else:
+                self.rates_hz[name] = min(1e6 / us, MAX_RATE_HZ)
+            self._next[name] = t
+        elif command == M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._send_named("AUTOPILOT_VERSION", t, comp, None)
+        elif command == M.MAV_CMD_PREFLIGHT_STORAGE:
+            if int(p[0]) != 1:
+                return self._ack(t, command, U, msg, "storage: only param1 = 1 (save) is supported")
+            why = self.save()
+            if why is None:
+                return self._ack(t, command, A, msg, f"parameters saved to {self.params_path}")
+            return self._ack(t, command, D, msg, f"not saved: {why}")
+        else:
+            return self._ack(t, command, U, msg)
+        if why is None:
+            self._ack(t, command, A, msg)
+        else:
+            self._ack(t, command, T if why.startswith("not now") else D, msg, f"refused: {why}")
+
+    def _arm_disarm(self, t: float, comp, p: list) -> str | None:
+        """None: accepted; "": a forced kill, accepted; else why not."""
+        d = comp.director
+        if p[0] >= 0.5:
+            return None if comp.phase in ("arming", "flying") else \
+                "arming is the companion's: it arms when its estimate is ready"  # fmt: skip
+        if not self.airborne(comp):
+            if comp.phase in ("connecting", "ready") and d.phase in ("wait_estimate", "arming"):
+                d.command_land(t, None, "disarmed by the ground station before arming")  # never arm
+            return None
+        if p[1] == FORCE_MAGIC:
+            d.command_kill(t, "ground station")
+            return ""
+        return "disarm in the air: land first (or force it, param2 = 21196, to cut the motors)"
+
+    @staticmethod
+    def _message_name(msg_id: float) -> str | None:
+        try:
+            return M.mavlink_map[int(msg_id)].msgname
+        except (KeyError, ValueError, OverflowError):
+            return None
+
+    # -- what it says ----------------------------------------------------------------------
+    def text(self, severity: int, text: str) -> None:
+        """A STATUSTEXT (at most STATUSTEXT_PER_S a second; the rest counted and said in the next)."""
+        t = self._t
+        self._text_window = [x for x in self._text_window if t - x < 1.0]
+        if len(self._text_window) >= STATUSTEXT_PER_S:
+            self.texts_suppressed += 1
+            self._texts_since += 1
+            return
+        if self._texts_since:
+            text = f"{text} (+{self._texts_since} not sent)"
+            self._texts_since = 0
+        self._text_window.append(t)
+        self.texts.append((t, severity, text))
+        raw = text.encode("utf-8", "replace")
+        if len(raw) <= 50:
+            self._send(self.mav.statustext_encode(severity, raw, 0, 0))
+            return
+        self._text_id = self._text_id % 65535 + 1  # a long text in chunks of 50 (MAVLink 2's id, chunk_seq)
+        chunks = [raw[i : i + 50] for i in range(0, len(raw), 50)]
+        if len(chunks[-1]) == 50:
+            chunks.append(b"")  # the last chunk is the one shorter than 50
+        for seq, chunk in enumerate(chunks):
+            self._send(self.mav.statustext_encode(severity, chunk, self._text_id, seq))
+
+    def _announce(self, t: float, comp) -> None:
+        d = comp.director
+        while self._phase_seen < len(d.transitions):
+            _, phase, why = d.transitions[self._phase_seen]
+            self._phase_seen += 1
+            if self._phase_seen > 1:
+                self.text(M.MAV_SEVERITY_INFO, f"{phase}: {why}")
+        while self._failsafe_seen < len(comp.failsafes):
+            f = comp.failsafes[self._failsafe_seen]
+            self._failsafe_seen += 1
+            sev = M.MAV_SEVERITY_NOTICE if f["reason"] in comp.NOTICES else M.MAV_SEVERITY_CRITICAL
+            self.text(sev, f"failsafe {f['reason']}" + (f": {f['detail']}" if f.get("detail") else ""))
+        rejected = comp.link.stats.rejected
+        if len(rejected) != len(self._rejected_seen):
+            for what, n in rejected.items():
+                if what not in self._rejected_seen:
+                    self.text(M.MAV_SEVERITY_NOTICE, f"rejected {what} (x{n})")
+                self._rejected_seen[what] = n
+
+    # -- streams ---------------------------------------------------------------------------
+    def _stream(self, t: float, comp, state) -> None:
+        sent = 0
+        # A change of mode or of the landed state goes at once (a take-off's or a return's can be
+        # shorter than the stream's period).
+        if self.rates_hz.get("HEARTBEAT", 0.0) > 0.0 and mode_of(comp.director) != self._mode_sent:
+            self._msg_heartbeat(t, comp, state)
+            sent += 1
+        if self.rates_hz.get("EXTENDED_SYS_STATE", 0.0) > 0.0 and self.landed_state(comp) != self._landed_sent:
+            self._msg_extended_sys_state(t, comp, state)
+            sent += 1
+        for name, hz in self.rates_hz.items():
+            if sent >= MAX_OUT_PER_CYCLE:
+                break
+            if hz <= 0.0:
+                continue
+            due = self._next.get(name, 0.0)
+            if t < due:
+                continue
+            if name == "GPS_RAW_INT" and comp.gps_fixes == self._gps_seen:
+                continue  # as received: a new fix, at most at the rate
+            self._next[name] = max(due + 1.0 / hz, t) if t - due < 1.0 / hz else t + 1.0 / hz
+            self._send_named(name, t, comp, state)
+            sent += 1
+
+    def _send_named(self, name: str, t: float, comp, state) -> None:
+        getattr(self, f"_msg_{name.lower()}")(t, comp, state)
+
+    def _geo(self, comp, state):
+        """(lat deg, lon deg, alt MSL m, the home's alt m) of the estimate, or None before a home."""
+        home = getattr(comp.est, "_home", None)
+        if home is None:
+            return None
+        lat0, lon0, alt0, r_m, r_e = home
+        x, y, z = state.position_m  # north, west, up
+        return lat0 + math.degrees(x / r_m), lon0 - math.degrees(y / r_e), alt0 + z, alt0
+
+    def _msg_heartbeat(self, t: float, comp, state) -> None:
+        d = comp.director
+        armed = comp.phase in ("arming", "flying") and d.phase not in ("landed", "disarmed")
+        mode = self._mode_sent = mode_of(d)
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        if mode in ("mission", "return", "takeoff", "land"):
+            base |= M.MAV_MODE_FLAG_AUTO_ENABLED
+        if mode != "idle":
+            base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED | M.MAV_MODE_FLAG_GUIDED_ENABLED
+        if mode == "failsafe" or d.failure is not None and armed:
+            status = M.MAV_STATE_CRITICAL
+        elif armed:
+            status = M.MAV_STATE_ACTIVE
+        elif comp.phase == "done":
+            status = M.MAV_STATE_POWEROFF
+        else:
+            status = M.MAV_STATE_STANDBY
+        self._send(self.mav.heartbeat_encode(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, base,
+                                             CUSTOM_MODES[mode], status))  # fmt: skip
+
+    def _msg_sys_status(self, t: float, comp, state) -> None:
+        h = comp.est.health
+        healthy = SENSORS
+        if not h.gps_fresh:
+            healthy &= ~M.MAV_SYS_STATUS_SENSOR_GPS
+        if not h.baro_fresh:
+            healthy &= ~M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+        if not h.imu_fresh:
+            healthy &= ~(M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL)
+        if h.diverged or not h.attitude_initialised:
+            healthy &= ~M.MAV_SYS_STATUS_AHRS
+        load = min(int(1000 * comp.last_busy_s * comp.rate_hz), 1000)
+        st = comp.link.stats
+        lost, got = st.lost, sum(st.received.values())
+        drop = int(10000 * lost / (lost + got)) if lost + got else 0
+        self._send(self.mav.sys_status_encode(SENSORS, SENSORS, healthy, load, 65535, -1, -1, drop, st.malformed,
+                                              0, 0, 0, 0))  # fmt: skip
+
+    @staticmethod
+    def landed_state(comp) -> int:
+        d = comp.director
+        if d.phase == "takeoff":
+            return M.MAV_LANDED_STATE_IN_AIR if d.liftoff_s is not None else M.MAV_LANDED_STATE_TAKEOFF
+        return LANDED_STATES.get(d.phase, M.MAV_LANDED_STATE_ON_GROUND)
+
+    def _msg_extended_sys_state(self, t: float, comp, state) -> None:
+        self._landed_sent = self.landed_state(comp)
+        self._send(self.mav.extended_sys_state_encode(M.MAV_VTOL_STATE_UNDEFINED, self._landed_sent))
+
+    @staticmethod
+    def _boot_ms(t: float) -> int:
+        return int(max(t, 0.0) * 1000) & 0xFFFFFFFF
+
+    def _msg_attitude(self, t: float, comp, state) -> None:
+        r, p, y = state.euler_rad  # FLU/NWU → FRD/NED: pitch and yaw change sign
+        wx, wy, wz = state.body_rate_rad_s
+        self._send(self.mav.attitude_encode(self._boot_ms(t), r, -p, _wrap(-y), wx, -wy, -wz))
+
+    def _msg_local_position_ned(self, t: float, comp, state) -> None:
+        x, y, z = state.position_m
+        vx, vy, vz = state.velocity_m_s
+        self._send(self.mav.local_position_ned_encode(self._boot_ms(t), x, -y, -z, vx, -vy, -vz))
+
+    def _msg_global_position_int(self, t: float, comp, state) -> None:
+        g = self._geo(comp, state)
+        if g is None:
+            return
+        lat, lon, alt, alt0 = g
+        vx, vy, vz = state.velocity_m_s
+        hdg = int(round(math.degrees(_wrap(-state.euler_rad[2])) % 360.0 * 100)) % 36000
+        self._send(self.mav.global_position_int_encode(self._boot_ms(t), int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                                       int(round(alt * 1000)), int(round((alt - alt0) * 1000)),
+                                                       _cm(vx), _cm(-vy), _cm(-vz), hdg))  # fmt: skip
+
+    def _msg_home_position(self, t: float, comp, state) -> None:
+        home = getattr(comp.est, "_home", None)
+        if home is None:
+            return
+        lat0, lon0, alt0 = home[:3]
+        self._send(self.mav.home_position_encode(int(round(lat0 * 1e7)), int(round(lon0 * 1e7)),
+                                                 int(round(alt0 * 1000)), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
+                                                 0.0, 0.0, 0.0))  # fmt: skip
+
+    def _msg_gps_raw_int(self, t: float, comp, state) -> None:
+        g = comp.last_gps_msg
+        if g is None:
+            return
+        self._gps_seen = comp.gps_fixes
+        vn, ve = g.vn / 100.0, g.ve / 100.0
+        vel = int(round(math.hypot(vn, ve) * 100))
+        self._send(self.mav.gps_raw_int_encode(g.time_usec, g.fix_type, g.lat, g.lon, g.alt, g.eph, g.epv,
+                                               min(vel, 65534), g.cog, g.satellites_visible))  # fmt: skip
+
+    def _msg_vfr_hud(self, t: float, comp, state) -> None:
+        g = self._geo(comp, state)
+        vx, vy, vz = state.velocity_m_s
+        speed = math.hypot(vx, vy)
+        heading = int(round(math.degrees(_wrap(-state.euler_rad[2])))) % 360
+        out = comp.last_output
+        thrust = out.thrust_n / (4.0 * comp.model.thrust_max_n) if out is not None else 0.0
+        self._send(self.mav.vfr_hud_encode(speed, speed, heading, int(round(100 * min(max(thrust, 0.0), 1.0))),
+                                           g[2] if g else state.position_m[2], vz))  # fmt: skip
+
+    def _msg_estimator_status(self, t: float, comp, state) -> None:
+        h = comp.est.health
+        flags = 0
+        if h.attitude_initialised and not h.diverged:
+            flags |= M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_VERT | M.ESTIMATOR_POS_VERT_ABS
+        if comp.est.ready():
+            flags |= (M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS
+                      | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS)  # fmt: skip
+        if not h.gps_fresh:
+            flags |= M.ESTIMATOR_GPS_GLITCH
+        sig = comp.est.position_sigma_m() if hasattr(comp.est, "position_sigma_m") else (math.nan,) * 3
+        self._send(self.mav.estimator_status_encode(int(max(t, 0.0) * 1e6), flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                    math.hypot(sig[0], sig[1]), sig[2]))  # fmt: skip
+
+    def _msg_debug_vect(self, t: float, comp, state) -> None:
+        """The sliding variables, position loop's and attitude loop's in turn (one frame a call)."""
+        if comp.last_output is None:
+            return
+        s = comp.last_output.sliding
+        k = self._turn["DEBUG_VECT"] = (self._turn.get("DEBUG_VECT", -1) + 1) % 2
+        name, values = (b"SIGMA_POS", s[:3]) if k == 0 else (b"SIGMA_ATT", s[3:6])
+        self._send(self.mav.debug_vect_encode(name, int(max(t, 0.0) * 1e6), *(float(v) for v in values)))
+
+    def _msg_named_value_float(self, t: float, comp, state) -> None:
+        """The board link's loss counters, one a call in turn."""
+        st = comp.link.stats
+        k = self._turn["NAMED_VALUE_FLOAT"] = (self._turn.get("NAMED_VALUE_FLOAT", -1) + 1) % len(COUNTERS)
+        value = (st.lost, st.malformed, sum(st.rejected.values()))[k]
+        self._send(self.mav.named_value_float_encode(self._boot_ms(t), COUNTERS[k].encode(), float(value)))
+
+    def _msg_autopilot_version(self, t: float, comp, state) -> None:
+        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)  # fmt: skip
+        major, minor, patch = (list(map(int, self.version.split(".")[:3])) + [0, 0, 0])[:3] \
+            if all(p.isdigit() for p in self.version.split(".")[:3]) else (0, 0, 0)  # fmt: skip
+        sw = (major << 24) | (minor << 16) | (patch << 8) | 0xFF  # FIRMWARE_VERSION_TYPE_OFFICIAL
+        self._send(self.mav.autopilot_version_encode(caps, sw, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, 1))
+
+    # -- after the flight ------------------------------------------------------------------
+    def report(self) -> dict:
+        return {
+            "url": None if self.link is None else self.link.url,
+            "ground_station_system": self.gcs_system,
+            "received": dict(sorted(self.received.items())),
+            "ignored": dict(sorted(self.ignored.items())),
+            "rate_limited": self.rate_limited,
+            "sent": dict(sorted(self.sent.items())),
+            "dropped_out": self.dropped_out,
+            "link": None if self.link is None else self.link.stats.with_signing(self.link.signer),
+            "commands": self.commands,
+            "param_sets": self.param_sets,
+            "statustexts": len(self.texts),
+            "statustexts_suppressed": self.texts_suppressed,
+            "rates_hz": self.rates_hz,
+            "faults": self.faults,
+            "first_fault": self.first_fault,
+            "service_us": _percentiles(self.service_s),
+        }
+
+
+def _percentiles(xs) -> dict:
+    if not xs:
+        return {"p50": None, "p99": None, "max": None}
+    a = sorted(xs)
+    return {"p50": 1e6 * a[len(a) // 2], "p99": 1e6 * a[min(int(0.99 * len(a)), len(a) - 1)], "max": 1e6 * a[-1]}
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def _cm(v: float) -> int:
+    return max(min(int(round(v * 100)), 32767), -32768)
