@@ -6,6 +6,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from controller import kernels
 from controller.cascade import CascadeController, StateEstimate
 from controller.eskf import EskfEstimator
 from controller.estimator import EstimatorConfig, MahonyEstimator
@@ -30,7 +31,8 @@ def fly_open_loop(profile, reference, seconds, estimator_cls=EskfEstimator, conf
 
     ``sample_map(sample)``: what the estimator gets instead of each sample (None: nothing)."""
     vehicle = load_vehicle("paper")
-    controller = CascadeController(vehicle_model_from_sim(vehicle))
+    # The compiled cascade (held to the Python one by test_kernels): it only flies the true state here.
+    controller = CascadeController(vehicle_model_from_sim(vehicle), kernel="numba" if kernels.available() else "python")
     plant = Plant(vehicle, model="rigid-body")
     suite = SensorSuite(profile, vehicle.gravity_m_s2, HOME, seed=1)
     est = estimator_cls(_config(profile, **(config_kw or {})))
