@@ -27,7 +27,9 @@ implementation runs in the in-process runner and in the companion's real-time lo
   peak ``land_speed_m_s``), or where the vehicle is after a failsafe.
 * ``hold`` — on a ground station's command (:meth:`FlightDirector.command_hold`), from the
   mission or take-off's climb: hold where the vehicle was, through the governor; the mission's
-  clock stops and runs on from where it stopped at :meth:`FlightDirector.command_resume`.
+  clock stops and runs on from where it stopped at :meth:`FlightDirector.command_resume`. After a
+  ground station's take-off (``takeoff_altitude_m``) the climb ends in a hold at that altitude,
+  and the mission starts at the command.
 * ``return`` — on command (:meth:`FlightDirector.command_return`): a minimum-jerk move at the
   altitude it has to above where it armed, then the landing there.
 * ``recover`` — from take-off's climb, the mission or landing (or straight after arming in
@@ -148,6 +150,9 @@ class FlightDirector:
         self._hold_since: float | None = None  # when the mission's clock stopped
         self._home: tuple[float, float, float] | None = None  # where it armed
         self._return: MinJerkMove | None = None
+        # A ground station's take-off (m above where it armed): climb there and hold, the mission
+        # only on its command (command_resume). None: the mission from lift-off.
+        self.takeoff_altitude_m: float | None = None
 
     # -- transitions --------------------------------------------------------------------
     def _go(self, t: float, phase: str, reason: str) -> None:
@@ -308,6 +313,10 @@ class FlightDirector:
                     cross = self._t_weight
                     self.liftoff_s = cross if cross is not None and t - cross < LIFTOFF_BACKDATE_S else t
                     start = self.mission.sample(0.0)
+                    if self.takeoff_altitude_m is not None:  # a ground station's take-off: climb, then hold
+                        p = state.position_m
+                        start = ReferenceSample((p[0], p[1], self._ground_z + self.takeoff_altitude_m),
+                                                (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), start.yaw_rad)  # fmt: skip
                     if start.position_m[2] > pz + to.liftoff_height_m:
                         self._climb = MinJerkMove(state.position_m, start.position_m, start.yaw_rad, t,
                                                   to.climb_speed_m_s)  # fmt: skip
@@ -326,6 +335,12 @@ class FlightDirector:
                     return PhaseCommand("takeoff", self._ground(state), False, self._thrust)
             if self._climb is not None and self.phase == "takeoff":
                 ref = self._climb.sample(t)
+                if t >= self._climb.t_end and self.takeoff_altitude_m is not None:
+                    self._hold = self._climb.sample(self._climb.t_end)
+                    self._climb = None
+                    self.governor.start(state.position_m, state.velocity_m_s)
+                    self._go(t, "hold", f"at the take-off altitude ({self.takeoff_altitude_m:g} m)")
+                    return self.step(t, state, estimate_ok, armed, landed)
                 if t >= self._climb.t_end:
                     self._start_mission(t, state, "at the reference's start")
                 else:

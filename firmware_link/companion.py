@@ -168,6 +168,9 @@ class CompanionConfig:
     # reviewer's tools — mavflighttime, a plot against time — see the flight as flown, not the 20× of a
     # lockstep run); "wall", the wall clock's. Real time: the wall clock either way.
     tlog_clock: str = "flight"
+    # Wait on the ground, the estimate ready, for a ground station's arm or take-off (``start_requested``)
+    # before arming (``fly --wait-for-start``); False: arm as soon as the estimate is ready.
+    wait_for_start: bool = False
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -262,6 +265,7 @@ class Companion:
         self.gps_fixes = 0
         self.reconfigure = None
         self.ground_station = None  # a firmware_link.gcs.GroundStation, when one is attached
+        self.start_requested = False  # a ground station asked to arm or take off (cfg.wait_for_start)
         self.ignored: dict[str, int] = {}
         self.armed_at_s: float | None = None
         self.disarmed_at_s: float | None = None
@@ -609,7 +613,9 @@ class Companion:
             self.phase = "done"
             return
         if self.phase == "ready":
-            if director.phase == "arming":
+            if director.phase == "arming" and cfg.wait_for_start and not self.start_requested:
+                pass  # on the ground, ready, until a ground station arms it or commands a take-off
+            elif director.phase == "arming":
                 self._arm(True)
                 self.armed_at_s = self._arm_sent_t = t
                 self.phase = "arming" if cfg.profile == "board" else "flying"

@@ -20,8 +20,9 @@ an upset recovery a failsafe started). Set with ``MAV_CMD_DO_SET_MODE`` or ``SET
 **Commands**, each answered with ``COMMAND_ACK``: ``NAV_LAND`` (21), ``NAV_LOITER_UNLIM`` (17,
 hold), ``MISSION_START`` (300, from a hold), ``NAV_RETURN_TO_LAUNCH`` (20), ``DO_SET_MODE`` (176),
 ``COMPONENT_ARM_DISARM`` (400: a disarm in the air is refused unless forced, param2 = 21196 —
-then the motors are cut), ``NAV_TAKEOFF`` (22: the companion takes off on its own when its
-estimate is ready; answered DENIED with why), ``REQUEST_MESSAGE`` (512), ``SET_MESSAGE_INTERVAL``
+then the motors are cut; an arm starts a companion that waits for its start, ``--wait-for-start``,
+which otherwise arms itself), ``NAV_TAKEOFF`` (22, param7 the altitude: with ``--wait-for-start``,
+take off, climb and hold there), ``REQUEST_MESSAGE`` (512), ``SET_MESSAGE_INTERVAL``
 (511), ``REQUEST_AUTOPILOT_CAPABILITIES`` (520 → AUTOPILOT_VERSION), ``PREFLIGHT_STORAGE`` (245:
 param1 = 1 saves the parameters to the vehicle's parameter file), anything else UNSUPPORTED.
 
@@ -426,8 +427,7 @@ class GroundStation:
             if why == "":
                 return self._ack(t, command, A, msg, "kill: the motors are cut")
         elif command == M.MAV_CMD_NAV_TAKEOFF:
-            return self._ack(t, command, D, msg, "take-off is the companion's: it takes off when its estimate is "
-                                                 "ready and flies its scenario")  # fmt: skip
+            why = self._takeoff(comp, p[6])
         elif command == M.MAV_CMD_REQUEST_MESSAGE:
             name = self._message_name(p[0])
             if name is None or name not in STREAMABLE:
@@ -461,12 +461,29 @@ class GroundStation:
         else:
             self._ack(t, command, T if why.startswith("not now") else D, msg, f"refused: {why}")
 
+    def _takeoff(self, comp, altitude_m: float) -> str | None:
+        """A take-off to ``altitude_m`` above the ground (then a hold: MISSION_START flies the
+        mission) — when the companion waits for its start (``fly --wait-for-start``)."""
+        if not comp.cfg.wait_for_start:
+            return "the companion takes off on its own (fly it with --wait-for-start to command it)"
+        if comp.start_requested or comp.phase not in ("connecting", "ready"):
+            return "not on the ground, waiting"
+        if not (math.isfinite(altitude_m) and 0.5 <= altitude_m <= 50.0):
+            return f"altitude {altitude_m:g} m: 0.5 to 50 m above the ground"
+        comp.director.takeoff_altitude_m = float(altitude_m)
+        comp.start_requested = True
+        return None
+
     def _arm_disarm(self, t: float, comp, p: list) -> str | None:
         """None: accepted; "": a forced kill, accepted; else why not."""
         d = comp.director
         if p[0] >= 0.5:
-            return None if comp.phase in ("arming", "flying") else \
-                "arming is the companion's: it arms when its estimate is ready"  # fmt: skip
+            if comp.phase in ("arming", "flying"):
+                return None
+            if comp.cfg.wait_for_start and comp.phase in ("connecting", "ready"):
+                comp.start_requested = True  # arm: take off and fly the mission
+                return None
+            return "the companion arms itself once its estimate is ready (fly it with --wait-for-start)"
         if not self.airborne(comp):
             if comp.phase in ("connecting", "ready") and d.phase in ("wait_estimate", "arming"):
                 d.command_land(t, None, "disarmed by the ground station before arming")  # never arm

@@ -473,7 +473,8 @@ def _fly(args: argparse.Namespace) -> int:
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
                                 loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
-                                rt_cpu=args.cpu, rt_lock_memory=args.mlock, tlog_clock=args.tlog_clock)  # fmt: skip
+                                rt_cpu=args.cpu, rt_lock_memory=args.mlock, tlog_clock=args.tlog_clock,
+                                wait_for_start=args.wait_for_start)  # fmt: skip
     write_replay_meta(tlog, args.scenario, scenario, companion.controller_config.law, args.mode, args.profile,
                       args.r, not args.lockstep)  # fmt: skip
     ground = attach_ground_station(companion, args.gcs, key=key, baud=args.gcs_baud, params_path=args.params)
@@ -509,7 +510,10 @@ def _fly(args: argparse.Namespace) -> int:
 
 
 def _params_as_gains(args: argparse.Namespace) -> None:
-    """``--params FILE`` that exists, without ``--gains``: the vehicle's saved parameters are its gains."""
+    """``--params FILE`` that exists, without ``--gains``: the vehicle's saved parameters are its gains.
+    (And ``--wait-for-start`` needs a ground station to start it.)"""
+    if args.wait_for_start and not args.gcs:
+        raise ConfigError("--wait-for-start: needs --gcs URL (a ground station to arm it or command its take-off)")
     if args.params and not args.gains and Path(args.params).exists():
         args.gains = args.params
 
@@ -522,6 +526,9 @@ def _gcs_args(p) -> None:
     g.add_argument("--gcs-baud", type=_number(0, integer=True), default=57600, help="its serial baud (default 57600)")
     g.add_argument("--params", metavar="FILE", help="the vehicle's parameter file (a controller file): saved to on "
                    "PREFLIGHT_STORAGE, flown when it exists and --gains is not given")  # fmt: skip
+    g.add_argument("--wait-for-start", action="store_true",
+                   help="on the ground, the estimate ready, until the ground station arms it (the mission) or "
+                   "commands a take-off (climb to its altitude and hold); needs --gcs")  # fmt: skip
 
 
 def _sitl(args: argparse.Namespace) -> int:
@@ -529,6 +536,7 @@ def _sitl(args: argparse.Namespace) -> int:
     from hil.runner import load_scenario
     from hil.sitl import run_sitl
 
+    _params_as_gains(args)
     model = args.model or "rigid-body"
     scenario = load_scenario(args.scenario, model=model, duration_s=args.duration, vehicle=args.vehicle)
     if args.rate:
@@ -540,13 +548,13 @@ def _sitl(args: argparse.Namespace) -> int:
     cfg = _telemetry_config(args, out, f"sitl {scenario.name} {args.mode}", scenario)
     tel = Telemetry(cfg) if cfg.enabled else None
     tlog = args.tlog or str(out.with_suffix(".tlog"))
-    _params_as_gains(args)
     metrics, _ = run_sitl(scenario, args.scenario, law=args.controller, mode=args.mode, profile=args.profile,
                           transport=args.transport, realtime=args.realtime, model=model, duration=args.duration,
                           rate=args.rate, noise=False if args.no_noise else None, r=args.r, telemetry=tel,
                           tlog=tlog, gains=args.gains, vehicle=args.vehicle, kernel=args.kernel,
                           key_file=args.key, signed=not args.unsigned, impairment=_impairment(args), gcs=args.gcs,
-                          gcs_baud=args.gcs_baud, params_path=args.params)  # fmt: skip
+                          gcs_baud=args.gcs_baud, params_path=args.params,
+                          wait_for_start=args.wait_for_start)  # fmt: skip
     if "rmse_m" in metrics or "finite" in metrics:
         print(print_table(metrics))
     loop = metrics["loop"]

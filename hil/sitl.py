@@ -73,7 +73,8 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
                     lockstep: bool = True, gains: str | None = None, loop_delay_s: float | None = None,
                     attitude_speedup: float | None = None, adopt_rate: bool = True,
                     kernel: str | None = None, rt_priority: int = 50, rt_cpu: int | None = None,
-                    rt_lock_memory: bool = False, tlog_clock: str = "flight") -> Companion:  # fmt: skip
+                    rt_lock_memory: bool = False, tlog_clock: str = "flight",
+                    wait_for_start: bool = False) -> Companion:  # fmt: skip
     """The companion for a scenario: its controller (``--gains`` and overrides, the vehicle model
     from the scenario's vehicle file), estimator (tuned for the scenario's sensor profile) and
     flight phases. ``loop_delay_s``: the transport delay the controller is told of (default:
@@ -96,7 +97,8 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
     est = make_estimator(scenario, scenario.plant.sensors, estimator, cfg.kernel)
     ccfg = CompanionConfig(mode=mode, profile=profile, duration_s=scenario.duration_s, rate_hz=scenario.plant.rate_hz,
                            board_rate_p=tuple(board_rate_p), lockstep=lockstep, rt_priority=rt_priority,
-                           rt_cpu=rt_cpu, rt_lock_memory=rt_lock_memory, tlog_clock=tlog_clock)  # fmt: skip
+                           rt_cpu=rt_cpu, rt_lock_memory=rt_lock_memory, tlog_clock=tlog_clock,
+                           wait_for_start=wait_for_start)  # fmt: skip
     companion = Companion(link, controller, est, director, ccfg, rebuild=flight if adopt_rate else None)
     companion.controller_config = cfg
     companion.reconfigure = lambda config: flight(companion.rate_hz, config)
@@ -271,7 +273,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
              gains: str | None = None, vehicle: str | None = None,
              kernel: str | None = None, rt_priority: int = 50, key_file: str | Path | None = None,
              signed: bool = True, impairment: Impairment | None = None, gcs: str | None = None,
-             gcs_baud: int = 57600, params_path: str | None = None) -> tuple[dict, FlightResult | None]:
+             gcs_baud: int = 57600, params_path: str | None = None,
+             wait_for_start: bool = False) -> tuple[dict, FlightResult | None]:
     """Fly ``scenario`` over MAVLink. Returns (metrics, result); ``metrics["flight_ok"]`` says
     whether it armed, flew the scenario, landed and disarmed with no failsafe.
 
@@ -281,7 +284,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
     (MAVLink 2) with ``key_file``'s key, or with a fresh one for this flight, unless ``signed`` is
     False. ``impairment``: faults put on what each side receives (the plant's with the next seed).
     ``gcs``: a ground station's link (:func:`attach_ground_station`, signed as the board link is);
-    ``params_path``: where it saves the parameters."""
+    ``params_path``: where it saves the parameters; ``wait_for_start``: on the ground until the
+    ground station arms it or commands a take-off."""
     if rate is not None:
         scenario.plant.rate_hz = rate
     if noise is not None:
@@ -313,7 +317,7 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1, spin_s=SPIN_S, tlog=tlog,
                     signer=signer, impairment=impairment)  # fmt: skip
         companion = build_companion(link, scenario, law, mode, profile, r, lockstep=not realtime, gains=gains,
-                                    kernel=kernel, rt_priority=rt_priority)  # fmt: skip
+                                    kernel=kernel, rt_priority=rt_priority, wait_for_start=wait_for_start)  # fmt: skip
         if tlog:
             write_replay_meta(tlog, scenario_arg, scenario, companion.controller_config.law, mode, profile, r, realtime)
         if isinstance(telemetry, Telemetry):

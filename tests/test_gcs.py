@@ -284,11 +284,13 @@ def _log_tools_read(tlog, m, liftoff_s: float) -> None:
 
 
 def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_lands_the_vehicle(tmp_path):
-    """MAVProxy (scripted on its stdin) on ``sitl --gcs udpout:…`` in a lockstep hover: it sees the
-    vehicle and its modes, fetches every parameter, sets FT_DELTA2 in flight (applied after a cycle:
-    the record's cycle times hold its time), is refused FT_DELTA1 = -1 with the reason and the old
-    value, saves the parameters (PREFLIGHT_STORAGE: a controller file with the new gain), is denied a
-    disarm in the air, commands NAV_LAND, and the vehicle lands."""
+    """MAVProxy (scripted on its stdin) on ``sitl --gcs udpout:… --wait-for-start`` in a lockstep
+    hover: it sees the vehicle idle on the ground, commands a take-off to 1.5 m (it climbs and holds
+    there) and the mission (``mode AUTO``), sees the modes change, fetches every parameter, sets
+    FT_DELTA2 in flight (applied after a cycle: the record's cycle times hold its time), is refused
+    FT_DELTA1 = -1 with the reason and the old value, saves the parameters (PREFLIGHT_STORAGE: a
+    controller file with the new gain), is denied a disarm in the air, commands NAV_LAND, and the
+    vehicle lands."""
     exe = shutil.which("mavproxy.py")
     assert exe, "MAVProxy is a test dependency (pip install -e .[test])"
     from hil.sitl import free_port
@@ -297,7 +299,7 @@ def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_l
     out = tmp_path / "out"
     params = tmp_path / "vehicle.toml"
     proc = _sitl(["--scenario", "hover", "--duration", "900", "--gcs", f"udpout:127.0.0.1:{port}", "--params",
-                  str(params)], out)  # fmt: skip
+                  str(params), "--wait-for-start"], out)  # fmt: skip
     mp = subprocess.Popen([sys.executable, exe, f"--master=udpin:127.0.0.1:{port}", "--no-state",
                            "--default-modules=param,cmdlong,mode", "--target-system=1", "--target-component=1"],
                           stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
@@ -320,8 +322,14 @@ def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_l
 
     try:
         until("Detected vehicle 1:1")
-        until("AP: mission: lift-off")  # the phases as STATUSTEXT
-        until("Mode AUTO")  # our mission, ArduCopter's number for it (gcs.CUSTOM_MODES)
+        until("STABILIZE>")  # idle on the ground (ArduCopter's name for our mode 0: gcs.CUSTOM_MODES)
+        say("long NAV_TAKEOFF 0 0 0 0 0 0 1.5")
+        until("NAV_TAKEOFF: ACCEPTED")
+        until("AP: hold: at the take-off altitude (1.5 m)")  # the phases as STATUSTEXT
+        until("Mode LOITER")
+        say("mode AUTO")  # the mission, from the hold
+        until("AP: mission: ground station")
+        until("Mode AUTO")
         since = len(lines)
         say("param fetch")
         until("Requested parameter list", since)
@@ -363,7 +371,15 @@ def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_l
 
     saved = load_controller_config(params)  # a controller file that --gains flies
     assert saved.ftfosmc.delta2 == 18.5 and saved.ftfosmc.delta1 == 0.21
-    assert any(x["phase"] == "landing" and x["why"] == "ground station" for x in m["phases"]["transitions"])
+    tr = m["phases"]["transitions"]
+    assert any(x["phase"] == "landing" and x["why"] == "ground station" for x in tr)
+    t_hold, t_mission = (next(x["t_s"] for x in tr if x["phase"] == ph) for ph in ("hold", "mission"))
+    log = mavutil.mavlink_connection(str(out / "metrics.tlog"))
+    held = []
+    while (x := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
+        if x.get_srcComponent() == 192 and t_hold + 1.0 <= x.time_boot_ms / 1000 <= t_mission:
+            held.append(-x.z)
+    assert len(held) > 3 and all(abs(z - 1.5) < 0.05 for z in held), held  # held at the take-off altitude
 
 
 def test_mavsdk_reads_the_flights_values_and_its_kill_cuts_the_motors(tmp_path):
