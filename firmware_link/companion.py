@@ -619,7 +619,7 @@ class Companion:
                 self._arm(True)
                 self.armed_at_s = self._arm_sent_t = t
                 self.phase = "arming" if cfg.profile == "board" else "flying"
-            elif t - self._first_imu_t > cfg.estimate_timeout_s:
+            elif t - self._first_imu_t > cfg.estimate_timeout_s and not self.est.ready():
                 self._fail("estimate_not_ready", t)
                 self.phase = "done"
             elif director.over:  # refused before arming (a rate it cannot fly)

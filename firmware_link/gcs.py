@@ -288,8 +288,10 @@ class GroundStation:
         elif kind == "COMMAND_INT":
             self._command(t, comp, state, msg.command, [msg.param1, msg.param2, msg.param3, msg.param4,
                                                          msg.x, msg.y, msg.z], msg)  # fmt: skip
-        elif kind == "SET_MODE":
-            self._set_mode(t, comp, state, msg.custom_mode)
+        elif kind == "SET_MODE":  # (no ACK in the protocol: a refusal is said)
+            why = self._set_mode(t, comp, state, msg.custom_mode)
+            if why:
+                self.text(M.MAV_SEVERITY_WARNING, f"refused: {why}")
         elif kind == "MISSION_REQUEST_LIST":
             self._send(self.mav.mission_count_encode(msg.get_srcSystem(), msg.get_srcComponent(), 0,
                                                      getattr(msg, "mission_type", 0)))  # fmt: skip
@@ -361,7 +363,10 @@ class GroundStation:
                 raise ParamError(f"{p.name}: {exc}") from None
             comp.director.cfg = dataclasses.replace(comp.director.cfg, **{controller.law: controller.gains})
         elif comp.phase in ("connecting", "ready") and getattr(comp, "reconfigure", None) is not None:
+            takeoff = comp.director.takeoff_altitude_m  # a take-off already commanded stays commanded
             comp.controller, comp.director = comp.reconfigure(controller)
+            comp.director.takeoff_altitude_m = takeoff
+            self._phase_seen = len(comp.director.transitions)
         comp.controller_config = controller
         self.table.controller, self.table.failsafe = controller, failsafe
 

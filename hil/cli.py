@@ -555,7 +555,7 @@ def _sitl(args: argparse.Namespace) -> int:
                           key_file=args.key, signed=not args.unsigned, impairment=_impairment(args), gcs=args.gcs,
                           gcs_baud=args.gcs_baud, params_path=args.params,
                           wait_for_start=args.wait_for_start)  # fmt: skip
-    if "rmse_m" in metrics or "finite" in metrics:
+    if metrics.get("axes"):  # (a flight that never flew its mission has no tracking to print)
         print(print_table(metrics))
     loop = metrics["loop"]
     print(f"sitl: {metrics['sitl']['transport']} {metrics['sitl']['clock']} {metrics['sitl']['mode']}: "

@@ -295,6 +295,8 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
     report_path = tmp / "plant.json"
     listen, connect = endpoints(transport if profile == "board" else "tcp", port)
     extra = list(plant_extra or []) + (["--vehicle", vehicle] if vehicle else [])
+    if wait_for_start:  # the board waits as long for its arming as the companion waits for its start
+        extra += ["--wait", "3600"]
     signer = None
     if signed:
         if key_file is None:

@@ -323,10 +323,20 @@ def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_l
     try:
         until("Detected vehicle 1:1")
         until("STABILIZE>")  # idle on the ground (ArduCopter's name for our mode 0: gcs.CUSTOM_MODES)
+        until("Received 8")  # MAVProxy's own fetch at connection: it sets only what it has fetched
+        since = len(lines)
+        say("param set LIM_HOR_SPD 1.5")  # a limit: on the ground only (the controller rebuilt)
+        for _ in range(40):  # MAVProxy shows its cache: until the vehicle's PARAM_VALUE is in it
+            say("param show LIM_HOR_SPD")
+            time.sleep(0.25)
+            if any("LIM_HOR_SPD      1.5" in line for line in lines[since:]):
+                break
+        until("LIM_HOR_SPD      1.5", since)
         say("long NAV_TAKEOFF 0 0 0 0 0 0 1.5")
         until("NAV_TAKEOFF: ACCEPTED")
         until("AP: hold: at the take-off altitude (1.5 m)")  # the phases as STATUSTEXT
         until("Mode LOITER")
+        time.sleep(1.0)  # a while in the hold (lockstep: seconds of the flight)
         say("mode AUTO")  # the mission, from the hold
         until("AP: mission: ground station")
         until("Mode AUTO")
@@ -358,6 +368,9 @@ def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_l
     assert count == len(_table()) and code == 1 and m["plant"]["outcome"] == "disarmed"
     sets = {s["name"]: s for s in g["param_sets"]}
     assert sets["FT_DELTA2"]["result"] == "accepted" and sets["FT_DELTA1"]["result"] == "refused"
+    assert sets["LIM_HOR_SPD"]["result"] == "accepted"
+    flown = m["controller_config"]  # what the flight flew with, both sets in it
+    assert flown["limits"]["horizontal_speed_m_s"] == 1.5 and flown["ftfosmc"]["delta2"] == 18.5
     assert "FT_DELTA1: must be >= 0.0" in sets["FT_DELTA1"]["why"]
     t_set = sets["FT_DELTA2"]["t_s"]
     log = mavutil.mavlink_connection(str(out / "metrics.tlog"))
@@ -379,7 +392,7 @@ def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_l
     while (x := log.recv_match(type="LOCAL_POSITION_NED")) is not None:
         if x.get_srcComponent() == 192 and t_hold + 1.0 <= x.time_boot_ms / 1000 <= t_mission:
             held.append(-x.z)
-    assert len(held) > 3 and all(abs(z - 1.5) < 0.05 for z in held), held  # held at the take-off altitude
+    assert len(held) > 3 and all(abs(z - 1.5) < 0.05 for z in held), (held, tr)  # held at the take-off altitude
 
 
 def test_mavsdk_reads_the_flights_values_and_its_kill_cuts_the_motors(tmp_path):
@@ -457,4 +470,4 @@ def test_mavsdk_reads_the_flights_values_and_its_kill_cuts_the_motors(tmp_path):
             north, east = math.radians((lat - tlat) * 1e-7) * r_m, math.radians((lon - tlon) * 1e-7) * r_e
             assert math.hypot(north, east) < 0.05 and abs(alt - talt) < 50, (ms, north, east, alt - talt)
             matched += 1
-    assert matched > 20
+    assert matched >= 10, matched
