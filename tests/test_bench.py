@@ -166,11 +166,11 @@ settle_s = 2.0
 tether = true
 [fan]
 position_m = [1.5, 0.0, 1.0]
-max_speed_m_s = 4.0
+max_speed_m_s = 8.0
 switch = "operator"
 [[runs]]
 name = "step"
-speed_m_s = 4.0
+speed_m_s = 7.0
 on_s = 2.0
 recovery_s = 3.0
 """
@@ -180,9 +180,9 @@ def test_a_vehicle_bench_waits_for_the_operator_and_flies_its_twin_at_the_confir
     """``ftfosmc bench --connect`` on a board (the plant process, lockstep) with an operator plan:
     the bench prompts at the run's on- and off-times and waits for each Enter; the run's times are
     the confirmed ones (on-time from the confirmation, never shorter); judged on the companion's
-    estimate. No one switched the plant's fan (the operator only pressed Enter), so the vehicle held
-    still, and its simulated twin — the same plan in SITL, its fan switched at those confirmed
-    times — was pushed: the report sets the two side by side."""
+    estimate. No one switched the plant's fan (the operator only pressed Enter), so the vehicle stayed
+    level, and its simulated twin — the same plan in SITL, its fan switched at those confirmed
+    times — leant into the fan: the report sets the two side by side."""
     import os
     import subprocess
     import sys
@@ -219,12 +219,12 @@ def test_a_vehicle_bench_waits_for_the_operator_and_flies_its_twin_at_the_confir
         for p in (board, *([bench] if "bench" in locals() else [])):
             if p.poll() is None:
                 p.kill()
-    assert len(prompts) == 2 and "ON at 4 m/s" in prompts[0] and "OFF" in prompts[1], prompts
+    assert len(prompts) == 2 and "ON at 7 m/s" in prompts[0] and "OFF" in prompts[1], prompts
     report = json.loads((out / "bench.json").read_text())
     assert code == 0 and report["passed"] and report["flight_ok"], report
     assert report["judged_on"] == "estimate" and report["clock"] == "lockstep"
     on, off = report["fan"]
-    assert (on["command"], on["value"], off["value"]) == ("operator", 4.0, 0.0)
+    assert (on["command"], on["value"], off["value"]) == ("operator", 7.0, 0.0)
     assert on["result"] == off["result"] == "operator"
     step = 1.0 / b.plan.rate_hz
     assert on["commanded_s"] == pytest.approx(2.0, abs=step + 1e-9)  # prompted at the plan's time
@@ -239,8 +239,10 @@ def test_a_vehicle_bench_waits_for_the_operator_and_flies_its_twin_at_the_confir
     t_on, t_off = twin["fan"][0], twin["fan"][-1]
     assert t_on["commanded_s"] == pytest.approx(on["confirmed_s"], abs=step + 1e-9)
     assert t_off["commanded_s"] == pytest.approx(off["confirmed_s"], abs=step + 1e-9) and t_off["speed_m_s"] == 0.0
+    # (The position holds within centimetres either way — the controller rejects a 7 m/s fan by
+    # tilting into it: 16° at 7 m/s, tests above — so the fan shows in the tilt and the force.)
     side = report["twin"]["runs"][0]
-    assert side["max_deviation_m_twin"] > 2 * side["max_deviation_m_real"] > 0.0, side
-    assert side["implied_force_max_n_twin"] > 2 * side["implied_force_max_n_real"], side
+    assert side["max_tilt_deg_twin"] > 3 * side["max_tilt_deg_real"] > 0.0, side
+    assert side["implied_force_max_n_twin"] > 3 * side["implied_force_max_n_real"], side
     assert json.loads((tmp_path / "plant.json").read_text())["fan"]["events"] == []
     assert "simulated twin" in (out / "bench.md").read_text() and (out / "bench.png").stat().st_size > 5000
