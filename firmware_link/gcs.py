@@ -120,7 +120,6 @@ class GroundStation:
         self.version = version
         self.rates_hz = dict(DEFAULT_RATES_HZ if rates_hz is None else rates_hz)
         self._next: dict[str, float] = {}
-        self.companion = None
         self.table: ParamTable | None = None
         self._list_queue: list[int] = []
         self._next_param_t = -math.inf
@@ -158,7 +157,6 @@ class GroundStation:
     # -- wiring ------------------------------------------------------------------------------
     def attach(self, companion) -> GroundStation:
         """One of ``companion``'s tasks — unless it has neither a link nor a tlog to write to."""
-        self.companion = companion
         est_cfg = getattr(companion.est, "cfg", None)
         self.table = ParamTable(companion.controller_config, companion.cfg, est_cfg)
         if self.link is not None or self.tlog is not None:
@@ -570,7 +568,8 @@ class GroundStation:
                 continue
             if name == "GPS_RAW_INT" and comp.gps_fixes == self._gps_seen:
                 continue  # as received: a new fix, at most at the rate
-            self._next[name] = max(due + 1.0 / hz, t) if t - due < 1.0 / hz else t + 1.0 / hz
+            nxt = due + 1.0 / hz  # on the rate's grid; after a gap (a new rate), from now
+            self._next[name] = nxt if nxt > t else t + 1.0 / hz
             self._send_named(name, t, comp, state)
             sent += 1
 
@@ -588,7 +587,7 @@ class GroundStation:
 
     def _msg_heartbeat(self, t: float, comp, state) -> None:
         d = comp.director
-        armed = comp.phase in ("arming", "flying") and d.phase not in ("landed", "disarmed")
+        armed = self.airborne(comp)
         mode = self._mode_sent = mode_of(d)
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
         if mode in ("mission", "return", "takeoff", "land"):
@@ -722,9 +721,8 @@ class GroundStation:
     def _msg_autopilot_version(self, t: float, comp, state) -> None:
         caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)  # fmt: skip
-        major, minor, patch = (list(map(int, self.version.split(".")[:3])) + [0, 0, 0])[:3] \
-            if all(p.isdigit() for p in self.version.split(".")[:3]) else (0, 0, 0)  # fmt: skip
-        sw = (major << 24) | (minor << 16) | (patch << 8) | 0xFF  # FIRMWARE_VERSION_TYPE_OFFICIAL
+        parts = [int(x) if x.isdigit() else 0 for x in (self.version.split(".") + ["0", "0"])[:3]]
+        sw = (parts[0] << 24) | (parts[1] << 16) | (parts[2] << 8) | 0xFF  # FIRMWARE_VERSION_TYPE_OFFICIAL
         self._send(self.mav.autopilot_version_encode(caps, sw, 0, 0, 0, b"\0" * 8, b"\0" * 8, b"\0" * 8, 0, 0, 1))
 
     # -- after the flight ------------------------------------------------------------------

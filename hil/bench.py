@@ -218,13 +218,11 @@ class Operator:
         self.out = out or sys.stderr
         self._lines: queue.SimpleQueue = queue.SimpleQueue()
         self.early = 0
-        self.closed = False
         src = source or sys.stdin
 
         def read() -> None:
             for _line in src:
                 self._lines.put(True)
-            self.closed = True
 
         threading.Thread(target=read, name="bench-operator", daemon=True).start()
 
@@ -696,7 +694,7 @@ def run_bench_connected(b: Bench, url: str, out: Path, *, lockstep: bool = False
 
 
 def _fmt(v, spec: str = ".3f") -> str:
-    return "-" if v is None else ("never" if v == "never" else format(v, spec))
+    return "-" if v is None else format(v, spec)
 
 
 def bench_markdown(r: dict) -> str:

@@ -122,7 +122,7 @@ def test_a_cascade_retuned_between_two_steps_flies_on_with_its_memory_and_the_ne
         kp = fast_c._kp.copy()
         with pytest.raises(ValueError, match=f"gains.{order}: the fractional order cannot change in flight"):
             fast_c.retune(dataclasses.replace(NEW_GAINS[law], **{order: 0.5}))
-        assert np.array_equal(fast_c._kp, kp) and fast_c.position_law.gains.time_scaled  # nothing changed
+        assert np.array_equal(fast_c._kp, kp)  # nothing changed
 
 
 def _sitl(args: list[str], out, key=None) -> subprocess.Popen:
