@@ -639,6 +639,9 @@ def run_bench_connected(b: Bench, url: str, out: Path, *, lockstep: bool = False
     if plan.fan.switch == "operator" and operator is None:
         operator = Operator()
     tlog = out / "metrics.tlog"
+    from hil import warmup
+
+    warmup.companion_kernels()  # before the link opens (a cold cache would keep the board waiting)
     link = Link(url, system_id=1, component_id=COMPANION_COMPONENT, baud=baud, peer_system=1, tlog=str(tlog),
                 signer=Signer(key) if key else None)  # fmt: skip
     tel = None

@@ -116,35 +116,16 @@ def _check_outputs(args: argparse.Namespace) -> None:
 def _warmup(args: argparse.Namespace) -> int:
     """Compile every kernel (or load it from numba's cache) and say how long that took."""
     import os
-    import time
 
-    from controller import eskf, kernels
-    from controller.cascade import CascadeController
-    from controller.model import vehicle_model_from_sim
-    from sim.vehicle import load_vehicle
+    from controller import kernels
+    from hil import warmup
 
     if not kernels.available():
         print("ftfosmc: numba is not installed: the Python reference runs (--kernel python)", file=sys.stderr)
         return 1
-    t0 = time.perf_counter()
-    spent = kernels.warmup()
-    t1 = time.perf_counter()
-    CascadeController(vehicle_model_from_sim(load_vehicle("paper")), "ftfosmc", 1e-3, kernel="numba")
-    t2 = time.perf_counter()
-    eskf.warmup()
-    t3 = time.perf_counter()
-    from sim.plant import Plant
-    from sim.sensors import SensorSuite, load_sensor_profile
-
-    vehicle = load_vehicle("paper")
-    Plant(vehicle, model="rigid-body")  # each compiles (or loads) its kernels when it is built
-    SensorSuite(load_sensor_profile("rtk"), vehicle.gravity_m_s2)
-    t4 = time.perf_counter()
+    for what, seconds in {**warmup.companion_kernels(), **warmup.plant_kernels()}.items():
+        print(f"{what} kernels: {seconds:.2f} s")
     where = os.environ.get("NUMBA_CACHE_DIR") or "beside the modules (__pycache__)"
-    print(f"fractional bank kernels: {t1 - t0:.2f} s ({', '.join(spent) or 'already loaded'})")
-    print(f"FTFOSMC cascade kernel: {t2 - t1:.2f} s")
-    print(f"ESKF kernels: {t3 - t2:.2f} s")
-    print(f"plant and IMU kernels: {t4 - t3:.2f} s")
     print(f"numba cache: {where}")
     return 0
 
@@ -468,6 +449,10 @@ def _fly(args: argparse.Namespace) -> int:
     from firmware_link.signing import Signer
 
     key = _link_key(args, args.connect)
+    from hil import warmup
+
+    if args.kernel != "python":  # before the link opens: a cold cache would keep the board waiting
+        warmup.companion_kernels()
     link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
                 tlog=tlog, signer=Signer(key) if key else None, impairment=_impairment(args))  # fmt: skip
     companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,

@@ -28,6 +28,7 @@ import numpy as np
 from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionConfig
 from firmware_link.link import Impairment, Link
 from firmware_link.signing import Signer, read_key, write_key
+from hil import warmup
 from hil.gains import config_summary
 from hil.progress import Progress, companion_status
 from hil.runner import (
@@ -147,8 +148,9 @@ def plant_command(scenario_arg: str, listen: str, report: Path, *, model: str | 
     return cmd + (extra or [])
 
 
-def _wait_ready(proc: subprocess.Popen, timeout_s: float = 30.0) -> str:
-    """The plant's first stdout line: ``{"ready": URL}``."""
+def _wait_ready(proc: subprocess.Popen, timeout_s: float = 180.0) -> str:
+    """The plant's first stdout line: ``{"ready": URL}`` (after it has built its kernels: a cold
+    numba cache compiles them for up to a minute on a slow machine)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
@@ -308,6 +310,10 @@ def run_sitl(scenario: FlightScenario, scenario_arg: str, *, law: str | None = N
         extra += ["--link-loss", str(impairment.loss), "--link-delay-ms", str(impairment.delay_s * 1000.0),
                   "--link-duplicate", str(impairment.duplicate), "--link-reorder", str(impairment.reorder),
                   "--link-seed", str(impairment.seed + 1)]  # fmt: skip
+    # Compiled before the plant starts: it waits --wait (30 s) for the companion's first HEARTBEAT,
+    # less than a cold numba cache takes to compile the companion's kernels on a slow machine.
+    if resolve_controller_config(scenario, law, r, gains=gains, kernel=kernel).kernel == "numba":
+        warmup.companion_kernels()
     cmd = plant_command(scenario_arg, listen, report_path, model=model, duration=duration, rate=rate,
                         profile=profile, realtime=realtime, noise=noise, extra=extra, kernel=kernel,
                         rt_priority=rt_priority)  # fmt: skip

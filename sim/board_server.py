@@ -312,6 +312,7 @@ class BoardServer:
         wall0 = time.perf_counter()
         if not self._wait_for_companion():
             self.outcome = "no_companion"
+            self._keep_record(np.empty((0, RECORD_WIDTH)))
             return self._report(0.0, time.perf_counter() - wall0)
         # The flight's wall clock starts with the companion: its start-up (a cold numba cache
         # compiles for seconds) is not the plant's time.
@@ -416,12 +417,16 @@ class BoardServer:
             journal.close()
         self._heartbeat()
         self._drain(plant.time_s, 0.05)
+        self._keep_record(a)
+        return self._report(plant.time_s, wall)
+
+    def _keep_record(self, a: np.ndarray) -> None:
+        """The truth record's columns from its rows (none for a flight that never started)."""
         col = 0
         for name, width in _RECORD_COLUMNS:
             self.record[name] = a[:, col] if width == 1 else a[:, col : col + width]
             col += width
         self.record["airborne"] = self.record["airborne"] > 0.5
-        return self._report(plant.time_s, wall)
 
     def _settle(self, rows: RowLog) -> None:
         """After the disarm, the motors are off: let the vehicle come to rest (at most 2 s)."""

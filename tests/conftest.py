@@ -1,7 +1,7 @@
 """Session-wide test setup: numba's on-disk cache in one temporary folder for the whole session
-(compiled once, shared by every test and every plant/companion process they start), the
-commands' default run folders in another, and a check that the suite leaves the working tree as
-it found it (tests write only to temporary folders)."""
+(compiled once, before the first test, shared by every test and every plant/companion process
+they start), the commands' default run folders in another, and a check that the suite leaves the
+working tree as it found it (tests write only to temporary folders)."""
 
 from __future__ import annotations
 
@@ -28,6 +28,13 @@ def _tree_status() -> str | None:
 
 def pytest_sessionstart(session) -> None:
     session.config._tree_before = _tree_status()
+    # Every kernel into the session's cache first, so that no test's flight depends on which test
+    # ran before it: a cold cache compiles for about a minute on a slow machine, longer than a
+    # plant waits for its companion (the plant and fly processes then load, in about a second).
+    from hil import warmup
+
+    warmup.companion_kernels()
+    warmup.plant_kernels()
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:

@@ -346,6 +346,21 @@ def test_sigterm_in_flight_lands_first_and_a_second_stops_at_once(tmp_path, sign
         assert board["failsafe"] is not None and board["outcome"] == "failsafe_landed"
 
 
+def test_a_plant_no_companion_came_to_reports_an_empty_record_not_a_crash(tmp_path):
+    """No HEARTBEAT within ``--wait``: the plant says ``no_companion`` (exit 1) and writes every
+    column of its truth record with no rows, which the report readers take as they are (the
+    record of a flight that never started used to be an empty dict: a KeyError in ``sitl``)."""
+    from hil.telemetry import TRUTH, truth_rows
+
+    proc, _, report = _start_plant(tmp_path, extra=["--wait", "0.3"])
+    assert proc.wait(60) == 1
+    rep = json.loads(report.read_text())
+    assert rep["outcome"] == "no_companion" and rep["sim_time_s"] == 0.0
+    rec = dict(np.load(report.with_suffix(".npz")))
+    assert rec["position"].shape == (0, 3) and rec["airborne"].shape == (0,)
+    assert truth_rows(rec).shape == (0, len(TRUTH))
+
+
 def test_killed_companion_the_plant_lands_and_reports(tmp_path):
     """SIGKILL of ``ftfosmc fly`` in flight: the board's failsafe lands the vehicle and the plant
     reports it; the companion's Rerun recording (written by its own writer process, which outlives
