@@ -2,7 +2,9 @@
 
 Board → companion: HIGHRES_IMU (accel m/s², gyro rad/s, mag gauss, FRD) → :class:`ImuSample`;
 HIL_GPS (lat/lon 1e-7 deg, alt mm, vn/ve/vd cm/s, NED) → :class:`GpsSample`;
-SCALED_PRESSURE (hPa, cdegC) → :class:`BaroSample`. Companion → board:
+SCALED_PRESSURE (hPa, cdegC) → :class:`BaroSample`; a flight stack's own estimate,
+ATTITUDE_QUATERNION (FRD → NED) → :class:`AttitudeSample` and LOCAL_POSITION_NED →
+:class:`LocalPositionSample` (``fly --state autopilot``). Companion → board:
 SET_ATTITUDE_TARGET with type_mask 0x80 (body rates FRD rad/s + thrust 0..1) and
 HIL_ACTUATOR_CONTROLS (controls[0..3] 0..1, PX4 quad-X order).
 
@@ -27,7 +29,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from firmware_link.samples import BaroSample, GpsSample, ImuSample
+from firmware_link.samples import AttitudeSample, BaroSample, GpsSample, ImuSample, LocalPositionSample
 
 ATTITUDE_IGNORE = 0x80  # SET_ATTITUDE_TARGET type_mask: ignore the attitude quaternion
 HIL_ACTUATOR_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS flags bit 0
@@ -259,6 +261,19 @@ class Codec:
             _check(kind, {"press_abs": msg.press_abs}, {"press_abs": (10.0, 1200.0)})
             p = msg.press_abs * 100.0
             return BaroSample(msg.time_boot_ms * 1e-3, p, msg.temperature * 0.01, _isa_altitude_m(p))
+        if kind == "ATTITUDE_QUATERNION":
+            names = ("q1", "q2", "q3", "q4", "rollspeed", "pitchspeed", "yawspeed")
+            _check(kind, {k: getattr(msg, k) for k in names})
+            q = (msg.q1, msg.q2, msg.q3, msg.q4)
+            norm = math.sqrt(sum(v * v for v in q))
+            if not 0.9 < norm < 1.1:  # a quaternion, not a corrupt or uninitialised one
+                raise RejectedMessage(kind, "q", q)
+            return AttitudeSample(msg.time_boot_ms * 1e-3, tuple(v / norm for v in q),
+                                  (msg.rollspeed, msg.pitchspeed, msg.yawspeed))  # fmt: skip
+        if kind == "LOCAL_POSITION_NED":
+            names = ("x", "y", "z", "vx", "vy", "vz")
+            _check(kind, {k: getattr(msg, k) for k in names})
+            return LocalPositionSample(msg.time_boot_ms * 1e-3, (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz))
         if kind == "SET_ATTITUDE_TARGET":
             f = {"body_roll_rate": msg.body_roll_rate, "body_pitch_rate": msg.body_pitch_rate,
                  "body_yaw_rate": msg.body_yaw_rate, "thrust": msg.thrust}  # fmt: skip

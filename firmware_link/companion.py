@@ -97,6 +97,8 @@ COMPANION_COMPONENT = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 #: lockstep plant gains one period a cycle on the wall clock, far less than this).
 IMU_JUMP_LIMIT_S = 0.5
 MODES = ("rates", "motors")
+#: The boards: the bundled one (sim.board), PX4's simulator protocol, ArduPilot (firmware_link.ardupilot).
+PROFILES = ("board", "px4-sim", "ardupilot")
 
 
 #: s. The companion's HEARTBEAT period: 2 Hz, so that the board's 3 s heartbeat timeout needs six
@@ -181,6 +183,10 @@ class CompanionConfig:
             raise ValueError(f"rt_priority: {self.rt_priority}; expected 1..99 (SCHED_FIFO) or 0 (off)")
         if self.profile == "px4-sim" and self.mode != "motors":
             raise ValueError("mode: the px4-sim profile takes motor setpoints only (HIL_ACTUATOR_CONTROLS)")
+        if self.profile == "ardupilot" and self.mode != "rates":
+            raise ValueError("mode: ArduPilot takes body-rate setpoints (SET_ATTITUDE_TARGET): --mode rates")
+        if self.profile not in PROFILES:
+            raise ValueError(f"profile: {self.profile!r}; expected one of {', '.join(PROFILES)}")
 
 
 class LoopStats:
@@ -308,6 +314,12 @@ class Companion:
         self._span = m.command_max - m.command_min
         self._thrust_full = 4.0 * m.thrust_max_n
         self._hover_levels = controller.mixer.hover_levels()
+        self.autopilot = None  # the stack's protocol (firmware_link.ardupilot), for profile "ardupilot"
+        if self.cfg.profile == "ardupilot":
+            from firmware_link.ardupilot import ArduPilotConfig, ArduPilotProtocol
+
+            self.autopilot = ArduPilotProtocol(ArduPilotConfig(rate_hz=self.cfg.rate_hz), self.cfg.target_system,
+                                               self.cfg.target_component)  # fmt: skip
 
     # -- sending ------------------------------------------------------------------------
     def _heartbeat(self) -> None:
@@ -326,6 +338,12 @@ class Companion:
                 msg_id, 1e6 / cfg.truth_request_hz, 0.0, 0.0, 0.0, 0.0, 0.0))  # fmt: skip
 
     def _arm(self, armed: bool) -> None:
+        if self.autopilot is not None:  # the mode first, then the arm; a landing is the stack's LAND
+            if not armed:
+                self.autopilot.land()
+            elif self.autopilot.arm(self.link, self.codec, self._last_imu_t) == "arm":
+                self.link.send(self.codec.arm(True, self.cfg.target_system, self.cfg.target_component, False))
+            return
         if self.cfg.profile == "board":
             force = not armed and self.director.cut  # an unrecovered upset, the fence: stop the motors in the air
             self.link.send(self.codec.arm(armed, self.cfg.target_system, self.cfg.target_component, force))
@@ -374,6 +392,8 @@ class Companion:
         """``answer``: an IMU sample gets a cycle (False: a newer one was read behind it — it
         only goes to the estimator)."""
         self._last_frame_wall = read_wall
+        if self.autopilot is not None and self.autopilot.handle(msg, self._last_imu_t, self):
+            return
         kind = msg.get_type()
         if kind == "HEARTBEAT":
             if msg.type != mavlink2.MAV_TYPE_ONBOARD_CONTROLLER:
@@ -418,6 +438,17 @@ class Companion:
                     self.phase = "ready"
             self._cycle(sample, read_wall, answer)
             return
+        if kind in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and getattr(self.est, "TAKES_AUTOPILOT_STATE", False):
+            sample = self._decode(msg)
+            if sample is not None:
+                self.est.update(sample)
+            return
+        if kind == "GPS_RAW_INT" and self.autopilot is not None:
+            self.last_gps_msg = msg
+            self.gps_fixes += 1
+            if msg.fix_type >= 3:
+                self._last_gps_t = msg.time_usec * 1e-6  # the stack's boot clock, as its IMU's
+            return
         if kind == "HIL_STATE_QUATERNION":
             self.truth_samples += 1  # evaluation only: never reaches the estimator
             q = tuple(msg.attitude_quaternion)
@@ -430,10 +461,30 @@ class Companion:
         if self.phase == "arming":
             if accepted:
                 self.phase = "flying"
+            elif self.autopilot is not None and self._last_imu_t - (self.autopilot.arm_requested_at or 0.0) < \
+                    self.autopilot.cfg.arm_retry_s:
+                pass  # its pre-arm checks (STATUSTEXT): asked again each second, until arm_retry_s
             else:
-                self._fail("arm_denied")
+                why = "; ".join(self.autopilot.pre_arm_reasons()) if self.autopilot is not None else ""
+                self._fail("arm_denied", detail=why or None)
         elif self.phase == "disarming":
             self.phase = "done"
+
+    def mode_taken(self, t: float, mode: int) -> None:
+        """The stack left the mode our setpoints fly in (its pilot, its failsafe): stop commanding
+        now (the loop ends before the next cycle) and leave the vehicle to it. A failed flight."""
+        self._fail("mode_taken", t, detail=f"the autopilot switched to custom mode {mode}")
+        self.phase = "done"
+
+    def truth_from_sim_state(self, msg) -> None:
+        """A simulator's SIM_STATE as truth (evaluation only), stamped with the newest IMU time."""
+        q = (msg.q1, msg.q2, msg.q3, msg.q4)
+        t = self._last_imu_t
+        if math.isfinite(t) and all(math.isfinite(v) for v in q):
+            self.truth_samples += 1
+            lat = msg.lat_int * 1e-7 if msg.lat_int else msg.lat
+            lon = msg.lon_int * 1e-7 if msg.lon_int else msg.lon
+            self.truth_rows.append((t, lat, lon, msg.alt, *q))
 
     #: Events recorded beside the failsafes that are not failures of the flight.
     NOTICES = ("rate_adopted", "imu_recovered", "companion_stalled", "imu_gap")
@@ -618,7 +669,7 @@ class Companion:
             elif director.phase == "arming":
                 self._arm(True)
                 self.armed_at_s = self._arm_sent_t = t
-                self.phase = "arming" if cfg.profile == "board" else "flying"
+                self.phase = "arming" if cfg.profile in ("board", "ardupilot") else "flying"
             elif t - self._first_imu_t > cfg.estimate_timeout_s and not self.est.ready():
                 self._fail("estimate_not_ready", t)
                 self.phase = "done"
@@ -709,6 +760,11 @@ class Companion:
         try:
             return self._run()
         finally:
+            if self.autopilot is not None:
+                try:
+                    self.autopilot.restore(self.link, self.codec)  # the stack's parameters as they were
+                except OSError:
+                    pass  # the link is gone: the report says how (link_lost)
             for sig, old in handlers.items():
                 signal.signal(sig, old)
             if not cfg.lockstep:
@@ -768,6 +824,8 @@ class Companion:
                 if self.phase == "done":
                     break
             self._reading_backlog = False
+            if self.autopilot is not None:
+                self.autopilot.tick(now, link, self.codec)
             if self.phase in ("connecting", "ready") and not math.isfinite(self._last_imu_t):
                 if now - last_beat_wall >= HEARTBEAT_PERIOD_S:
                     self._heartbeat()
@@ -777,7 +835,8 @@ class Companion:
                     break
                 continue
             if self.phase == "disarming":
-                if now - self._disarm_sent_wall > DISARM_ACK_TIMEOUT_S:
+                timeout = self.autopilot.cfg.land_timeout_s if self.autopilot is not None else DISARM_ACK_TIMEOUT_S
+                if now - self._disarm_sent_wall > timeout:
                     self._fail("disarm_unacknowledged", self._last_imu_t)
                     break
                 if now - self._disarm_last_sent_wall > DISARM_RESEND_S:  # the command or its ACK lost
@@ -856,6 +915,7 @@ class Companion:
             "realtime": self.realtime,
             "startup": dict(self.startup),
             **({"ground_station": self.ground_station.report()} if self.ground_station is not None else {}),
+            **({"autopilot": self.autopilot.report()} if self.autopilot is not None else {}),
         }
 
     def record(self) -> dict:

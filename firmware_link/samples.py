@@ -38,3 +38,21 @@ class GpsSample:
     satellites: int
     eph_m: float
     epv_m: float
+
+
+@dataclass(frozen=True)
+class AttitudeSample:
+    """A flight stack's own attitude estimate (ATTITUDE_QUATERNION): body FRD → world NED."""
+
+    time_s: float
+    q_ned_frd_wxyz: tuple[float, float, float, float]
+    rates_frd_rad_s: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class LocalPositionSample:
+    """A flight stack's own position estimate (LOCAL_POSITION_NED): its EKF origin, NED."""
+
+    time_s: float
+    position_ned_m: tuple[float, float, float]
+    velocity_ned_m_s: tuple[float, float, float]

@@ -455,7 +455,12 @@ def _fly(args: argparse.Namespace) -> int:
         warmup.companion_kernels()
     link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
                 tlog=tlog, signer=Signer(key) if key else None, impairment=_impairment(args))  # fmt: skip
-    companion = build_companion(link, scenario, args.controller, args.mode, args.profile, args.r,
+    profile, mode, estimator = args.profile, args.mode, "eskf"
+    if args.autopilot == "ardupilot":
+        profile, mode = "ardupilot", "rates"
+    if args.state == "autopilot":
+        estimator = "autopilot"
+    companion = build_companion(link, scenario, args.controller, mode, profile, args.r, estimator=estimator,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
                                 loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
                                 rt_cpu=args.cpu, rt_lock_memory=args.mlock, tlog_clock=args.tlog_clock,
@@ -672,6 +677,12 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--connect", required=True, type=_connection,
                     help="pymavlink URL: udpout:/udpin:/tcp:/tcpin: or DEVICE[,BAUD]")
     fl.add_argument("--mode", default="motors", choices=("rates", "motors"))
+    fl.add_argument("--autopilot", default="board", choices=("board", "ardupilot"),
+                    help="the flight stack on the board: board (the bundled plant's, or --profile px4-sim), or "
+                         "ardupilot (ArduCopter in GUIDED_NOGPS, body rates + thrust; docs/ardupilot.md)")
+    fl.add_argument("--state", default="own", choices=("own", "autopilot"),
+                    help="own: our estimator on the board's sensors (default); autopilot: the stack's own "
+                         "estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED)")
     fl.add_argument("--controller", choices=("ftfosmc", "fosmc", "bsmc"), help="the law (default: the gains file's)")
     fl.add_argument("--r", type=_number(0.0, 1.0), help="FTFOSMC fractional order")
     fl.add_argument("--board-rate-p", type=_POSITIVE, nargs=3, default=[20.0, 20.0, 20.0], metavar=axes,

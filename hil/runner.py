@@ -331,6 +331,10 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel
     )  # fmt: skip
     if kind == "mahony":
         return MahonyEstimator(cfg)
+    if kind == "autopilot":  # the flight stack's own estimate (fly --state autopilot)
+        from controller.autopilot_state import AutopilotStateEstimator
+
+        return AutopilotStateEstimator(scenario.plant.vehicle.gravity_m_s2)
     imu = profile.imu
     return EskfEstimator(cfg, gyro_noise_density=imu.gyro_noise_density,
                          gyro_bias_random_walk=imu.gyro_bias_random_walk,

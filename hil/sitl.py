@@ -99,7 +99,9 @@ def build_companion(link: Link, scenario: FlightScenario, law: str | None, mode:
     ccfg = CompanionConfig(mode=mode, profile=profile, duration_s=scenario.duration_s, rate_hz=scenario.plant.rate_hz,
                            board_rate_p=tuple(board_rate_p), lockstep=lockstep, rt_priority=rt_priority,
                            rt_cpu=rt_cpu, rt_lock_memory=rt_lock_memory, tlog_clock=tlog_clock,
-                           wait_for_start=wait_for_start)  # fmt: skip
+                           wait_for_start=wait_for_start,
+                           # ArduCopter's EKF gives LOCAL_POSITION_NED only once it uses GPS (~43 s in SITL)
+                           estimate_timeout_s=180.0 if profile == "ardupilot" else 60.0)  # fmt: skip
     companion = Companion(link, controller, est, director, ccfg, rebuild=flight if adopt_rate else None)
     companion.controller_config = cfg
     companion.reconfigure = lambda config: flight(companion.rate_hz, config)
@@ -239,7 +241,7 @@ def fly_result(companion: Companion, report: dict, scenario: FlightScenario) -> 
         k = np.clip(np.searchsorted(tr[:, 0], comp["t"] - 1e-9), 0, len(tr) - 1)
         position = np.column_stack([north, west, up])[k]
         euler = np.column_stack([roll, -pitch, -yaw])[k]
-        source = "truth (HIL_STATE_QUATERNION)"
+        source = "truth (SIM_STATE)" if companion.cfg.profile == "ardupilot" else "truth (HIL_STATE_QUATERNION)"
     cfg = companion.controller_config
     full = FlightRecord(t=comp["t"], position=position, position_ref=comp["position_ref"], euler=euler,
                         attitude_ref=comp["attitude_ref"], inputs=comp["inputs"], levels=comp["levels"],

@@ -1,0 +1,217 @@
+"""ArduPilot (ArduCopter) as the board: ``ftfosmc fly --autopilot ardupilot --connect URL``.
+
+What differs from the bundled board (:mod:`sim.board`), as ArduCopter's SITL was measured to do
+(see docs/ardupilot.md):
+
+* **Streams** are asked for, one message at a time, with MAV_CMD_SET_MESSAGE_INTERVAL; the
+  stack answers each with a COMMAND_ACK (a rate above what it can send is DENIED: at its default
+  400 Hz loop, 250 Hz per message at most). Each request's result and the rate that then arrives
+  are in the report (``autopilot.streams``). Asked again every second until acknowledged.
+* **Mode**: setpoints are obeyed only in GUIDED_NOGPS (custom mode 20); GUID_OPTIONS bit 3 (8)
+  makes SET_ATTITUDE_TARGET's thrust a thrust rather than a climb rate. The original is read
+  and put back when the flight ends.
+* **Arming**: MAV_CMD_COMPONENT_ARM_DISARM after the mode is confirmed by the HEARTBEAT;
+  a refusal (its pre-arm checks, said in STATUSTEXT) is asked again every second up to
+  ``arm_retry_s``, then the flight is refused with the stack's own words.
+* **Landing**: with thrust as a thrust the stack never detects a landing, so when the flight
+  phases say landed the companion switches it to LAND (custom mode 9): its land detector cuts
+  the motors and disarms. The flight is done on a disarmed HEARTBEAT.
+* **Taken away**: a HEARTBEAT in flight with a mode other than GUIDED_NOGPS that the companion
+  did not ask for (the pilot's RC, the stack's failsafe) — the companion stops commanding at
+  once (``mode_taken``, a failed flight) and leaves the vehicle to the stack.
+* **Truth** (a simulator's, evaluation only): SIM_STATE, kept as the bundled board's
+  HIL_STATE_QUATERNION is.
+
+This module is the protocol only; the loop is :class:`firmware_link.companion.Companion`'s."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+from pymavlink.dialects.v20 import ardupilotmega as apm
+
+M = apm
+GUIDED_NOGPS = 20
+LAND = 9
+#: GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is a thrust (0..1 of full), not a climb rate.
+GUID_OPTIONS_THRUST = 8
+#: s between two asks of an unanswered stream request, mode change or parameter read/set.
+RESEND_S = 1.0
+
+
+@dataclass
+class ArduPilotConfig:
+    rate_hz: float = 250.0  # the IMU and estimate streams (one cycle per IMU sample)
+    gps_hz: float = 10.0
+    baro_hz: float = 50.0
+    truth_hz: float = 50.0  # SIM_STATE (a simulator only; a real board denies it)
+    arm_retry_s: float = 30.0
+    land_timeout_s: float = 30.0  # LAND asked, no disarmed HEARTBEAT within this: the flight fails
+    streams: dict = field(default_factory=dict)  # message name → Hz, beyond the defaults above
+
+    def requested(self) -> dict[str, float]:
+        rate = self.rate_hz
+        return {"HIGHRES_IMU": rate, "ATTITUDE_QUATERNION": rate, "LOCAL_POSITION_NED": rate,
+                "GPS_RAW_INT": self.gps_hz, "SCALED_PRESSURE": self.baro_hz, "SIM_STATE": self.truth_hz,
+                **self.streams}  # fmt: skip
+
+
+class ArduPilotProtocol:
+    """The stack-specific side of a flight (module docstring). The companion calls
+    :meth:`handle` with every message (True: taken here), :meth:`tick` once a cycle,
+    :meth:`arm` / :meth:`land` for the phases' arm and disarm."""
+
+    def __init__(self, config: ArduPilotConfig | None = None, target_system: int = 1, target_component: int = 1):
+        self.cfg = config or ArduPilotConfig()
+        self.ts, self.tc = target_system, target_component
+        self.mode: int | None = None
+        self.armed = False
+        self.statustext: list[tuple[float, int, str]] = []  # (IMU time s, severity, text), as the stack said it
+        self.streams = {name: {"requested_hz": hz, "result": None, "received": 0}
+                        for name, hz in self.cfg.requested().items()}  # fmt: skip
+        self._ids = {getattr(M, f"MAVLINK_MSG_ID_{n}"): n for n in self.streams}
+        self._asked_wall: dict[str, float] = {}
+        self.params: dict[str, float] = {}  # the stack's values as read (PARAM_VALUE)
+        self.original: dict[str, float] = {}  # what was there before we set it: restored at the end
+        self._want: dict[str, float] = {"GUID_OPTIONS": None}  # None: read only, then decided
+        self._param_asked: dict[str, float] = {}
+        self.want_mode: int | None = None
+        self._mode_asked_wall = -math.inf
+        self.arm_requested_at: float | None = None
+        self.land_requested = False
+        self.mode_changes: list[tuple[float, int]] = []
+        self.origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN: lat, lon deg, alt m AMSL
+        self._origin_asked_wall = -math.inf
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+
+    # -- what the companion calls ---------------------------------------------------------
+    def handle(self, msg, t: float, companion) -> bool:
+        """``t``: the newest IMU sample's time (s, the stack's clock; -inf before the first)."""
+        kind = msg.get_type()
+        if kind in self.streams:
+            self.streams[kind]["received"] += 1
+            if math.isfinite(t):
+                self.t_first = t if self.t_first is None else self.t_first
+                self.t_last = t
+        if kind == "HEARTBEAT":
+            if msg.autopilot != M.MAV_AUTOPILOT_INVALID and msg.type != M.MAV_TYPE_ONBOARD_CONTROLLER:
+                self._on_heartbeat(msg, t, companion)
+            return False  # the companion's own heartbeat handling runs too
+        if kind == "COMMAND_ACK" and msg.command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return True  # which stream it answers is not in the ACK: the arrivals say (report)
+        if kind == "COMMAND_ACK" and msg.command == M.MAV_CMD_DO_SET_MODE:
+            return True
+        if kind == "PARAM_VALUE":
+            name = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else msg.param_id
+            self.params[name] = float(msg.param_value)
+            return True
+        if kind == "STATUSTEXT":
+            self.statustext.append((t, int(msg.severity), msg.text.rstrip("\x00")))
+            return True
+        if kind == "GPS_GLOBAL_ORIGIN":
+            self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
+            if hasattr(companion.est, "set_origin"):
+                companion.est.set_origin(*self.origin)
+            return True
+        if kind == "SIM_STATE":
+            companion.truth_from_sim_state(msg)
+            return True
+        return False
+
+    def tick(self, wall: float, link, codec) -> None:
+        """Once a pass of the loop: ask (again) for what is not yet answered."""
+        mav = codec.mav
+        for name, s in self.streams.items():
+            if s["received"] == 0 and wall - self._asked_wall.get(name, -math.inf) >= RESEND_S:
+                msg_id = float(getattr(M, f"MAVLINK_MSG_ID_{name}"))
+                link.send(mav.command_long_encode(self.ts, self.tc, M.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
+                                                  1e6 / s["requested_hz"], 0, 0, 0, 0, 0))  # fmt: skip
+                self._asked_wall[name] = wall
+        for name in list(self._want):
+            if self._param_done(name):
+                continue
+            if wall - self._param_asked.get(name, -math.inf) < RESEND_S:
+                continue
+            self._param_asked[name] = wall
+            value = self._target_value(name)
+            if value is None:  # read it first
+                link.send(mav.param_request_read_encode(self.ts, self.tc, name.encode(), -1))
+            else:
+                link.send(mav.param_set_encode(self.ts, self.tc, name.encode(), value, M.MAV_PARAM_TYPE_INT32))
+        if self.origin is None and self.streams["LOCAL_POSITION_NED"]["received"] and \
+                wall - self._origin_asked_wall >= RESEND_S:  # where its local frame is (set with its first fix)
+            link.send(mav.command_long_encode(self.ts, self.tc, M.MAV_CMD_REQUEST_MESSAGE, 0,
+                                              M.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, 0, 0, 0, 0, 0, 0))  # fmt: skip
+            self._origin_asked_wall = wall
+        if self.want_mode is not None and self.mode != self.want_mode and wall - self._mode_asked_wall >= RESEND_S:
+            link.send(mav.command_long_encode(self.ts, self.tc, M.MAV_CMD_DO_SET_MODE, 0,
+                                              M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, self.want_mode, 0, 0, 0, 0, 0))
+            self._mode_asked_wall = wall
+
+    @property
+    def configured(self) -> bool:
+        """The parameters set as the flight needs them, and the streams coming."""
+        return all(self._param_done(n) for n in self._want) and self.streams["HIGHRES_IMU"]["received"] > 0
+
+    def arm(self, link, codec, t: float) -> str | None:
+        """One step of arming: the mode first, then the arm command (sent by the companion).
+        Returns "arm" when the arm command is to go now, else None (waiting for the mode)."""
+        self.want_mode = GUIDED_NOGPS
+        if self.mode != GUIDED_NOGPS or not self.configured:
+            return None
+        if self.arm_requested_at is None:
+            self.arm_requested_at = t
+        return "arm"
+
+    def land(self) -> None:
+        """Hand the last metres and the disarm to the stack: LAND."""
+        self.land_requested = True
+        self.want_mode = LAND
+
+    def restore(self, link, codec) -> None:
+        """Put back the parameters this flight changed (once, at the end)."""
+        for name, value in self.original.items():
+            if self.params.get(name) != value:
+                link.send(codec.mav.param_set_encode(self.ts, self.tc, name.encode(), value, M.MAV_PARAM_TYPE_INT32))
+
+    def pre_arm_reasons(self) -> list[str]:
+        return [text for _, _, text in self.statustext if "prearm" in text.lower() or "arm" in text.lower()][-5:]
+
+    def report(self) -> dict:
+        span = (self.t_last - self.t_first) if self.t_first is not None and self.t_last is not None else 0.0
+        return {
+            "mode": self.mode,
+            "origin": self.origin,
+            "mode_changes": [{"t_s": t, "mode": m} for t, m in self.mode_changes],
+            "streams": {n: {**s, "measured_hz": (s["received"] / span) if span > 0 else None}
+                        for n, s in self.streams.items()},  # fmt: skip
+            "parameters_set": {n: {"original": self.original.get(n), "flown": self.params.get(n)} for n in self._want},
+            "statustext": [{"t_s": t, "severity": sev, "text": text} for t, sev, text in self.statustext[-50:]],
+        }
+
+    # -- internals ---------------------------------------------------------------------------
+    def _target_value(self, name: str) -> float | None:
+        if name == "GUID_OPTIONS":
+            if name not in self.original:
+                if name not in self.params:
+                    return None
+                self.original[name] = self.params[name]
+            return float(int(self.original[name]) | GUID_OPTIONS_THRUST)
+        return self._want[name]
+
+    def _param_done(self, name: str) -> bool:
+        want = self._target_value(name)
+        return want is not None and self.params.get(name) == want
+
+    def _on_heartbeat(self, msg, t: float, companion) -> None:
+        mode = int(msg.custom_mode)
+        if mode != self.mode:
+            self.mode_changes.append((t, mode))
+        was = self.mode
+        self.mode = mode
+        self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
+        if (companion.phase == "flying" and was == GUIDED_NOGPS and mode != GUIDED_NOGPS
+                and not self.land_requested):  # fmt: skip
+            companion.mode_taken(t, mode)

@@ -1,0 +1,84 @@
+"""ArduCopter's own SITL as the board, for tests and bench runs (built by tools/build_ardupilot.py).
+
+    with ArduPilotSitl(os.environ["ARDUPILOT_SITL"], workdir) as sitl:
+        ... fly --autopilot ardupilot --connect sitl.url ...
+
+Runs ``arducopter --model quad`` (its default plus-layout quad, 3.0 kg) in ``workdir`` (its
+eeprom and logs go there), with the copter defaults from the source tree it was built in
+(``Tools/autotest/default_params/copter.parm``, found from the binary's path, or given), on
+instance ``instance`` (TCP 5760 + 10 × instance: SERIAL0, the companion's link). ``params``:
+more parameters at boot (``SIM_WIND_SPD`` and the like), written to a file beside the defaults.
+Nothing of ArduPilot is in this repository: the binary is the caller's."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from pathlib import Path
+
+#: ArduPilot's SITL home (CMAC, Canberra): lat, lon, alt AMSL m, heading deg.
+HOME = (-35.363261, 149.165230, 584.0, 0.0)
+
+
+def defaults_for(binary: str | Path) -> Path | None:
+    """The copter defaults of the source tree ``binary`` was built in (build/sitl/bin/arducopter)."""
+    root = Path(binary).resolve().parents[3]
+    parm = root / "Tools" / "autotest" / "default_params" / "copter.parm"
+    return parm if parm.is_file() else None
+
+
+class ArduPilotSitl:
+    """One ArduCopter SITL process (module docstring). ``url`` is the companion's connection."""
+
+    def __init__(self, binary: str | Path, workdir: str | Path, *, instance: int = 0, speedup: float = 1.0,
+                 home=HOME, defaults: str | Path | None = None, params: dict | None = None,
+                 ready_timeout_s: float = 60.0) -> None:  # fmt: skip
+        self.binary = Path(binary)
+        if not os.access(self.binary, os.X_OK):
+            raise FileNotFoundError(f"ARDUPILOT_SITL: {binary} is not an executable (tools/build_ardupilot.py)")
+        self.workdir = Path(workdir)
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.port = 5760 + 10 * instance
+        self.url = f"tcp:127.0.0.1:{self.port}"
+        files = [str(p) for p in [defaults or defaults_for(binary)] if p]
+        if params:
+            extra = self.workdir / "extra.parm"
+            extra.write_text("".join(f"{k} {v}\n" for k, v in params.items()))
+            files.append(str(extra))
+        self.cmd = [str(self.binary), "--model", "quad", "--speedup", str(speedup), f"-I{instance}",
+                    "--home", ",".join(str(v) for v in home), "--wipe"]  # fmt: skip
+        if files:
+            self.cmd += ["--defaults", ",".join(files)]
+        self.log = open(self.workdir / "arducopter.log", "w")  # noqa: SIM115 - closed in close()
+        self.proc = subprocess.Popen(self.cmd, cwd=self.workdir, stdout=self.log, stderr=subprocess.STDOUT)
+        self._wait_listening(ready_timeout_s)
+
+    def _wait_listening(self, timeout_s: float) -> None:
+        """Until SITL says it waits for SERIAL0's client (a probe connection would be taken as it)."""
+        deadline = time.monotonic() + timeout_s
+        log = self.workdir / "arducopter.log"
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"arducopter exited ({self.proc.returncode}): see {log}")
+            self.log.flush()
+            if "Waiting for connection" in log.read_text(errors="replace"):
+                return
+            time.sleep(0.1)
+        raise RuntimeError(f"arducopter did not listen on {self.port} within {timeout_s:.0f} s (see {log})")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self.log.close()
+
+    def __enter__(self) -> ArduPilotSitl:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
