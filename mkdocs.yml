@@ -21,6 +21,7 @@ nav:
       - Campaigns and tuning: campaigns.md
       - Fan bench: bench.md
       - The ground-station link: ground-station.md
+      - ArduPilot as the board: ardupilot.md
       - Parameters: parameters.md
       - Configuration reference: configuration.md
       - Python API: api.md

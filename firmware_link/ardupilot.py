@@ -10,12 +10,19 @@ What differs from the bundled board (:mod:`sim.board`), as ArduCopter's SITL was
 * **Mode**: setpoints are obeyed only in GUIDED_NOGPS (custom mode 20); GUID_OPTIONS bit 3 (8)
   makes SET_ATTITUDE_TARGET's thrust a thrust rather than a climb rate. The original is read
   and put back when the flight ends.
+* **Setpoints**: SET_ATTITUDE_TARGET with the position loop's attitude target (quaternion) and
+  thrust, its body rates ignored: ArduCopter's own attitude loop flies it. Body rates were tried
+  first and fail against this stack (docs/ardupilot.md): it integrates body-rate commands into an
+  attitude target of its own, closes its angle loop on that, and drops the rates' feed-forward
+  once that target is 30° from the vehicle, so a rate command that stands for a moment (the
+  bundled board's ``ω̂ + Γ/(I·P)``) leaves it holding the vehicle still while the target runs away.
 * **Arming**: MAV_CMD_COMPONENT_ARM_DISARM after the mode is confirmed by the HEARTBEAT;
   a refusal (its pre-arm checks, said in STATUSTEXT) is asked again every second up to
   ``arm_retry_s``, then the flight is refused with the stack's own words.
 * **Landing**: with thrust as a thrust the stack never detects a landing, so when the flight
-  phases say landed the companion switches it to LAND (custom mode 9): its land detector cuts
-  the motors and disarms. The flight is done on a disarmed HEARTBEAT.
+  phases say landed the companion switches it to LAND (custom mode 9) and asks for a disarm,
+  which the stack refuses until its own land detector agrees (asked again every 0.25 s, for at
+  most ``land_timeout_s``). The flight is done on the accepted disarm or a disarmed HEARTBEAT.
 * **Taken away**: a HEARTBEAT in flight with a mode other than GUIDED_NOGPS that the companion
   did not ask for (the pilot's RC, the stack's failsafe) — the companion stops commanding at
   once (``mode_taken``, a failed flight) and leaves the vehicle to the stack.
@@ -42,19 +49,26 @@ RESEND_S = 1.0
 
 @dataclass
 class ArduPilotConfig:
-    rate_hz: float = 250.0  # the IMU and estimate streams (one cycle per IMU sample)
+    # The IMU and estimate streams (one cycle per IMU sample): 200 Hz, half ArduCopter's 400 Hz loop,
+    # so that samples come evenly (250 Hz, its most, comes 2.5 and 5 ms apart by turns).
+    rate_hz: float = 200.0
     gps_hz: float = 10.0
     baro_hz: float = 50.0
     truth_hz: float = 50.0  # SIM_STATE (a simulator only; a real board denies it)
     arm_retry_s: float = 30.0
     land_timeout_s: float = 30.0  # LAND asked, no disarmed HEARTBEAT within this: the flight fails
     streams: dict = field(default_factory=dict)  # message name → Hz, beyond the defaults above
+    parameters: dict = field(default_factory=dict)  # more to set for the flight (read first, put back after)
 
     def requested(self) -> dict[str, float]:
         rate = self.rate_hz
         return {"HIGHRES_IMU": rate, "ATTITUDE_QUATERNION": rate, "LOCAL_POSITION_NED": rate,
                 "GPS_RAW_INT": self.gps_hz, "SCALED_PRESSURE": self.baro_hz, "SIM_STATE": self.truth_hz,
                 **self.streams}  # fmt: skip
+
+
+def _param_type(name: str) -> int:
+    return M.MAV_PARAM_TYPE_INT32 if name == "GUID_OPTIONS" else M.MAV_PARAM_TYPE_REAL32
 
 
 class ArduPilotProtocol:
@@ -74,7 +88,7 @@ class ArduPilotProtocol:
         self._asked_wall: dict[str, float] = {}
         self.params: dict[str, float] = {}  # the stack's values as read (PARAM_VALUE)
         self.original: dict[str, float] = {}  # what was there before we set it: restored at the end
-        self._want: dict[str, float] = {"GUID_OPTIONS": None}  # None: read only, then decided
+        self._want: dict[str, float | None] = {"GUID_OPTIONS": None, **self.cfg.parameters}
         self._param_asked: dict[str, float] = {}
         self.want_mode: int | None = None
         self._mode_asked_wall = -math.inf
@@ -139,7 +153,7 @@ class ArduPilotProtocol:
             if value is None:  # read it first
                 link.send(mav.param_request_read_encode(self.ts, self.tc, name.encode(), -1))
             else:
-                link.send(mav.param_set_encode(self.ts, self.tc, name.encode(), value, M.MAV_PARAM_TYPE_INT32))
+                link.send(mav.param_set_encode(self.ts, self.tc, name.encode(), value, _param_type(name)))
         if self.origin is None and self.streams["LOCAL_POSITION_NED"]["received"] and \
                 wall - self._origin_asked_wall >= RESEND_S:  # where its local frame is (set with its first fix)
             link.send(mav.command_long_encode(self.ts, self.tc, M.MAV_CMD_REQUEST_MESSAGE, 0,
@@ -156,14 +170,22 @@ class ArduPilotProtocol:
         return all(self._param_done(n) for n in self._want) and self.streams["HIGHRES_IMU"]["received"] > 0
 
     def arm(self, link, codec, t: float) -> str | None:
-        """One step of arming: the mode first, then the arm command (sent by the companion).
-        Returns "arm" when the arm command is to go now, else None (waiting for the mode)."""
+        """One step of arming: the parameters and the mode first, then the arm command (sent by the
+        companion). Returns "arm" when the arm command is to go now, None while waiting."""
         self.want_mode = GUIDED_NOGPS
-        if self.mode != GUIDED_NOGPS or not self.configured:
-            return None
         if self.arm_requested_at is None:
             self.arm_requested_at = t
+        if self.mode != GUIDED_NOGPS or not self.configured:
+            return None
         return "arm"
+
+    def not_ready_to_arm(self) -> str:
+        """What arming still waits for (said when it takes too long)."""
+        waiting = [n for n in self._want if not self._param_done(n)]
+        parts = [f"parameters not confirmed: {', '.join(waiting)}"] if waiting else []
+        if self.mode != GUIDED_NOGPS:
+            parts.append(f"mode {self.mode}, not GUIDED_NOGPS ({GUIDED_NOGPS})")
+        return "; ".join(parts + self.pre_arm_reasons())
 
     def land(self) -> None:
         """Hand the last metres and the disarm to the stack: LAND."""
@@ -174,10 +196,12 @@ class ArduPilotProtocol:
         """Put back the parameters this flight changed (once, at the end)."""
         for name, value in self.original.items():
             if self.params.get(name) != value:
-                link.send(codec.mav.param_set_encode(self.ts, self.tc, name.encode(), value, M.MAV_PARAM_TYPE_INT32))
+                link.send(codec.mav.param_set_encode(self.ts, self.tc, name.encode(), value, _param_type(name)))
 
     def pre_arm_reasons(self) -> list[str]:
-        return [text for _, _, text in self.statustext if "prearm" in text.lower() or "arm" in text.lower()][-5:]
+        """The stack's own words on why it would not arm (its last few, each once)."""
+        said = [text for _, _, text in self.statustext if "arm" in text.lower()]
+        return list(dict.fromkeys(reversed(said)))[:5]
 
     def report(self) -> dict:
         span = (self.t_last - self.t_first) if self.t_first is not None and self.t_last is not None else 0.0
@@ -193,17 +217,19 @@ class ArduPilotProtocol:
 
     # -- internals ---------------------------------------------------------------------------
     def _target_value(self, name: str) -> float | None:
+        """What ``name`` is to be set to; None until its original has been read."""
+        if name not in self.original:
+            if name not in self.params:
+                return None
+            self.original[name] = self.params[name]
         if name == "GUID_OPTIONS":
-            if name not in self.original:
-                if name not in self.params:
-                    return None
-                self.original[name] = self.params[name]
             return float(int(self.original[name]) | GUID_OPTIONS_THRUST)
-        return self._want[name]
+        return float(self._want[name])
 
     def _param_done(self, name: str) -> bool:
-        want = self._target_value(name)
-        return want is not None and self.params.get(name) == want
+        """Set as wanted, as the stack echoed it (a REAL32: 0.01 comes back as 0.0099999998)."""
+        want, have = self._target_value(name), self.params.get(name)
+        return want is not None and have is not None and abs(have - want) <= 1e-6 * max(1.0, abs(want))
 
     def _on_heartbeat(self, msg, t: float, companion) -> None:
         mode = int(msg.custom_mode)

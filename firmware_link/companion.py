@@ -88,7 +88,16 @@ from pymavlink.dialects.v20 import common as mavlink2
 from controller.cascade import CascadeController, StateInterpolation
 from controller.phases import FlightDirector
 from firmware_link import realtime
-from firmware_link.codec import ARM_DISARM, ARMED_FLAG, Codec, MotorSetpoint, RateSetpoint, RejectedMessage
+from firmware_link.codec import (
+    ARM_DISARM,
+    ARMED_FLAG,
+    Codec,
+    MotorSetpoint,
+    RateSetpoint,
+    RejectedMessage,
+    q_ned_frd_from_nwu_flu,
+    quaternion_from_euler,
+)
 from firmware_link.link import Link
 from firmware_link.rowlog import RowLog
 
@@ -125,6 +134,8 @@ RECORD_COLUMNS = (("t", 1), ("position_ref", 3), ("attitude_ref", 3), ("inputs",
 RECORD_WIDTH = sum(w for _, w in RECORD_COLUMNS)
 #: The IMU messages: one of them is a cycle.
 IMU_KINDS = ("HIGHRES_IMU", "HIL_SENSOR")
+#: SET_ATTITUDE_TARGET type_mask: the three body rates ignored (attitude + thrust).
+RATES_IGNORE = 0x07
 #: The most reads of a backlog after a stall (each up to 64 datagrams).
 BACKLOG_READS_MAX = 200
 
@@ -339,8 +350,9 @@ class Companion:
 
     def _arm(self, armed: bool) -> None:
         if self.autopilot is not None:  # the mode first, then the arm; a landing is the stack's LAND
-            if not armed:
+            if not armed:  # LAND, and a disarm it takes once its own detector says landed
                 self.autopilot.land()
+                self.link.send(self.codec.arm(False, self.cfg.target_system, self.cfg.target_component, False))
             elif self.autopilot.arm(self.link, self.codec, self._last_imu_t) == "arm":
                 self.link.send(self.codec.arm(True, self.cfg.target_system, self.cfg.target_component, False))
             return
@@ -361,6 +373,16 @@ class Companion:
             armed = self.phase in ("arming", "flying")
             sp = MotorSetpoint(t, self._controls(out.levels.tolist()), armed, True)
             self._answer = ("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(sp))
+        elif self.autopilot is not None:
+            # The stack's own attitude loop takes the position loop's attitude target and thrust
+            # (SET_ATTITUDE_TARGET, quaternion + thrust, rates ignored): firmware_link.ardupilot says why.
+            thrust = min(max(out.thrust_n / self._thrust_full, 0.0), 1.0)
+            q = q_ned_frd_from_nwu_flu(quaternion_from_euler(*out.attitude_ref_rad.tolist()))
+            self._answer = None
+            self.link.send(self.codec.mav.set_attitude_target_encode(
+                int(round(t * 1e3)) & 0xFFFFFFFF, cfg.target_system, cfg.target_component, RATES_IGNORE, q,
+                0.0, 0.0, 0.0, thrust))  # fmt: skip
+            return
         else:
             inertia, kp = self.model.inertia_kg_m2, cfg.board_rate_p
             m = out.moments_nm
@@ -466,9 +488,10 @@ class Companion:
                 pass  # its pre-arm checks (STATUSTEXT): asked again each second, until arm_retry_s
             else:
                 why = "; ".join(self.autopilot.pre_arm_reasons()) if self.autopilot is not None else ""
-                self._fail("arm_denied", detail=why or None)
-        elif self.phase == "disarming":
-            self.phase = "done"
+                self._fail("arm_denied", self._last_imu_t, detail=why or None)
+                self.phase = "done"  # refused on the ground: nothing is armed, the flight ends here
+        elif self.phase == "disarming" and (accepted or self.autopilot is None):
+            self.phase = "done"  # (a stack refuses a disarm until its land detector agrees: asked again)
 
     def mode_taken(self, t: float, mode: int) -> None:
         """The stack left the mode our setpoints fly in (its pilot, its failsafe): stop commanding
@@ -507,7 +530,9 @@ class Companion:
         if len(self._periods) < 20:
             return True
         self._rate_checked = True
-        measured = 1.0 / sorted(self._periods)[10]
+        # The mean period, not the median: a stack that streams at 250 Hz from a 400 Hz loop sends on
+        # its loop's ticks, 2.5 and 5 ms apart by turns — the median said 200 Hz (ArduCopter's SITL).
+        measured = len(self._periods) / sum(self._periods)
         if abs(measured / self.rate_hz - 1.0) <= 0.1:
             return True
         if self.phase in ("connecting", "ready") and self.rebuild is not None:
@@ -639,9 +664,13 @@ class Companion:
             self.est.finish_cycle()
             self.superseded_samples += 1
             if (not self._reading_backlog and not self.cfg.lockstep and self.cfg.deadline_watchdog_fraction > 0.0
-                    and self.phase == "flying"):  # fmt: skip
+                    and self.phase == "flying" and self.autopilot is None):  # fmt: skip
                 # A sample never answered missed its deadline — but not a stall's backlog: the stall
                 # is its own notice (companion_stalled), one event, not a machine that cannot keep up.
+                # Nor a flight stack's bunched streams: ArduCopter sends its messages in its
+                # scheduler's slots, and over TCP a quarter of its IMU samples came two in one read
+                # with this loop idle 90 % of the time (measured); its own rate loop holds the last
+                # setpoint between ours. Its answered cycles' latencies still count.
                 self._watch_deadlines(t, math.inf, None)
             return
         prev_t = self._last_control_t
@@ -676,6 +705,11 @@ class Companion:
             elif director.over:  # refused before arming (a rate it cannot fly)
                 self.phase = "done"
         elif self.phase == "arming" and t - self._arm_sent_t > 1.0:
+            ap = self.autopilot
+            if ap is not None and ap.arm_requested_at is not None and t - ap.arm_requested_at > ap.cfg.arm_retry_s:
+                self._fail("arm_denied", t, detail=ap.not_ready_to_arm() or "no answer")
+                self.phase = "done"  # never armed: the flight ends on the ground
+                return
             self._arm(True)  # no answer: ask again
             self._arm_sent_t = t
         if self.phase == "flying":
