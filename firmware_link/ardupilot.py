@@ -19,10 +19,12 @@ What differs from the bundled board (:mod:`sim.board`), as ArduCopter's SITL was
 * **Arming**: MAV_CMD_COMPONENT_ARM_DISARM after the mode is confirmed by the HEARTBEAT;
   a refusal (its pre-arm checks, said in STATUSTEXT) is asked again every second up to
   ``arm_retry_s``, then the flight is refused with the stack's own words.
-* **Landing**: with thrust as a thrust the stack never detects a landing, so when the flight
-  phases say landed the companion switches it to LAND (custom mode 9) and asks for a disarm,
-  which the stack refuses until its own land detector agrees (asked again every 0.25 s, for at
-  most ``land_timeout_s``). The flight is done on the accepted disarm or a disarmed HEARTBEAT.
+* **Landing**: when the flight phases say landed, the companion sends zero thrust and a level
+  target and asks for a disarm every 0.25 s, which the stack refuses until its own land
+  detector agrees; after LAND_FALLBACK_S it asks for LAND (custom mode 9) as well. Measured: LAND
+  on the ground never disarmed it (its detector saw a large angle request, its position loop
+  leaning into the ground). The flight is done on the accepted disarm or a disarmed HEARTBEAT,
+  failed after ``land_timeout_s``.
 * **Taken away**: a HEARTBEAT in flight with a mode other than GUIDED_NOGPS that the companion
   did not ask for (the pilot's RC, the stack's failsafe) — the companion stops commanding at
   once (``mode_taken``, a failed flight) and leaves the vehicle to the stack.
@@ -34,6 +36,7 @@ This module is the protocol only; the loop is :class:`firmware_link.companion.Co
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
@@ -43,6 +46,8 @@ GUIDED_NOGPS = 20
 LAND = 9
 #: GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is a thrust (0..1 of full), not a climb rate.
 GUID_OPTIONS_THRUST = 8
+#: s on the ground asking for a disarm before the stack's LAND is asked for as well.
+LAND_FALLBACK_S = 5.0
 #: s between two asks of an unanswered stream request, mode change or parameter read/set.
 RESEND_S = 1.0
 
@@ -94,6 +99,7 @@ class ArduPilotProtocol:
         self._mode_asked_wall = -math.inf
         self.arm_requested_at: float | None = None
         self.land_requested = False
+        self._land_first: float | None = None
         self.mode_changes: list[tuple[float, int]] = []
         self.origin: tuple[float, float, float] | None = None  # GPS_GLOBAL_ORIGIN: lat, lon deg, alt m AMSL
         self._origin_asked_wall = -math.inf
@@ -188,9 +194,15 @@ class ArduPilotProtocol:
         return "; ".join(parts + self.pre_arm_reasons())
 
     def land(self) -> None:
-        """Hand the last metres and the disarm to the stack: LAND."""
-        self.land_requested = True
-        self.want_mode = LAND
+        """On the ground (our phases say landed): the companion asks for a disarm, which the stack
+        takes once its land detector agrees — with our thrust at zero and a level target, about
+        a second. If it has not after LAND_FALLBACK_S, its own LAND is asked for too."""
+        now = time.monotonic()
+        if self._land_first is None:
+            self._land_first = now
+        if now - self._land_first >= LAND_FALLBACK_S:
+            self.land_requested = True
+            self.want_mode = LAND
 
     def restore(self, link, codec) -> None:
         """Put back the parameters this flight changed (once, at the end)."""

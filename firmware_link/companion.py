@@ -377,7 +377,10 @@ class Companion:
             # The stack's own attitude loop takes the position loop's attitude target and thrust
             # (SET_ATTITUDE_TARGET, quaternion + thrust, rates ignored): firmware_link.ardupilot says why.
             thrust = min(max(out.thrust_n / self._thrust_full, 0.0), 1.0)
-            q = q_ned_frd_from_nwu_flu(quaternion_from_euler(*out.attitude_ref_rad.tolist()))
+            euler = out.attitude_ref_rad.tolist()
+            if self.phase == "disarming":  # on the ground: nothing its land detector could take for flight
+                thrust, euler = 0.0, [0.0, 0.0, euler[2]]
+            q = q_ned_frd_from_nwu_flu(quaternion_from_euler(*euler))
             self._answer = None
             self.link.send(self.codec.mav.set_attitude_target_encode(
                 int(round(t * 1e3)) & 0xFFFFFFFF, cfg.target_system, cfg.target_component, RATES_IGNORE, q,

@@ -102,14 +102,12 @@ def _fly(tmp_path, sitl, *extra, scenario="ardupilot-hover", timeout_s=300):
 
 @pytest.mark.ardupilot
 @needs_sitl
-@pytest.mark.xfail(strict=True, reason="ArduCopter's SITL in LAND on the ground never disarms (its land detector "
-                                       "never agrees, 30 s; docs/ardupilot.md): disarm_unacknowledged")
 def test_arducopter_sitl_takes_off_holds_and_lands_on_its_own_estimate(tmp_path):
     """ArduCopter's SITL (its default quad, plus layout, 3 kg): streams asked for and granted,
     GUIDED_NOGPS with thrust as a thrust, armed, a climb to 2 m held for 20 s on the stack's own
-    estimate (the position loop's attitude target and thrust to its attitude loop), landed by the
-    stack's LAND and disarmed; judged on its SIM_STATE truth. Measured: 7.3 cm position RMSE, the
-    flight failed only by the disarm."""
+    estimate (the position loop's attitude target and thrust to its attitude loop), landed and
+    disarmed by the stack once its land detector agreed; judged on its SIM_STATE truth (measured:
+    6.8 cm position RMSE, 31° of tilt at lift-off). Its parameters are put back after."""
     from hil.ardupilot_sitl import ArduPilotSitl
 
     with ArduPilotSitl(SITL, tmp_path / "sitl") as sitl:
@@ -123,3 +121,5 @@ def test_arducopter_sitl_takes_off_holds_and_lands_on_its_own_estimate(tmp_path)
     assert g["flown"] == g["original"] + 8
     assert v["position_rmse_m"] < 0.10 and v["tilt_max_deg"] < 45, v
     assert code == 0 and v["flight_ok"], (v["reasons"], rep["failsafes"], ap["statustext"][-8:])
+    # disarmed by its own consent (an accepted disarm), in GUIDED_NOGPS: no LAND was needed
+    assert not rep["failsafes"] and rep["disarmed_at_s"] and ap["mode_changes"][-1]["mode"] == 20
