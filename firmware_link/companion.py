@@ -535,7 +535,11 @@ class Companion:
         self._rate_checked = True
         # The mean period, not the median: a stack that streams at 250 Hz from a 400 Hz loop sends on
         # its loop's ticks, 2.5 and 5 ms apart by turns — the median said 200 Hz (ArduCopter's SITL).
-        measured = len(self._periods) / sum(self._periods)
+        # But the mean without the gaps of lost samples (over 1.5 medians): with 20 % lost, a mean
+        # over all of them says 200 Hz for 250.
+        median = sorted(self._periods)[len(self._periods) // 2]
+        kept = [p for p in self._periods if p <= 1.5 * median]
+        measured = len(kept) / sum(kept)
         if abs(measured / self.rate_hz - 1.0) <= 0.1:
             return True
         if self.phase in ("connecting", "ready") and self.rebuild is not None:
