@@ -195,7 +195,7 @@ class CompanionConfig:
         if self.profile == "px4-sim" and self.mode != "motors":
             raise ValueError("mode: the px4-sim profile takes motor setpoints only (HIL_ACTUATOR_CONTROLS)")
         if self.profile == "ardupilot" and self.mode != "rates":
-            raise ValueError("mode: ArduPilot takes body-rate setpoints (SET_ATTITUDE_TARGET): --mode rates")
+            raise ValueError("mode: ArduPilot takes SET_ATTITUDE_TARGET, not motor setpoints: --mode rates")
         if self.profile not in PROFILES:
             raise ValueError(f"profile: {self.profile!r}; expected one of {', '.join(PROFILES)}")
 
@@ -349,8 +349,8 @@ class Companion:
                 msg_id, 1e6 / cfg.truth_request_hz, 0.0, 0.0, 0.0, 0.0, 0.0))  # fmt: skip
 
     def _arm(self, armed: bool) -> None:
-        if self.autopilot is not None:  # the mode first, then the arm; a landing is the stack's LAND
-            if not armed:  # LAND, and a disarm it takes once its own detector says landed
+        if self.autopilot is not None:  # the parameters and the mode first, then the arm
+            if not armed:  # on the ground: a disarm it takes once its land detector agrees (LAND after 5 s)
                 self.autopilot.land()
                 self.link.send(self.codec.arm(False, self.cfg.target_system, self.cfg.target_component, False))
             elif self.autopilot.arm(self.link, self.codec, self._last_imu_t) == "arm":

@@ -448,6 +448,14 @@ def _fly(args: argparse.Namespace) -> int:
     tlog = args.tlog or str(out.with_suffix(".tlog"))
     from firmware_link.signing import Signer
 
+    profile, mode, estimator = args.profile, args.mode, "eskf"
+    if args.autopilot == "ardupilot":
+        profile, mode = "ardupilot", "rates"
+        if args.state != "autopilot":
+            raise ConfigError("--state own with --autopilot ardupilot is not built yet (ArduPilot's GPS_RAW_INT has "
+                              "no vertical velocity, which the estimator fuses): fly it with --state autopilot")
+    if args.state == "autopilot":
+        estimator = "autopilot"
     key = _link_key(args, args.connect)
     from hil import warmup
 
@@ -455,11 +463,6 @@ def _fly(args: argparse.Namespace) -> int:
         warmup.companion_kernels()
     link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
                 tlog=tlog, signer=Signer(key) if key else None, impairment=_impairment(args))  # fmt: skip
-    profile, mode, estimator = args.profile, args.mode, "eskf"
-    if args.autopilot == "ardupilot":
-        profile, mode = "ardupilot", "rates"
-    if args.state == "autopilot":
-        estimator = "autopilot"
     companion = build_companion(link, scenario, args.controller, mode, profile, args.r, estimator=estimator,
                                 board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
                                 loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
