@@ -19,13 +19,7 @@ from __future__ import annotations
 import math
 
 from controller.cascade import StateEstimate
-from controller.estimator import WGS84_A_M, WGS84_E2, EstimatorHealth
-
-
-def _euler_from_q(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-            math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
-            math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # fmt: skip
+from controller.estimator import EstimatorHealth, euler_from_quaternion, local_home
 
 
 def _rotate(q, v) -> tuple[float, float, float]:
@@ -61,10 +55,7 @@ class AutopilotStateEstimator:
         """The stack's EKF origin (GPS_GLOBAL_ORIGIN): where its local NED frame is, on the globe
         (``_home`` as the estimators of :mod:`controller.estimator` keep it: a simulator's truth,
         in latitude and longitude, is put in the same local frame for the verdict)."""
-        lat0 = math.radians(lat_deg)
-        k = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
-        self._home = (lat_deg, lon_deg, alt_m, WGS84_A_M * (1 - WGS84_E2) / k**1.5,
-                      WGS84_A_M / math.sqrt(k) * math.cos(lat0))  # fmt: skip
+        self._home = local_home(lat_deg, lon_deg, alt_m)
 
     def update(self, sample) -> bool:
         """One sample from the link: an IMU, attitude or local-position sample (others are not
@@ -99,7 +90,7 @@ class AutopilotStateEstimator:
 
     def state(self) -> StateEstimate:
         self.health.diverged = not all(math.isfinite(v) for v in (*self._pos, *self._vel, *self.q))
-        return StateEstimate(self._pos, self._vel, _euler_from_q(*self.q), self._rates, self._accel)
+        return StateEstimate(self._pos, self._vel, euler_from_quaternion(*self.q), self._rates, self._accel)
 
     def ready(self) -> bool:
         """Both of the stack's streams within ``stale_s`` of the newest IMU sample."""

@@ -71,6 +71,31 @@ GYRO_LIMIT_RAD_S = 35.0
 AHEAD_OF_IMU_LIMIT_S = 0.5
 
 
+def euler_from_quaternion(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """A unit quaternion (w, x, y, z) → ZYX Euler angles (roll, pitch, yaw), rad, in its frames."""
+    return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+            math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
+            math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # fmt: skip
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """ZYX Euler angles (rad) → the unit quaternion (w, x, y, z), in the angles' own frames. (The plant
+    has its own, sim.plant.quaternion_from_euler: sim never imports the controller.)"""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)  # fmt: skip
+
+
+def local_home(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float, float, float]:
+    """A local frame's origin on the WGS-84 ellipsoid: (lat, lon, alt, meridian radius, the radius
+    of its parallel), m — north = Δlat (rad) × the first, east = Δlon (rad) × the second."""
+    lat0 = math.radians(lat_deg)
+    k = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
+    return (lat_deg, lon_deg, alt_m, WGS84_A_M * (1 - WGS84_E2) / k**1.5, WGS84_A_M / math.sqrt(k) * math.cos(lat0))
+
+
 def _isa_altitude_m(pressure_pa: float) -> float:
     return 288.15 / 0.0065 * (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588))
 
@@ -209,9 +234,7 @@ class SampleFrontEnd:
         return hist[0]
 
     def _set_home(self, lat, lon, alt) -> None:
-        lat0 = math.radians(lat)
-        k = 1.0 - WGS84_E2 * math.sin(lat0) ** 2
-        self._home = (lat, lon, alt, WGS84_A_M * (1 - WGS84_E2) / k**1.5, WGS84_A_M / math.sqrt(k) * math.cos(lat0))
+        self._home = local_home(lat, lon, alt)
 
     def _finite(self, values) -> bool:
         if all(math.isfinite(v) for v in values):
@@ -372,10 +395,7 @@ class SampleFrontEnd:
         return False
 
     def euler(self) -> tuple[float, float, float]:
-        w, x, y, z = self.q
-        return (math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
-                math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x)))),
-                math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))  # fmt: skip
+        return euler_from_quaternion(*self.q)
 
     def _initial_attitude(self, f, mag) -> tuple[float, float, float, float]:
         """Quaternion from the specific force (tilt) and the magnetometer (heading) at rest."""
@@ -390,11 +410,7 @@ class SampleFrontEnd:
             hx = mx * cp + my * sr * sp + mz * cr * sp
             hy = my * cr - mz * sr
             yaw = self._mag_ref_heading - math.atan2(hy, hx)
-        cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-        cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-        cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-        return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)  # fmt: skip
+        return quaternion_from_euler(roll, pitch, yaw)
 
 
 class MahonyEstimator(SampleFrontEnd):

@@ -5,8 +5,9 @@ What differs from the bundled board (:mod:`sim.board`), as ArduCopter's SITL was
 
 * **Streams** are asked for, one message at a time, with MAV_CMD_SET_MESSAGE_INTERVAL; the
   stack answers each with a COMMAND_ACK (a rate above what it can send is DENIED: at its default
-  400 Hz loop, 250 Hz per message at most). Each request's result and the rate that then arrives
-  are in the report (``autopilot.streams``). Asked again every second until acknowledged.
+  400 Hz loop, 250 Hz per message at most), which does not say which message it answers: the
+  rate that then arrives is in the report (``autopilot.streams``). Asked again every second
+  until the message comes.
 * **Mode**: setpoints are obeyed only in GUIDED_NOGPS (custom mode 20); GUID_OPTIONS bit 3 (8)
   makes SET_ATTITUDE_TARGET's thrust a thrust rather than a climb rate. The original is read
   and put back when the flight ends.
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
@@ -50,6 +52,10 @@ GUID_OPTIONS_THRUST = 8
 LAND_FALLBACK_S = 5.0
 #: s between two asks of an unanswered stream request, mode change or parameter read/set.
 RESEND_S = 1.0
+#: s between two looks at what is unanswered (not every pass of a 200 Hz loop).
+TICK_S = 0.1
+#: The stack's STATUSTEXT lines kept (its pre-arm reasons are among the last).
+STATUSTEXT_KEPT = 200
 
 
 @dataclass
@@ -61,7 +67,7 @@ class ArduPilotConfig:
     baro_hz: float = 50.0
     truth_hz: float = 50.0  # SIM_STATE (a simulator only; a real board denies it)
     arm_retry_s: float = 30.0
-    land_timeout_s: float = 30.0  # LAND asked, no disarmed HEARTBEAT within this: the flight fails
+    land_timeout_s: float = 30.0  # landed, no disarm taken within this: the flight fails (disarm_unacknowledged)
     streams: dict = field(default_factory=dict)  # message name → Hz, beyond the defaults above
     parameters: dict = field(default_factory=dict)  # more to set for the flight (read first, put back after)
 
@@ -85,11 +91,10 @@ class ArduPilotProtocol:
         self.cfg = config or ArduPilotConfig()
         self.ts, self.tc = target_system, target_component
         self.mode: int | None = None
-        self.armed = False
-        self.statustext: list[tuple[float, int, str]] = []  # (IMU time s, severity, text), as the stack said it
-        self.streams = {name: {"requested_hz": hz, "result": None, "received": 0}
-                        for name, hz in self.cfg.requested().items()}  # fmt: skip
-        self._ids = {getattr(M, f"MAVLINK_MSG_ID_{n}"): n for n in self.streams}
+        # (IMU time s, severity, text) as the stack said it: its last STATUSTEXT_KEPT
+        self.statustext: deque[tuple[float, int, str]] = deque(maxlen=STATUSTEXT_KEPT)
+        self.streams = {name: {"requested_hz": hz, "received": 0} for name, hz in self.cfg.requested().items()}
+        self._next_tick_wall = -math.inf
         self._asked_wall: dict[str, float] = {}
         self.params: dict[str, float] = {}  # the stack's values as read (PARAM_VALUE)
         self.original: dict[str, float] = {}  # what was there before we set it: restored at the end
@@ -141,7 +146,11 @@ class ArduPilotProtocol:
         return False
 
     def tick(self, wall: float, link, codec) -> None:
-        """Once a pass of the loop: ask (again) for what is not yet answered."""
+        """Each pass of the loop, at most every TICK_S of wall time: ask (again) for what is not
+        yet answered (each ask repeats every RESEND_S)."""
+        if wall < self._next_tick_wall:
+            return
+        self._next_tick_wall = wall + TICK_S
         mav = codec.mav
         for name, s in self.streams.items():
             if s["received"] == 0 and wall - self._asked_wall.get(name, -math.inf) >= RESEND_S:
@@ -224,7 +233,7 @@ class ArduPilotProtocol:
             "streams": {n: {**s, "measured_hz": (s["received"] / span) if span > 0 else None}
                         for n, s in self.streams.items()},  # fmt: skip
             "parameters_set": {n: {"original": self.original.get(n), "flown": self.params.get(n)} for n in self._want},
-            "statustext": [{"t_s": t, "severity": sev, "text": text} for t, sev, text in self.statustext[-50:]],
+            "statustext": [{"t_s": t, "severity": sev, "text": text} for t, sev, text in list(self.statustext)[-50:]],
         }
 
     # -- internals ---------------------------------------------------------------------------
@@ -249,7 +258,6 @@ class ArduPilotProtocol:
             self.mode_changes.append((t, mode))
         was = self.mode
         self.mode = mode
-        self.armed = bool(msg.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED)
         if (companion.phase == "flying" and was == GUIDED_NOGPS and mode != GUIDED_NOGPS
                 and not self.land_requested):  # fmt: skip
             companion.mode_taken(t, mode)

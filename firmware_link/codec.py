@@ -118,15 +118,6 @@ def q_ned_frd_from_nwu_flu(q):
     return (q[0], q[1], -q[2], -q[3])
 
 
-def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler angles (rad) → the body→world quaternion (w, x, y, z), in the angles' own frames."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)  # fmt: skip
-
-
 class Codec:
     """Encode and decode the contract's messages with pymavlink's MAVLink 2 codec."""
 

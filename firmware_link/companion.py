@@ -86,6 +86,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from controller.cascade import CascadeController, StateInterpolation
+from controller.estimator import quaternion_from_euler
 from controller.phases import FlightDirector
 from firmware_link import realtime
 from firmware_link.codec import (
@@ -96,7 +97,6 @@ from firmware_link.codec import (
     RateSetpoint,
     RejectedMessage,
     q_ned_frd_from_nwu_flu,
-    quaternion_from_euler,
 )
 from firmware_link.link import Link
 from firmware_link.rowlog import RowLog
@@ -486,13 +486,11 @@ class Companion:
         if self.phase == "arming":
             if accepted:
                 self.phase = "flying"
-            elif self.autopilot is not None and self._last_imu_t - (self.autopilot.arm_requested_at or 0.0) < \
-                    self.autopilot.cfg.arm_retry_s:
-                pass  # its pre-arm checks (STATUSTEXT): asked again each second, until arm_retry_s
-            else:
-                why = "; ".join(self.autopilot.pre_arm_reasons()) if self.autopilot is not None else ""
-                self._fail("arm_denied", self._last_imu_t, detail=why or None)
+            elif self.autopilot is None:
+                self._fail("arm_denied", self._last_imu_t)
                 self.phase = "done"  # refused on the ground: nothing is armed, the flight ends here
+            # A stack's refusal (its pre-arm checks, said in STATUSTEXT) is asked again each second;
+            # the cycle ends the flight after arm_retry_s, with the stack's words.
         elif self.phase == "disarming" and (accepted or self.autopilot is None):
             self.phase = "done"  # (a stack refuses a disarm until its land detector agrees: asked again)
 
