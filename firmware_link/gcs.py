@@ -47,6 +47,8 @@ from collections import Counter, deque
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from firmware_link.controller_file import config_summary
+from firmware_link.files import dump_toml
 from firmware_link.params import ParamError, ParamTable
 
 M = mavlink2
@@ -371,9 +373,6 @@ class GroundStation:
     def save(self) -> str | None:
         """The parameters into the vehicle's parameter file (a complete controller file). None if
         saved, else why not."""
-        from hil.gains import config_summary
-        from sim.config import dump_toml
-
         if not self.params_path:
             return "no parameter file (fly with --params FILE)"
         try:

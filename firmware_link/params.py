@@ -30,6 +30,8 @@ import math
 from dataclasses import dataclass
 
 from controller.config import ControllerConfig
+from firmware_link.controller_file import parse_controller_config
+from firmware_link.files import ConfigError
 
 #: The tables' prefixes (None: the controller's own top-level fields).
 PREFIXES = {"ftfosmc": "FT", "fosmc": "FO", "bsmc": "BS", "limits": "LIM", "takeoff": "TKO", "recovery": "REC",
@@ -142,9 +144,6 @@ class ParamTable:
         """``(controller, failsafe)`` with ``name`` set to ``value``, checked: a :class:`ParamError`
         names the parameter and why (unknown, read only, not in the air, out of range — the
         controller file's own error)."""
-        from hil.gains import parse_controller_config
-        from sim.config import ConfigError
-
         p = self.by_name.get(name)
         if p is None:
             raise ParamError(f"{name}: no such parameter")

@@ -39,9 +39,9 @@ from typing import Annotated
 import numpy as np
 from pydantic import Field, model_validator
 
-from sim.config import ConfigError, bundled_path, dump_toml, load_toml
+from firmware_link.files import ConfigError, bundled_path, dump_toml, load_toml
+from firmware_link.schema import Boolean, Integer, Schema, String, choice, field_error, number, validate, vector
 from sim.disturbances import PROFILE_SHAPES, AirProfile
-from sim.schema import Boolean, Integer, Schema, String, choice, field_error, number, validate, vector
 
 BENCH_DIR = Path(__file__).parent / "bench"
 MAV_CMD_DO_SET_RELAY = 181

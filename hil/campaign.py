@@ -33,8 +33,19 @@ from typing import Annotated
 import numpy as np
 from pydantic import Field, create_model, model_validator
 
-from sim.config import ConfigError, bundled_path, load_toml
-from sim.schema import Integer, Number, Schema, String, choice, field_error, number, table_or, tagged, validate
+from firmware_link.files import ConfigError, bundled_path, load_toml
+from firmware_link.schema import (
+    Integer,
+    Number,
+    Schema,
+    String,
+    choice,
+    field_error,
+    number,
+    table_or,
+    tagged,
+    validate,
+)
 
 CAMPAIGN_DIR = Path(__file__).parent / "campaigns"
 
@@ -184,7 +195,7 @@ def expand(c: Campaign) -> list[dict]:
 def _build(c: Campaign, params: dict, gains: dict | None = None):
     """The scenario, controller settings and believed vehicle of one flight (``gains``: a
     controller file's data, applied over the scenario's controller: a tuning trial's)."""
-    from hil.gains import parse_controller_config
+    from firmware_link.controller_file import parse_controller_config
     from hil.runner import load_scenario, resolve_controller_config
 
     spec = c.spec

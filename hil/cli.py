@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from sim.config import ConfigError
+from firmware_link.files import ConfigError
 
 
 def _rt_priority(text: str) -> int:
@@ -348,7 +348,7 @@ def _telemetry_args(p, connect_alias: bool = True) -> None:
 
 def _scenario_data(args) -> tuple[dict, Path]:
     """A scenario file's data with the command line's overrides (plant-side keys only)."""
-    from sim.config import bundled_path, load_toml
+    from firmware_link.files import bundled_path, load_toml
 
     path = bundled_path(args.scenario, SCENARIO_DIR, "scenario")
     data = load_toml(path)

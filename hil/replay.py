@@ -30,11 +30,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 from firmware_link import fastwire
 from firmware_link.codec import Codec, q_ned_frd_from_nwu_flu
 from firmware_link.companion import COMPANION_COMPONENT
+from firmware_link.files import ConfigError
 from firmware_link.gcs import LOG_COMPONENT
 from firmware_link.link import LinkStats
 from hil.runner import load_scenario
 from hil.telemetry import Telemetry, TelemetryConfig, attach, write_truth
-from sim.config import ConfigError
 from sim.plant import euler_from_quaternion
 
 

@@ -25,14 +25,15 @@ from controller.model import vehicle_model_from_sim
 from controller.phases import PHASES, FlightDirector
 from controller.reference import REFERENCES
 from firmware_link.codec import Codec
-from hil.gains import ControllerFile, config_summary, load_controller_config, parse_controller_config
+from firmware_link.controller_file import ControllerFile, config_summary, parse_controller_config
+from firmware_link.files import ConfigError, bundled_path, load_toml
+from firmware_link.schema import Schema, choice, number, validate
+from hil.gains import load_controller_config
 from hil.metrics import flight_metrics
 from hil.progress import Progress, flight_status
 from hil.telemetry import cycle_row
 from hil.verdict import VerdictConfig, judge, parse_verdict
-from sim.config import ConfigError, bundled_path, load_toml
 from sim.scenario import PlantScenario, PlantScenarioFile, parse_plant_scenario
-from sim.schema import Schema, choice, number, validate
 from sim.sensors import SensorSuite, load_sensor_profile
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"

@@ -26,10 +26,11 @@ from pathlib import Path
 import numpy as np
 
 from firmware_link.companion import COMPANION_COMPONENT, Companion, CompanionConfig
+from firmware_link.controller_file import config_summary
+from firmware_link.files import ConfigError
 from firmware_link.link import Impairment, Link
 from firmware_link.signing import Signer, read_key, write_key
 from hil import warmup
-from hil.gains import config_summary
 from hil.progress import Progress, companion_status
 from hil.runner import (
     FlightRecord,
@@ -44,7 +45,6 @@ from hil.runner import (
 )
 from hil.telemetry import Telemetry, TelemetryConfig, attach, truth_rows, write_truth
 from sim.board_server import read_journal
-from sim.config import ConfigError
 
 TRANSPORTS = ("udp", "tcp", "serial")
 SPIN_S = float(os.environ.get("FTFOSMC_SPIN_S", "0.002"))

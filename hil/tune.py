@@ -30,9 +30,9 @@ from typing import Annotated
 import numpy as np
 from pydantic import Field
 
+from firmware_link.files import ConfigError, bundled_path, dump_toml, load_toml
+from firmware_link.schema import Boolean, Integer, Schema, String, choice, number, validate
 from hil.campaign import AxesTable, Campaign, CampaignFile, RangeTable, expand, fly
-from sim.config import ConfigError, bundled_path, dump_toml, load_toml
-from sim.schema import Boolean, Integer, Schema, String, choice, number, validate
 
 TUNE_DIR = Path(__file__).parent / "tuning"
 
@@ -78,7 +78,7 @@ class Tuning:
 def load_tuning(name_or_path: str | Path) -> Tuning:
     path = bundled_path(name_or_path, TUNE_DIR, "tuning file")
     t = Tuning(validate(TuneFile, load_toml(path), "tune"), path.resolve())
-    from hil.gains import parse_controller_config
+    from firmware_link.controller_file import parse_controller_config
 
     if not t.spec.search:
         raise ConfigError("tune.search: no gain to search")
@@ -144,7 +144,7 @@ def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: st
     import optuna
     from distributed import Client, LocalCluster
 
-    from hil.gains import config_summary, parse_controller_config
+    from firmware_link.controller_file import config_summary, parse_controller_config
     from hil.runner import load_scenario, resolve_controller_config
 
     out.mkdir(parents=True, exist_ok=True)
@@ -236,6 +236,6 @@ def tune_markdown(r: dict) -> str:
 
 def write_gains(cfg, path: Path, comment: str) -> None:
     """A controller file with every field of ``cfg`` (what ``--gains`` reads back)."""
-    from hil.gains import config_summary
+    from firmware_link.controller_file import config_summary
 
     path.write_text(dump_toml(config_summary(cfg), comment))

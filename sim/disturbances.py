@@ -26,8 +26,20 @@ import numpy as np
 from pydantic import Field, model_validator
 from scipy import linalg
 
-from sim.config import ConfigError
-from sim.schema import Boolean, Integer, Number, Schema, choice, field_error, number, table_or, tagged, validate, vector
+from firmware_link.files import ConfigError
+from firmware_link.schema import (
+    Boolean,
+    Integer,
+    Number,
+    Schema,
+    choice,
+    field_error,
+    number,
+    table_or,
+    tagged,
+    validate,
+    vector,
+)
 from sim.vehicle import Vehicle
 
 

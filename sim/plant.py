@@ -25,8 +25,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from firmware_link.files import ConfigError
 from sim import kernels as sim_kernels
-from sim.config import ConfigError
 from sim.disturbances import DisturbanceSet
 from sim.dynamics import (
     INTEGRATORS,

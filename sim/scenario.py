@@ -38,11 +38,23 @@ from typing import Annotated
 
 from pydantic import ConfigDict, Field
 
-from sim.config import load_toml
+from firmware_link.files import load_toml
+from firmware_link.schema import (
+    Boolean,
+    Integer,
+    Number,
+    Schema,
+    String,
+    choice,
+    number,
+    table_or,
+    tagged,
+    validate,
+    vector,
+)
 from sim.disturbances import DisturbanceSet, DisturbancesTable, parse_disturbances
 from sim.dynamics import INTEGRATORS, MODEL_NAMES
 from sim.plant import GROUND_KINDS, GroundModel, InitialState, Plant
-from sim.schema import Boolean, Integer, Number, Schema, String, choice, number, table_or, tagged, validate, vector
 from sim.sensors import GPS_STAMPS, Home, SensorProfile, SensorSuite, load_sensor_profile
 from sim.vehicle import Vehicle, VehicleFile, load_vehicle, parse_vehicle
 

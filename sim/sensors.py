@@ -29,11 +29,11 @@ from typing import Annotated
 import numpy as np
 from pydantic import Field
 
+from firmware_link.files import ConfigError, bundled_path, load_toml
 from firmware_link.samples import BaroSample, GpsSample, ImuSample  # what the board reports (FRD/NED)
+from firmware_link.schema import Boolean, Integer, Schema, String, choice, number, validate, vector
 from sim import kernels as sim_kernels
-from sim.config import ConfigError, bundled_path, load_toml
 from sim.plant import TruthState
-from sim.schema import Boolean, Integer, Schema, String, choice, number, validate, vector
 
 PROFILE_DIR = Path(__file__).parent / "sensor_profiles"
 

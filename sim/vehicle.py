@@ -19,8 +19,8 @@ from pathlib import Path
 
 from pydantic import model_validator
 
-from sim.config import ConfigError, bundled_path, load_toml
-from sim.schema import Integer, Schema, String, by_kind, choice, field_error, number, tagged, validate, vector
+from firmware_link.files import ConfigError, bundled_path, load_toml
+from firmware_link.schema import Integer, Schema, String, by_kind, choice, field_error, number, tagged, validate, vector
 
 VEHICLE_DIR = Path(__file__).parent / "vehicles"
 

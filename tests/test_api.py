@@ -34,7 +34,7 @@ def test_a_law_of_your_own_flies_the_whole_stack_and_is_judged_like_any_other():
 
 
 def test_a_law_missing_the_protocol_is_refused_naming_what_it_lacks():
-    from sim.config import ConfigError
+    from firmware_link.files import ConfigError
 
     class Half:
         def step(self, *a, **k):

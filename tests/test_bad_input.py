@@ -5,7 +5,7 @@ import textwrap
 
 import pytest
 
-from sim.config import ConfigError
+from firmware_link.files import ConfigError
 from sim.plant import InitialState, Plant
 from sim.scenario import load_plant_scenario
 from sim.vehicle import VEHICLE_DIR, load_vehicle

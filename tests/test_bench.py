@@ -8,10 +8,10 @@ import json
 
 import pytest
 
+from firmware_link.files import ConfigError
 from hil.bench import MAV_CMD_DO_SET_RELAY, MAV_CMD_DO_SET_SERVO, load_bench, run_bench
 from hil.campaign import read_table
 from hil.telemetry import rrd_series
-from sim.config import ConfigError
 
 SERVO_PLAN = """\
 name = "t"
@@ -188,9 +188,9 @@ def test_a_vehicle_bench_waits_for_the_operator_and_flies_its_twin_at_the_confir
     import sys
     import time
 
+    from firmware_link.files import dump_toml
     from hil.bench import scenario_data
     from hil.sitl import _wait_ready, endpoints, plant_command
-    from sim.config import dump_toml
 
     b = _plan(tmp_path, OPERATOR_PLAN)
     scenario = tmp_path / "board.toml"  # the board's plant: the plan's hover and fan, long enough for the waits

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
+from firmware_link.files import ConfigError
 from hil.campaign import WALL_COLUMNS, expand, load_campaign, read_table, run_campaign
-from sim.config import ConfigError
 
 pytest.importorskip("distributed")
 

@@ -66,7 +66,7 @@ def test_the_configuration_reference_is_current_and_names_every_field_of_the_sch
     field validated and then dropped is a value silently lost, the failure a schema exists for)."""
     sys.path.insert(0, str(ROOT))
     from controller.config import ControllerConfig
-    from hil.gains import _TABLES
+    from firmware_link.controller_file import _TABLES
     from hil.verdict import VerdictConfig
     from sim.sensors import BaroConfig, GpsConfig, ImuConfig
     from tools import config_reference

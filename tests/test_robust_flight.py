@@ -14,11 +14,11 @@ from scipy.signal import welch
 from controller.config import ControllerConfig, DemandLimits, TakeoffConfig, actuator_scale
 from controller.governor import ReferenceGovernor
 from controller.reference import ReferenceSample, paper_square
+from firmware_link.files import ConfigError
 from hil.cli import main as cli
 from hil.gains import load_controller_config
 from hil.runner import load_scenario, run_flight
 from hil.verdict import tilt_deg
-from sim.config import ConfigError
 from sim.plant import GroundModel
 from sim.vehicle import VEHICLE_DIR
 

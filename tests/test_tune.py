@@ -8,7 +8,7 @@ import tomllib
 
 import pytest
 
-from sim.config import ConfigError
+from firmware_link.files import ConfigError
 
 pytest.importorskip("optuna")
 pytest.importorskip("distributed")

@@ -3,7 +3,7 @@
 Every TOML file (vehicle, sensor profile, controller, scenario) is validated by a model built
 from the types here before anything is made of it: a value of the wrong type, out of range or
 non-finite, a missing field and a key no model has (a typo: ``mas_kg``, ``[disturbance]``) are
-each a :class:`sim.config.ConfigError` naming the field by its path in the file
+each a :class:`firmware_link.files.ConfigError` naming the field by its path in the file
 (``vehicle.inertia_kg_m2[1]: must be > 0.0, got -0.002``,
 ``scenario.plant.rate_hzz: unknown key; did you mean 'rate_hz'?``). The models are also the
 documentation: ``tools/config_reference.py`` generates ``docs/configuration.md`` and the JSON
@@ -28,7 +28,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Discriminator, Field, Strict, Tag, ValidationError
 
-from sim.config import ConfigError
+from firmware_link.files import ConfigError
 
 #: A finite number: TOML's integer or float (a bool or a string is refused).
 Number = Annotated[float, Strict()]

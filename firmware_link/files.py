@@ -1,6 +1,6 @@
 """Reading the TOML files that describe vehicles, sensors, controllers and scenarios.
 
-The files' schema (every field, its type, range and default) is :mod:`sim.schema`'s pydantic
+The files' schema (every field, its type, range and default) is :mod:`firmware_link.schema`'s pydantic
 models; here are the pieces every reader shares: the error type, which names the field
 (``vehicle.inertia_kg_m2[1]: must be > 0.0, got -0.002``) so that a bad file fails before a
 flight instead of as a NaN seconds into one, the TOML loader and the bundled-name lookup.

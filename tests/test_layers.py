@@ -1,0 +1,50 @@
+"""The rooms' layers: no module imports a layer above its own (docs/architecture.md).
+
+From the bottom: ``controller`` (the math: laws, cascade, estimators, the flight core; pure),
+``firmware_link`` (MAVLink, the companion, the board profiles, the configuration files' shared
+pieces), ``sim`` (the plant and its board face, which speaks MAVLink through firmware_link), ``hil``
+(scenarios, runners, sessions, reports, the command line), ``ftfosmc`` (the Python API). And the plant
+never imports the controller: it is the independent check of it. Every import counts, a function's
+own included: a lazy import is still an arrow.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+LAYERS = {"controller": 0, "firmware_link": 1, "sim": 2, "hil": 3, "ftfosmc": 4}
+#: (importer, imported) pairs refused whatever the layers say.
+FORBIDDEN = {("sim", "controller")}
+
+
+def _imports(path: Path) -> list[tuple[int, str]]:
+    tree = ast.parse(path.read_text(), str(path))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out += [(node.lineno, a.name) for a in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.append((node.lineno, node.module))
+    return out
+
+
+def test_no_module_imports_a_layer_above_its_own():
+    wrong = []
+    for room, rank in LAYERS.items():
+        for path in sorted((ROOT / room).rglob("*.py")):
+            for line, module in _imports(path):
+                top = module.split(".")[0]
+                if top not in LAYERS:
+                    continue
+                if LAYERS[top] > rank or (room, top) in FORBIDDEN:
+                    wrong.append(f"{path.relative_to(ROOT)}:{line} imports {module}")
+    assert not wrong, "\n".join(wrong)
+
+
+def test_the_rule_sees_a_lazy_import(tmp_path):
+    """The check itself: an import inside a function is found."""
+    f = tmp_path / "m.py"
+    f.write_text("def f():\n    from hil.runner import run_flight\n    return run_flight\n")
+    assert _imports(f) == [(2, "hil.runner")]
