@@ -35,7 +35,10 @@ class AutopilotStateEstimator:
     """The stack's estimate, re-expressed for the controller (module docstring)."""
 
     COUNTS_AT_ARRIVAL = True
-    TAKES_AUTOPILOT_STATE = True  # the companion hands it ATTITUDE_QUATERNION and LOCAL_POSITION_NED
+    takes_autopilot_state = True  # the companion hands it ATTITUDE_QUATERNION and LOCAL_POSITION_NED
+    uses_gps = True  # the stack's position hangs on its GPS: the core's GPS timeout watches its fixes
+    defer_covariance = False  # nothing to defer
+    cfg = None  # no settings of its own (the stack's)
 
     def __init__(self, gravity_m_s2: float = 9.80665, stale_s: float = 0.25) -> None:
         self.gravity_m_s2 = gravity_m_s2
@@ -49,13 +52,13 @@ class AutopilotStateEstimator:
         self._accel: tuple[float, float, float] | None = None
         self._t_att = self._t_pos = -math.inf
         self._t_imu = -math.inf
-        self._home: tuple | None = None  # set_origin
+        self.home: tuple | None = None  # set_origin
 
     def set_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
         """The stack's EKF origin (GPS_GLOBAL_ORIGIN): where its local NED frame is, on the globe
-        (``_home`` as the estimators of :mod:`controller.estimator` keep it: a simulator's truth,
+        (``home`` as the estimators of :mod:`controller.estimator` keep it: a simulator's truth,
         in latitude and longitude, is put in the same local frame for the verdict)."""
-        self._home = local_home(lat_deg, lon_deg, alt_m)
+        self.home = local_home(lat_deg, lon_deg, alt_m)
 
     def update(self, sample) -> bool:
         """One sample from the link: an IMU, attitude or local-position sample (others are not

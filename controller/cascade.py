@@ -267,7 +267,7 @@ class CascadeController:
     @property
     def fractional_channels(self) -> int:
         laws = (self.position_law, self.attitude_law)
-        return sum(getattr(law, "fractional_channels", 0) for law in laws)
+        return sum(law.fractional_channels for law in laws)
 
     @property
     def disturbance_estimate_m_s2(self) -> tuple[float, float]:

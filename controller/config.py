@@ -77,6 +77,11 @@ class TakeoffConfig:
     # left, whatever a noisy estimate says (one jMAVSim run "lifted off" at 0.73 of the weight and
     # its mission strayed 2 m).
     liftoff_thrust_fraction: float = 0.9
+    # A lift-off with the ramp past this share of the weight was a release: the ground held the vehicle
+    # (mud, grass, a simulator's contact model) while the thrust rose, and it leaves fast. The mission
+    # then waits until it is led back to the reference's start and is still (controller.phases).
+    # Measured on flat ground: lift-off seen at 1.02-1.12 of the weight.
+    release_thrust_fraction: float = 1.25
     timeout_s: float = 5.0  # no lift-off within this after spool-up: never took off
     climb_speed_m_s: float = 0.5  # to the reference's first altitude, if it starts above ground
 

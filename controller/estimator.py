@@ -196,6 +196,12 @@ class SampleFrontEnd:
     #: Whether a measurement counts as fused when it arrives (its update is then made at once);
     #: a filter that fuses later (the ESKF's delayed horizon) counts it then, itself.
     COUNTS_AT_ARRIVAL = True
+    #: What the flight core asks (:class:`controller.flight.Estimator`): these fuse the board's GPS
+    #: fixes (the GPS timeout watches them), not a flight stack's own estimate.
+    uses_gps = True
+    takes_autopilot_state = False
+    #: True: the work off the latency path (the ESKF's covariance step) waits for finish_cycle().
+    defer_covariance = False
 
     def __init__(self, config: EstimatorConfig | None = None) -> None:
         self.cfg = config or EstimatorConfig()
@@ -235,6 +241,16 @@ class SampleFrontEnd:
 
     def _set_home(self, lat, lon, alt) -> None:
         self._home = local_home(lat, lon, alt)
+
+    @property
+    def home(self) -> tuple[float, float, float, float, float] | None:
+        """The local frame's origin (:func:`local_home`), None before the first good fix."""
+        return self._home
+
+    def set_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """The local frame's origin from the board (a flight stack's EKF origin), if it has none yet."""
+        if self._home is None:
+            self._set_home(lat_deg, lon_deg, alt_m)
 
     def _finite(self, values) -> bool:
         if all(math.isfinite(v) for v in values):

@@ -225,6 +225,10 @@ class Law:
         self.gains = gains
 
 
+#: What :class:`Law` asks of a law (its members, by name: a refused law's error names the missing).
+LAW_MEMBERS = ("bank", "reset", "forget_differences", "step", "fractional_channels", "mark_saturated", "retune")
+
+
 class FtfosmcLaw(Law):
     """FTFOSMC on ``axes`` axes. The per-axis arithmetic is plain floats (numpy costs ~1 µs
     per operation on three-element vectors, more than the arithmetic); the fractional

@@ -20,11 +20,18 @@ implementation runs in the in-process runner and in the companion's real-time lo
   against them (measured: sliding variables of 50–115 and 82° of pitch at lift-off on a
   ground that holds the vehicle for ~1 s; 0.5–0.9 N·m asked from a 2 mrad estimate error on
   ``compact``). If the reference starts above the ground, a climb to it at ``climb_speed_m_s``
-  follows (laws active) before the mission.
+  follows (laws active) before the mission. A lift-off with the ramp past
+  ``release_thrust_fraction`` of the weight was a release (a ground that held the vehicle and let
+  go): the governor leads it from its motion back to the reference's start, and the mission starts
+  only once it is still there — not at the release, whose climb would be read as the mission's.
 * ``mission`` — the reference, time-shifted to start at this phase, through the governor
   (started at the vehicle's state). Its clock is what the metrics use.
-* ``landing`` — after the mission's duration: descend where the mission ended (minimum-jerk,
-  peak ``land_speed_m_s``), or where the vehicle is after a failsafe.
+* ``landing`` — after the mission's duration: brake from the governed reference's motion to rest
+  (:class:`controller.moves.Landing`: a mission that ends at speed decelerates within the
+  governor's acceleration limit before it descends), then descend there (minimum-jerk, peak
+  ``land_speed_m_s``); after a failsafe or a command the same from the vehicle's own state. Its
+  timeout (``landing_timeout_s``) is a failure; with the vehicle still up the landing goes on (the
+  motors stopped there would drop it) up to twice the timeout.
 * ``hold`` — on a ground station's command (:meth:`FlightDirector.command_hold`), from the
   mission or take-off's climb: hold where the vehicle was, through the governor; the mission's
   clock stops and runs on from where it stopped at :meth:`FlightDirector.command_resume`. After a
@@ -39,40 +46,73 @@ implementation runs in the in-process runner and in the companion's real-time lo
   vehicle released in the air starts its mission here). Every upset is in :attr:`upsets`; one
   after the start is a failure of the flight (it recovered, but something upset it).
 * ``landed`` — the cascade's land detector says so with the reference on the ground.
-* ``disarmed`` — the runner has disarmed.
+* ``disarmed`` — the board has said it is disarmed (its acknowledgement or its HEARTBEAT; a
+  refused disarm never reaches this phase).
 
-Every transition is logged in :attr:`FlightDirector.transitions` as ``(t, phase, reason)``.
-Pure: ``step`` takes the time, the estimate and two booleans from the runner.
+Every transition is logged in :attr:`FlightDirector.transitions` as ``(t, phase, reason)``, every
+failure in :attr:`FlightDirector.failures` (a geofence that becomes a cut is one failure,
+``geofence_cut``). Pure: ``step`` takes the time, the estimate and two booleans from the runner;
+the failsafes that need more (timeouts, watchdogs) are :mod:`controller.flight`'s.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 
 from controller.config import ControllerConfig
 from controller.governor import ReferenceGovernor
-from controller.reference import ReferenceSample, min_jerk
+from controller.moves import Landing, MinJerkMove, mission_box
+from controller.reference import ReferenceSample
 
 #: The longest the mission's clock is back-dated to the ramp passing the weight (a holding ground
 #: that lets go later gets its own lift-off time).
 LIFTOFF_BACKDATE_S = 0.3
 
-PHASES = ("wait_estimate", "arming", "spool_up", "takeoff", "mission", "hold", "return", "landing", "landed",
-          "disarmed", "recover")
+#: After a landing's timeout with the vehicle still up, the landing goes on until this many timeouts.
+LANDING_OVERTIME_FACTOR = 2.0
+#: After a release (the ramp past ``takeoff.release_thrust_fraction`` at lift-off): the mission starts
+#: once the vehicle is this near the reference's start (m) and this slow (m/s) for this long (s), or
+#: after the timeout (s).
+SETTLE_BAND_M = 0.1
+SETTLE_SPEED_M_S = 0.2
+SETTLE_HOLD_S = 0.5
+SETTLE_TIMEOUT_S = 8.0
+
+
+class Phase(StrEnum):
+    """The flight phases, by the words the reports and STATUSTEXT use (a phase *is* its word:
+    ``Phase.MISSION == "mission"``). Their order is the record's phase index."""
+
+    WAIT_ESTIMATE = "wait_estimate"
+    ARMING = "arming"
+    SPOOL_UP = "spool_up"
+    TAKEOFF = "takeoff"
+    MISSION = "mission"
+    HOLD = "hold"
+    RETURN = "return"
+    LANDING = "landing"
+    LANDED = "landed"
+    DISARMED = "disarmed"
+    RECOVER = "recover"
+
+
+PHASES = tuple(p.value for p in Phase)
 #: The phases in which the vehicle flies a reference in the air (the fence and the upset watch them).
-FLYING_PHASES = ("mission", "hold", "return", "landing")
+FLYING_PHASES = (Phase.MISSION, Phase.HOLD, Phase.RETURN, Phase.LANDING)
 
 
 @dataclass(frozen=True)
 class PhaseCommand:
     """What the cascade is to do this period."""
 
-    phase: str
+    phase: Phase
     reference: ReferenceSample
     fly: bool  # run the laws on ``reference``; False: ``thrust_n`` with zero moments, laws reset
     thrust_n: float = 0.0
     mission_time_s: float | None = None
+    mission_reference: ReferenceSample | None = None  # in the mission: its own (raw) reference, before the governor
     recover: bool = False  # level the vehicle first (the cascade's recovery), ``reference`` unused
 
 
@@ -92,32 +132,6 @@ class Upset:
                 "duration_s": None if self.end_s is None else self.end_s - self.start_s, "resumed": self.resumed}
 
 
-class MinJerkMove:
-    """From ``p0`` to ``p1`` (m) from ``t0``: a minimum-jerk move on every axis whose vertical peak
-    speed is ``speed_m_s`` (at least 0.5 s), yaw held. The take-off's climb to the reference's
-    start and every descent to land."""
-
-    def __init__(self, p0, p1, yaw_rad: float, t0: float, speed_m_s: float) -> None:
-        self.p0, self.p1, self.yaw, self.t0 = tuple(p0), tuple(p1), yaw_rad, t0
-        self.duration = max(1.875 * abs(self.p1[2] - self.p0[2]) / speed_m_s, 0.5)
-        self.t_end = t0 + self.duration
-
-    @classmethod
-    def descent(cls, start: ReferenceSample, t0: float, speed_m_s: float) -> MinJerkMove:
-        """Hold x, y and yaw of ``start`` and bring z to the ground."""
-        x, y, z = start.position_m
-        return cls((x, y, max(z, 0.0)), (x, y, 0.0), start.yaw_rad, t0, speed_m_s)
-
-    def sample(self, t: float) -> ReferenceSample:
-        pos, vel, acc = [], [], []
-        for k in range(3):
-            p, v, a = min_jerk(t, self.t0, self.duration, self.p0[k], self.p1[k])
-            pos.append(p)
-            vel.append(v)
-            acc.append(a)
-        return ReferenceSample(tuple(pos), tuple(vel), tuple(acc), self.yaw)
-
-
 class FlightDirector:
     def __init__(self, mission, mission_duration_s: float, config: ControllerConfig, weight_n: float,
                  dt_s: float, max_thrust_n: float) -> None:  # fmt: skip
@@ -127,9 +141,9 @@ class FlightDirector:
         self.weight = weight_n
         self.max_thrust = max_thrust_n
         self.governor = ReferenceGovernor(config.limits, dt_s)
-        self.phase = "wait_estimate"
-        self.transitions: list[tuple[float, str, str]] = [(0.0, "wait_estimate", "start")]
-        self.failure: str | None = None
+        self.phase = Phase.WAIT_ESTIMATE
+        self.transitions: list[tuple[float, str, str]] = [(0.0, Phase.WAIT_ESTIMATE, "start")]
+        self.failures: list[str] = []  # every failure of the flight, in order (``failure``: the first)
         self.cut = False  # an unrecovered upset, inverted or down: the motors are to be stopped (in the air too)
         self.mission_start_s: float | None = None
         self.liftoff_s: float | None = None
@@ -137,14 +151,17 @@ class FlightDirector:
         self._ground_z = 0.0
         self._thrust = 0.0
         self._climb: MinJerkMove | None = None
-        self._descent: MinJerkMove | None = None
+        self._settle_since: float | None = None  # released by a holding ground: settling before the mission
+        self._settled_at: float | None = None
+        self._descent: Landing | None = None
+        self._overtime = False  # the landing's timeout passed with the vehicle still up
         self._last_ref: ReferenceSample | None = None
         self._t_weight: float | None = None  # when the take-off ramp passed the weight
         self.upsets: list[Upset] = []
         self._resume = ""  # the phase a recovery interrupted
         self._level_since: float | None = None
         self._yaw0: float | None = None  # the mission's yaw at its start (sampled once: 2 µs a step)
-        self.cut_reason = ""  # why the motors are to be stopped: upset_cut or geofence_cut
+        self.cut_reason = ""  # why the motors are to be stopped: upset_cut, geofence_cut or kill
         self._fence = mission_box(mission, mission_duration_s)  # (lo xyz, hi xyz), extended at arming
         self._hold: ReferenceSample | None = None  # where a hold holds
         self._hold_since: float | None = None  # when the mission's clock stopped
@@ -155,231 +172,312 @@ class FlightDirector:
         self.takeoff_altitude_m: float | None = None
 
     # -- transitions --------------------------------------------------------------------
-    def _go(self, t: float, phase: str, reason: str) -> None:
+    def _go(self, t: float, phase: Phase, reason: str) -> None:
         self.phase = phase
         self._t_phase = t
         self.transitions.append((t, phase, reason))
 
+    @property
+    def failure(self) -> str | None:
+        """The flight's first failure (None: none so far)."""
+        return self.failures[0] if self.failures else None
+
+    def _add_failure(self, reason: str) -> None:
+        if reason not in self.failures:
+            self.failures.append(reason)
+
     def fail(self, t: float, reason: str, state=None) -> None:
         """A failsafe from the runner (GPS lost, a sensor timeout): land where the vehicle is."""
-        if self.failure is None:
-            self.failure = reason
-        if self.phase in ("mission", "takeoff", "hold", "return"):
+        self._add_failure(reason)
+        if self.phase in (Phase.MISSION, Phase.TAKEOFF, Phase.HOLD, Phase.RETURN):
             self._land_here(t, state, reason)
-        elif self.phase in ("wait_estimate", "arming", "spool_up"):
-            self._go(t, "landed", reason)
+        elif self.phase in (Phase.WAIT_ESTIMATE, Phase.ARMING, Phase.SPOOL_UP):
+            self._go(t, Phase.LANDED, reason)
 
-    def _land_here(self, t: float, state, reason: str) -> None:
+    def _land_here(self, t: float, state, reason: str, brake: bool = False) -> None:
+        """Land where the vehicle is. A failsafe's landing (the fence, a watchdog, a lost GPS) holds
+        the point where it tripped, its motion stopped as fast as the laws can: a vehicle carried off
+        is where it should not be, and a reference that braked with it would carry it on for metres
+        (a push past the tilt limit went from the fence to twice the fence so). ``brake``: a
+        command's landing (a ground station's) slows from the vehicle's motion within the mission's
+        limits first, as the mission's end does."""
         yaw = self._last_ref.yaw_rad if self._last_ref else 0.0
         if state is not None:
-            p = state.position_m
-            here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw)
+            v = tuple(state.velocity_m_s) if brake else (0.0, 0.0, 0.0)
+            here = ReferenceSample(tuple(state.position_m), v, (0.0, 0.0, 0.0), yaw)
         else:
             here = self._last_ref or self.mission.sample(0.0)
-        self._descent = MinJerkMove.descent(here, t, self.cfg.land_speed_m_s)
-        self._go(t, "landing", reason)
+        self._land_from(t, here, reason)
+
+    def _land_from(self, t: float, start: ReferenceSample, reason: str) -> None:
+        """The landing from ``start``: its motion braked within the mission's limits, then the descent."""
+        lim = self.cfg.limits
+        self._descent = Landing(start, t, self.cfg.land_speed_m_s, lim.horizontal_accel_m_s2, lim.jerk_m_s3)
+        self._overtime = False
+        self._go(t, Phase.LANDING, reason)
 
     # -- commands (a ground station's): each returns None if taken, else why not --------------------
     def command_land(self, t: float, state, reason: str = "commanded") -> str | None:
         """Land where the vehicle is (not a failure of the flight: the mission is just not complete)."""
-        if self.phase in ("landing", "landed", "disarmed"):
-            return None if self.phase == "landing" else "on the ground"
-        if self.phase in ("mission", "takeoff", "hold", "return"):
-            self._land_here(t, state, reason)
+        if self.phase in (Phase.LANDING, Phase.LANDED, Phase.DISARMED):
+            return None if self.phase == Phase.LANDING else "on the ground"
+        if self.phase in (Phase.MISSION, Phase.TAKEOFF, Phase.HOLD, Phase.RETURN):
+            self._land_here(t, state, reason, brake=True)
             return None
-        if self.phase in ("wait_estimate", "arming", "spool_up"):
-            self._go(t, "landed", reason)
+        if self.phase in (Phase.WAIT_ESTIMATE, Phase.ARMING, Phase.SPOOL_UP):
+            self._go(t, Phase.LANDED, reason)
             return None
         return f"not now: {self.phase}"
 
+    def _airborne_takeoff(self) -> bool:
+        """In take-off and off the ground (climbing to the mission's start, or settling after a release)."""
+        return self.phase == Phase.TAKEOFF and (self._climb is not None or self._settle_since is not None)
+
     def command_hold(self, t: float, state, reason: str = "commanded") -> str | None:
         """Hold where the vehicle is; the mission's clock stops."""
-        if self.phase == "hold":
+        if self.phase == Phase.HOLD:
             return None
-        if self.phase != "mission" and not (self.phase == "takeoff" and self._climb is not None):
-            return f"not in flight: {self.phase}" if self.phase not in ("return", "landing", "recover") \
+        if self.phase != Phase.MISSION and not self._airborne_takeoff():
+            return f"not in flight: {self.phase}" if self.phase not in (Phase.RETURN, Phase.LANDING, Phase.RECOVER) \
                 else f"not now: {self.phase}"  # fmt: skip
         p = state.position_m
         yaw = self._last_ref.yaw_rad if self._last_ref else state.euler_rad[2]
         self._hold = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), yaw)
-        if self.phase == "mission":
+        if self.phase == Phase.MISSION:
             self._hold_since = t
         else:  # the climb: the mission starts after the hold
-            self._climb = None
+            self._climb = self._settle_since = None
             self.governor.start(state.position_m, state.velocity_m_s)
-        self._go(t, "hold", reason)
+        self._go(t, Phase.HOLD, reason)
         return None
 
     def command_resume(self, t: float, state, reason: str = "commanded") -> str | None:
         """From a hold, the mission from where its clock stopped (or its start)."""
-        if self.phase == "mission":
+        if self.phase == Phase.MISSION:
             return None
-        if self.phase != "hold":
+        if self.phase != Phase.HOLD:
             return f"not holding: {self.phase}"
         if self.mission_start_s is None:
             self._start_mission(t, state, reason)
         else:
             self.mission_start_s += t - self._hold_since
             self._hold_since = None
-            self._go(t, "mission", reason)
+            self._go(t, Phase.MISSION, reason)
         return None
 
     def command_return(self, t: float, state, reason: str = "commanded") -> str | None:
         """Fly back above where it armed, at the altitude it has, and land there."""
-        if self._home is None or self.phase not in ("mission", "hold", "takeoff"):
+        if self._home is None or self.phase not in (Phase.MISSION, Phase.HOLD, Phase.TAKEOFF):
             return f"not in flight: {self.phase}"
-        if self.phase == "takeoff" and self._climb is None:
+        if self.phase == Phase.TAKEOFF and not self._airborne_takeoff():
             return "not airborne yet"
         p = state.position_m
         yaw = self._last_ref.yaw_rad if self._last_ref else state.euler_rad[2]
         target = (self._home[0], self._home[1], max(p[2], self._home[2] + 1.0))
-        self._return = MinJerkMove(p, target, yaw, t, self.cfg.limits.climb_speed_m_s)
         dist = math.hypot(target[0] - p[0], target[1] - p[1])
         # Horizontally the move takes at least what the horizontal speed limit allows (its peak 1.875× the mean).
-        need = 1.875 * dist / self.cfg.limits.horizontal_speed_m_s
-        if need > self._return.duration:
-            self._return.duration = need
-            self._return.t_end = t + need
-        self._climb = None
-        self._go(t, "return", reason)
+        self._return = MinJerkMove(p, target, yaw, t, self.cfg.limits.climb_speed_m_s).at_least(
+            1.875 * dist / self.cfg.limits.horizontal_speed_m_s)
+        self._climb = self._settle_since = None
+        self._go(t, Phase.RETURN, reason)
         return None
 
     def command_kill(self, t: float, reason: str = "commanded") -> None:
         """Stop the motors wherever the vehicle is (a forced disarm: the runner disarms with force)."""
         self.cut = True
         self.cut_reason = "kill"
-        self.failure = self.failure or "kill"
-        self._go(t, "landed", f"kill ({reason}): motors cut")
+        self._add_failure("kill")
+        self._go(t, Phase.LANDED, f"kill ({reason}): motors cut")
 
     def disarmed(self, t: float) -> None:
-        if self.phase != "disarmed":
-            self._go(t, "disarmed", "disarmed")
+        """The board said it is disarmed (its acknowledgement, or its HEARTBEAT): the last phase."""
+        if self.phase != Phase.DISARMED:
+            self._go(t, Phase.DISARMED, "disarmed")
 
     @property
     def over(self) -> bool:
-        return self.phase in ("landed", "disarmed")
+        return self.phase in (Phase.LANDED, Phase.DISARMED)
 
     # -- the period ---------------------------------------------------------------------
     def step(self, t: float, state, estimate_ok: bool = True, armed: bool = True,
              landed: bool = False) -> PhaseCommand:  # fmt: skip
         """``landed``: the cascade's land detector at the last period."""
-        cfg = self.cfg
-        to = cfg.takeoff
-        pz, vz = state.position_m[2], state.velocity_m_s[2]
-        rc = cfg.recovery
         tilt = _tilt_deg(state.euler_rad)
-        airborne_phase = self.phase in FLYING_PHASES or (self.phase == "takeoff" and self._climb is not None)
-        if airborne_phase or self.phase == "recover":
+        airborne_phase = self.phase in FLYING_PHASES or self._airborne_takeoff()
+        if airborne_phase or self.phase == Phase.RECOVER:
             fenced = self._watch_fence(t, state)
             if fenced is not None:
                 return fenced
-        if airborne_phase and tilt > cfg.max_tilt_deg + rc.enter_margin_deg:
+        if airborne_phase and tilt > self.cfg.max_tilt_deg + self.cfg.recovery.enter_margin_deg:
             self._begin_recovery(t, tilt, at_arming=False)
-        if self.phase == "recover":
+        if self.phase == Phase.RECOVER:
             return self._recovering(t, state, tilt)
-        if self.phase == "wait_estimate":
-            if estimate_ok:
-                self._go(t, "arming", "estimate ready")
-            else:
-                return PhaseCommand("wait_estimate", self._ground(state), False, 0.0)
-        if self.phase == "arming":
+        if self.phase in (Phase.WAIT_ESTIMATE, Phase.ARMING, Phase.SPOOL_UP):
+            cmd = self._on_the_ground(t, state, tilt, estimate_ok, armed)
+            if cmd is not None:
+                return cmd
+        if self.phase == Phase.TAKEOFF:
+            cmd = self._takeoff(t, state, estimate_ok, armed, landed)
+            if cmd is not None:
+                return cmd
+        if self.phase == Phase.MISSION:
+            tm = t - self.mission_start_s
+            if tm < self.duration:
+                raw = self.mission.sample(tm)
+                ref = self.governor.sample(raw)
+                self._last_ref = ref
+                return PhaseCommand(Phase.MISSION, ref, True, mission_time_s=tm, mission_reference=raw)
+            # From the governed reference's own motion: a mission that ends at speed brakes first.
+            self._land_from(t, self.governor.sample(self.mission.sample(self.duration)), "mission complete")
+        if self.phase == Phase.HOLD:
+            ref = self.governor.sample(self._hold)
+            self._last_ref = ref
+            return PhaseCommand(Phase.HOLD, ref, True)
+        if self.phase == Phase.RETURN:
+            ref = self._return.sample(t)
+            self._last_ref = ref
+            if t < self._return.t_end:
+                return PhaseCommand(Phase.RETURN, ref, True)
+            self._land_from(t, ref, "returned above the take-off point")
+        if self.phase == Phase.LANDING:
+            return self._landing(t, state, landed)
+        return PhaseCommand(self.phase, self._ground(state), False, 0.0)
+
+    def _on_the_ground(self, t: float, state, tilt: float, estimate_ok: bool, armed: bool) -> PhaseCommand | None:
+        """Waiting for the estimate, for the arm, spooling up (None: on to the take-off)."""
+        cfg, to = self.cfg, self.cfg.takeoff
+        if self.phase == Phase.WAIT_ESTIMATE:
+            if not estimate_ok:
+                return PhaseCommand(Phase.WAIT_ESTIMATE, self._ground(state), False, 0.0)
+            self._go(t, Phase.ARMING, "estimate ready")
+        if self.phase == Phase.ARMING:
             if not armed:
-                return PhaseCommand("arming", self._ground(state), False, 0.0)
-            self._ground_z = pz
-            self._home = tuple(state.position_m)
-            lo, hi = self._fence
+                return PhaseCommand(Phase.ARMING, self._ground(state), False, 0.0)
             p = state.position_m
+            self._ground_z = p[2]
+            self._home = tuple(p)
+            lo, hi = self._fence
             self._fence = ([min(a, b) for a, b in zip(lo, p)], [max(a, b) for a, b in zip(hi, p)])
-            if pz > 0.5:  # armed in the air (a release, a hand launch): level first, then the mission
-                if tilt > cfg.max_tilt_deg + rc.enter_margin_deg:
+            if p[2] > 0.5:  # armed in the air (a release, a hand launch): level first, then the mission
+                if tilt > cfg.max_tilt_deg + cfg.recovery.enter_margin_deg:
                     self._begin_recovery(t, tilt, at_arming=True)
                     return self._recovering(t, state, tilt)
                 self._start_mission(t, state, "armed in the air")
-            else:
-                self._go(t, "spool_up", "armed")
-        if self.phase == "spool_up":
+                return None
+            self._go(t, Phase.SPOOL_UP, "armed")
+        if self.phase == Phase.SPOOL_UP:
             if t - self._t_phase < to.spool_up_s:
                 self._thrust = to.idle_thrust_fraction * self.weight
-                return PhaseCommand("spool_up", self._ground(state), False, self._thrust)
-            self._go(t, "takeoff", "spooled up")
-        if self.phase == "takeoff":
-            if self._climb is None:
-                up = vz > to.liftoff_speed_m_s or pz - self._ground_z > to.liftoff_height_m
-                if up and self._thrust > to.liftoff_thrust_fraction * self.weight:
-                    # On flat ground the vehicle left when the ramp passed its weight, a few periods
-                    # before the estimate could tell: the mission's clock starts there, so that it
-                    # keeps step with anything timed from the physical lift-off (the plant starts the
-                    # paper's disturbance then).
-                    cross = self._t_weight
-                    self.liftoff_s = cross if cross is not None and t - cross < LIFTOFF_BACKDATE_S else t
-                    start = self.mission.sample(0.0)
-                    if self.takeoff_altitude_m is not None:  # a ground station's take-off: climb, then hold
-                        p = state.position_m
-                        start = ReferenceSample((p[0], p[1], self._ground_z + self.takeoff_altitude_m),
-                                                (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), start.yaw_rad)  # fmt: skip
-                    if start.position_m[2] > pz + to.liftoff_height_m:
-                        self._climb = MinJerkMove(state.position_m, start.position_m, start.yaw_rad, t,
-                                                  to.climb_speed_m_s)  # fmt: skip
-                        self.transitions.append((t, "takeoff", "lift-off; climbing to the reference's start"))
-                    else:
-                        self._start_mission(t, state, "lift-off", clock_s=self.liftoff_s)
-                else:
-                    if t - self._t_phase > to.timeout_s:
-                        self.failure = self.failure or "never_took_off"
-                        self._go(t, "landed", "never_took_off")
-                        return PhaseCommand("landed", self._ground(state), False, 0.0)
-                    cap = min(to.max_thrust_fraction * self.weight, self.max_thrust)
-                    self._thrust = min(self._thrust + to.thrust_ramp_per_s * self.weight * self.governor.dt, cap)
-                    if self._t_weight is None and self._thrust > self.weight:
-                        self._t_weight = t
-                    return PhaseCommand("takeoff", self._ground(state), False, self._thrust)
-            if self._climb is not None and self.phase == "takeoff":
-                ref = self._climb.sample(t)
-                if t >= self._climb.t_end and self.takeoff_altitude_m is not None:
-                    self._hold = self._climb.sample(self._climb.t_end)
-                    self._climb = None
-                    self.governor.start(state.position_m, state.velocity_m_s)
-                    self._go(t, "hold", f"at the take-off altitude ({self.takeoff_altitude_m:g} m)")
-                    return self.step(t, state, estimate_ok, armed, landed)
-                if t >= self._climb.t_end:
-                    self._start_mission(t, state, "at the reference's start")
-                else:
-                    self._last_ref = ref
-                    return PhaseCommand("takeoff", ref, True)
-        if self.phase == "mission":
-            tm = t - self.mission_start_s
-            if tm >= self.duration:
-                end = self.governor.sample(self.mission.sample(self.duration))
-                self._descent = MinJerkMove.descent(end, t, cfg.land_speed_m_s)
-                self._go(t, "landing", "mission complete")
+                return PhaseCommand(Phase.SPOOL_UP, self._ground(state), False, self._thrust)
+            self._go(t, Phase.TAKEOFF, "spooled up")
+        return None
+
+    def _takeoff(self, t: float, state, estimate_ok: bool, armed: bool, landed: bool) -> PhaseCommand | None:
+        """The ramp to lift-off, then the climb to the mission's start (or the settling after a
+        ground let the vehicle go); None: the mission (or a hold) has begun."""
+        to = self.cfg.takeoff
+        pz, vz = state.position_m[2], state.velocity_m_s[2]
+        if self._climb is None and self._settle_since is None:
+            up = vz > to.liftoff_speed_m_s or pz - self._ground_z > to.liftoff_height_m
+            if not (up and self._thrust > to.liftoff_thrust_fraction * self.weight):
+                if t - self._t_phase > to.timeout_s:
+                    self._add_failure("never_took_off")
+                    self._go(t, Phase.LANDED, "never_took_off")
+                    return PhaseCommand(Phase.LANDED, self._ground(state), False, 0.0)
+                cap = min(to.max_thrust_fraction * self.weight, self.max_thrust)
+                self._thrust = min(self._thrust + to.thrust_ramp_per_s * self.weight * self.governor.dt, cap)
+                if self._t_weight is None and self._thrust > self.weight:
+                    self._t_weight = t
+                return PhaseCommand(Phase.TAKEOFF, self._ground(state), False, self._thrust)
+            self._lift_off(t, state)
+            if self.phase != Phase.TAKEOFF:
+                return None
+        if self._settle_since is not None:
+            return self._settle(t, state)
+        ref = self._climb.sample(t)
+        if t >= self._climb.t_end and self.takeoff_altitude_m is not None:
+            self._hold = self._climb.sample(self._climb.t_end)
+            self._climb = None
+            self.governor.start(state.position_m, state.velocity_m_s)
+            self._go(t, Phase.HOLD, f"at the take-off altitude ({self.takeoff_altitude_m:g} m)")
+            return self.step(t, state, estimate_ok, armed, landed)
+        if t >= self._climb.t_end:
+            self._start_mission(t, state, "at the reference's start")
+            return None
+        self._last_ref = ref
+        return PhaseCommand(Phase.TAKEOFF, ref, True)
+
+    def _lift_off(self, t: float, state) -> None:
+        """Airborne: the mission, a climb to its start, or (released by a holding ground, the ramp
+        far past the weight) a settle at its start first."""
+        to = self.cfg.takeoff
+        # On flat ground the vehicle left when the ramp passed its weight, a few periods before the
+        # estimate could tell: the mission's clock starts there, so that it keeps step with anything
+        # timed from the physical lift-off (the plant starts the paper's disturbance then).
+        cross = self._t_weight
+        self.liftoff_s = cross if cross is not None and t - cross < LIFTOFF_BACKDATE_S else t
+        start = self.mission.sample(0.0)
+        if self.takeoff_altitude_m is not None:  # a ground station's take-off: climb, then hold
+            p = state.position_m
+            start = ReferenceSample((p[0], p[1], self._ground_z + self.takeoff_altitude_m),
+                                    (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), start.yaw_rad)  # fmt: skip
+        climb = start.position_m[2] > state.position_m[2] + to.liftoff_height_m
+        if self._thrust > to.release_thrust_fraction * self.weight:
+            # The ground held the vehicle while the ramp rose: it left now, with that thrust and the
+            # upward speed it bought, not from rest when the ramp passed the weight. Its clock is
+            # not back-dated; a climb to the reference's start is led from its motion (the governor)
+            # and the mission waits until it is still there.
+            self.liftoff_s = t
+            how = f"released by the ground at {self._thrust / self.weight:.2f}× the weight"
+            if climb and self.takeoff_altitude_m is None:
+                self._settle_since = t
+                self.governor.start(state.position_m, state.velocity_m_s)
+                self.transitions.append((t, Phase.TAKEOFF, f"{how}; settling at the reference's start"))
             else:
-                ref = self.governor.sample(self.mission.sample(tm))
-                self._last_ref = ref
-                return PhaseCommand("mission", ref, True, mission_time_s=tm)
-        if self.phase == "hold":
-            ref = self.governor.sample(self._hold)
-            self._last_ref = ref
-            return PhaseCommand("hold", ref, True)
-        if self.phase == "return":
-            ref = self._return.sample(t)
-            self._last_ref = ref
-            if t >= self._return.t_end:
-                self._descent = MinJerkMove.descent(ref, t, cfg.land_speed_m_s)
-                self._go(t, "landing", "returned above the take-off point")
-            else:
-                return PhaseCommand("return", ref, True)
-        if self.phase == "landing":
-            ref = self._descent.sample(t)
-            self._last_ref = ref
-            if landed and t > self._descent.t0:
-                self._go(t, "landed", "touchdown")
-                return PhaseCommand("landed", ref, False, 0.0)
-            if t - self._descent.t0 > cfg.landing_timeout_s:
-                self.failure = self.failure or "landing_timeout"
-                self._go(t, "landed", "landing_timeout")
-                return PhaseCommand("landed", ref, False, 0.0)
-            return PhaseCommand("landing", ref, True)
-        return PhaseCommand(self.phase, self._ground(state), False, 0.0)
+                self._start_mission(t, state, how)
+        elif climb:
+            self._climb = MinJerkMove(state.position_m, start.position_m, start.yaw_rad, t, to.climb_speed_m_s)
+            self.transitions.append((t, Phase.TAKEOFF, "lift-off; climbing to the reference's start"))
+        else:
+            self._start_mission(t, state, "lift-off", clock_s=self.liftoff_s)
+
+    def _settle(self, t: float, state) -> PhaseCommand | None:
+        """After a release: the governor leads the vehicle to the mission's start; within
+        SETTLE_BAND_M of it and slower than SETTLE_SPEED_M_S for SETTLE_HOLD_S (or after
+        SETTLE_TIMEOUT_S), the mission starts from there."""
+        start = self.mission.sample(0.0)
+        still = ReferenceSample(start.position_m, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), start.yaw_rad)
+        ref = self.governor.sample(still)
+        self._last_ref = ref
+        p, v = state.position_m, state.velocity_m_s
+        near = math.dist(p, start.position_m) < SETTLE_BAND_M and math.hypot(*v) < SETTLE_SPEED_M_S
+        self._settled_at = (self._settled_at or t) if near else None
+        timeout = t - self._settle_since > SETTLE_TIMEOUT_S
+        if (self._settled_at is not None and t - self._settled_at >= SETTLE_HOLD_S) or timeout:
+            self._settle_since = self._settled_at = None
+            self._start_mission(t, state, "settled after the release" if not timeout else
+                                f"not settled {SETTLE_TIMEOUT_S:g} s after the release")  # fmt: skip
+            return None
+        return PhaseCommand(Phase.TAKEOFF, ref, True)
+
+    def _landing(self, t: float, state, landed: bool) -> PhaseCommand:
+        cfg = self.cfg
+        ref = self._descent.sample(t)
+        self._last_ref = ref
+        if landed and t > self._descent.t0:
+            self._go(t, Phase.LANDED, "touchdown")
+            return PhaseCommand(Phase.LANDED, ref, False, 0.0)
+        late = t - self._descent.t0
+        if late > cfg.landing_timeout_s:
+            self._add_failure("landing_timeout")
+            height = state.position_m[2] - self._ground_z
+            if height < CRASHED_HEIGHT_M or late > LANDING_OVERTIME_FACTOR * cfg.landing_timeout_s:
+                self._go(t, Phase.LANDED, "landing_timeout")
+                return PhaseCommand(Phase.LANDED, ref, False, 0.0)
+            if not self._overtime:  # still up: cutting the motors there would drop it; the landing goes on
+                self._overtime = True
+                self.transitions.append((t, Phase.LANDING, f"landing_timeout: still {height:.1f} m up, landing on"))
+        return PhaseCommand(Phase.LANDING, ref, True)
 
     def _ground(self, state) -> ReferenceSample:
         """Where the vehicle is, with the mission's first yaw: the reference of a phase on the ground."""
@@ -390,10 +488,10 @@ class FlightDirector:
 
     # -- upsets --------------------------------------------------------------------------
     def _begin_recovery(self, t: float, tilt: float, at_arming: bool) -> None:
-        self._resume = "mission" if at_arming else self.phase
+        self._resume = Phase.MISSION if at_arming else self.phase
         self.upsets.append(Upset(t, tilt, at_arming))
         self._level_since = None
-        self._go(t, "recover", f"upset: tilt {tilt:.0f} deg")
+        self._go(t, Phase.RECOVER, f"upset: tilt {tilt:.0f} deg")
 
     def _recovering(self, t: float, state, tilt: float) -> PhaseCommand:
         rc = self.cfg.recovery
@@ -405,10 +503,12 @@ class FlightDirector:
             self._level_since = t if self._level_since is None else self._level_since
         else:
             self._level_since = None
-        if t - upset.start_s > rc.timeout_s and self.failure is None:
-            self.failure = f"upset_not_recovered: still {tilt:.0f} deg after {rc.timeout_s:g} s"
+        if t - upset.start_s > rc.timeout_s and not self.failures:
+            self._add_failure(f"upset_not_recovered: still {tilt:.0f} deg after {rc.timeout_s:g} s")
         on_ground = (state.position_m[2] - self._ground_z < CRASHED_HEIGHT_M
                      and abs(state.velocity_m_s[2]) < CRASHED_SPEED_M_S)  # fmt: skip
+        p = state.position_m
+        here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
         if t - upset.start_s > rc.timeout_s and (tilt > rc.cut_tilt_deg or on_ground):
             # Inverted, or down on the ground tilted, after the whole recovery time: the rotors push
             # it down or spin it where it lies (a stall storm left one at 46° on the ground, motors
@@ -416,36 +516,30 @@ class FlightDirector:
             self.cut = True
             self.cut_reason = "upset_cut"
             where = "inverted" if tilt > rc.cut_tilt_deg else "on the ground"
-            self._go(t, "landed", f"upset_not_recovered: {tilt:.0f} deg {where} after {t - upset.start_s:.1f} s, "
-                                  "motors cut")  # fmt: skip
-            p = state.position_m
-            here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
-            return PhaseCommand("landed", here, False, 0.0)
+            self._go(t, Phase.LANDED, f"upset_not_recovered: {tilt:.0f} deg {where} after "
+                                      f"{t - upset.start_s:.1f} s, motors cut")  # fmt: skip
+            return PhaseCommand(Phase.LANDED, here, False, 0.0)
         if level and t - self._level_since >= rc.exit_hold_s:
             upset.end_s = t
             upset.resumed = self._resume
             self._resume_after_recovery(t, state)
             return self.step(t, state)
-        p = state.position_m
-        here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
-        return PhaseCommand("recover", here, True, recover=True)
+        return PhaseCommand(Phase.RECOVER, here, True, recover=True)
 
     def _resume_after_recovery(self, t: float, state) -> None:
         """Back to the interrupted phase from where the vehicle is now."""
         phase = self._resume
-        if phase == "mission" and self.mission_start_s is None:
+        if phase == Phase.MISSION and self.mission_start_s is None:
             self._start_mission(t, state, "level after the upset")
-        elif phase == "mission":
+        elif phase in (Phase.MISSION, Phase.HOLD):
             self.governor.start(state.position_m, state.velocity_m_s)
-            self._go(t, "mission", "level after the upset")
-        elif phase == "hold":
-            self.governor.start(state.position_m, state.velocity_m_s)
-            self._go(t, "hold", "level after the upset")
-        elif phase == "takeoff":
+            self._go(t, phase, "level after the upset")
+        elif phase == Phase.TAKEOFF:
             start = self.mission.sample(0.0)
-            speed = self.cfg.takeoff.climb_speed_m_s
-            self._climb = MinJerkMove(state.position_m, start.position_m, start.yaw_rad, t, speed)
-            self._go(t, "takeoff", "level after the upset")
+            self._settle_since = None
+            self._climb = MinJerkMove(state.position_m, start.position_m, start.yaw_rad, t,
+                                      self.cfg.takeoff.climb_speed_m_s)  # fmt: skip
+            self._go(t, Phase.TAKEOFF, "level after the upset")
         else:
             self._land_here(t, state, "level after the upset")
 
@@ -471,10 +565,10 @@ class FlightDirector:
         """The geofence, like PX4's ``GF_MAX_HOR_DIST``/``GF_MAX_VER_DIST`` around the mission: more
         than ``fence_margin_m`` outside the mission's box in take-off or the mission → land where it
         is (``geofence``, a failure); more than twice that in any airborne phase → the motors are cut
-        (``geofence_cut``): the landing or the recovery is not bringing the vehicle back, and a
-        vehicle that climbs away is worse than one that falls (a limit cycle in an hour's soak
-        took one from 1 m to 3 km in 33 s, the landing that followed the position watchdog with it).
-        Below the box is the ground's, not the fence's."""
+        (``geofence_cut``, which takes the place of ``geofence`` among the failures): the landing or
+        the recovery is not bringing the vehicle back, and a vehicle that climbs away is worse than
+        one that falls (a limit cycle in an hour's soak took one from 1 m to 3 km in 33 s, the
+        landing that followed the position watchdog with it). Below the box is the ground's."""
         margin = self.cfg.recovery.fence_margin_m
         lo, hi = self._fence
         p = state.position_m
@@ -483,16 +577,16 @@ class FlightDirector:
             return None
         detail = f"{out:.1f} m outside the mission's box"
         if out > 2.0 * margin:
-            if self.failure is None or self.failure == "geofence":
-                self.failure = "geofence_cut"
+            if "geofence" in self.failures:
+                self.failures[self.failures.index("geofence")] = "geofence_cut"
+            self._add_failure("geofence_cut")
             self.cut = True
             self.cut_reason = "geofence_cut"
-            self._go(t, "landed", f"geofence_cut: {detail} in {self.phase}, motors cut")
+            self._go(t, Phase.LANDED, f"geofence_cut: {detail} in {self.phase}, motors cut")
             here = ReferenceSample((p[0], p[1], p[2]), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), state.euler_rad[2])
-            return PhaseCommand("landed", here, False, 0.0)
-        if self.phase in ("mission", "takeoff", "hold", "return"):
-            if self.failure is None:
-                self.failure = "geofence"
+            return PhaseCommand(Phase.LANDED, here, False, 0.0)
+        if self.phase in (Phase.MISSION, Phase.TAKEOFF, Phase.HOLD, Phase.RETURN):
+            self._add_failure("geofence")
             self._land_here(t, state, f"geofence: {detail}")
         return None
 
@@ -504,15 +598,7 @@ class FlightDirector:
         vehicle shot 1 m up)."""
         self.mission_start_s = t if clock_s is None else clock_s
         self.governor.start(state.position_m, state.velocity_m_s)
-        self._go(t, "mission", reason)
-
-
-def mission_box(mission, duration_s: float, samples: int = 2000) -> tuple[list[float], list[float]]:
-    """The smallest box (world frame, m) holding the mission's reference positions over its
-    duration, sampled at ``samples`` points (and its start and end): the geofence's core."""
-    n = max(int(samples), 2)
-    pts = [mission.sample(duration_s * k / (n - 1)).position_m for k in range(n)]
-    return [min(q[i] for q in pts) for i in range(3)], [max(q[i] for q in pts) for i in range(3)]
+        self._go(t, Phase.MISSION, reason)
 
 
 #: An upset vehicle this close to where it armed and this still (m, m/s) is down, not flying.

@@ -40,15 +40,16 @@ the wall clock): what is over is dropped and counted (``report()["rate_limited"]
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from collections import Counter, deque
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from controller.flight import NOTICES
 from firmware_link.controller_file import config_summary
 from firmware_link.files import dump_toml
+from firmware_link.link_phases import LinkPhase
 from firmware_link.params import ParamError, ParamTable
 
 M = mavlink2
@@ -159,8 +160,7 @@ class GroundStation:
     # -- wiring ------------------------------------------------------------------------------
     def attach(self, companion) -> GroundStation:
         """One of ``companion``'s tasks — unless it has neither a link nor a tlog to write to."""
-        est_cfg = getattr(companion.est, "cfg", None)
-        self.table = ParamTable(companion.controller_config, companion.cfg, est_cfg)
+        self.table = ParamTable(companion.controller_config, companion.core.failsafes, companion.core.est.cfg)
         if self.link is not None or self.tlog is not None:
             companion.tasks.append(self)
             companion.ground_station = self
@@ -334,7 +334,7 @@ class GroundStation:
             self.text(M.MAV_SEVERITY_WARNING, f"{name}: no such parameter")
 
     def airborne(self, comp) -> bool:
-        return comp.phase in ("arming", "flying") and comp.director.phase not in ("landed", "disarmed")
+        return comp.armed_or_arming and not comp.core.over
 
     def _param_set(self, t: float, comp, state, msg) -> None:
         name = self._name(msg.param_id)
@@ -355,18 +355,15 @@ class GroundStation:
         """Into the flight, between two cycles: a law's gains retuned in place; before arming the
         controller and phases rebuilt; failsafes into the companion's config."""
         if failsafe is not self.table.failsafe:
-            comp.cfg = failsafe
-        elif p.when == "flight" and comp.phase in ("arming", "flying"):
+            comp.core.set_failsafes(failsafe)
+        elif p.when == "flight" and comp.armed_or_arming:
             try:
-                comp.controller.retune(controller.gains)
+                comp.core.retune(controller.law, controller.gains)
             except ValueError as exc:
                 raise ParamError(f"{p.name}: {exc}") from None
-            comp.director.cfg = dataclasses.replace(comp.director.cfg, **{controller.law: controller.gains})
-        elif comp.phase in ("connecting", "ready") and getattr(comp, "reconfigure", None) is not None:
-            takeoff = comp.director.takeoff_altitude_m  # a take-off already commanded stays commanded
-            comp.controller, comp.director = comp.reconfigure(controller)
-            comp.director.takeoff_altitude_m = takeoff
-            self._phase_seen = len(comp.director.transitions)
+        elif comp.phase in (LinkPhase.CONNECTING, LinkPhase.READY) and comp.reconfigure is not None:
+            comp.core.reconfigure(*comp.reconfigure(controller))  # (a commanded take-off stays commanded)
+            self._phase_seen = len(comp.core.director.transitions)
         comp.controller_config = controller
         self.table.controller, self.table.failsafe = controller, failsafe
 
@@ -391,16 +388,11 @@ class GroundStation:
             self.text(M.MAV_SEVERITY_WARNING if result != M.MAV_RESULT_ACCEPTED else M.MAV_SEVERITY_INFO, why)
 
     def _mode_command(self, t: float, comp, state, mode: str) -> str | None:
-        d = comp.director
-        if mode == "land":
-            return d.command_land(t, state, "ground station")
-        if mode == "hold":
-            return d.command_hold(t, state, "ground station")
-        if mode == "mission":
-            return d.command_resume(t, state, "ground station")
-        if mode == "return":
-            return d.command_return(t, state, "ground station")
-        if mode == mode_of(d):
+        core = comp.core
+        command = {"land": core.land, "hold": core.hold, "mission": core.resume, "return": core.return_home}.get(mode)
+        if command is not None:
+            return command(t, "ground station")
+        if mode == mode_of(core.director):
             return None
         return f"mode {mode}: not a mode to command (the companion enters it itself)"
 
@@ -434,7 +426,7 @@ class GroundStation:
             name = self._message_name(p[0])
             if name is None or name not in STREAMABLE:
                 return self._ack(t, command, U, msg)
-            self._send_named(name, t, comp, comp.est.state())
+            self._send_named(name, t, comp, comp.core.est.state())
         elif command == M.MAV_CMD_SET_MESSAGE_INTERVAL:
             name = self._message_name(p[0])
             if name is None or name not in DEFAULT_RATES_HZ:
@@ -466,32 +458,24 @@ class GroundStation:
     def _takeoff(self, comp, altitude_m: float) -> str | None:
         """A take-off to ``altitude_m`` above the ground (then a hold: MISSION_START flies the
         mission) — when the companion waits for its start (``fly --wait-for-start``)."""
-        if not comp.cfg.wait_for_start:
-            return "the companion takes off on its own (fly it with --wait-for-start to command it)"
-        if comp.start_requested or comp.phase not in ("connecting", "ready"):
+        if comp.phase not in (LinkPhase.CONNECTING, LinkPhase.READY) and comp.core.wait_for_start:
             return "not on the ground, waiting"
-        if not (math.isfinite(altitude_m) and 0.5 <= altitude_m <= 50.0):
-            return f"altitude {altitude_m:g} m: 0.5 to 50 m above the ground"
-        comp.director.takeoff_altitude_m = float(altitude_m)
-        comp.start_requested = True
-        return None
+        return comp.core.takeoff(altitude_m)
 
     def _arm_disarm(self, t: float, comp, p: list) -> str | None:
         """None: accepted; "": a forced kill, accepted; else why not."""
-        d = comp.director
+        core = comp.core
         if p[0] >= 0.5:
-            if comp.phase in ("arming", "flying"):
+            if comp.armed_or_arming:
                 return None
-            if comp.cfg.wait_for_start and comp.phase in ("connecting", "ready"):
-                comp.start_requested = True  # arm: take off and fly the mission
-                return None
-            return "the companion arms itself once its estimate is ready (fly it with --wait-for-start)"
+            return core.start()  # arm: take off and fly the mission (with --wait-for-start)
         if not self.airborne(comp):
-            if comp.phase in ("connecting", "ready") and d.phase in ("wait_estimate", "arming"):
-                d.command_land(t, None, "disarmed by the ground station before arming")  # never arm
+            if comp.phase in (LinkPhase.CONNECTING, LinkPhase.READY) and core.director.phase in ("wait_estimate",
+                                                                                                  "arming"):
+                core.land(t, "disarmed by the ground station before arming")  # never arm
             return None
         if p[1] == FORCE_MAGIC:
-            d.command_kill(t, "ground station")
+            core.kill(t, "ground station")
             return ""
         return "disarm in the air: land first (or force it, param2 = 21196, to cut the motors)"
 
@@ -528,16 +512,16 @@ class GroundStation:
             self._send(self.mav.statustext_encode(severity, chunk, self._text_id, seq))
 
     def _announce(self, t: float, comp) -> None:
-        d = comp.director
+        d = comp.core.director
         while self._phase_seen < len(d.transitions):
             _, phase, why = d.transitions[self._phase_seen]
             self._phase_seen += 1
             if self._phase_seen > 1:
                 self.text(M.MAV_SEVERITY_INFO, f"{phase}: {why}")
-        while self._failsafe_seen < len(comp.failsafes):
-            f = comp.failsafes[self._failsafe_seen]
+        while self._failsafe_seen < len(comp.core.events):
+            f = comp.core.events[self._failsafe_seen]
             self._failsafe_seen += 1
-            sev = M.MAV_SEVERITY_NOTICE if f["reason"] in comp.NOTICES else M.MAV_SEVERITY_CRITICAL
+            sev = M.MAV_SEVERITY_NOTICE if f["reason"] in NOTICES else M.MAV_SEVERITY_CRITICAL
             self.text(sev, f"failsafe {f['reason']}" + (f": {f['detail']}" if f.get("detail") else ""))
         rejected = comp.link.stats.rejected
         if len(rejected) != len(self._rejected_seen):
@@ -551,7 +535,7 @@ class GroundStation:
         sent = 0
         # A change of mode or of the landed state goes at once (a take-off's or a return's can be
         # shorter than the stream's period).
-        if self.rates_hz.get("HEARTBEAT", 0.0) > 0.0 and mode_of(comp.director) != self._mode_sent:
+        if self.rates_hz.get("HEARTBEAT", 0.0) > 0.0 and mode_of(comp.core.director) != self._mode_sent:
             self._msg_heartbeat(t, comp, state)
             sent += 1
         if self.rates_hz.get("EXTENDED_SYS_STATE", 0.0) > 0.0 and self.landed_state(comp) != self._landed_sent:
@@ -577,7 +561,7 @@ class GroundStation:
 
     def _geo(self, comp, state):
         """(lat deg, lon deg, alt MSL m, the home's alt m) of the estimate, or None before a home."""
-        home = getattr(comp.est, "_home", None)
+        home = comp.core.est.home
         if home is None:
             return None
         lat0, lon0, alt0, r_m, r_e = home
@@ -585,7 +569,7 @@ class GroundStation:
         return lat0 + math.degrees(x / r_m), lon0 - math.degrees(y / r_e), alt0 + z, alt0
 
     def _msg_heartbeat(self, t: float, comp, state) -> None:
-        d = comp.director
+        d = comp.core.director
         armed = self.airborne(comp)
         mode = self._mode_sent = mode_of(d)
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
@@ -597,7 +581,7 @@ class GroundStation:
             status = M.MAV_STATE_CRITICAL
         elif armed:
             status = M.MAV_STATE_ACTIVE
-        elif comp.phase == "done":
+        elif comp.phase is LinkPhase.DONE:
             status = M.MAV_STATE_POWEROFF
         else:
             status = M.MAV_STATE_STANDBY
@@ -605,7 +589,7 @@ class GroundStation:
                                              CUSTOM_MODES[mode], status))  # fmt: skip
 
     def _msg_sys_status(self, t: float, comp, state) -> None:
-        h = comp.est.health
+        h = comp.core.est.health
         healthy = SENSORS
         if not h.gps_fresh:
             healthy &= ~M.MAV_SYS_STATUS_SENSOR_GPS
@@ -624,7 +608,7 @@ class GroundStation:
 
     @staticmethod
     def landed_state(comp) -> int:
-        d = comp.director
+        d = comp.core.director
         if d.phase == "takeoff":
             return M.MAV_LANDED_STATE_IN_AIR if d.liftoff_s is not None else M.MAV_LANDED_STATE_TAKEOFF
         return LANDED_STATES.get(d.phase, M.MAV_LANDED_STATE_ON_GROUND)
@@ -659,7 +643,7 @@ class GroundStation:
                                                        _cm(vx), _cm(-vy), _cm(-vz), hdg))  # fmt: skip
 
     def _msg_home_position(self, t: float, comp, state) -> None:
-        home = getattr(comp.est, "_home", None)
+        home = comp.core.est.home
         if home is None:
             return
         lat0, lon0, alt0 = home[:3]
@@ -683,21 +667,22 @@ class GroundStation:
         speed = math.hypot(vx, vy)
         heading = int(round(math.degrees(_wrap(-state.euler_rad[2])))) % 360
         out = comp.last_output
-        thrust = out.thrust_n / (4.0 * comp.model.thrust_max_n) if out is not None else 0.0
+        thrust = out.thrust_n / (4.0 * comp.core.cascade.model.thrust_max_n) if out is not None else 0.0
         self._send(self.mav.vfr_hud_encode(speed, speed, heading, int(round(100 * min(max(thrust, 0.0), 1.0))),
                                            g[2] if g else state.position_m[2], vz))  # fmt: skip
 
     def _msg_estimator_status(self, t: float, comp, state) -> None:
-        h = comp.est.health
+        est = comp.core.est
+        h = est.health
         flags = 0
         if h.attitude_initialised and not h.diverged:
             flags |= M.ESTIMATOR_ATTITUDE | M.ESTIMATOR_VELOCITY_VERT | M.ESTIMATOR_POS_VERT_ABS
-        if comp.est.ready():
+        if est.ready():
             flags |= (M.ESTIMATOR_VELOCITY_HORIZ | M.ESTIMATOR_POS_HORIZ_REL | M.ESTIMATOR_POS_HORIZ_ABS
                       | M.ESTIMATOR_PRED_POS_HORIZ_REL | M.ESTIMATOR_PRED_POS_HORIZ_ABS)  # fmt: skip
         if not h.gps_fresh:
             flags |= M.ESTIMATOR_GPS_GLITCH
-        sig = comp.est.position_sigma_m() if hasattr(comp.est, "position_sigma_m") else (math.nan,) * 3
+        sig = est.position_sigma_m()
         self._send(self.mav.estimator_status_encode(int(max(t, 0.0) * 1e6), flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                                                     math.hypot(sig[0], sig[1]), sig[2]))  # fmt: skip
 

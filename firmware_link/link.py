@@ -57,6 +57,7 @@ class LinkStats:
     lost: int = 0
     bytes_sent: int = 0
     bytes_received: int = 0
+    write_errors: int = 0  # writes the connection refused (a closed TCP peer): what they held is lost
     impaired: Counter = field(default_factory=Counter)  # what an Impairment did to what arrived
 
     def as_dict(self) -> dict:
@@ -68,6 +69,7 @@ class LinkStats:
                         "other_address": self.other_address, "lost_in_transit": self.lost},  # fmt: skip
             "bytes_sent": self.bytes_sent,
             "bytes_received": self.bytes_received,
+            **({"write_errors": self.write_errors} if self.write_errors else {}),
             **({"impaired": dict(sorted(self.impaired.items()))} if self.impaired else {}),
         }
 
@@ -225,6 +227,7 @@ class Link:
         self.tlog = Tlog(tlog) if tlog else None
         self._seq: dict[tuple[int, int], int] = {}
         self.peer_url = url
+        self._tcp_client = url.startswith("tcp:")
         if url.startswith("pty:"):
             self.conn = _PtyMaster()
             self.peer_url = f"{self.conn.device},{baud}"
@@ -235,6 +238,12 @@ class Link:
                                                    source_component=component_id, autoreconnect=False)  # fmt: skip
             self._fd = lambda: self.conn.fd
             self._recv = lambda: self.conn.recv(65536)
+            if url.startswith("tcp:"):
+                # pymavlink's TCP client prints a line on every read of a closed socket (and tries to
+                # reconnect): 111 550 "EOF on TCP socket" lines once a simulator had gone, noticed 3 s
+                # later. Read and write its socket here instead: a closed or reset peer is a
+                # ConnectionError at once, the companion's ``board_lost``, said once.
+                self._recv = self._recv_tcp
             if url.startswith("udpout:") and url.split(":")[1] in ("127.0.0.1", "localhost"):
                 # The OS would bind the sending socket to 0.0.0.0: every interface could then send
                 # to it. Talking to this machine only, it listens on loopback only.
@@ -288,7 +297,14 @@ class Link:
 
     def write(self, data: bytes) -> None:
         """Raw bytes onto the wire (the tests use it for garbage)."""
-        self.conn.write(data)
+        if self._tcp_client:
+            try:
+                self.conn.port.sendall(data)
+            except OSError:
+                self.stats.write_errors += 1  # a closed peer: the next read says so
+                return
+        else:
+            self.conn.write(data)
         self.stats.bytes_sent += len(data)
 
     # -- receiving ----------------------------------------------------------------------
@@ -367,6 +383,17 @@ class Link:
                     break
             pending.extend(imp.due())
         return pending.popleft() if pending else b""
+
+    def _recv_tcp(self) -> bytes:
+        try:
+            data = self.conn.port.recv(65536)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except ConnectionError as exc:
+            raise ConnectionResetError(f"the peer reset the TCP connection: {exc.strerror or exc}") from None
+        if not data:  # readable with nothing to read: the peer closed its end
+            raise ConnectionAbortedError("the peer closed the TCP connection")
+        return data
 
     def _recv_udp_server(self):
         try:

@@ -17,9 +17,13 @@ locking the machine.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
+import gc
 import os
+import signal
+import threading
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 
@@ -86,3 +90,40 @@ def process_age_s() -> float | None:
         return uptime_s - start_ticks / os.sysconf("SC_CLK_TCK")
     except (OSError, ValueError, IndexError):
         return None
+
+
+@contextlib.contextmanager
+def flight_loop(link, *, lockstep: bool, priority: int, cpu: int | None, lock_memory: bool, on_stop=None):
+    """The conditions a flight's loop runs under, for its length: real-time scheduling (real time
+    only: in lockstep the board waits for each answer), no busy-polling of ``link`` under
+    ``SCHED_FIFO`` (a spinning real-time task uses its whole RT budget and the kernel's throttling
+    then stops it for 50 ms — measured, a 52 ms cycle and a crash), the garbage collector off (the
+    loop collects the young generations at its heartbeat: a full collection mid-cycle was the largest
+    single cause of deadline misses — 20 s at 1 kHz real time, 707 with it on, 331 off), and
+    SIGINT/SIGTERM to ``on_stop`` (main thread only). Yields what the scheduler gave (the report's)."""
+    if lockstep:
+        got = {"scheduler": "SCHED_OTHER", "why": "lockstep: the board waits for each answer"}
+    else:
+        got = apply(priority, cpu, lock_memory)
+    spin = link.spin_s
+    if got.get("scheduler", "").startswith("SCHED_FIFO") and spin:
+        link.spin_s = 0.0
+        got["busy_poll"] = "off (SCHED_FIFO)"
+    gc.collect()
+    gc.freeze()
+    was_enabled = gc.isenabled()
+    gc.disable()
+    handlers = {}
+    if on_stop is not None and threading.current_thread() is threading.main_thread():
+        handlers = {sig: signal.signal(sig, on_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield got
+    finally:
+        for sig, old in handlers.items():
+            signal.signal(sig, old)
+        if not lockstep:
+            release()
+        link.spin_s = spin
+        gc.unfreeze()
+        if was_enabled:
+            gc.enable()

@@ -26,7 +26,7 @@ __all__ = ["Law", "LawOutput", "ReferenceSample", "StateEstimate", "load_scenari
 def load_scenario(name_or_path: str = "paper-2", **overrides):
     """A bundled scenario (``paper-1``, ``paper-2``, ``hover``, ``circle``, ``fan-gust``) or a TOML
     path; ``model``, ``duration_s``, ``vehicle`` override the file's."""
-    from hil.runner import load_scenario as load
+    from hil.scenario_file import load_scenario as load
 
     return load(name_or_path, **overrides)
 
@@ -42,7 +42,7 @@ def simulate(scenario="paper-2", *, law: str = "ftfosmc", position_law: Law | No
              duration_s: float | None = None, vehicle: str | None = None, gains: str | None = None,
              r: float | None = None, telemetry=None):  # fmt: skip
     """Fly ``scenario`` in this process through every phase (arm, take off, the mission, land) and
-    return the :class:`hil.runner.FlightResult` (``.metrics()``, ``.verdict()``, ``.full_record``).
+    return the :class:`hil.results.FlightResult` (``.metrics()``, ``.verdict()``, ``.full_record``).
 
     ``law``: the bundled law for both loops (``ftfosmc``, ``fosmc``, ``bsmc``); ``position_law``,
     ``attitude_law``: laws of your own for either loop (a :class:`Law`), the other loop keeping
@@ -63,7 +63,7 @@ def sitl(scenario="paper-2", *, law: str = "ftfosmc", position_law: Law | None =
     (as ``ftfosmc sitl``), lockstep unless ``realtime``. Returns ``(metrics, result)``: the metrics
     ``ftfosmc sitl`` writes (``metrics["flight_ok"]``, the loop's timing, the link's counters) and the
     flight's record. Laws of your own as for :func:`simulate`."""
-    from hil.runner import install_laws
+    from hil.build import install_laws
     from hil.sitl import run_sitl
 
     sc = _scenario(scenario, model, duration_s, vehicle)
@@ -71,7 +71,7 @@ def sitl(scenario="paper-2", *, law: str = "ftfosmc", position_law: Law | None =
 
     def hook(companion):
         if custom:
-            install_laws(companion.controller, position_law, attitude_law)
+            install_laws(companion.core.cascade, position_law, attitude_law)
 
     arg = scenario if isinstance(scenario, str) else sc.name
     return run_sitl(sc, arg, law=law, mode=mode, realtime=realtime, rate=rate_hz, model=model, duration=duration_s,

@@ -274,9 +274,9 @@ class FanSchedule:
         self.companion = None
 
     def _send(self, comp, t: float, command: int, instance: int, value: float, k: int) -> None:
-        c = comp.cfg
-        comp.link.send(comp.codec.mav.command_long_encode(c.target_system, c.target_component, command, 0,
-                                                          float(instance), float(value), 0, 0, 0, 0, 0))  # fmt: skip
+        c, mav = comp.board.opts, comp.link.codec.mav
+        comp.link.send(mav.command_long_encode(c.target_system, c.target_component, command, 0, float(instance),
+                                               float(value), 0, 0, 0, 0, 0))  # fmt: skip
         self.commands.append((t, command, instance, value, k))
 
     def _switch(self, comp, t: float, k: int, speed_m_s: float) -> None:
@@ -305,7 +305,7 @@ class FanSchedule:
             later.on_s += delta_s
             later.off_s += delta_s
             later.end_s += delta_s
-        comp.director.duration += delta_s
+        comp.core.director.duration += delta_s
 
     def profile(self, k: int) -> AirProfile:
         r = self.plan.runs[self.windows[k].run]
@@ -319,8 +319,7 @@ class FanSchedule:
             self._switch(comp, t, self._k, 0.0)
             self._on = False
             self._pending = None
-        comp._fail(why, t, detail=detail)
-        comp.director.fail(t, why, state)
+        comp.core.fail(why, t, detail, state)
         self._k = len(self.windows)
 
     def _operator(self, comp, state, t: float, tm: float) -> bool:
@@ -341,7 +340,7 @@ class FanSchedule:
 
     def __call__(self, t: float, comp, state) -> None:
         self.companion = comp
-        d = comp.director
+        d = comp.core.director
         if d.mission_start_s is None or d.phase != "mission" or self._k >= len(self.windows):
             if self._on and d.phase != "mission":  # the mission ended (or a failsafe): the fan off
                 self._switch(comp, t, self._k, 0.0)
@@ -528,7 +527,7 @@ def confirmed_timing(commands: list, acks: list, confirmations: list, mission_st
 
 def _prepare(b: Bench, out: Path, windows: list[Window] | None) -> tuple[list[Window], Path, object]:
     """The safety check, the schedule and the scenario (written to ``out/scenario.toml``)."""
-    from hil.runner import parse_scenario
+    from hil.scenario_file import parse_scenario
 
     plan = b.plan
     if not plan.safety.tether and plan.safety.geofence_m is None:
@@ -628,44 +627,26 @@ def run_bench_connected(b: Bench, url: str, out: Path, *, lockstep: bool = False
     side by side. ``status``: called with the companion once it exists (a progress line)."""
     from dataclasses import replace
 
-    from firmware_link.companion import COMPANION_COMPONENT
-    from firmware_link.link import Link
-    from firmware_link.signing import Signer
-    from hil.sitl import attach_ground_station, build_companion, fly_result, write_replay_meta
-    from hil.telemetry import Telemetry, TelemetryConfig, attach
+    from hil.session import FlightOptions, companion_result, flight_session
+    from hil.telemetry import TelemetryConfig
 
     plan = b.plan
     windows, path, scenario = _prepare(b, out, None)
     if plan.fan.switch == "operator" and operator is None:
         operator = Operator()
     tlog = out / "metrics.tlog"
-    from hil import warmup
-
-    warmup.companion_kernels()  # before the link opens (a cold cache would keep the board waiting)
-    link = Link(url, system_id=1, component_id=COMPANION_COMPONENT, baud=baud, peer_system=1, tlog=str(tlog),
-                signer=Signer(key) if key else None)  # fmt: skip
-    tel = None
-    try:
-        companion = build_companion(link, scenario, None, "motors", "board", lockstep=lockstep,
-                                    rt_priority=rt_priority)  # fmt: skip
-        write_replay_meta(tlog, str(path), scenario, companion.controller_config.law, "motors", "board", None,
-                          not lockstep)  # fmt: skip
-        task = FanSchedule(plan, windows, operator if plan.fan.switch == "operator" else None)
+    options = FlightOptions(mode="motors", lockstep=lockstep, rt_priority=rt_priority, tlog=str(tlog),
+                            scenario_arg=str(path), key=key, baud=baud)  # fmt: skip
+    tel = TelemetryConfig(rrd=str(out / "metrics.rrd"), name=f"bench {plan.name} (vehicle)") if rrd else None
+    task = FanSchedule(plan, windows, operator if plan.fan.switch == "operator" else None)
+    with flight_session(scenario, url, options, telemetry=tel) as companion:  # (the vehicle's streams in the tlog)
         companion.tasks.append(task)
-        attach_ground_station(companion)  # the vehicle's streams into the tlog
-        if rrd:
-            tel = Telemetry(TelemetryConfig(rrd=str(out / "metrics.rrd"), name=f"bench {plan.name} (vehicle)"))
-            attach(companion, tel)
         if status is not None:
             status(companion)
         flown = companion.run()
-    finally:
-        link.close()
-        if tel:
-            tel.close()
     # An operator's waits lengthened the mission.
-    flown_scenario = replace(scenario, plant=replace(scenario.plant, duration_s=companion.director.duration))
-    result = fly_result(companion, flown, flown_scenario)
+    flown_scenario = replace(scenario, plant=replace(scenario.plant, duration_s=companion.core.director.duration))
+    result = companion_result(companion, flown, flown_scenario)
     m = result.metrics()
     rec = result.record
     implied = _forces(rec, scenario, out, truth_wind=False)

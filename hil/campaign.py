@@ -196,7 +196,8 @@ def _build(c: Campaign, params: dict, gains: dict | None = None):
     """The scenario, controller settings and believed vehicle of one flight (``gains``: a
     controller file's data, applied over the scenario's controller: a tuning trial's)."""
     from firmware_link.controller_file import parse_controller_config
-    from hil.runner import load_scenario, resolve_controller_config
+    from hil.build import resolve_controller_config
+    from hil.scenario_file import load_scenario
 
     spec = c.spec
     name = c.path.parent / spec.scenario if spec.scenario.endswith(".toml") else spec.scenario

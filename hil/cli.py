@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from firmware_link.files import ConfigError
@@ -156,7 +157,8 @@ def _flight_metrics(result, scenario) -> dict:
 
 def _simulate(args: argparse.Namespace) -> int:
     from hil.reports import print_table, write_json
-    from hil.runner import load_scenario, run_flight
+    from hil.runner import run_flight
+    from hil.scenario_file import load_scenario
     from hil.telemetry import Telemetry
 
     scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
@@ -209,7 +211,8 @@ def _compare(args: argparse.Namespace) -> int:
 
 def _compare_one(args: argparse.Namespace, scenario_name: str, out: Path) -> int:
     from hil.reports import format_table, write_figures, write_json
-    from hil.runner import load_scenario, run_flight
+    from hil.runner import run_flight
+    from hil.scenario_file import load_scenario
     from hil.telemetry import Telemetry
 
     scenario = load_scenario(scenario_name, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
@@ -396,7 +399,7 @@ def _keygen(args: argparse.Namespace) -> int:
 def _plant(args: argparse.Namespace) -> int:
     import json
 
-    from hil.runner import parse_scenario
+    from hil.scenario_file import parse_scenario
     from sim.board import BoardConfig, RateLoopGains
     from sim.board_server import BoardServer, ServeOptions, remove_journal, write_report
 
@@ -429,77 +432,57 @@ def _plant(args: argparse.Namespace) -> int:
 
 
 def _fly(args: argparse.Namespace) -> int:
+    """The companion against a board or a simulator: the flight, its report and its verdict."""
     import json
 
-    from firmware_link.companion import COMPANION_COMPONENT
-    from firmware_link.link import Link
-    from hil.runner import load_scenario
-    from hil.sitl import attach_ground_station, build_companion
+    from hil.reports import write_json
+    from hil.scenario_file import load_scenario
+    from hil.session import apply_profile, companion_result, flight_session, warn
 
-    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration, vehicle=args.vehicle)
-    if args.rate:
-        scenario.plant.rate_hz = args.rate
     _params_as_gains(args)
-    from hil.sitl import write_replay_meta
-    from hil.telemetry import Telemetry, attach
-
+    options = _fly_options(args)
+    scenario = load_scenario(args.scenario, model=args.model, duration_s=args.duration)
+    warn(apply_profile(scenario, options.profile, vehicle=args.vehicle, rate_hz=args.rate), "fly")
     out = _outputs(args, "fly")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tlog = args.tlog or str(out.with_suffix(".tlog"))
-    from firmware_link.signing import Signer
-
-    profile, mode, estimator = args.profile, args.mode, "eskf"
-    if args.autopilot == "ardupilot":
-        profile, mode = "ardupilot", "rates"
-        if args.state != "autopilot":
-            raise ConfigError("--state own with --autopilot ardupilot is not built yet (ArduPilot's GPS_RAW_INT has "
-                              "no vertical velocity, which the estimator fuses): fly it with --state autopilot")
-    if args.state == "autopilot":
-        estimator = "autopilot"
-    key = _link_key(args, args.connect)
-    from hil import warmup
-
-    if args.kernel != "python":  # before the link opens: a cold cache would keep the board waiting
-        warmup.companion_kernels()
-    link = Link(args.connect, system_id=1, component_id=COMPANION_COMPONENT, baud=args.baud, peer_system=1,
-                tlog=tlog, signer=Signer(key) if key else None, impairment=_impairment(args))  # fmt: skip
-    companion = build_companion(link, scenario, args.controller, mode, profile, args.r, estimator=estimator,
-                                board_rate_p=tuple(args.board_rate_p), lockstep=args.lockstep, gains=args.gains,
-                                loop_delay_s=args.loop_delay, kernel=args.kernel, rt_priority=args.rt_priority,
-                                rt_cpu=args.cpu, rt_lock_memory=args.mlock, tlog_clock=args.tlog_clock,
-                                wait_for_start=args.wait_for_start)  # fmt: skip
-    write_replay_meta(tlog, args.scenario, scenario, companion.controller_config.law, args.mode, args.profile,
-                      args.r, not args.lockstep)  # fmt: skip
-    ground = attach_ground_station(companion, args.gcs, key=key, baud=args.gcs_baud, params_path=args.params)
-    cfg = _telemetry_config(args, out, f"fly {scenario.name}", scenario)
-    tel = Telemetry(cfg) if cfg.enabled else None
-    if tel:
-        attach(companion, tel)
+    options = replace(options, tlog=args.tlog or str(out.with_suffix(".tlog")), scenario_arg=args.scenario,
+                      key=_link_key(args, args.connect))  # fmt: skip
+    tel_cfg = _telemetry_config(args, out, f"fly {scenario.name}", scenario)
     from hil.progress import Progress, companion_status
 
-    print(f"fly: connecting to {args.connect}; waiting for the board's first IMU sample (up to "
-          f"{companion.cfg.connect_timeout_s:.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
-    try:
+    with flight_session(scenario, args.connect, options, telemetry=tel_cfg) as companion:
+        print(f"fly: connecting to {args.connect}; waiting for the board's first IMU sample (up to "
+              f"{companion.cfg.connect_timeout_s:.0f} s)", file=sys.stderr, flush=True)  # fmt: skip
         with Progress(companion_status("fly", companion, args.connect, scenario.duration_s)):
             report = companion.run()
-    finally:
-        ground.close()
-        link.close()
-        if tel:
-            tel.close()
+    tel = companion.telemetry
     if tel:
         report["telemetry"] = tel.report()
-    report["tlog"] = tlog
-    from hil.reports import write_json
-    from hil.sitl import fly_result
-
-    m = fly_result(companion, report, scenario).metrics()
+    report["tlog"] = options.tlog
+    m = companion_result(companion, report, scenario).metrics()
     m.pop("estimator", None)
     report = {"flight_ok": m["flight_ok"], "verdict": m["verdict"], **report, "metrics": m}
     write_json(out, report)
     print(json.dumps({k: report[k] for k in ("flight_ok", "verdict", "outcome", "failsafes")}, indent=2))
     _hold_viewer(tel)
     return _verdict_status(report)
+
+
+def _fly_options(args: argparse.Namespace):
+    """``fly``'s command line as a flight's options, refused before anything opens if they cannot fly."""
+    from hil.session import FlightOptions, check_mode
+
+    profile = "ardupilot" if args.autopilot == "ardupilot" else args.profile
+    if profile == "ardupilot" and args.state != "autopilot":
+        raise ConfigError("--state own with --profile ardupilot is not built yet (ArduPilot's GPS_RAW_INT has "
+                          "no vertical velocity, which the estimator fuses): fly it with --state autopilot")
+    options = FlightOptions(profile=profile, mode=args.mode, state=args.state, law=args.controller, r=args.r,
+                            gains=args.gains, kernel=args.kernel, board_rate_p=tuple(args.board_rate_p),
+                            lockstep=args.lockstep, loop_delay_s=args.loop_delay, rt_priority=args.rt_priority,
+                            rt_cpu=args.cpu, rt_lock_memory=args.mlock, tlog_clock=args.tlog_clock, baud=args.baud,
+                            impairment=_impairment(args), gcs=args.gcs, gcs_baud=args.gcs_baud,
+                            params_path=args.params, wait_for_start=args.wait_for_start)  # fmt: skip
+    check_mode(options)
+    return options
 
 
 def _params_as_gains(args: argparse.Namespace) -> None:
@@ -526,7 +509,7 @@ def _gcs_args(p) -> None:
 
 def _sitl(args: argparse.Namespace) -> int:
     from hil.reports import print_table, write_json
-    from hil.runner import load_scenario
+    from hil.scenario_file import load_scenario
     from hil.sitl import run_sitl
 
     _params_as_gains(args)
@@ -639,11 +622,14 @@ def build_parser() -> argparse.ArgumentParser:
     _telemetry_args(cmp_)
     cmp_.set_defaults(func=_compare)
 
-    def link_args(p):
+    def link_args(p, profiles=("board", "px4-sim")):
         scenario_args(p)
         p.add_argument("--rate", type=_POSITIVE, help="loop rate, Hz: IMU and plant step (default: the scenario's)")
-        p.add_argument("--profile", default="board", choices=("board", "px4-sim"),
-                       help="board: HIGHRES_IMU etc.; px4-sim: PX4's simulator protocol (HIL_SENSOR, TCP 4560)")
+        p.add_argument("--profile", default="board", choices=profiles,
+                       help="the board (default board: the bundled plant's HIGHRES_IMU etc.); px4-sim: PX4's "
+                            "simulator protocol as jMAVSim speaks it (HIL_SENSOR, TCP 4560; with fly it brings "
+                            "jMAVSim's vehicle, sensors, timing, 250 Hz and lockstep: docs/jmavsim.md)"
+                            + ("; ardupilot: ArduCopter (docs/ardupilot.md)" if "ardupilot" in profiles else ""))
         p.add_argument("--baud", type=_number(0, integer=True), default=921600,
                        help="serial baud rate (default 921600)")
         p.add_argument("--tlog", help="record all link traffic to this tlog")
@@ -676,13 +662,15 @@ def build_parser() -> argparse.ArgumentParser:
     pl.set_defaults(func=_plant)
 
     fl = sub.add_parser("fly", help="the companion: fly a board (or a simulator) over MAVLink")
-    link_args(fl)
+    link_args(fl, profiles=("board", "px4-sim", "ardupilot"))
     fl.add_argument("--connect", required=True, type=_connection,
                     help="pymavlink URL: udpout:/udpin:/tcp:/tcpin: or DEVICE[,BAUD]")
-    fl.add_argument("--mode", default="motors", choices=("rates", "motors"))
+    fl.add_argument("--mode", choices=("rates", "motors", "attitude"),
+                    help="the setpoints: motors (HIL_ACTUATOR_CONTROLS), rates (SET_ATTITUDE_TARGET body rates + "
+                         "thrust) or attitude (its attitude + thrust); default: the profile's (board, px4-sim: "
+                         "motors; ardupilot: attitude, the only one it flies)")
     fl.add_argument("--autopilot", default="board", choices=("board", "ardupilot"),
-                    help="the flight stack on the board: board (the bundled plant's, or --profile px4-sim), or "
-                         "ardupilot (ArduCopter in GUIDED_NOGPS, body rates + thrust; docs/ardupilot.md)")
+                    help="ardupilot: the same as --profile ardupilot (ArduCopter in GUIDED_NOGPS; docs/ardupilot.md)")
     fl.add_argument("--state", default="own", choices=("own", "autopilot"),
                     help="own: our estimator on the board's sensors (default); autopilot: the stack's own "
                          "estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED)")
@@ -693,8 +681,9 @@ def build_parser() -> argparse.ArgumentParser:
     fl.add_argument("--loop-delay", type=_NON_NEGATIVE, metavar="S",
                     help="transport delay from state to effect the controller is told of (default: none; the "
                          "scenario's px4 timing: two steps)")
-    fl.add_argument("--lockstep", action="store_true",
-                    help="the board is a lockstep simulator: a stall under 0.5 s is not a sensor timeout")
+    fl.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=None,
+                    help="the board is a lockstep simulator: its silence is a stall, not a sensor timeout "
+                         "(default: the profile's: px4-sim lockstep, the others real time)")
     fl.add_argument("--rt-priority", type=_rt_priority, default=50, metavar="N",
                     help="real-time flights: SCHED_FIFO priority of the loop, 1-99, 0 off (default 50; without "
                          "permission the report says so and the loop runs as before)")

@@ -95,9 +95,10 @@ def companion_status(label: str, companion, url: str, total_s: float | None) -> 
         if companion.phase == "connecting":
             return (f"{label} · waiting for the board at {url}: no IMU sample yet ({wall:.0f} s of "
                     f"{companion.cfg.connect_timeout_s:.0f})")  # fmt: skip
-        t = companion._last_imu_t
+        t = companion.last_imu_t
         t = t if t == t and t > float("-inf") else 0.0
         of = f"/{total_s:.0f}" if total_s else ""
-        return f"{label} · {companion.director.phase} · t {t:.1f}{of} s · {t / wall if wall > 0 else 0:.1f}× real time"
+        phase = companion.core.director.phase
+        return f"{label} · {phase} · t {t:.1f}{of} s · {t / wall if wall > 0 else 0:.1f}× real time"
 
     return status

@@ -33,13 +33,16 @@ from firmware_link.companion import COMPANION_COMPONENT
 from firmware_link.files import ConfigError
 from firmware_link.gcs import LOG_COMPONENT
 from firmware_link.link import LinkStats
-from hil.runner import load_scenario
+from hil.scenario_file import load_scenario
 from hil.telemetry import Telemetry, TelemetryConfig, attach, write_truth
 from sim.plant import euler_from_quaternion
 
 
 class ReplayLink:
     """Stands in for :class:`firmware_link.link.Link`: what the companion sends is kept."""
+
+    tlog = signer = None
+    spin_s = 0.0
 
     def __init__(self) -> None:
         self.codec = Codec(1, COMPANION_COMPONENT)
@@ -96,15 +99,15 @@ def replay(tlog, rrd: str, overrides: dict | None = None) -> dict:
     logged_sp, logged_sp_t = [], []
     companion = None
     if meta.get("scenario"):
-        from hil.sitl import build_companion
+        from hil.session import FlightOptions, build_companion
 
         scenario = load_scenario(meta["scenario"], model=meta.get("model"), duration_s=meta.get("duration_s"))
         if meta.get("rate_hz"):
             scenario.plant.rate_hz = meta["rate_hz"]
         link = ReplayLink()
-        companion = build_companion(link, scenario, meta.get("controller", "ftfosmc"), meta.get("mode", "motors"),
-                                    meta.get("profile", "board"), meta.get("r"),
-                                    lockstep=meta.get("lockstep", True))  # fmt: skip
+        companion = build_companion(link, scenario, FlightOptions(
+            profile=meta.get("profile", "board"), mode=meta.get("mode", "motors"),
+            law=meta.get("controller", "ftfosmc"), r=meta.get("r"), lockstep=meta.get("lockstep", True)))
         attach(companion, tel)
     received = Counter()
     home: list = []  # the first truth fix: the local origin
@@ -128,7 +131,7 @@ def replay(tlog, rrd: str, overrides: dict | None = None) -> dict:
         elif kind == "HIL_STATE_QUATERNION":
             truth.append(_truth_row(m, home))
         if companion is not None:
-            companion._handle(m, m._timestamp)
+            companion.handle(m, m._timestamp)
     if imu:
         tel.series("sensors/imu", ("accel_x", "accel_y", "accel_z", "gyro_x", "gyro_y", "gyro_z"), imu)
     if gps:

@@ -145,7 +145,8 @@ def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: st
     from distributed import Client, LocalCluster
 
     from firmware_link.controller_file import config_summary, parse_controller_config
-    from hil.runner import load_scenario, resolve_controller_config
+    from hil.build import resolve_controller_config
+    from hil.scenario_file import load_scenario
 
     out.mkdir(parents=True, exist_ok=True)
     (out / "tune.toml").write_bytes(t.path.read_bytes())

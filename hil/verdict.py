@@ -14,7 +14,17 @@ is a failure when any of these holds (bounds from the scenario's ``[verdict]`` t
 * ``flipped`` / ``tilt`` — tilt past 90°, or past the controller's limit plus
   ``tilt_margin_deg``;
 * ``not_finite`` — a non-finite state or command;
+* ``takeoff: …`` / ``landing: …`` — over the whole flight's record (``full``), the take-off and the
+  landing judged as the mission is: tilt past the limit plus the margin, or farther than
+  ``max_error_m`` from the phase's own reference (a landing that swung out, a take-off that leapt);
 * any failsafe or phase failure reported by the runner (its name is the reason).
+
+Each phase of the flight is reported (``phases``: take-off, mission, recovery, landing, each
+with its length, largest tilt and largest error and their times), so that a failed flight says
+where it went wrong and a good one how close it came. With the mission's own reference
+(``mission_ref``: before the governor) the error against it is reported too: after an upset the
+governor restarts at the vehicle, and the error against its shaped reference alone read a 0.575 m
+overshoot as 12.9 mm RMSE.
 
 The figures come from the truth when the runner has it (a simulator) and from the estimate
 otherwise (``source`` says which): a flight judged on its own estimate can only be as honest
@@ -27,6 +37,15 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
+from controller.phases import PHASES
+
+#: The phases of the record grouped as the verdict reports them.
+PHASE_GROUPS = {"takeoff": ("spool_up", "takeoff"), "mission": ("mission", "hold", "return"),
+                "recovery": ("recover",), "landing": ("landing",)}  # fmt: skip
+_GROUP_INDEX = {g: [PHASES.index(p) for p in ps] for g, ps in PHASE_GROUPS.items()}
+#: The groups judged beside the mission (their tilt and error bounds are the mission's).
+JUDGED_GROUPS = ("takeoff", "landing")
 
 
 @dataclass(frozen=True)
@@ -49,10 +68,52 @@ def tilt_deg(euler: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.cos(euler[:, 0]) * np.cos(euler[:, 1]), -1.0, 1.0)))
 
 
+def phase_figures(full) -> dict:
+    """Per phase group of a whole flight's record (a :class:`hil.results.FlightRecord` with its
+    ``phase`` series): its length, the largest tilt and the largest error from its reference
+    (and their times), None for a group the flight never entered."""
+    out: dict = {}
+    if full is None or full.phase is None or not len(full.t):
+        return out
+    for group, idx in _GROUP_INDEX.items():
+        sel = np.isin(full.phase, idx)
+        if not sel.any():
+            out[group] = None
+            continue
+        t = full.t[sel]
+        tilt = tilt_deg(full.euler[sel])
+        err = np.linalg.norm(full.position[sel] - full.position_ref[sel], axis=1)
+        finite = bool(np.isfinite(tilt).all() and np.isfinite(err).all())
+        k, j = (int(np.nanargmax(tilt)), int(np.nanargmax(err))) if finite else (0, 0)
+        out[group] = {"duration_s": float(np.sum(sel)) * (float(t[1] - t[0]) if len(t) > 1 else 0.0),
+                      "start_s": float(t[0]), "tilt_max_deg": float(tilt[k]) if finite else None,
+                      "tilt_max_at_s": float(t[k]), "error_max_m": float(err[j]) if finite else None,
+                      "error_max_at_s": float(t[j])}  # fmt: skip
+    return out
+
+
+def _phase_reasons(figures: dict, max_tilt_deg: float, cfg: VerdictConfig) -> list[str]:
+    out = []
+    for group in JUDGED_GROUPS:
+        f = figures.get(group)
+        if not f or f["tilt_max_deg"] is None:
+            continue
+        if f["tilt_max_deg"] >= 90.0:
+            out.append(f"{group}: flipped, tilt {f['tilt_max_deg']:.0f} deg at t = {f['tilt_max_at_s']:.1f} s")
+        elif f["tilt_max_deg"] > max_tilt_deg + cfg.tilt_margin_deg:
+            out.append(f"{group}: tilt {f['tilt_max_deg']:.1f} deg > {max_tilt_deg + cfg.tilt_margin_deg:.0f} deg "
+                       f"at t = {f['tilt_max_at_s']:.1f} s")  # fmt: skip
+        if f["error_max_m"] > cfg.max_error_m:
+            out.append(f"{group}: {f['error_max_m']:.2f} m from its reference > {cfg.max_error_m} m "
+                       f"at t = {f['error_max_at_s']:.1f} s")  # fmt: skip
+    return out
+
+
 def judge(t, position, position_ref, euler, airborne, *, max_tilt_deg: float, reached_mission: bool,
           failures: list[str], cfg: VerdictConfig | None = None, source: str = "truth",
-          land_height_m: float = 0.03) -> dict:  # fmt: skip
-    """The verdict over a mission's record (arrays over its periods)."""
+          land_height_m: float = 0.03, full=None, mission_ref=None) -> dict:  # fmt: skip
+    """The verdict over a mission's record (arrays over its periods); ``full``: the whole flight's
+    record (its phases judged too), ``mission_ref``: the mission's own reference over its periods."""
     cfg = cfg or VerdictConfig()
     reasons: list[str] = [f for f in failures if f]
     n = len(t)
@@ -71,6 +132,10 @@ def judge(t, position, position_ref, euler, airborne, *, max_tilt_deg: float, re
         out.update({"position_rmse_m": rmse, "position_max_error_m": float(err.max()),
                     "tilt_max_deg": float(tilt.max()), "climb_m": climb,
                     "altitude_max_error_m": float(z_err[above].max()) if above.any() else 0.0})  # fmt: skip
+        if mission_ref is not None and len(mission_ref) == n:
+            raw = np.linalg.norm(position - mission_ref, axis=1)
+            out.update({"mission_ref_rmse_m": float(math.sqrt(float(np.mean(raw**2)))),
+                        "mission_ref_max_error_m": float(raw.max())})  # fmt: skip
         if not reached_mission or (np.max(position_ref[:, 2]) > cfg.min_climb_m and climb < cfg.min_climb_m):
             reasons.append("never_took_off")
         else:
@@ -87,6 +152,10 @@ def judge(t, position, position_ref, euler, airborne, *, max_tilt_deg: float, re
                 reasons.append(f"tilt: {tilt.max():.1f} deg > {max_tilt_deg + cfg.tilt_margin_deg:.0f} deg")
     elif not n:
         reasons.append("never_took_off" if not reached_mission else "no_record")
+    figures = phase_figures(full)
+    if figures:
+        out["phases"] = figures
+        reasons += [r for r in _phase_reasons(figures, max_tilt_deg, cfg) if r not in reasons]
     out["flight_ok"] = not reasons
     out["reasons"] = reasons
     return out

@@ -127,6 +127,7 @@ class GpsOverrideTable(Schema):
     fix_after_s: number(ge=0.0) | None = None
     rate_hz: number(ge=5.0, le=20.0) | None = None
     stamp: choice(*GPS_STAMPS) | None = None
+    outages_s: tuple[vector(2, ge=0.0), ...] | None = None
 
 
 class SensorsTable(Schema):

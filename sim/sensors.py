@@ -88,10 +88,16 @@ class GpsConfig:
     # "arrival": with the time it is sent, ``delay_s`` later (jMAVSim's HIL_GPS).
     stamp: str = "validity"
     fix_after_s: float = 0.0  # no fix (fix_type 1) before this time: a receiver's cold start
+    # (start, end) s: the receiver has no fix to report over these windows (a planted GPS loss:
+    # the failsafes' tests, in-process and over MAVLink alike).
+    outages_s: tuple[tuple[float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.stamp not in GPS_STAMPS:
             raise ConfigError(f"gps.stamp: {self.stamp!r}; expected one of {', '.join(GPS_STAMPS)}")
+        for k, (a, b) in enumerate(self.outages_s):
+            if not b > a:
+                raise ConfigError(f"gps.outages_s[{k}]: must end after it starts, got [{a}, {b}]")
 
     @property
     def stamp_delay_s(self) -> float:
@@ -109,12 +115,6 @@ class SensorProfile:
     imu: ImuConfig
     baro: BaroConfig
     gps: GpsConfig
-    # What the board's HIL_STATE_QUATERNION.alt holds: "msl", mm above mean sea level (the message's
-    # definition; this plant), or "local_ned", 1000 × the local NED z (what jMAVSim sends).
-    truth_altitude: str = "msl"
-
-
-TRUTH_ALTITUDES = ("msl", "local_ned")
 
 
 @dataclass(frozen=True)
@@ -162,12 +162,7 @@ class GpsTable(Schema):
     satellites: Annotated[Integer, Field(ge=0)] = 12
     stamp: choice(*GPS_STAMPS) = "validity"
     fix_after_s: number(ge=0.0) = 0.0
-
-
-class TruthTable(Schema):
-    """``[truth]``: what the board's HIL_STATE_QUATERNION.alt holds (:attr:`SensorProfile.truth_altitude`)."""
-
-    altitude: choice(*TRUTH_ALTITUDES) = "msl"
+    outages_s: tuple[vector(2, ge=0.0), ...] = ()
 
 
 class SensorFile(Schema):
@@ -178,15 +173,13 @@ class SensorFile(Schema):
     imu: ImuTable
     baro: BaroTable
     gps: GpsTable
-    truth: TruthTable = TruthTable()
 
 
 def parse_sensor_profile(data: dict, path: str = "sensors") -> SensorProfile:
     """A :class:`SensorProfile` from a sensor file's data (at ``path``), naming the field on any error."""
     f = validate(SensorFile, data, path)
     return SensorProfile(name=f.name, noise=f.noise, imu=ImuConfig(**f.imu.model_dump()),
-                         baro=BaroConfig(**f.baro.model_dump()), gps=GpsConfig(**f.gps.model_dump()),
-                         truth_altitude=f.truth.altitude)  # fmt: skip
+                         baro=BaroConfig(**f.baro.model_dump()), gps=GpsConfig(**f.gps.model_dump()))
 
 
 def load_sensor_profile(name_or_path: str | Path, *, noise: bool | None = None) -> SensorProfile:
@@ -426,6 +419,8 @@ class Gps:
         cfg = self.cfg
         if self._pending and truth.time_s + 1e-9 >= self._pending[0].time_s + cfg.delay_s:
             fix = self._pending.pop(0)
+            if any(a <= fix.time_s < b for a, b in cfg.outages_s):
+                return None
             if fix.time_s < cfg.fix_after_s:
                 fix = replace(fix, fix_type=1, satellites=min(fix.satellites, 3))
             if cfg.stamp == "arrival":

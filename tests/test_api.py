@@ -40,6 +40,7 @@ def test_a_law_missing_the_protocol_is_refused_naming_what_it_lacks():
         def step(self, *a, **k):
             raise AssertionError("never called")
 
-    with pytest.raises(ConfigError, match="position_law: Half has no reset, mark_saturated"):
+    lacks = "bank, reset, forget_differences, fractional_channels, mark_saturated, retune"
+    with pytest.raises(ConfigError, match=f"position_law: Half has no {lacks}"):
         simulate("hover", duration_s=2.0, position_law=Half())
     assert issubclass(_example().PdLaw, Law)

@@ -135,7 +135,7 @@ settle_band_m = 0.05
 def test_a_typo_in_any_key_is_an_error_naming_it_and_the_nearest_known_key(tmp_path, kind, old, new, error):
     """Every file kind refuses what no parser reads (a `[disturbance]` typo flew undisturbed, a
     `mas_kg` typo was dropped): the error names the key and the one it looks like."""
-    from hil.runner import load_scenario
+    from hil.scenario_file import load_scenario
     from sim.sensors import PROFILE_DIR, load_sensor_profile
 
     if kind == "vehicle":

@@ -12,7 +12,8 @@ from controller.model import vehicle_model_from_sim
 from controller.reference import Circle, ReferenceSample, min_jerk, paper_square
 from hil.fixed_time import settling_time
 from hil.reports import hover_thrust_legs
-from hil.runner import load_scenario, run_flight
+from hil.runner import run_flight
+from hil.scenario_file import load_scenario
 from sim.vehicle import load_vehicle
 
 

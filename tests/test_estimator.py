@@ -12,7 +12,8 @@ from controller.eskf import EskfEstimator
 from controller.estimator import EstimatorConfig, MahonyEstimator
 from controller.model import vehicle_model_from_sim
 from controller.reference import hover, paper_square
-from hil.runner import load_scenario, run_flight
+from hil.runner import run_flight
+from hil.scenario_file import load_scenario
 from sim.plant import Plant
 from sim.sensors import BaroSample, GpsSample, Home, ImuSample, SensorSuite, isa_pressure_pa, load_sensor_profile
 from sim.vehicle import load_vehicle
@@ -272,7 +273,8 @@ def test_closed_loop_on_the_estimator_flies_scenario_2():
 
 def test_deferred_covariance_step_gives_the_same_estimate_bit_for_bit():
     """The real-time loop runs the ESKF's covariance step after the setpoint is out."""
-    from hil.runner import load_scenario, make_estimator
+    from hil.build import make_estimator
+    from hil.scenario_file import load_scenario
     from sim.plant import InitialState, Plant
     from sim.sensors import SensorSuite
     from sim.vehicle import load_vehicle

@@ -31,20 +31,21 @@ position_m = [0.0, 0.0, 1.0]
 
 def test_the_first_fix_of_a_delayed_gps_leaves_the_tilt_estimate_alone(tmp_path):
     from hil.replay import ReplayLink, read_tlog
-    from hil.runner import load_scenario
-    from hil.sitl import build_companion
+    from hil.scenario_file import load_scenario
+    from hil.session import FlightOptions, build_companion
 
     tlog = tmp_path / "first-fix.tlog"
     with gzip.open(DATA, "rb") as src, open(tlog, "wb") as dst:
         shutil.copyfileobj(src, dst)
     (tmp_path / "s.toml").write_text(SCENARIO)
-    companion = build_companion(ReplayLink(), load_scenario(tmp_path / "s.toml"), "ftfosmc", "motors", "px4-sim")
-    est = companion.est
+    companion = build_companion(ReplayLink(), load_scenario(tmp_path / "s.toml"),
+                                FlightOptions(law="ftfosmc", mode="motors", profile="px4-sim", lockstep=True))
+    est = companion.core.est
     t0 = t_fix = None
     aligned = False
     tilt_after_fix, speed_after_fix = [], []
     for m in read_tlog(tlog):
-        companion._handle(m, m._timestamp)
+        companion.handle(m, m._timestamp)
         if m.get_type() == "HIL_GPS" and m.fix_type >= 3 and t_fix is None:
             t_fix = m.time_usec * 1e-6
         if m.get_type() == "HIL_SENSOR":

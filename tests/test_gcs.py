@@ -23,13 +23,13 @@ from pymavlink.dialects.v20 import common as M
 
 from controller.config import ControllerConfig
 from controller.estimator import EstimatorConfig
+from controller.flight import FailsafeConfig
 from controller.laws import BsmcGains, FosmcGains, FtfosmcGains
-from firmware_link.companion import CompanionConfig
 from firmware_link.params import NAME_MAX, ParamError, ParamTable
 
 
 def _table() -> ParamTable:
-    return ParamTable(ControllerConfig(), CompanionConfig(), EstimatorConfig())
+    return ParamTable(ControllerConfig(), FailsafeConfig(), EstimatorConfig())
 
 
 def test_every_parameter_has_a_short_unique_name_and_every_controller_number_is_one():
@@ -407,7 +407,7 @@ def test_mavsdk_reads_the_flights_values_and_its_kill_cuts_the_motors(tmp_path):
     from mavsdk.plugins.param import Param
     from mavsdk.plugins.telemetry import Telemetry
 
-    from hil.runner import load_scenario
+    from hil.scenario_file import load_scenario
     from hil.sitl import free_port, run_sitl
 
     port = free_port()

@@ -167,7 +167,9 @@ def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estima
     ``tools/bench_kernels.py --verify`` flies the issue's full set (60 s, both models, both feeds)."""
     from dataclasses import replace
 
-    from hil.runner import load_scenario, resolve_controller_config, run_flight
+    from hil.build import resolve_controller_config
+    from hil.runner import run_flight
+    from hil.scenario_file import load_scenario
 
     runs = []
     for kernel in ("python", "numba"):
@@ -191,7 +193,7 @@ def test_the_compiled_plant_step_is_the_reference_bit_for_bit(scenario, model, l
     wrench, air velocity, truth and counter bit for bit the same (same operations in the same order)."""
     from dataclasses import replace
 
-    from hil.runner import load_scenario
+    from hil.scenario_file import load_scenario
     from sim.plant import GroundModel
 
     runs = []

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from firmware_link.link import Impairment, Link
-from hil.runner import load_scenario
+from hil.scenario_file import load_scenario
 from hil.sitl import free_port, run_sitl
 
 

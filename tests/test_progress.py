@@ -8,7 +8,8 @@ from hil.progress import Progress
 
 
 def test_the_status_line_is_redrawn_while_the_flight_runs_and_cleared_after(monkeypatch):
-    from hil.runner import load_scenario, run_flight
+    from hil.runner import run_flight
+    from hil.scenario_file import load_scenario
 
     stream = io.StringIO()
     seen = []

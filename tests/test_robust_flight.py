@@ -17,7 +17,8 @@ from controller.reference import ReferenceSample, paper_square
 from firmware_link.files import ConfigError
 from hil.cli import main as cli
 from hil.gains import load_controller_config
-from hil.runner import load_scenario, run_flight
+from hil.runner import run_flight
+from hil.scenario_file import load_scenario
 from hil.verdict import tilt_deg
 from sim.plant import GroundModel
 from sim.vehicle import VEHICLE_DIR
@@ -184,7 +185,9 @@ def test_rotor_lag_on_the_paper_vehicle(lag_s):
 @pytest.mark.parametrize("model", ["paper", "rigid-body"])
 def test_take_off_from_a_ground_that_holds_the_vehicle(model):
     """Held until the excess thrust would have given it 0.5 m/s, then let go at that speed: the
-    laws wait in reset on the ground, so nothing winds up (measured before the phases: 82°)."""
+    laws wait in reset on the ground, so nothing winds up (measured before the phases: 82°); the
+    release is told from a lift-off (the ramp far past the weight) and the mission waits until the
+    vehicle is led back to its start and still — its clock does not start at the release."""
     sc = _scenario("paper-1", ground=GroundModel("holding", 0.5, 1.0))
     sc.plant.model = model
     result, m = _fly(sc)
@@ -192,7 +195,10 @@ def test_take_off_from_a_ground_that_holds_the_vehicle(model):
     assert m["verdict"]["tilt_max_deg"] <= 10.0  # measured 8.5 deg
     assert _settled(m)
     phases = [p for _, p, _ in result.transitions]
+    phases = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
     assert phases[:6] == ["wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing"]
+    why = {w.split(" at ")[0]: t for t, _, w in result.transitions}
+    assert why["released by the ground"] < why["settled after the release"] == result.mission_start_s
     full = result.full_record
     held = (full.phase == 3) & ~full.airborne
     assert held.sum() > 0.2 * 250  # it did stick

@@ -13,7 +13,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from firmware_link import fastwire
 from firmware_link.link import Link
 from firmware_link.signing import Signer, read_key, write_key
-from hil.runner import load_scenario
+from hil.scenario_file import load_scenario
 from hil.sitl import free_port, run_sitl
 
 KEY = bytes(range(32))
@@ -180,13 +180,11 @@ def test_a_signed_flight_refuses_an_attacker_on_the_companions_own_socket():
     sent = {"disarm": 0, "setpoint": 0}
 
     def hook(companion):
-        orig = companion._cycle
         link = companion.link
 
-        def cycle(imu, wall, answer=True):
-            orig(imu, wall, answer)
-            if 6.0 < imu.time_s < 9.0:
-                usec = int(round(imu.time_s * 1e6))
+        def cycle(t, companion):
+            if 6.0 < t < 9.0:
+                usec = int(round(t * 1e6))
                 controls = [1.0, 0.0, 1.0, 0.0] + [0.0] * 12
                 for signer in (None, wrong):
                     link.write(fastwire.encode_flat(fastwire.V2["HIL_ACTUATOR_CONTROLS"], [usec, 1, *controls, 0],
@@ -200,7 +198,7 @@ def test_a_signed_flight_refuses_an_attacker_on_the_companions_own_socket():
                     link.write(cmd.pack(wrong_mav))
                     sent["disarm"] += 2
 
-        companion._cycle = cycle
+        companion.before_cycle.append(cycle)
 
     m, _ = run_sitl(load_scenario("hover", duration_s=12.0), "hover", duration=12.0, rate=250.0,
                     companion_hook=hook)  # fmt: skip

@@ -20,8 +20,10 @@ from pymavlink import mavutil
 from firmware_link.codec import Codec, RateSetpoint
 from firmware_link.companion import COMPANION_COMPONENT
 from firmware_link.link import Link
-from hil.runner import SCENARIO_DIR, load_scenario, run_flight
-from hil.sitl import _wait_ready, build_companion, endpoints, plant_command, run_sitl
+from hil.runner import run_flight
+from hil.scenario_file import SCENARIO_DIR, load_scenario
+from hil.session import FlightOptions, build_companion
+from hil.sitl import _wait_ready, endpoints, plant_command, run_sitl
 from hil.telemetry import rrd_series
 
 
@@ -174,16 +176,14 @@ def test_bad_input_on_the_link_is_counted_and_ignored_while_it_flies():
         attacker = _Attacker(companion.link)
         th = threading.Thread(target=attacker.run, daemon=True)
         threads.append(th)
-        orig = companion._cycle
 
-        def cycle(imu, wall, answer=True):  # start once airborne
-            if imu.time_s > 3.0 and not th.is_alive() and not attacker.stop.is_set():
+        def cycle(t, companion):  # start once airborne
+            if t > 3.0 and not th.is_alive() and not attacker.stop.is_set():
                 th.start()
-            if 18.0 < imu.time_s < 100.0:  # (the attack's own samples are stamped 1000 s on)
+            if 18.0 < t:
                 attacker.stop.set()
-            orig(imu, wall, answer)
 
-        companion._cycle = cycle
+        companion.before_cycle.append(cycle)
 
     # On the bench's unsigned link, where every frame reaches the checks behind the signature (a
     # signed link refuses all of these first: tests/test_signing.py).
@@ -217,10 +217,9 @@ def test_a_forged_disarm_in_flight_is_refused_and_the_flight_goes_on():
     sent = []
 
     def hook(companion):
-        orig = companion._cycle
 
-        def cycle(imu, wall, answer=True):
-            if 6.0 < imu.time_s < 100.0 and not sent:
+        def cycle(t, companion):
+            if 6.0 < t and not sent:
                 for _ in range(3):
                     companion.link.send(companion.link.codec.arm(False))
                     sent.append("own socket")
@@ -228,9 +227,8 @@ def test_a_forged_disarm_in_flight_is_refused_and_the_flight_goes_on():
                 other.send(other.codec.heartbeat(18, False))
                 other.close()
                 sent.append("other socket")
-            orig(imu, wall, answer)
 
-        companion._cycle = cycle
+        companion.before_cycle.append(cycle)
 
     # Unsigned: the in-air guard is the last defence there (signed, a forgery never gets this far:
     # tests/test_signing.py).
@@ -248,14 +246,12 @@ def test_a_diverged_estimator_in_flight_hands_the_vehicle_to_the_board():
     ``estimator_diverged`` after one level hold, and the board's setpoint-loss failsafe lands the
     vehicle on its own estimate — a failed flight, on the ground at the end, never exit 0."""
     def hook(companion):
-        orig = companion._cycle
 
-        def cycle(imu, wall, answer=True):
-            if 6.0 < imu.time_s < 100.0:
-                companion.est.P[0, 0] = float("nan")
-            orig(imu, wall, answer)
+        def cycle(t, companion):
+            if 6.0 < t:
+                companion.core.est.P[0, 0] = float("nan")
 
-        companion._cycle = cycle
+        companion.before_cycle.append(cycle)
 
     m, _ = run_sitl(load_scenario("hover", duration_s=10.0), "hover", duration=10.0, rate=250.0,
                     companion_hook=hook)  # fmt: skip
@@ -449,7 +445,7 @@ def test_killed_plant_the_companion_fails_safe_and_reports(tmp_path, lockstep):
     after 3 s of wall-clock silence."""
     proc, connect, plant_report = _start_plant(tmp_path, extra=None if lockstep else ["--realtime"])
     link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
-    companion = build_companion(link, _hover(), "ftfosmc", "rates", "board", lockstep=lockstep)
+    companion = build_companion(link, _hover(), FlightOptions(law="ftfosmc", mode="rates", lockstep=lockstep))
     killed_at = _fly_and_signal(companion, link, proc, signal.SIGKILL, gap_first_s=None if lockstep else 0.12)
     # What the killed plant left: its journal, written at most 0.1 s of wall time before the kill
     # (0.05 s of slack for this loaded machine), the truth up to then, in order.
@@ -489,7 +485,7 @@ def test_a_stalled_lockstep_plant_is_waited_for(tmp_path):
     (the 0.5 s wall-clock IMU timeout this replaced failed the flight)."""
     proc, connect, _ = _start_plant(tmp_path, duration=10.0)
     link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
-    companion = build_companion(link, _hover(10.0), "ftfosmc", "rates", "board")
+    companion = build_companion(link, _hover(10.0), FlightOptions(law="ftfosmc", mode="rates", lockstep=True))
     stalled = _fly_and_signal(companion, link, proc, signal.SIGSTOP, resume_after_s=1.5)
     report = companion.report_
     assert stalled and report["failsafes"] == [], report["failsafes"]
@@ -514,7 +510,7 @@ def test_sitl_flies_beside_two_cpu_hogs():
 def test_gps_failure_the_companion_lands(tmp_path):
     proc, connect, report_path = _start_plant(tmp_path, extra=["--gps-off-after", "6"])
     link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
-    companion = build_companion(link, _hover(), "ftfosmc", "motors", "board")
+    companion = build_companion(link, _hover(), FlightOptions(law="ftfosmc", mode="motors", lockstep=True))
     try:
         report = companion.run()
         assert proc.wait(30) == 0
@@ -579,16 +575,13 @@ def test_a_loop_that_misses_its_deadlines_lands():
     state = {"n": 0}
 
     def hook(companion):
-        orig = companion._send_setpoint
-
-        def late(t, out, rates):
+        def late(t, companion):  # on the latency path: the setpoint goes out later by as much
             if t > 5.0:
                 state["n"] += 1
                 if state["n"] % 3 == 0:
                     time.sleep(1.5 / companion.rate_hz)
-            orig(t, out, rates)
 
-        companion._send_setpoint = late
+        companion.before_cycle.append(late)
 
     m, _ = run_sitl(load_scenario("hover", duration_s=10.0), "hover", duration=10.0, rate=250.0, realtime=True,
                     companion_hook=hook)  # fmt: skip

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from hil.runner import SCENARIO_DIR, load_scenario
+from hil.scenario_file import SCENARIO_DIR, load_scenario
 from hil.sitl import _wait_ready, endpoints, plant_command, run_sitl
 
 

@@ -16,7 +16,8 @@ from pymavlink import mavutil
 
 from hil import telemetry as telemetry_mod
 from hil.replay import replay
-from hil.runner import load_scenario, run_flight
+from hil.runner import run_flight
+from hil.scenario_file import load_scenario
 from hil.sitl import run_sitl
 from hil.telemetry import CYCLE, Telemetry, TelemetryConfig, rrd_series, serve_web_viewer
 

@@ -54,7 +54,7 @@ def _peer(port: int, stop, flood_hz: float, got) -> None:
 
 
 def fly(seconds: float, rate: float, gcs: str | None) -> dict:
-    from hil.runner import load_scenario
+    from hil.scenario_file import load_scenario
     from hil.sitl import free_port, run_sitl
 
     manager = mp.Manager()

@@ -63,7 +63,9 @@ def costs(n: int) -> list[tuple[str, str, float]]:
 
 
 def verify(seconds: float) -> list[tuple]:
-    from hil.runner import load_scenario, resolve_controller_config, run_flight
+    from hil.build import resolve_controller_config
+    from hil.runner import run_flight
+    from hil.scenario_file import load_scenario
 
     out = []
     for model in ("paper", "rigid-body"):

@@ -58,7 +58,7 @@ def ping_pong(n: int = 5000) -> dict:
 
 def sitl(rate_hz: float, seconds: float, realtime: bool, mode: str = "motors", rt_priority: int = 50,
          signed: bool = True) -> dict:
-    from hil.runner import load_scenario
+    from hil.scenario_file import load_scenario
     from hil.sitl import run_sitl
 
     sc = load_scenario("paper-2", model="rigid-body", duration_s=seconds)

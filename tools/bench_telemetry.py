@@ -18,7 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from hil.runner import load_scenario, run_flight
+from hil.runner import run_flight
+from hil.scenario_file import load_scenario
 from hil.sitl import free_port, run_sitl
 from hil.telemetry import Telemetry, TelemetryConfig, serve_web_viewer
 
@@ -47,7 +48,7 @@ def hot_path_cost(n: int = 20000) -> dict:
     import math
 
     from controller.cascade import StateEstimate
-    from hil.runner import make_controller
+    from hil.build import make_controller
     from hil.telemetry import cycle_row
 
     sc = load_scenario("hover")

@@ -29,7 +29,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from hil.runner import load_scenario, run_flight
+from hil.runner import run_flight
+from hil.scenario_file import load_scenario
 from sim.sensors import load_sensor_profile
 
 AXES = ("x", "y", "z")

@@ -136,7 +136,7 @@ def fuzz_flight(frames_per_target: int, *, unsigned: bool = False, seed: int = 1
     from firmware_link.companion import COMPANION_COMPONENT
     from firmware_link.link import Link
     from firmware_link.signing import Signer
-    from hil.runner import load_scenario
+    from hil.scenario_file import load_scenario
     from hil.sitl import run_sitl
 
     rng = np.random.default_rng(seed)
@@ -149,13 +149,11 @@ def fuzz_flight(frames_per_target: int, *, unsigned: bool = False, seed: int = 1
     per_cycle = max(1, math.ceil(frames_per_target / ((duration_s + 4.0) * rate_hz)))
 
     def hook(companion):
-        orig = companion._cycle
         link = companion.link
 
-        def cycle(imu, wall, answer=True):
-            orig(imu, wall, answer)
+        def after_cycle(t, companion, state_estimate):  # a task: after each cycle's setpoint
             i = state["i"]
-            if imu.time_s < 1.0 or i >= frames_per_target:
+            if t < 1.0 or i >= frames_per_target:
                 return
             if state["sender"] is None:
                 port = link.conn.port.getsockname()[1]
@@ -168,7 +166,7 @@ def fuzz_flight(frames_per_target: int, *, unsigned: bool = False, seed: int = 1
             state["i"] = j
             state["spent_s"] += time.perf_counter() - t0
 
-        companion._cycle = cycle
+        companion.tasks.append(after_cycle)
 
     sc = load_scenario("hover", duration_s=duration_s)
     t0 = time.perf_counter()

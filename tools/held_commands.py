@@ -25,7 +25,8 @@ def fly_with_holds(gains: str | None = None, seed: int = 1, rate_hz: float = 100
     """Fly the hover scenario; returns ``(result, rotor-command spread per step, Euler angles)``
     after ``first_hold_s`` (rad/s across the four rotors; rad)."""
     from controller.cascade import CascadeController
-    from hil.runner import load_scenario, run_flight
+    from hil.runner import run_flight
+    from hil.scenario_file import load_scenario
 
     sc = load_scenario("hover", duration_s=duration_s)
     sc = dataclasses.replace(sc, plant=dataclasses.replace(sc.plant, rate_hz=rate_hz, seed=seed))

@@ -21,7 +21,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.runner import load_scenario, run_flight  # noqa: E402
+from hil.runner import run_flight  # noqa: E402
+from hil.scenario_file import load_scenario
 from sim.plant import GroundModel, InitialState  # noqa: E402
 
 

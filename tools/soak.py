@@ -45,7 +45,7 @@ def plant_pid() -> int | None:
 
 
 def soak(minutes: float, rate_hz: float = 250.0, every_s: float = 10.0) -> dict:
-    from hil.runner import load_scenario
+    from hil.scenario_file import load_scenario
     from hil.sitl import run_sitl
 
     seconds = minutes * 60.0
@@ -61,13 +61,10 @@ def soak(minutes: float, rate_hz: float = 250.0, every_s: float = 10.0) -> dict:
             samples.append((time.monotonic() - t0, rss_mb(os.getpid()), rss_mb(pid) if pid else None, phase["now"]))
 
     def hook(companion):
-        orig = companion._cycle
+        def after_cycle(t, companion, state):
+            phase["now"] = companion.core.director.phase
 
-        def cycle(imu, wall, answer=True):
-            orig(imu, wall, answer)
-            phase["now"] = companion.director.phase
-
-        companion._cycle = cycle
+        companion.tasks.append(after_cycle)
 
     th = threading.Thread(target=sampler, daemon=True)
     th.start()

@@ -1,4 +1,4 @@
-"""ArduPilot (ArduCopter) as the board: ``ftfosmc fly --autopilot ardupilot --connect URL``.
+"""ArduPilot (ArduCopter) as the board: ``ftfosmc fly --profile ardupilot --connect URL``.
 
 What differs from the bundled board (:mod:`sim.board`), as ArduCopter's SITL was measured to do
 (see docs/ardupilot.md):
@@ -32,7 +32,10 @@ What differs from the bundled board (:mod:`sim.board`), as ArduCopter's SITL was
 * **Truth** (a simulator's, evaluation only): SIM_STATE, kept as the bundled board's
   HIL_STATE_QUATERNION is.
 
-This module is the protocol only; the loop is :class:`firmware_link.companion.Companion`'s."""
+:class:`ArduPilotProtocol` is the stack's protocol, :class:`ArduPilotBoard` the board profile the
+companion's loop (:class:`firmware_link.companion.Companion`) flies it through: it sends the
+attitude target (``--mode attitude``, the only one it takes), ArduCopter's SITL quadrotor
+(``sim/vehicles/arducopter-quad.toml``) and a 200 Hz loop are its defaults."""
 
 from __future__ import annotations
 
@@ -42,6 +45,10 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
+
+from controller.estimator import quaternion_from_euler
+from firmware_link.boards.base import RATES_IGNORE, Board, ProfileDefaults
+from firmware_link.codec import q_ned_frd_from_nwu_flu
 
 M = apm
 GUIDED_NOGPS = 20
@@ -137,11 +144,10 @@ class ArduPilotProtocol:
             return True
         if kind == "GPS_GLOBAL_ORIGIN":
             self.origin = (msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3)
-            if hasattr(companion.est, "set_origin"):
-                companion.est.set_origin(*self.origin)
+            companion.core.est.set_origin(*self.origin)
             return True
         if kind == "SIM_STATE":
-            companion.truth_from_sim_state(msg)
+            companion.truth.sim_state(msg, t)
             return True
         return False
 
@@ -258,6 +264,85 @@ class ArduPilotProtocol:
             self.mode_changes.append((t, mode))
         was = self.mode
         self.mode = mode
-        if (companion.phase == "flying" and was == GUIDED_NOGPS and mode != GUIDED_NOGPS
-                and not self.land_requested):  # fmt: skip
+        if companion.flying and was == GUIDED_NOGPS and mode != GUIDED_NOGPS and not self.land_requested:
             companion.mode_taken(t, mode)
+
+
+class ArduPilotBoard(Board):
+    """ArduCopter through :class:`ArduPilotProtocol` (module docstring)."""
+
+    name = "ardupilot"
+    modes = ("attitude",)
+    # ArduCopter's EKF gives LOCAL_POSITION_NED only once it uses GPS (~43 s after its start in SITL).
+    defaults = ProfileDefaults(mode="attitude", vehicle="arducopter-quad", rate_hz=200.0, transport="tcp",
+                               estimate_timeout_s=180.0)  # fmt: skip
+    # Its scheduler sends a quarter of the IMU samples two to a TCP read with this loop idle
+    # (measured): a superseded sample there is no deadline miss, its rate loop holds the setpoint.
+    bunches_samples = True
+
+    @classmethod
+    def mode_hint(cls) -> str:
+        return (": ArduCopter takes the position loop's attitude target and thrust (SET_ATTITUDE_TARGET); body "
+                "rates it integrates into an attitude target of its own, which did not fly (docs/ardupilot.md)")
+
+    def __init__(self, *args, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        o = self.opts
+        self.protocol = ArduPilotProtocol(ArduPilotConfig(rate_hz=o.rate_hz), o.target_system, o.target_component)
+        self.disarm_timeout_s = self.protocol.cfg.land_timeout_s
+
+    def handle(self, msg, t: float, companion) -> bool:
+        if self.protocol.handle(msg, t, companion):
+            return True
+        if msg.get_type() == "GPS_RAW_INT":  # the stack's own GPS: its fixes keep the GPS timeout fed
+            companion.gps_message(msg, msg.time_usec * 1e-6, msg.fix_type >= 3)
+            return True
+        return False
+
+    def housekeeping(self, wall_s: float, companion) -> None:
+        self.protocol.tick(wall_s, self.link, self.codec)
+
+    def arm(self, t: float) -> str | None:
+        """The parameters and the mode first, then the arm (None while the stack is configured)."""
+        if self.protocol.arm(self.link, self.codec, t) != "arm":
+            return None
+        self.link.send(self.codec.arm(True, self.opts.target_system, self.opts.target_component, False))
+        return "sent"
+
+    def arm_again(self, t: float) -> str | None:
+        ap = self.protocol
+        if ap.arm_requested_at is not None and t - ap.arm_requested_at > ap.cfg.arm_retry_s:
+            return ap.not_ready_to_arm() or "no answer"
+        self.arm(t)
+        return None
+
+    def arm_refused(self) -> bool:
+        return False  # its pre-arm checks (said in STATUSTEXT): asked again each second up to arm_retry_s
+
+    def disarm(self, force: bool) -> None:
+        """On the ground: a disarm it takes once its land detector agrees (LAND after a while)."""
+        self.protocol.land()
+        self.link.send(self.codec.arm(False, self.opts.target_system, self.opts.target_component, False))
+
+    def setpoint(self, t: float, out, rates_flu, armed: bool, grounded: bool) -> None:
+        """The position loop's attitude target and thrust (quaternion, rates ignored): the stack's
+        own attitude loop flies it. On the ground, disarming: zero thrust and level, nothing its land
+        detector could take for flight."""
+        thrust = min(max(out.thrust_n / self._thrust_full, 0.0), 1.0)
+        euler = out.attitude_ref_rad.tolist()
+        if grounded:
+            thrust, euler = 0.0, [0.0, 0.0, euler[2]]
+        q = q_ned_frd_from_nwu_flu(quaternion_from_euler(*euler))
+        self._answer = None
+        self.link.send(self.codec.mav.set_attitude_target_encode(
+            int(round(t * 1e3)) & 0xFFFFFFFF, self.opts.target_system, self.opts.target_component, RATES_IGNORE, q,
+            0.0, 0.0, 0.0, thrust))  # fmt: skip
+
+    def restore(self) -> None:
+        try:
+            self.protocol.restore(self.link, self.codec)  # the stack's parameters as they were
+        except OSError:
+            pass  # the link is gone: the report says how
+
+    def report(self) -> dict:
+        return self.protocol.report()
