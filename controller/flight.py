@@ -285,9 +285,15 @@ class FlightCore:
         """The disarm must stop the motors wherever the vehicle is (a cut: upset, fence, kill)."""
         return self.director.cut
 
-    def failures(self) -> list[str]:
+    @property
+    def mission_completed(self) -> bool:
+        return any(why == "mission complete" for _, _, why in self.director.transitions)
+
+    def failures(self, final: bool = False) -> list[str]:
         """What failed the flight, in order: every failsafe event that is not a notice, then the
-        director's failures and its upsets after arming. The one rule every runner reports."""
+        director's failures and its upsets after arming; ``final`` (the flight's report: it is over,
+        however it ended) also ``mission_incomplete`` if it never completed its mission (a landing
+        commanded or forced short of it, a board lost). The one rule every runner reports."""
         full = {f.split(":")[0]: f for f in self.director.failures}  # an event of the director's, in its words
         out: list[str] = []
         for e in self.events:
@@ -297,6 +303,8 @@ class FlightCore:
         for f in self.director.failures + self.director.upset_failures():
             if f not in out:
                 out.append(f)
+        if final and not self.mission_completed:
+            out.append("mission_incomplete")
         return out
 
     # -- commands (a ground station's, an operator's): None if taken, else why not ---------------

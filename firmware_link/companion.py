@@ -411,7 +411,7 @@ class Companion:
                        "transitions": [{"t_s": t, "phase": str(p), "why": w} for t, p, w in d.transitions],
                        "upsets": [u.summary() for u in d.upsets]},  # fmt: skip
             "link_phases": self.phases.report(),
-            "failures": core.failures(),
+            "failures": core.failures(final=True),
             "mode": self.board.mode,
             "profile": self.board.name,
             "armed_at_s": self.phases.armed_at_s,

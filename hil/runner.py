@@ -37,6 +37,9 @@ from hil.scenario_file import FlightScenario
 from hil.telemetry import cycle_row
 from sim.sensors import SensorSuite, load_sensor_profile
 
+#: s of wall time one step may take before it is a stall of this process (``companion_stalled``, a
+#: notice, as the companion's loop says it of itself: lockstep flights have no deadline).
+STALL_S = 0.1
 #: The estimators an in-process flight flies on (a flight stack's own needs a stack: ``fly``).
 IN_PROCESS_ESTIMATORS = tuple(e for e in ESTIMATORS if e != "autopilot")
 
@@ -102,7 +105,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     px4 = scenario.plant.timing == "px4"
     held_truth = held_samples = None
     held_levels = [core.cascade.model.command_min] * 4
-    start = time.perf_counter()
+    start = last_wall = time.perf_counter()
     k = 0
     prog = Progress(flight_status(progress or "", lambda: plant.time_s, lambda: core.director.phase,
                                   scenario.duration_s, lambda: time.perf_counter() - start),
@@ -129,6 +132,10 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
             if before_step is not None:
                 before_step(t, core)
             cyc = core.step(t, armed=True)
+            now = time.perf_counter()
+            if now - last_wall > STALL_S:  # this process did not run (as the companion notes it)
+                core.note("companion_stalled", t, f"{now - last_wall:.2f} s")
+            last_wall = now
             if cyc.hold:  # halted: the board's failsafe would have the vehicle from here
                 break
             cmd, out, state = cyc.command, cyc.output, cyc.state
@@ -178,7 +185,7 @@ def _result(scenario, cfg, core, full, wall, plant, estimator, profile, est, r) 
         plant_commands={"accepted": c.accepted, "rejected_non_finite": c.rejected_non_finite, "clamped": c.clamped},
         estimator=estimator, sensors=profile.name if profile else None, estimator_health=health,
         mission_start_s=d.mission_start_s, transitions=list(d.transitions), upsets=[u.summary() for u in d.upsets],
-        failures=core.failures(), failsafes=list(core.events), verdict_config=scenario.verdict,
+        failures=core.failures(final=True), failsafes=list(core.events), verdict_config=scenario.verdict,
         max_tilt_deg=cfg.max_tilt_deg, controller_config=config_summary(cfg), bandwidth=bandwidth_report(core.cascade),
         full_record=full,
     )  # fmt: skip

@@ -276,8 +276,6 @@ def companion_result(companion: Companion, report: dict, scenario: FlightScenari
     failures = list(report["failures"])
     if report["outcome"] != "done":
         failures.append(f"companion: {report['outcome']}")
-    if not any(tr["why"] == "mission complete" for tr in report["phases"]["transitions"]):
-        failures.append("mission_incomplete")
     result = FlightResult(
         scenario=scenario.name, controller=cfg.law, model=scenario.plant.model, rate_hz=companion.rate_hz,
         duration_s=scenario.duration_s, record=mission_window(full, t0, scenario.duration_s), wall_s=report["wall_s"],

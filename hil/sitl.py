@@ -278,8 +278,6 @@ def _metrics(scenario, companion, comp_report, plant_report, plant_rec, wall, fl
         failures.append(f"companion: {comp_report['outcome']}")
     if plant_report["outcome"] != "disarmed":
         failures.append(f"board: {plant_report['outcome']}")
-    if not any(tr["why"] == "mission complete" for tr in comp_report["phases"]["transitions"]):
-        failures.append("mission_incomplete")
     full, ends_early, held = merge_records(plant_rec, companion.record(), rate_hz)
     metrics: dict = {}
     if ends_early:

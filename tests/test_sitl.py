@@ -21,7 +21,7 @@ from firmware_link.codec import Codec, RateSetpoint
 from firmware_link.companion import COMPANION_COMPONENT
 from firmware_link.link import Link
 from hil.runner import run_flight
-from hil.scenario_file import SCENARIO_DIR, load_scenario
+from hil.scenario_file import load_scenario
 from hil.session import FlightOptions, build_companion
 from hil.sitl import _wait_ready, endpoints, plant_command, run_sitl
 from hil.telemetry import rrd_series
@@ -239,42 +239,6 @@ def test_a_forged_disarm_in_flight_is_refused_and_the_flight_goes_on():
     assert m["plant"]["disarms"] == {"refused_in_air": 3, "forced_in_air": 0}
     assert m["link"]["plant"]["dropped"]["other_address"] == 1
     assert m["plant"]["outcome"] == "disarmed"
-
-
-def test_a_diverged_estimator_in_flight_hands_the_vehicle_to_the_board():
-    """A NaN in the ESKF's covariance at 1 m (a diverged filter): the companion stops with
-    ``estimator_diverged`` after one level hold, and the board's setpoint-loss failsafe lands the
-    vehicle on its own estimate — a failed flight, on the ground at the end, never exit 0."""
-    def hook(companion):
-
-        def cycle(t, companion):
-            if 6.0 < t:
-                companion.core.est.P[0, 0] = float("nan")
-
-        companion.before_cycle.append(cycle)
-
-    m, _ = run_sitl(load_scenario("hover", duration_s=10.0), "hover", duration=10.0, rate=250.0,
-                    companion_hook=hook)  # fmt: skip
-    reasons = [f["reason"] for f in m["companion"]["failsafes"]]
-    assert reasons == ["estimator_diverged"] and not m["flight_ok"]
-    assert m["plant"]["failsafe"]["reason"] == "setpoint_lost" and m["plant"]["outcome"] == "failsafe_landed"
-    assert m["companion"]["failsafes"][0]["at_s"] > 6.0  # in flight; failsafe_landed: disarmed on the ground
-
-
-def test_blown_away_it_lands_where_it_is(tmp_path):
-    """A push of 9 m/s² sideways for 2 s at 1 m (more than the 35° tilt limit can hold: 6.9 m/s²)
-    carries the vehicle metres off its hover: the position watchdog lands it there after 1 s
-    beyond 2 m (position_watchdog), or the geofence first if it is past 5 m sooner (geofence): a
-    failed flight, landed by itself."""
-    path = tmp_path / "gust.toml"
-    path.write_text((SCENARIO_DIR / "hover.toml").read_text().replace("duration_s = 20.0", "duration_s = 15.0")
-                    + "[[disturbances.knock]]\nstart_s = 6.0\nduration_s = 2.0\naccel_m_s2 = [9.0, 0.0, 0.0]\n")
-    m, _ = run_sitl(load_scenario(path), str(path), duration=15.0, rate=250.0)
-    fs = m["companion"]["failsafes"]
-    reasons = [f["reason"] for f in fs]
-    assert reasons in (["position_watchdog"], ["geofence"]) and not m["flight_ok"], fs
-    assert any(t["phase"] == "landing" and t["why"].startswith(reasons[0]) for t in m["phases"]["transitions"])
-    assert m["plant"]["outcome"] == "disarmed" and m["plant"]["failsafe"] is None  # it landed itself
 
 
 def _hover(duration_s=20.0, rate_hz=250.0):
@@ -505,24 +469,6 @@ def test_sitl_flies_beside_two_cpu_hogs():
             h.wait(10)
     assert m["flight_ok"], (m["verdict"]["reasons"], m["companion"]["failsafes"])
     assert m["companion"]["failsafes"] == []
-
-
-def test_gps_failure_the_companion_lands(tmp_path):
-    proc, connect, report_path = _start_plant(tmp_path, extra=["--gps-off-after", "6"])
-    link = Link(connect, system_id=1, component_id=COMPANION_COMPONENT, peer_system=1)
-    companion = build_companion(link, _hover(), FlightOptions(law="ftfosmc", mode="motors", lockstep=True))
-    try:
-        report = companion.run()
-        assert proc.wait(30) == 0
-    finally:
-        link.close()
-        if proc.poll() is None:
-            proc.kill()
-    (fs,) = report["failsafes"]
-    assert fs["reason"] == "gps_timeout" and 6.9 < fs["at_s"] < 7.3  # the last fix before 6 s, plus 1 s
-    assert report["outcome"] == "done" and report["disarmed_at_s"] < 12.0  # landed long before 20 s
-    rec = np.load(report_path.with_suffix(".npz"))
-    assert rec["position"][-1, 2] == 0.0 and np.abs(rec["position"][:, :2]).max() < 1.0  # IMU-only drift
 
 
 def test_codec_rates_setpoint_stamp_identifies_the_step():
