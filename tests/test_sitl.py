@@ -21,7 +21,7 @@ from firmware_link.codec import Codec, RateSetpoint
 from firmware_link.companion import COMPANION_COMPONENT
 from firmware_link.link import Link
 from hil.runner import run_flight
-from hil.scenario_file import load_scenario
+from hil.scenario_file import SCENARIO_DIR, load_scenario
 from hil.session import FlightOptions, build_companion
 from hil.sitl import _wait_ready, endpoints, plant_command, run_sitl
 from hil.telemetry import rrd_series
@@ -537,3 +537,44 @@ def test_a_loop_that_misses_its_deadlines_lands():
     tr = {x["why"]: x["t_s"] for x in m["companion"]["phases"]["transitions"]}
     assert "deadline_watchdog" in tr
     assert m["plant"]["outcome"] == "disarmed" and m["plant"]["failsafe"] is None
+
+
+def test_a_closed_tcp_peer_is_board_lost_at_once_and_said_once(tmp_path):
+    """PX4's simulator protocol over TCP (the plant as jMAVSim's stand-in), the simulator killed in
+    flight: its socket closes, and the companion says ``board_lost`` at its next read — within a
+    cycle of the last sample, not after the 3 s a silent lockstep peer is given — in one line (it
+    used to print pymavlink's "EOF on TCP socket" 111 550 times and notice only after 3 s)."""
+    listen, connect = endpoints("tcp")
+    report = tmp_path / "plant.json"
+    cmd = plant_command("hover", listen, report, model=None, duration=60.0, rate=250.0, profile="px4-sim",
+                        realtime=False, noise=None)  # fmt: skip
+    plant = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
+    _wait_ready(plant)
+    scenario = tmp_path / "hover.toml"  # a file of its own: the plant's vehicle, not the profile's jMAVSim quad
+    scenario.write_text((SCENARIO_DIR / "hover.toml").read_text())
+    out = tmp_path / "fly.json"
+    fly = subprocess.Popen([sys.executable, "-m", "hil.cli", "fly", "--connect", connect, "--profile", "px4-sim",
+                            "--scenario", str(scenario), "--duration", "60", "--rate", "250", "--json", str(out),
+                            "--no-rrd"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    try:
+        tlog, deadline = out.with_suffix(".tlog"), time.perf_counter() + 90.0
+        while (not tlog.exists() or tlog.stat().st_size < 300_000) and time.perf_counter() < deadline:
+            time.sleep(0.05)
+        plant.send_signal(signal.SIGKILL)
+        killed = time.perf_counter()
+        code = fly.wait(30)
+        noticed = time.perf_counter() - killed
+        stdout, stderr = fly.communicate()
+    finally:
+        for p in (fly, plant):
+            if p.poll() is None:
+                p.kill()
+    r = json.loads(out.read_text())
+    lost = r["failsafes"][-1]
+    assert lost["reason"] == "board_lost" and "closed" in lost["detail"], r["failsafes"]
+    # Noticed at once: the process was done (its report written too) in less than the 3 s of silence
+    # that would have said it otherwise; the phase it was lost in is the outcome.
+    assert code == 1 and r["outcome"] == "flying" and noticed < 2.0, noticed
+    assert r["link_phases"][-1]["why"] == "lost: board_lost"
+    assert "EOF" not in stdout + stderr and stderr.count("board_lost") == 1, stderr[-2000:]
