@@ -19,7 +19,8 @@ from __future__ import annotations
 import math
 
 from controller.cascade import StateEstimate
-from controller.estimator import EstimatorHealth, euler_from_quaternion, local_home
+from controller.estimator import EstimatorHealth
+from controller.frames import euler_from_quaternion, local_home
 
 
 def _rotate(q, v) -> tuple[float, float, float]:

@@ -48,11 +48,12 @@ from collections import deque
 from dataclasses import dataclass, replace
 from typing import Protocol
 
-from controller.cascade import ControlOutput, StateEstimate, StateInterpolation
+from controller.cascade import ControlOutput, StateEstimate
 from controller.config import RecoveryConfig
 from controller.estimator import EstimatorHealth
 from controller.phases import FlightDirector, Phase, PhaseCommand
 from controller.reference import ReferenceSample
+from controller.signals import StateInterpolation
 
 #: Events recorded beside the failsafes that are not failures of the flight.
 NOTICES = ("rate_adopted", "imu_recovered", "companion_stalled", "imu_gap")

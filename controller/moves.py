@@ -123,11 +123,3 @@ class Landing:
         if self.brake is not None and t < self.brake.t_end:
             return self.brake.sample(t)
         return self.descent.sample(t)
-
-
-def mission_box(mission, duration_s: float, samples: int = 2000) -> tuple[list[float], list[float]]:
-    """The smallest box (world frame, m) holding the mission's reference positions over its
-    duration, sampled at ``samples`` points (and its start and end): the geofence's core."""
-    n = max(int(samples), 2)
-    pts = [mission.sample(duration_s * k / (n - 1)).position_m for k in range(n)]
-    return [min(q[i] for q in pts) for i in range(3)], [max(q[i] for q in pts) for i in range(3)]

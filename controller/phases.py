@@ -15,15 +15,12 @@ implementation runs in the in-process runner and in the companion's real-time lo
 * ``arming`` — until the runner says the board is armed.
 * ``spool_up`` — ``spool_up_s`` at idle thrust, laws held in reset.
 * ``takeoff`` — thrust ramps from idle at ``thrust_ramp_per_s`` with zero moments and every
-  law held in reset until the estimate says airborne (climb rate or height above the arming
-  point). On the ground the legs hold the attitude, so an attitude law there only winds up
-  against them (measured: sliding variables of 50–115 and 82° of pitch at lift-off on a
-  ground that holds the vehicle for ~1 s; 0.5–0.9 N·m asked from a 2 mrad estimate error on
-  ``compact``). If the reference starts above the ground, a climb to it at ``climb_speed_m_s``
-  follows (laws active) before the mission. A lift-off with the ramp past
-  ``release_thrust_fraction`` of the weight was a release (a ground that held the vehicle and let
-  go): the governor leads it from its motion back to the reference's start, and the mission starts
-  only once it is still there — not at the release, whose climb would be read as the mission's.
+  law held in reset until the estimate says airborne (on the ground the legs hold the attitude:
+  a law there only winds up against them, docs/flight.md). If the reference starts above the
+  ground, a climb to it at ``climb_speed_m_s`` follows (laws active) before the mission. A
+  lift-off with the ramp past ``release_thrust_fraction`` of the weight was a release (a ground
+  that held the vehicle and let go): its clock is not back-dated, and a climb to the reference's
+  start is led from its motion, the mission starting once it is still there.
 * ``mission`` — the reference, time-shifted to start at this phase, through the governor
   (started at the vehicle's state). Its clock is what the metrics use.
 * ``landing`` — after the mission's duration: brake from the governed reference's motion to rest
@@ -62,19 +59,17 @@ from dataclasses import dataclass
 from enum import StrEnum
 
 from controller.config import ControllerConfig
+from controller.geofence import Geofence
 from controller.governor import ReferenceGovernor
-from controller.moves import Landing, MinJerkMove, mission_box
+from controller.moves import Landing, MinJerkMove
 from controller.reference import ReferenceSample
 
-#: The longest the mission's clock is back-dated to the ramp passing the weight (a holding ground
-#: that lets go later gets its own lift-off time).
+#: s. The longest the mission's clock is back-dated to the ramp passing the weight.
 LIFTOFF_BACKDATE_S = 0.3
-
 #: After a landing's timeout with the vehicle still up, the landing goes on until this many timeouts.
 LANDING_OVERTIME_FACTOR = 2.0
-#: After a release (the ramp past ``takeoff.release_thrust_fraction`` at lift-off): the mission starts
-#: once the vehicle is this near the reference's start (m) and this slow (m/s) for this long (s), or
-#: after the timeout (s).
+#: After a release: the mission starts once the vehicle is this near the reference's start (m) and
+#: this slow (m/s) for this long (s), or after the timeout (s).
 SETTLE_BAND_M = 0.1
 SETTLE_SPEED_M_S = 0.2
 SETTLE_HOLD_S = 0.5
@@ -118,8 +113,7 @@ class PhaseCommand:
 
 @dataclass
 class Upset:
-    """One recovery: when it began and ended (s, the director's clock), the tilt then (deg), and
-    whether it was the vehicle's state at arming (a release: expected, not a failure)."""
+    """One recovery: its start and end (s), the largest tilt (deg), whether at arming (expected)."""
 
     start_s: float
     tilt_deg: float
@@ -162,7 +156,7 @@ class FlightDirector:
         self._level_since: float | None = None
         self._yaw0: float | None = None  # the mission's yaw at its start (sampled once: 2 µs a step)
         self.cut_reason = ""  # why the motors are to be stopped: upset_cut, geofence_cut or kill
-        self._fence = mission_box(mission, mission_duration_s)  # (lo xyz, hi xyz), extended at arming
+        self._fence = Geofence(mission, mission_duration_s)  # extended at arming
         self._hold: ReferenceSample | None = None  # where a hold holds
         self._hold_since: float | None = None  # when the mission's clock stopped
         self._home: tuple[float, float, float] | None = None  # where it armed
@@ -356,8 +350,7 @@ class FlightDirector:
             p = state.position_m
             self._ground_z = p[2]
             self._home = tuple(p)
-            lo, hi = self._fence
-            self._fence = ([min(a, b) for a, b in zip(lo, p)], [max(a, b) for a, b in zip(hi, p)])
+            self._fence.include(p)
             if p[2] > 0.5:  # armed in the air (a release, a hand launch): level first, then the mission
                 if tilt > cfg.max_tilt_deg + cfg.recovery.enter_margin_deg:
                     self._begin_recovery(t, tilt, at_arming=True)
@@ -411,9 +404,8 @@ class FlightDirector:
         """Airborne: the mission, a climb to its start, or (released by a holding ground, the ramp
         far past the weight) a settle at its start first."""
         to = self.cfg.takeoff
-        # On flat ground the vehicle left when the ramp passed its weight, a few periods before the
-        # estimate could tell: the mission's clock starts there, so that it keeps step with anything
-        # timed from the physical lift-off (the plant starts the paper's disturbance then).
+        # On flat ground it left when the ramp passed its weight, a few periods before the estimate
+        # could tell: the mission's clock starts there (the plant starts the paper's disturbance then).
         cross = self._t_weight
         self.liftoff_s = cross if cross is not None and t - cross < LIFTOFF_BACKDATE_S else t
         start = self.mission.sample(0.0)
@@ -562,17 +554,14 @@ class FlightDirector:
         return controller.hold(cmd.thrust_n, cmd.reference)
 
     def _watch_fence(self, t: float, state) -> PhaseCommand | None:
-        """The geofence, like PX4's ``GF_MAX_HOR_DIST``/``GF_MAX_VER_DIST`` around the mission: more
-        than ``fence_margin_m`` outside the mission's box in take-off or the mission → land where it
-        is (``geofence``, a failure); more than twice that in any airborne phase → the motors are cut
-        (``geofence_cut``, which takes the place of ``geofence`` among the failures): the landing or
-        the recovery is not bringing the vehicle back, and a vehicle that climbs away is worse than
-        one that falls (a limit cycle in an hour's soak took one from 1 m to 3 km in 33 s, the
-        landing that followed the position watchdog with it). Below the box is the ground's."""
+        """More than ``fence_margin_m`` outside the fence (:mod:`controller.geofence`) in take-off or
+        the mission → land where it is (``geofence``, a failure); more than twice that in any airborne
+        phase → the motors are cut (``geofence_cut``, in place of ``geofence`` among the failures):
+        the landing or the recovery is not bringing it back, and a vehicle that climbs away is worse
+        than one that falls (a limit cycle in an hour's soak took one from 1 m to 3 km in 33 s)."""
         margin = self.cfg.recovery.fence_margin_m
-        lo, hi = self._fence
         p = state.position_m
-        out = max(lo[0] - p[0], p[0] - hi[0], lo[1] - p[1], p[1] - hi[1], p[2] - hi[2], 0.0)
+        out = self._fence.outside_m(p)
         if out <= margin:
             return None
         detail = f"{out:.1f} m outside the mission's box"
@@ -592,10 +581,8 @@ class FlightDirector:
 
     def _start_mission(self, t: float, state, reason: str, clock_s: float | None = None) -> None:
         """The mission from now, its clock from ``clock_s`` (default now), the governor started at
-        the vehicle's state: its acceleration then builds from zero at the jerk limit, where the
-        reference's own (0.5 m/s² a few periods after a back-dated lift-off) would be a step into
-        the attitude filter (measured: the rigid body's attitude law saturated at once and the
-        vehicle shot 1 m up)."""
+        the vehicle's state: its acceleration builds from zero at the jerk limit (the reference's
+        own, a step into the attitude filter, saturated the attitude law: docs/flight.md)."""
         self.mission_start_s = t if clock_s is None else clock_s
         self.governor.start(state.position_m, state.velocity_m_s)
         self._go(t, Phase.MISSION, reason)

@@ -9,7 +9,8 @@ import json
 import pytest
 
 from firmware_link.files import ConfigError
-from hil.bench import MAV_CMD_DO_SET_RELAY, MAV_CMD_DO_SET_SERVO, load_bench, run_bench
+from hil.bench import run_bench
+from hil.bench_plan import MAV_CMD_DO_SET_RELAY, MAV_CMD_DO_SET_SERVO, load_bench
 from hil.campaign import read_table
 from hil.telemetry import rrd_series
 
@@ -135,7 +136,7 @@ def test_the_board_switches_a_relay_fan_at_the_commanded_step_and_says_so(tmp_pa
 def test_the_jet_slows_past_six_nozzle_diameters_as_a_round_free_jet_does(tmp_path):
     import math
 
-    from hil.bench import jet_factor, scenario_data
+    from hil.bench_plan import jet_factor, scenario_data
 
     near = _plan(tmp_path, RELAY_PLAN).plan  # 1.5 m from a 0.05 m² nozzle (d = 0.252 m): inside its core
     assert jet_factor(near) == 1.0
@@ -189,7 +190,7 @@ def test_a_vehicle_bench_waits_for_the_operator_and_flies_its_twin_at_the_confir
     import time
 
     from firmware_link.files import dump_toml
-    from hil.bench import scenario_data
+    from hil.bench_plan import scenario_data
     from hil.sitl import _wait_ready, endpoints, plant_command
 
     b = _plan(tmp_path, OPERATOR_PLAN)

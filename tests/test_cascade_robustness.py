@@ -67,7 +67,8 @@ def test_a_board_holding_the_last_motor_command_does_not_tip_the_1khz_hover(tmp_
 
 
 def test_a_state_interpolated_between_two_takes_each_field_linearly_and_yaw_the_short_way():
-    from controller.cascade import StateEstimate, StateInterpolation
+    from controller.cascade import StateEstimate
+    from controller.signals import StateInterpolation
 
     a = StateEstimate((0.0, 1.0, 2.0), (1.0, 0.0, -1.0), (0.1, -0.2, 3.0), (0.0, 2.0, 0.0), (0.0, 0.0, 1.0))
     b = StateEstimate((1.0, 1.0, 0.0), (3.0, 0.0, -1.0), (0.3, 0.2, -3.0), (1.0, -2.0, 0.0), (2.0, 0.0, 1.0))
@@ -88,9 +89,10 @@ def test_periods_caught_up_on_interpolated_states_answer_like_a_controller_that_
     controller that saw every period; stepped through on the newest state alone (the catch-up
     before) the first backward difference was a spike of Δė/T held in the fractional memories,
     and the answers are 20 % off."""
-    from controller.cascade import CascadeController, StateEstimate, StateInterpolation
+    from controller.cascade import CascadeController, StateEstimate
     from controller.model import vehicle_model_from_sim
     from controller.reference import ReferenceSample
+    from controller.signals import StateInterpolation
     from sim.vehicle import load_vehicle
 
     model = vehicle_model_from_sim(load_vehicle("paper"))

@@ -48,3 +48,12 @@ def test_the_rule_sees_a_lazy_import(tmp_path):
     f = tmp_path / "m.py"
     f.write_text("def f():\n    from hil.runner import run_flight\n    return run_flight\n")
     assert _imports(f) == [(2, "hil.runner")]
+
+
+def test_no_module_is_over_600_lines_and_the_companion_stays_thin():
+    """Small modules, one concern each: a module past 600 lines is doing more than one thing; the
+    companion's loop (the transport only: the flight is the core's) under 450."""
+    sizes = {p.relative_to(ROOT).as_posix(): len(p.read_text().splitlines())
+             for room in LAYERS for p in (ROOT / room).rglob("*.py")}  # fmt: skip
+    assert not {k: n for k, n in sizes.items() if n > 600}
+    assert sizes["firmware_link/companion.py"] < 450

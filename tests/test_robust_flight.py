@@ -320,7 +320,7 @@ def test_the_geofence_lands_a_vehicle_that_leaves_the_mission_and_cuts_one_that_
     (``geofence``); still climbing while landing, past twice the margin, the motors are cut
     (``geofence_cut``) — and below the box is the ground's, never the fence's."""
     from controller.cascade import StateEstimate
-    from controller.phases import mission_box
+    from controller.geofence import mission_box
 
     d, _ = _director_in_mission()
     lo, hi = mission_box(d.mission, d.duration)

@@ -76,7 +76,7 @@ def _allowed(details: dict) -> str:
 def models() -> dict[str, type[BaseModel]]:
     """The schema of each file kind."""
     from firmware_link.controller_file import ControllerFile
-    from hil.bench import BenchPlan
+    from hil.bench_plan import BenchPlan
     from hil.campaign import CampaignFile
     from hil.scenario_file import ScenarioFile
     from hil.tune import TuneFile

@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from controller.estimator import quaternion_from_euler
+from controller.frames import quaternion_from_euler
 from firmware_link.boards.base import RATES_IGNORE, Board, ProfileDefaults
 from firmware_link.codec import q_ned_frd_from_nwu_flu
 

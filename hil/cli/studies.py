@@ -113,7 +113,8 @@ def _campaign(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     """Fly a fan bench plan (against the bundled plant, or on a vehicle) and report each run's criteria."""
-    from hil.bench import load_bench, run_bench, run_bench_connected
+    from hil.bench import run_bench, run_bench_connected
+    from hil.bench_plan import load_bench
     from hil.progress import Progress, companion_status
 
     b = load_bench(args.plan)
