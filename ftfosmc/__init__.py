@@ -16,9 +16,13 @@ its own process (:func:`sitl`). A flight is judged as the commands judge it: ``r
 
 from __future__ import annotations
 
-from controller.cascade import StateEstimate
-from controller.laws import Law, LawOutput
-from controller.reference import ReferenceSample
+from hil.kernel_cache import use_user_cache
+
+use_user_cache()  # numba's cache: one per user (hil.kernel_cache), chosen before numba is imported
+
+from controller.cascade import StateEstimate  # noqa: E402
+from controller.laws import Law, LawOutput  # noqa: E402
+from controller.reference import ReferenceSample  # noqa: E402
 
 __all__ = ["Law", "LawOutput", "ReferenceSample", "StateEstimate", "load_scenario", "simulate", "sitl"]
 

@@ -31,10 +31,9 @@ def pytest_sessionstart(session) -> None:
     # Every kernel into the session's cache first, so that no test's flight depends on which test
     # ran before it: a cold cache compiles for about a minute on a slow machine, longer than a
     # plant waits for its companion (the plant and fly processes then load, in about a second).
-    from hil import warmup
+    from hil import kernel_cache
 
-    warmup.companion_kernels()
-    warmup.plant_kernels()
+    kernel_cache.ensure_compiled(lambda text: None)  # (its record too: the commands then say nothing of it)
 
 
 def pytest_sessionfinish(session, exitstatus) -> None:

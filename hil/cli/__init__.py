@@ -9,11 +9,16 @@ import argparse
 import sys
 
 from firmware_link.files import ConfigError
-from hil.cli import flights, housekeeping, studies
-from hil.cli.outputs import check_outputs, check_viewer
+from hil import kernel_cache
+
+#: The commands that run the compiled kernels: the first of them on a machine compiles them all,
+#: into the per-user cache, saying so (``hil.kernel_cache``). (``plant``: its parent compiled them.)
+KERNEL_COMMANDS = ("simulate", "compare", "sitl", "fly", "bench", "campaign", "tune", "replay")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from hil.cli import flights, housekeeping, studies  # (after numba's cache is chosen: main)
+
     # No abbreviations: "--r 5" is the fractional order, not a prefix of another option.
     parser = argparse.ArgumentParser(prog="ftfosmc", description=__doc__, allow_abbrev=False)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -27,11 +32,16 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     import os
 
+    kernel_cache.use_user_cache()  # before anything imports numba
     parser = build_parser()
     args = parser.parse_args(argv)
+    from hil.cli.outputs import check_outputs, check_viewer
+
     try:
         check_viewer(args)
         check_outputs(args)
+        if args.command in KERNEL_COMMANDS and getattr(args, "kernel", None) != "python":
+            kernel_cache.ensure_compiled()
         return args.func(args)
     except ConfigError as exc:
         print(f"ftfosmc: {exc}", file=sys.stderr)

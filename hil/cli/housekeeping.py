@@ -45,19 +45,17 @@ def _keygen(args: argparse.Namespace) -> int:
 
 
 def _warmup(args: argparse.Namespace) -> int:
-    """Compile every kernel (or load it from numba's cache) and say how long that took."""
-    import os
-
+    """Compile every kernel into the per-user cache (or load it from there) and say how long that took."""
     from controller import kernels
-    from hil import warmup
+    from hil import kernel_cache, warmup
 
     if not kernels.available():
         print("ftfosmc: numba is not installed: the Python reference runs (--kernel python)", file=sys.stderr)
         return 1
+    kernel_cache.ensure_compiled()
     for what, seconds in {**warmup.companion_kernels(), **warmup.plant_kernels()}.items():
         print(f"{what} kernels: {seconds:.2f} s")
-    where = os.environ.get("NUMBA_CACHE_DIR") or "beside the modules (__pycache__)"
-    print(f"numba cache: {where}")
+    print(f"numba cache: {kernel_cache.cache_dir()}")
     return 0
 
 
