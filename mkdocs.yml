@@ -21,11 +21,13 @@ nav:
       - Campaigns and tuning: campaigns.md
       - Fan bench: bench.md
       - The ground-station link: ground-station.md
+      - PX4's jMAVSim as the board: jmavsim.md
       - ArduPilot as the board: ardupilot.md
       - Parameters: parameters.md
       - Configuration reference: configuration.md
       - Python API: api.md
   - How it works:
+      - Architecture: architecture.md
       - The paper's equations: paper.md
       - The plant: plant.md
       - The controller: controller.md

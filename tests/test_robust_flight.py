@@ -186,8 +186,9 @@ def test_rotor_lag_on_the_paper_vehicle(lag_s):
 def test_take_off_from_a_ground_that_holds_the_vehicle(model):
     """Held until the excess thrust would have given it 0.5 m/s, then let go at that speed: the
     laws wait in reset on the ground, so nothing winds up (measured before the phases: 82°); the
-    release is told from a lift-off (the ramp far past the weight) and the mission waits until the
-    vehicle is led back to its start and still — its clock does not start at the release."""
+    release is told from a lift-off (the ramp far past the weight): the mission's clock starts at
+    the release, not back-dated to when the ramp passed the weight (the square starts on the
+    ground: the governor leads the vehicle from its motion into it)."""
     sc = _scenario("paper-1", ground=GroundModel("holding", 0.5, 1.0))
     sc.plant.model = model
     result, m = _fly(sc)
@@ -198,7 +199,7 @@ def test_take_off_from_a_ground_that_holds_the_vehicle(model):
     phases = [p for i, p in enumerate(phases) if i == 0 or p != phases[i - 1]]
     assert phases[:6] == ["wait_estimate", "arming", "spool_up", "takeoff", "mission", "landing"]
     why = {w.split(" at ")[0]: t for t, _, w in result.transitions}
-    assert why["released by the ground"] < why["settled after the release"] == result.mission_start_s
+    assert why["released by the ground"] == result.mission_start_s
     full = result.full_record
     held = (full.phase == 3) & ~full.airborne
     assert held.sum() > 0.2 * 250  # it did stick
