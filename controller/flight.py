@@ -165,7 +165,7 @@ class FailsafeConfig:
     deadline_watchdog_fraction: float = 0.2  # 0: off
 
 
-@dataclass
+@dataclass(slots=True)
 class Cycle:
     """One control period: the estimate it flew on, the phases' command and the cascade's output
     (``hold``: the core has halted, the output is the level hold to leave the vehicle with)."""
@@ -204,6 +204,7 @@ class FlightCore:
         self._gps_failed = False
         self._away_since: float | None = None
         self._mirrored: set[str] = set()  # the director's failures already among the events
+        self._director_failures = 0
         self._new_window()
 
     # -- what the runner tells it --------------------------------------------------------
@@ -262,6 +263,7 @@ class FlightCore:
         rate, a ground station's parameters): the estimator, the events and a commanded take-off stay."""
         director.takeoff_altitude_m = self.director.takeoff_altitude_m
         self.cascade, self.director = cascade, director
+        self._director_failures = len(director.failures)
         if rate_hz is not None:
             self.rate_hz = float(rate_hz)
             self._new_window()
@@ -398,6 +400,9 @@ class FlightCore:
     def _sync_director(self, t: float) -> None:
         """The director's own failures (fence, upsets, take-off, landing) and its cuts as events."""
         d = self.director
+        if len(d.failures) == self._director_failures and not (d.cut and d.cut_reason not in self._mirrored):
+            return  # (nothing new: every period but the few where something failed)
+        self._director_failures = len(d.failures)
         why = d.transitions[-1][2] if d.transitions else None
         for f in d.failures:
             if f not in self._mirrored:

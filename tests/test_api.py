@@ -19,6 +19,7 @@ def _example():
     return mod
 
 
+@pytest.mark.flight
 def test_a_law_of_your_own_flies_the_whole_stack_and_is_judged_like_any_other():
     """The documented example's PD law in the position loop: it is what flies (every control period
     of the mission calls it), the flight is judged as any (clean, within the verdict's bounds), and

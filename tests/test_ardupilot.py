@@ -101,6 +101,7 @@ def _fly(tmp_path, sitl, *extra, scenario="ardupilot-hover", timeout_s=300):
 
 
 @pytest.mark.ardupilot
+@pytest.mark.flight
 @needs_sitl
 def test_arducopter_sitl_takes_off_holds_and_lands_on_its_own_estimate(tmp_path):
     """ArduCopter's SITL (its default quad, plus layout, 3 kg): streams asked for and granted,

@@ -212,6 +212,7 @@ def test_unknown_model_is_refused():
     (["fly", "--autopilot", "ardupilot", "--connect", "tcp:127.0.0.1:1", "--no-rrd", "--json", "{tmp}/m.json"],
      "--state own"),
 ])  # fmt: skip
+@pytest.mark.flight
 def test_bad_command_line_input_gets_one_line_and_exit_2(tmp_path, capsys, argv, names):
     """Each of these answered with a Python traceback (or, for replay of a TOML file, exit 0 and
     an empty recording; for an unwritable output, a failure only after the flight)."""

@@ -14,6 +14,9 @@ from hil.bench_plan import MAV_CMD_DO_SET_RELAY, MAV_CMD_DO_SET_SERVO, load_benc
 from hil.campaign import read_table
 from hil.telemetry import rrd_series
 
+pytestmark = pytest.mark.flight
+
+
 SERVO_PLAN = """\
 name = "t"
 rate_hz = 250.0

@@ -78,6 +78,7 @@ def _dask(what: str, *args: str) -> subprocess.Popen:
                             stderr=subprocess.DEVNULL, start_new_session=True)  # fmt: skip
 
 
+@pytest.mark.flight
 def test_a_real_cluster_gives_the_local_rows_and_a_killed_worker_loses_no_flight(tmp_path):
     """``dask scheduler`` and two ``dask worker`` processes on 127.0.0.1 against the local default:
     bit-for-bit the same rows (the machine's columns aside); one worker is SIGKILLed while the
@@ -127,6 +128,7 @@ def test_a_real_cluster_gives_the_local_rows_and_a_killed_worker_loses_no_flight
     assert 0.0 < lo <= pair["mean_rmse_difference_m"] <= hi
 
 
+@pytest.mark.flight
 def test_a_crash_and_a_failure_are_rows_and_an_interrupted_campaign_resumes(tmp_path):
     """A flight that raises (an unknown sensor profile) is a row with its error; one blown away by
     a fan too strong for the vehicle is a failed row with the verdict's reason; rows already
@@ -165,6 +167,7 @@ def test_a_crash_and_a_failure_are_rows_and_an_interrupted_campaign_resumes(tmp_
     assert json.loads((out / "summary.json").read_text())["controllers"]["ftfosmc"]["success_rate"] == 0.25
 
 
+@pytest.mark.flight
 def test_the_campaign_command_flies_one_flight_again_exactly(tmp_path, capsys):
     from hil.cli import main
 

@@ -37,6 +37,7 @@ def _band_share(x: np.ndarray, lo_hz: float, hi_hz: float, rate_hz: float = 1000
     return float(p[(f >= lo_hz) & (f < hi_hz)].sum() / p.sum())
 
 
+@pytest.mark.flight
 def test_the_relay_limit_cycle_of_the_1khz_hover_is_gone_with_the_boundary_layer(tmp_path):
     """The papers' relay (boundary 0) limit-cycles at ~11 Hz whatever excites it: the rotors'
     commands spread across the four rotors by hundreds of rad/s and most of the attitude's power
@@ -53,6 +54,7 @@ def test_the_relay_limit_cycle_of_the_1khz_hover_is_gone_with_the_boundary_layer
     assert p99_relay > 150.0 and p99_bl < 0.35 * p99_relay, (p99_relay, p99_bl)
 
 
+@pytest.mark.flight
 def test_a_board_holding_the_last_motor_command_does_not_tip_the_1khz_hover(tmp_path):
     """0.1 s holds every 1.5–4 s: at Table 2's full time scale (ceiling 1) the cascade falls into
     its large limit cycle (tilt target between the ±35° limits); under the 0.7 ceiling it rides

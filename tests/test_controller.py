@@ -192,6 +192,7 @@ def paper2_ftfosmc():
     return scenario, run_flight(scenario, "ftfosmc")
 
 
+@pytest.mark.flight
 def test_scenario_2_ftfosmc_settles_in_every_leg(paper2_ftfosmc):
     scenario, result = paper2_ftfosmc
     m = result.metrics()
@@ -213,6 +214,7 @@ def test_scenario_2_hover_thrust_is_what_the_disturbance_requires(paper2_ftfosmc
     assert abs(legs[0]["relative_error"] - (legs[0]["required_thrust_n"] / (v.mass_kg * v.gravity_m_s2) - 1)) < 0.01
 
 
+@pytest.mark.flight
 def test_scenario_2_on_the_rigid_body_settles_in_every_leg():
     scenario = load_scenario("paper-2", model="rigid-body", duration_s=30.0)
     result = run_flight(scenario, "ftfosmc")
@@ -230,6 +232,7 @@ def test_scenario_2_on_the_rigid_body_settles_in_every_leg():
     assert np.ptp(rec.t[err > 0.1]) < 0.3
 
 
+@pytest.mark.flight
 def test_scenario_1_hover_thrust_settles_at_m_g_within_1_percent():
     scenario = load_scenario("paper-1", model="paper", duration_s=50.0)
     result = run_flight(scenario, "ftfosmc")
@@ -240,6 +243,7 @@ def test_scenario_1_hover_thrust_settles_at_m_g_within_1_percent():
         assert leg["mean_thrust_n"] == pytest.approx(7.2594, rel=0.01), leg
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("name", ["hover", "circle", "fan-gust"])
 def test_bundled_scenarios_fly(name):
     scenario = load_scenario(name, duration_s=12.0 if name != "fan-gust" else None)

@@ -92,6 +92,7 @@ def test_air_profile_shapes(shape, kw, times, speeds):
     assert [prof.speed(t) for t in times] == pytest.approx(speeds, abs=1e-12)
 
 
+@pytest.mark.flight
 def test_dryden_stationary_std_correlation_and_determinism():
     def gusts(seed, n=200_000):
         turb = DrydenTurbulence(8.0, 10.0, 20.0, (1.0, 0.0, 0.0), 100.0, seed)

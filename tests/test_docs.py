@@ -94,6 +94,7 @@ def test_the_configuration_reference_is_current_and_names_every_field_of_the_sch
 
 @pytest.mark.skipif(shutil.which("mkdocs") is None and not Path(sys.executable).with_name("mkdocs").exists(),
                     reason="mkdocs is not installed (pip install -e '.[test]' installs it)")
+@pytest.mark.flight
 def test_the_documentation_site_builds_in_strict_mode(tmp_path):
     exe = shutil.which("mkdocs") or str(Path(sys.executable).with_name("mkdocs"))
     env = {**os.environ, "NO_MKDOCS_2_WARNING": "1"}

@@ -99,6 +99,7 @@ def _stream(seconds, gps_delay_s, seed=3):
     return out
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("gps_delay_s", [0.05, 0.2])
 def test_the_compiled_filter_follows_the_reference_over_a_flight(gps_delay_s):
     """8 s of the square, GPS 50 or 200 ms late (4 fixes in flight at once, the fusion horizon
@@ -169,6 +170,7 @@ def _damaged(stream):
     return shifted
 
 
+@pytest.mark.flight
 def test_the_compiled_front_end_refuses_and_flags_what_the_reference_does():
     """Every bad-sample class through both filters: the same refusals by reason, the same
     clipped count, states within 1e-12 — and no new machine code for int fields (the kernel has
@@ -227,6 +229,7 @@ def test_a_deferred_horizon_step_gives_the_same_estimate():
     assert ref.health.fused == fast.health.fused
 
 
+@pytest.mark.flight
 def test_a_gps_jump_is_gated_then_reset_to_as_the_reference_does():
     """The fixes jump 5 m north at 2 s: gated for ``gps_reset_s`` (2 s), then the filter resets to
     GPS (counted) — the same gate counts, the same reset, the same state in both."""

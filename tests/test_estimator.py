@@ -69,6 +69,7 @@ def rmse(a):
     return float(np.sqrt(np.mean(a**2 if a.ndim == 1 else np.sum(a**2, axis=1))))
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("reference", ["hover", "square"])
 def test_rtk_accuracy_on_hover_and_the_square(reference):
     ref = hover((0.3, -0.2, 1.0), 0.5) if reference == "hover" else paper_square()
@@ -80,6 +81,7 @@ def test_rtk_accuracy_on_hover_and_the_square(reference):
     assert est.health.fused["gps"] >= 390 and not est.health.diverged
 
 
+@pytest.mark.flight
 def test_the_position_error_is_what_the_filters_own_covariance_says():
     """Consistency: on the square (rtk), the filter's position error per axis has the RMS its
     covariance predicts. Tracking can't beat this: it is the sensors' information, not a
@@ -116,11 +118,13 @@ def test_a_clipped_accelerometer_sample_is_integrated_and_widens_the_velocity_co
     np.testing.assert_allclose(np.diag(est.P)[3:6] - np.diag(twin.P)[3:6], (2 * 16 * g * 1e-3) ** 2, rtol=1e-4)
 
 
+@pytest.mark.flight
 def test_standard_gps_position_is_clearly_below_the_gps_noise():
     _, log = fly_open_loop(load_sensor_profile("standard"), paper_square(), 40.0)
     assert rmse(log["pos"][:, :2]) < 0.5 * 0.6  # horizontal, against 0.5 m per axis of GPS noise
 
 
+@pytest.mark.flight
 def test_constant_gyro_bias_is_estimated_within_10_percent_in_30_s():
     prof = load_sensor_profile("rtk")
     bias_frd = (0.01, -0.02, 0.008)
@@ -130,6 +134,7 @@ def test_constant_gyro_bias_is_estimated_within_10_percent_in_30_s():
     np.testing.assert_array_less(np.abs(log["bias"][-1] - want), 0.1 * np.abs(want))
 
 
+@pytest.mark.flight
 def test_accelerometer_z_bias_is_estimated_and_keeps_the_altitude():
     """A board's accelerometer bias, (0.1, −0.1, 0.2) m/s² FRD: z (the thrust axis) is a state;
     the horizontal part reads as tilt, which is what it does to the position. Without the
@@ -144,6 +149,7 @@ def test_accelerometer_z_bias_is_estimated_and_keeps_the_altitude():
     assert rmse(log["pos"][late]) < 0.02
 
 
+@pytest.mark.flight
 def test_gps_outage_of_5_s_stays_bounded_and_recovers():
     outage = (20.0, 25.0)
     drop = lambda s: None if isinstance(s, GpsSample) and outage[0] <= s.time_s < outage[1] else s  # noqa: E731
@@ -172,6 +178,7 @@ def test_a_20_m_barometer_spike_is_rejected_by_the_gate():
     assert abs(est.state().position_m[2]) < 0.05
 
 
+@pytest.mark.flight
 def test_a_barometer_offset_is_estimated_and_leaves_the_altitude_on_gps():
     """The barometer reads 0.4 m high from t = 5 s (weather, a gust on the port): under the
     gate, so fused; the baro bias state takes it and z stays on GPS."""
@@ -197,6 +204,7 @@ def test_a_barometer_offset_is_estimated_and_leaves_the_altitude_on_gps():
     assert est.health.gated["baro"] == 0
 
 
+@pytest.mark.flight
 def test_without_a_magnetometer_yaw_drifts_no_faster_than_the_gyro_bias_allows():
     prof = load_sensor_profile("rtk")
     bz = 0.004  # rad/s about FRD z
@@ -244,6 +252,7 @@ def test_bad_samples_are_rejected_counted_and_never_fused(cls):
     assert sum(est.health.rejected.values()) == len(bad)
 
 
+@pytest.mark.flight
 def test_closed_loop_on_the_estimator_flies_scenario_2():
     """The controller follows its estimate as well as it follows the truth; what is left of
     the tracking error is the estimate's own (tracking² ≈ (est−ref)² + (est−truth)²).
@@ -310,6 +319,7 @@ def _tracking(scenario, sensors):
     return np.array([m["axes"][a]["rmse"] for a in "xyz"]), m
 
 
+@pytest.mark.flight
 def test_a_200_ms_gps_delay_tracks_scenario_2_within_twice_the_50_ms_flight():
     """Delayed fusion (Larsen's extrapolation, with the corrections made over the delay carried
     to the buffered states): measured 11.2/12.0/10.9 mm against 10.1/10.9/10.2 at 50 ms (250 Hz,
@@ -324,6 +334,7 @@ def test_a_200_ms_gps_delay_tracks_scenario_2_within_twice_the_50_ms_flight():
     assert sum(m["estimator_health"]["gated"].values()) < 5
 
 
+@pytest.mark.flight
 def test_a_source_that_stamps_gps_on_sending_is_told_its_delay(monkeypatch):
     """jMAVSim stamps HIL_GPS when it sends it: the profile says so, and the estimator takes the
     delay off the stamp. Told, the flight is the validity-stamped one; not told, it is worse."""
@@ -344,6 +355,7 @@ def test_a_source_that_stamps_gps_on_sending_is_told_its_delay(monkeypatch):
     assert np.max(untold) > 1.5 * np.max(told), (untold, told)
 
 
+@pytest.mark.flight
 def test_a_late_first_fix_recalibrates_the_barometer_against_gps():
     """No fix for 9.5 s (jMAVSim's cold start) with a 0.1 m/s² accelerometer bias: the barometer's
     offset was taken against a dead-reckoned altitude; at the first fix it is taken again against

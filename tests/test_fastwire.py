@@ -84,6 +84,7 @@ def test_the_crc_is_mavlinks():
     assert crc16(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("version", [2, 1])
 @pytest.mark.parametrize("name", HOT_MESSAGES)
 def test_random_messages_are_byte_identical_both_ways(name, version):

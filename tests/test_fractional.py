@@ -12,6 +12,7 @@ ORDERS = np.array([0.32, 0.34, 0.66, 0.68])
 H = 1e-3
 
 
+@pytest.mark.flight
 def test_closed_forms_at_1_10_and_600_s():
     """I^a 1 = t^a/Γ(a+1); D^a t = I^(1-a) 1; D^a t² = I^(1-a) 2t, all to 1e-4 absolute. On the
     compiled bank where numba is installed (600 000 steps: 3 s against 15 s; test_kernels holds it

@@ -7,6 +7,8 @@ import pytest
 
 from tools.fuzz_link import fuzz_flight
 
+pytestmark = pytest.mark.flight
+
 
 @pytest.mark.parametrize("unsigned", [False, True])
 def test_a_flight_under_fuzz_completes_and_counts_every_frame(unsigned):

@@ -132,6 +132,7 @@ def _sitl(args: list[str], out, key=None) -> subprocess.Popen:
                             env=dict(os.environ, PYTHONUNBUFFERED="1"))  # fmt: skip
 
 
+@pytest.mark.flight
 def test_a_signed_serial_radio_at_57600_baud_carries_the_streams_and_the_commands_fly(tmp_path):
     """``sitl --key K --gcs /dev/pts/N,57600`` (a pty pair: a real serial port; the ground-station
     link signed with the board link's key), a ground station with the key on its other end,
@@ -235,6 +236,7 @@ def test_a_signed_serial_radio_at_57600_baud_carries_the_streams_and_the_command
     _log_tools_read(out / "metrics.tlog", m, start)
 
 
+@pytest.mark.flight
 def test_a_radio_that_stops_taking_bytes_never_stalls_the_flight(tmp_path):
     """A ground-station serial link whose far end never reads (a pty nobody drains: a radio with
     its flow control held, a full buffer): the flight flies and lands as it would, the frames the
@@ -283,6 +285,7 @@ def _log_tools_read(tlog, m, liftoff_s: float) -> None:
     assert 0.0 <= aloft - (60 * minutes + seconds) < 2.0, (air, aloft)
 
 
+@pytest.mark.flight
 def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_lands_the_vehicle(tmp_path):
     """MAVProxy (scripted on its stdin) on ``sitl --gcs udpout:… --wait-for-start`` in a lockstep
     hover: it sees the vehicle idle on the ground, commands a take-off to 1.5 m (it climbs and holds
@@ -395,6 +398,7 @@ def test_mavproxy_fetches_every_parameter_sets_a_gain_in_flight_is_refused_and_l
     assert len(held) > 3 and all(abs(z - 1.5) < 0.05 for z in held), (held, tr)  # held at the take-off altitude
 
 
+@pytest.mark.flight
 def test_mavsdk_reads_the_flights_values_and_its_kill_cuts_the_motors(tmp_path):
     """MAVSDK (the ``mavsdk`` package, its own C++ core) as the ground station of a lockstep SITL
     flight of paper-1's square: ``position()``, ``attitude_euler()``, ``armed()`` and

@@ -13,6 +13,7 @@ from controller.fractional import FractionalIntegralBank
 pytestmark = pytest.mark.skipif(not kernels.available(), reason="numba is not installed")
 
 
+@pytest.mark.flight
 def test_the_fractional_bank_kernel_follows_the_reference_over_a_long_run():
     """24 channels (the cascade's count) for 20 000 steps of mixed inputs — smooth, steps, noise,
     zeros long enough to reach the subnormal flush, and a partial reset midway: the modes stay
@@ -80,6 +81,7 @@ OUTPUTS = ("thrust_n", "moments_nm", "levels", "achieved", "attitude_ref_rad", "
 @pytest.mark.parametrize("vehicle, measured_accel, law", [("paper", True, "ftfosmc"), ("compact", False, "ftfosmc"),
                                                           ("paper-linear", True, "ftfosmc"), ("paper", True, "fosmc"),
                                                           ("compact", False, "fosmc"), ("paper", True, "bsmc")])
+@pytest.mark.flight
 def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle, measured_accel, law):
     """Random states and references, small and large (the tilt limit, moment and mixer saturation
     with its yaw bisection, FTFOSMC's conditional integration), with and without a measured
@@ -130,6 +132,7 @@ def test_the_fused_cascade_kernel_follows_the_reference_on_every_path(vehicle, m
     assert ref_c.faults > 100 and worst < 1e-9
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("vehicle", ["paper", "compact", "paper-linear"])
 def test_the_mixer_kernel_follows_the_reference_through_its_saturations(vehicle):
     """Collectives from nothing to past the ceiling and moments up to 3× one axis's limit: the
@@ -159,6 +162,7 @@ def test_the_mixer_kernel_follows_the_reference_through_its_saturations(vehicle)
 
 @pytest.mark.parametrize("model, estimator, law", [("paper", "truth", "ftfosmc"), ("rigid-body", "eskf", "ftfosmc"),
                                                     ("paper", "truth", "fosmc"), ("rigid-body", "truth", "bsmc")])
+@pytest.mark.flight
 def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estimator, law):
     """Scenario 2 through every phase at 1 kHz on the compiled cascade against the Python one:
     positions within 1e-9 m and rotor commands within 1e-9 of their range at every step. Not bit
@@ -182,6 +186,7 @@ def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estima
     assert np.max(np.abs(ref.levels - fast.levels)) < 1e-9 * np.max(np.abs(ref.levels))
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("scenario", ["paper-2", "fan-gust"])
 @pytest.mark.parametrize("model", ["paper", "rigid-body"])
 @pytest.mark.parametrize("lag_s, ground", [(0.0, "flat"), (0.02, "holding")])
@@ -236,6 +241,7 @@ class _OwnSource:
         return (0.3 * math.sin(2.0 * t), -0.2, 0.1 * math.cos(t), 0.05, -0.04 * t, 0.02)
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("model", ["paper", "rigid-body"])
 def test_every_disturbance_source_kind_on_the_compiled_plant_is_the_reference_bit_for_bit(model):
     """Knocks, the four air-profile shapes, the paper's profile on some axes with a phase, Dryden
@@ -281,6 +287,7 @@ def test_every_disturbance_source_kind_on_the_compiled_plant_is_the_reference_bi
 
 
 
+@pytest.mark.flight
 def test_the_kernel_flag_selects_the_reference_for_the_controller_and_the_plant(tmp_path):
     """``ftfosmc simulate --kernel python`` flies the whole Python reference (cascade and plant),
     ``--kernel numba`` the compiled one; the flights agree and each says which it flew."""

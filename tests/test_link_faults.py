@@ -29,6 +29,7 @@ def _collect(rx, n_expected, timeout_s=5.0):
 
 @pytest.mark.parametrize("imp", [Impairment(loss=0.2, seed=3), Impairment(duplicate=0.1, seed=4),
                                  Impairment(reorder=0.1, seed=5)])  # fmt: skip
+@pytest.mark.flight
 def test_each_fault_is_what_it_says_and_counted(imp):
     """3000 numbered HIGHRES_IMU datagrams through the shim: what arrives is exactly what was sent
     less the drops, plus the duplicates, with the reordered ones one place late; the counts add up."""
@@ -72,6 +73,7 @@ def _rmse(m):
     return np.array([m["axes"][a]["rmse"] for a in "xyz"])
 
 
+@pytest.mark.flight
 def test_twenty_percent_loss_both_ways_in_real_time_flies_the_square():
     """The paper's square in real time at 250 Hz, 20 % of every side's datagrams dropped (the IMU,
     GPS, baro samples and the setpoints): it flies, within twice the clean flight's tracking (the
@@ -92,6 +94,7 @@ def test_twenty_percent_loss_both_ways_in_real_time_flies_the_square():
         assert 0 <= sum(sender["sent"].values()) - sum(receiver["received"].values()) - dropped <= 3
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("signed", [True, False])
 def test_reordered_and_duplicated_frames_in_lockstep_are_refused_and_counted(signed):
     """10 % reordered, 10 % duplicated both ways in a lockstep hover. Signed: a duplicate is a

@@ -128,6 +128,7 @@ class SmoothDisturbance:
                 0.02 * math.sin(3 * t), 0.02 * math.cos(2 * t), 0.01 * math.sin(t))  # fmt: skip
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("model", MODELS)
 @pytest.mark.parametrize("vehicle_name", ["paper", "compact"])
 def test_rk4_agrees_with_solve_ivp_over_10_s(model, vehicle_name):

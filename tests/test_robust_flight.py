@@ -116,6 +116,7 @@ def test_the_governor_passes_a_feasible_reference_bit_for_bit_and_bounds_a_step(
 # -- other airframes ----------------------------------------------------------------------------
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("vehicle, rate_hz", [("compact", 250.0), ("compact", 1000.0), ("paper-linear", 250.0)])
 def test_other_airframes_fly_scenario_2(vehicle, rate_hz):
     """``compact`` (0.8 kg, 4 N linear rotors, 5 ms lag, a sixth of the paper vehicle's roll
@@ -144,6 +145,7 @@ def test_other_airframes_fly_scenario_2(vehicle, rate_hz):
 # -- delays and lags ----------------------------------------------------------------------------
 
 
+@pytest.mark.flight
 def test_px4_simulator_timing_flies_scenario_2_without_a_limit_cycle():
     """Two steps from state to effect at 250 Hz (PX4's simulators): flies, and the attitude
     error's spectrum has no peak the ideal-timing flight does not have."""
@@ -163,6 +165,7 @@ def test_px4_simulator_timing_flies_scenario_2_without_a_limit_cycle():
     assert np.max(p_late[band]) < 3.0 * np.max(p_clean[band])
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("lag_s", [0.005, 0.02, 0.05])
 def test_rotor_lag_on_the_paper_vehicle(lag_s):
     """5 and 20 ms: every leg settled; 20 ms within 3× of the ideal tracking (measured 12/13/14 mm
@@ -182,6 +185,7 @@ def test_rotor_lag_on_the_paper_vehicle(lag_s):
 # -- a sticky ground ----------------------------------------------------------------------------
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("model", ["paper", "rigid-body"])
 def test_take_off_from_a_ground_that_holds_the_vehicle(model):
     """Held until the excess thrust would have given it 0.5 m/s, then let go at that speed: the
@@ -211,6 +215,7 @@ def test_take_off_from_a_ground_that_holds_the_vehicle(model):
 
 @pytest.mark.parametrize("error", [{"mass": 1.3}, {"mass": 0.7}, {"inertia": 1.5}, {"inertia": 0.5},
                                    {"kf": 1.2}, {"kf": 0.8}, {"mass": 1.3, "inertia": 0.5, "kf": 0.8}])  # fmt: skip
+@pytest.mark.flight
 def test_model_error(error):
     """The plant differs from what the controller believes: mass ±30 %, inertia ±50 %, thrust
     constant ±20 %, and the corner (heavy, light inertia, weak rotors)."""
@@ -233,6 +238,7 @@ def test_model_error(error):
                                     [[0, 0, 0, 1], [5, 10, 0, 1]],
                                     [[0, 0, 0, 1], [5, 3.5355, 3.5355, 3]]],
                          ids=["3m", "5m", "10m", "diagonal-5m-climb-2m"])  # fmt: skip
+@pytest.mark.flight
 def test_large_steps_are_flown_within_the_limits(points):
     """Steps over 0.5 s that no quadrotor can follow (10 m: 230 m/s² peak): the governor bounds
     them; no crash, tilt within the limit, settled to 2 cm at the end."""
@@ -347,6 +353,7 @@ def test_the_geofence_lands_a_vehicle_that_leaves_the_mission_and_cuts_one_that_
     assert not below.cut and below.failure is None
 
 
+@pytest.mark.flight
 def test_simulate_exits_non_zero_with_the_reason(tmp_path, capsys):
     gains = tmp_path / "g.toml"
     gains.write_text('bandwidth = "fixed"\n')
@@ -384,6 +391,7 @@ def _released(rate_hz, model, roll_deg=60.0, rate_rad_s=3.0):
     return sc
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("rate_hz, model", [(250.0, "paper"), (250.0, "rigid-body"), (1000.0, "rigid-body")])
 def test_released_at_60_degrees_and_3_rad_s_it_is_back_in_hover_within_3_s(rate_hz, model):
     """Armed in the air at 60° of roll, rolling on at 3 rad/s, 5 m up (truth-fed: the estimator

@@ -6,7 +6,11 @@ import json
 import os
 from pathlib import Path
 
+import pytest
+
 from hil.cli import main as cli
+
+pytestmark = pytest.mark.flight
 
 
 def test_two_runs_of_a_command_never_share_a_folder_and_latest_names_the_last(tmp_path, monkeypatch):

@@ -89,6 +89,7 @@ def test_zero_noise_baro_and_gps_are_exact():
     assert math.radians(1.0) * gps.meridian_radius_m == pytest.approx(110_900, rel=2e-3)
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("seed", [1, 7])
 def test_white_noise_std_within_5_percent_over_1e5_samples(seed):
     cfg = _imu_config()
@@ -114,6 +115,7 @@ def test_white_noise_std_within_5_percent_over_1e5_samples(seed):
     assert abs(np.corrcoef(acc.T)[0, 1]) < 0.02
 
 
+@pytest.mark.flight
 def test_baro_and_gps_noise_std_within_5_percent():
     home = Home()
     truth = _truth()
@@ -129,6 +131,7 @@ def test_baro_and_gps_noise_std_within_5_percent():
     np.testing.assert_allclose(vel.std(axis=0), 0.1, rtol=0.05)
 
 
+@pytest.mark.flight
 def test_gps_gauss_markov_error_keeps_sigma_and_has_its_correlation_time():
     truth = _truth()
     gps = Gps(GpsConfig(10.0, 0.0, 0.5, 0.8, 0.1, 2.0, 3, 10), Home(), noise=True, seed=5)
@@ -140,6 +143,7 @@ def test_gps_gauss_markov_error_keeps_sigma_and_has_its_correlation_time():
     assert rho == pytest.approx(math.exp(-1.0), abs=0.05)
 
 
+@pytest.mark.flight
 def test_bias_random_walk_grows_like_sqrt_t():
     rw = 2e-4
     cfg = _imu_config(rate_hz=100.0, accel_noise_density=0.0, gyro_noise_density=0.0, gyro_bias_random_walk=rw,

@@ -65,6 +65,7 @@ def test_a_key_file_is_32_bytes_mode_600_and_a_bad_one_is_named(tmp_path):
         read_key(str(tmp_path / "none"))
 
 
+@pytest.mark.flight
 @pytest.mark.parametrize("name", ["HIGHRES_IMU", "HIL_ACTUATOR_CONTROLS", "SET_ATTITUDE_TARGET"])
 def test_the_fast_encoder_signs_byte_for_byte_as_pymavlink(name):
     """2000 random messages: pymavlink's signed frame and fastwire's, same key, link id and
@@ -165,6 +166,7 @@ def _drain(link: Link, n: int, timeout_s: float = 5.0) -> list:
     return out
 
 
+@pytest.mark.flight
 def test_a_signed_flight_refuses_an_attacker_on_the_companions_own_socket():
     """At 3 m in a signed SITL hover, from the companion's own socket (the plant's pinned peer):
     unsigned and wrongly signed disarms (with the force magic) and a stream of forged
@@ -212,6 +214,7 @@ def test_a_signed_flight_refuses_an_attacker_on_the_companions_own_socket():
     assert m["link"]["plant"]["dropped"]["malformed"] == 0
 
 
+@pytest.mark.flight
 def test_an_unsigned_link_is_still_possible_for_the_bench():
     m, _ = run_sitl(load_scenario("hover", duration_s=4.0), "hover", duration=4.0, rate=250.0, signed=False)
     assert m["flight_ok"]

@@ -26,6 +26,8 @@ from hil.session import FlightOptions, build_companion
 from hil.sitl import _wait_ready, endpoints, plant_command, run_sitl
 from hil.telemetry import rrd_series
 
+pytestmark = pytest.mark.flight
+
 
 def _square(rate_hz, duration_s=None):
     sc = load_scenario("paper-2", model="rigid-body", duration_s=duration_s)

@@ -12,6 +12,8 @@ import pytest
 from hil.scenario_file import SCENARIO_DIR, load_scenario
 from hil.sitl import _wait_ready, endpoints, plant_command, run_sitl
 
+pytestmark = pytest.mark.flight
+
 
 def _rmse(m):
     return np.array([m["axes"][a]["rmse"] for a in "xyz"])

@@ -29,6 +29,7 @@ def _at(series, t):
     return vs[k]
 
 
+@pytest.mark.flight
 def test_rrd_holds_the_flight_and_telemetry_changes_nothing(tmp_path):
     sc = load_scenario("hover", duration_s=4.0)
     rrd = tmp_path / "f.rrd"
@@ -60,6 +61,7 @@ def test_rrd_holds_the_flight_and_telemetry_changes_nothing(tmp_path):
         assert _at(series["sliding/pitch"], t) == a.sliding[k, 4]
 
 
+@pytest.mark.flight
 def test_a_stalled_writer_never_blocks_the_loop_and_drops_are_counted(tmp_path, monkeypatch):
     monkeypatch.setattr(telemetry_mod, "BACKLOG_LIMIT_BYTES", 1 << 20)
     tel = Telemetry(TelemetryConfig(rrd=str(tmp_path / "s.rrd"), batch=100, full_rate=True))
@@ -97,6 +99,7 @@ def sitl_flight(tmp_path_factory):
     return d, m, result
 
 
+@pytest.mark.flight
 def test_tlog_holds_every_message_in_order_with_timestamps(sitl_flight):
     d, m, _ = sitl_flight
     assert m["flight_ok"]
@@ -191,6 +194,7 @@ def test_every_dashboard_view_shows_data_and_the_recording_stays_small(sitl_flig
     assert (d / "f.rrd").stat().st_size / flown_s * 60.0 < 10e6
 
 
+@pytest.mark.flight
 def test_replay_rebuilds_the_live_recording(sitl_flight):
     d, m, result = sitl_flight
     rep = replay(d / "f.tlog", str(d / "r.rrd"))

@@ -13,6 +13,9 @@ from firmware_link.files import ConfigError
 pytest.importorskip("optuna")
 pytest.importorskip("distributed")
 
+pytestmark = pytest.mark.flight
+
+
 SPEC = """\
 name = "t"
 scenario = "hover"

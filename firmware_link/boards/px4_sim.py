@@ -18,6 +18,8 @@ second of lift-off (63-96°, measured): the controller was told of another vehic
 
 from __future__ import annotations
 
+import math
+
 from pymavlink.dialects.v20 import common as mavlink2
 
 from firmware_link.boards.base import Board, ProfileDefaults
@@ -48,9 +50,11 @@ class Px4SimBoard(Board):
                                                        mavlink2.MAV_STATE_ACTIVE))  # fmt: skip
 
     def housekeeping(self, wall_s: float, companion) -> None:
-        """The truth stream, asked for with each heartbeat until it comes (a request may be lost)."""
+        """The truth stream, asked for once the simulator steps (a lockstep one takes nothing before
+        its first sensor step), again every TRUTH_ASK_S until it comes (a request may be lost)."""
         hz = self.opts.truth_request_hz
-        if hz > 0 and companion.truth.samples == 0 and wall_s >= self._next_ask_wall:
+        stepping = math.isfinite(companion.last_imu_t)
+        if hz > 0 and stepping and companion.truth.samples == 0 and wall_s >= self._next_ask_wall:
             self._next_ask_wall = wall_s + self.TRUTH_ASK_S
             msg_id = float(mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
             self.link.send(self.codec.mav.command_long_encode(
