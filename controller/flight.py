@@ -51,7 +51,8 @@ from typing import Protocol
 from controller.cascade import ControlOutput, StateEstimate
 from controller.config import RecoveryConfig
 from controller.estimator import EstimatorHealth
-from controller.phases import FlightDirector, Phase, PhaseCommand
+from controller.phase_types import Phase, PhaseCommand
+from controller.phases import FlightDirector
 from controller.reference import ReferenceSample
 from controller.signals import StateInterpolation
 
@@ -66,6 +67,7 @@ NOTICES = ("rate_adopted", "imu_recovered", "companion_stalled", "imu_gap")
 CATCH_UP_MAX_S = 0.05
 #: The phases the deadline watchdog lands from.
 DEADLINE_PHASES = (Phase.TAKEOFF, Phase.MISSION, Phase.RECOVER)
+_MISSION = Phase.MISSION  # (read each period: a global, not the Enum class's attribute — controller.phases)
 
 
 class Estimator(Protocol):
@@ -382,13 +384,14 @@ class FlightCore:
             self.halt("estimate_not_ready", t, f"no usable estimate {fs.estimate_timeout_s:g} s after the first sample")
         if flown and self.est.uses_gps:
             self._watch_gps(t, state)
-        if flown and math.isfinite(self._control_t):
-            self._catch_up(self._control_t, t, state)
+        if flown and t - self._control_t > 1.5 / self.rate_hz:  # (-inf before the first: no gap)
+            if math.isfinite(self._control_t):
+                self._catch_up(self._control_t, t, state)
         self._control_t, self._control_state = t, state
         cmd = d.step(t, state, estimate_ok=ready, armed=armed, landed=self.cascade.landed)
         if not flown and armed and d.phase not in (Phase.WAIT_ESTIMATE, Phase.ARMING):
             self.armed_at_s = t
-        if cmd.phase == Phase.MISSION:
+        if cmd.phase is _MISSION:
             self._watch_position(t, state, cmd.reference)
         self._sync_director(t)
         return self._record(Cycle(t, state, cmd, d.run(self.cascade, cmd, state)))
@@ -414,11 +417,14 @@ class FlightCore:
 
     def _watch_gps(self, t: float, state: StateEstimate) -> None:
         """No 3D fix for ``gps_timeout_s`` since the later of the last fix and arming → land."""
+        if self._gps_failed:
+            return
         last = self._last_gps_t
         if last is None or last < self.armed_at_s:
             self._last_gps_t = last = self.armed_at_s if last is None else max(last, self.armed_at_s)
-        landing = self.director.phase in (Phase.LANDING, Phase.LANDED, Phase.DISARMED)
-        if not self._gps_failed and t - last > self.failsafes.gps_timeout_s and not landing:
+        if t - last <= self.failsafes.gps_timeout_s:
+            return
+        if self.director.phase not in (Phase.LANDING, Phase.LANDED, Phase.DISARMED):
             self._gps_failed = True
             self.fail("gps_timeout", t, state=state)
 

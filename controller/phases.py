@@ -55,14 +55,19 @@ the failsafes that need more (timeouts, watchdogs) are :mod:`controller.flight`'
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from enum import StrEnum
 
 from controller.config import ControllerConfig
 from controller.geofence import Geofence
 from controller.governor import ReferenceGovernor
 from controller.moves import Landing, MinJerkMove
+from controller.phase_types import FLYING_PHASES, GROUND_PHASES, Phase, PhaseCommand, Upset
 from controller.reference import ReferenceSample
+
+# The members :meth:`FlightDirector.step` reads each period, as module globals: a member read
+# through its Enum class costs ~100 ns in CPython 3.11 (a global ~20), and a period read a dozen
+# (tools/bench_compare.py: part of a 6 % longer cycle than the plain strings they replaced).
+_TAKEOFF, _MISSION, _HOLD, _RETURN, _LANDING, _RECOVER = (Phase.TAKEOFF, Phase.MISSION, Phase.HOLD, Phase.RETURN,
+                                                          Phase.LANDING, Phase.RECOVER)  # fmt: skip
 
 #: s. The longest the mission's clock is back-dated to the ramp passing the weight.
 LIFTOFF_BACKDATE_S = 0.3
@@ -74,56 +79,6 @@ SETTLE_BAND_M = 0.1
 SETTLE_SPEED_M_S = 0.2
 SETTLE_HOLD_S = 0.5
 SETTLE_TIMEOUT_S = 8.0
-
-
-class Phase(StrEnum):
-    """The flight phases, by the words the reports and STATUSTEXT use (a phase *is* its word:
-    ``Phase.MISSION == "mission"``). Their order is the record's phase index."""
-
-    WAIT_ESTIMATE = "wait_estimate"
-    ARMING = "arming"
-    SPOOL_UP = "spool_up"
-    TAKEOFF = "takeoff"
-    MISSION = "mission"
-    HOLD = "hold"
-    RETURN = "return"
-    LANDING = "landing"
-    LANDED = "landed"
-    DISARMED = "disarmed"
-    RECOVER = "recover"
-
-
-PHASES = tuple(p.value for p in Phase)
-#: The phases in which the vehicle flies a reference in the air (the fence and the upset watch them).
-FLYING_PHASES = (Phase.MISSION, Phase.HOLD, Phase.RETURN, Phase.LANDING)
-
-
-@dataclass(frozen=True)
-class PhaseCommand:
-    """What the cascade is to do this period."""
-
-    phase: Phase
-    reference: ReferenceSample
-    fly: bool  # run the laws on ``reference``; False: ``thrust_n`` with zero moments, laws reset
-    thrust_n: float = 0.0
-    mission_time_s: float | None = None
-    mission_reference: ReferenceSample | None = None  # in the mission: its own (raw) reference, before the governor
-    recover: bool = False  # level the vehicle first (the cascade's recovery), ``reference`` unused
-
-
-@dataclass
-class Upset:
-    """One recovery: its start and end (s), the largest tilt (deg), whether at arming (expected)."""
-
-    start_s: float
-    tilt_deg: float
-    at_arming: bool
-    end_s: float | None = None
-    resumed: str = ""
-
-    def summary(self) -> dict:
-        return {"start_s": self.start_s, "end_s": self.end_s, "tilt_deg": self.tilt_deg, "at_arming": self.at_arming,
-                "duration_s": None if self.end_s is None else self.end_s - self.start_s, "resumed": self.resumed}
 
 
 class FlightDirector:
@@ -167,6 +122,7 @@ class FlightDirector:
 
     # -- transitions --------------------------------------------------------------------
     def _go(self, t: float, phase: Phase, reason: str) -> None:
+        phase = Phase(phase)  # (a member, whatever the caller passed: the period compares by identity)
         self.phase = phase
         self._t_phase = t
         self.transitions.append((t, phase, reason))
@@ -297,43 +253,49 @@ class FlightDirector:
              landed: bool = False) -> PhaseCommand:  # fmt: skip
         """``landed``: the cascade's land detector at the last period."""
         tilt = _tilt_deg(state.euler_rad)
-        airborne_phase = self.phase in FLYING_PHASES or self._airborne_takeoff()
-        if airborne_phase or self.phase == Phase.RECOVER:
+        phase = self.phase
+        airborne_phase = phase in FLYING_PHASES or (phase is _TAKEOFF and self._airborne_takeoff())
+        if airborne_phase or phase is _RECOVER:
             fenced = self._watch_fence(t, state)
             if fenced is not None:
                 return fenced
         if airborne_phase and tilt > self.cfg.max_tilt_deg + self.cfg.recovery.enter_margin_deg:
             self._begin_recovery(t, tilt, at_arming=False)
-        if self.phase == Phase.RECOVER:
+        phase = self.phase  # (the fence or an upset may have changed it)
+        if phase is _RECOVER:
             return self._recovering(t, state, tilt)
-        if self.phase in (Phase.WAIT_ESTIMATE, Phase.ARMING, Phase.SPOOL_UP):
+        if phase in GROUND_PHASES:
             cmd = self._on_the_ground(t, state, tilt, estimate_ok, armed)
             if cmd is not None:
                 return cmd
-        if self.phase == Phase.TAKEOFF:
+            phase = self.phase
+        if phase is _TAKEOFF:
             cmd = self._takeoff(t, state, estimate_ok, armed, landed)
             if cmd is not None:
                 return cmd
-        if self.phase == Phase.MISSION:
+            phase = self.phase
+        if phase is _MISSION:
             tm = t - self.mission_start_s
             if tm < self.duration:
                 raw = self.mission.sample(tm)
                 ref = self.governor.sample(raw)
                 self._last_ref = ref
-                return PhaseCommand(Phase.MISSION, ref, True, mission_time_s=tm, mission_reference=raw)
+                return PhaseCommand(_MISSION, ref, True, mission_time_s=tm, mission_reference=raw)
             # From the governed reference's own motion: a mission that ends at speed brakes first.
             self._land_from(t, self.governor.sample(self.mission.sample(self.duration)), "mission complete")
-        if self.phase == Phase.HOLD:
+            phase = self.phase
+        if phase is _HOLD:
             ref = self.governor.sample(self._hold)
             self._last_ref = ref
-            return PhaseCommand(Phase.HOLD, ref, True)
-        if self.phase == Phase.RETURN:
+            return PhaseCommand(_HOLD, ref, True)
+        if phase is _RETURN:
             ref = self._return.sample(t)
             self._last_ref = ref
             if t < self._return.t_end:
-                return PhaseCommand(Phase.RETURN, ref, True)
+                return PhaseCommand(_RETURN, ref, True)
             self._land_from(t, ref, "returned above the take-off point")
-        if self.phase == Phase.LANDING:
+            phase = self.phase
+        if phase is _LANDING:
             return self._landing(t, state, landed)
         return PhaseCommand(self.phase, self._ground(state), False, 0.0)
 

@@ -199,18 +199,22 @@ class Codec:
         return self.mav.hil_actuator_controls_encode(_usec(sp.time_s), controls, mode, flags)
 
     # The same two setpoints as flat values in wire order, for :mod:`firmware_link.fastwire` (the
-    # link frames them without a pymavlink object; the bytes are pymavlink's, tested).
+    # link frames them without a pymavlink object; the bytes are pymavlink's, tested). They take
+    # the setpoint's fields, not the setpoint: the cycle builds no object it would only unpack.
     @staticmethod
-    def rates_flat(sp: RateSetpoint, target_system: int = 1, target_component: int = 1) -> tuple:
-        p, q, r = sp.rates_frd_rad_s
-        return (int(round(sp.time_s * 1000)) & 0xFFFFFFFF, 1.0, 0.0, 0.0, 0.0, p, q, r, sp.thrust, target_system,
+    def rates_flat(time_s: float, rates_frd_rad_s, thrust: float, target_system: int = 1,
+                   target_component: int = 1) -> tuple:  # fmt: skip
+        """:class:`RateSetpoint`'s fields → SET_ATTITUDE_TARGET's values in wire order."""
+        p, q, r = rates_frd_rad_s
+        return (int(round(time_s * 1000)) & 0xFFFFFFFF, 1.0, 0.0, 0.0, 0.0, p, q, r, thrust, target_system,
                 target_component, ATTITUDE_IGNORE)  # fmt: skip
 
     @staticmethod
-    def motors_flat(sp: MotorSetpoint) -> tuple:
-        mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if sp.armed else 0
-        flags = HIL_ACTUATOR_LOCKSTEP if sp.lockstep else 0
-        return (_usec(sp.time_s), flags, *sp.controls, *_ZEROS_12, mode)
+    def motors_flat(time_s: float, controls, armed: bool, lockstep: bool = True) -> tuple:
+        """:class:`MotorSetpoint`'s fields → HIL_ACTUATOR_CONTROLS's values in wire order."""
+        mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+        flags = HIL_ACTUATOR_LOCKSTEP if lockstep else 0
+        return (_usec(time_s), flags, *controls, *_ZEROS_12, mode)
 
     # -- bytes --------------------------------------------------------------------------
     def pack(self, msg) -> bytes:

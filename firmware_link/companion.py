@@ -61,6 +61,7 @@ SELF_STALL_S = 0.1
 BOARD_FAILSAFE_STATES = (mavlink2.MAV_STATE_CRITICAL, mavlink2.MAV_STATE_EMERGENCY)
 #: s of wall time between two level holds while the IMU is silent.
 HOLD_PERIOD_S = 0.05
+_FLYING, _ARMING, _DISARMING = LinkPhase.FLYING, LinkPhase.ARMING, LinkPhase.DISARMING  # (globals: link_phases)
 #: The IMU messages: one of them is a cycle.
 IMU_KINDS = ("HIGHRES_IMU", "HIL_SENSOR")
 #: The most reads of a backlog after a stall (each up to 64 datagrams).
@@ -327,20 +328,20 @@ class Companion:
     def _cycle(self, imu, read_wall: float, answer: bool = True) -> None:
         start = time.perf_counter()
         t = imu.time_s
-        verdict = self.imu.check(t, read_wall)
+        imu_stream = self.imu
+        first = imu_stream.first_t is None
+        verdict = imu_stream.take(t, read_wall, self.rate_hz)
         if verdict != "ok":
             self.link.reject("IMU.time_jump" if verdict == "jump" else "IMU.time_not_increasing")
             if verdict == "repeat" and self.cfg.lockstep and self.board.reanswer():
                 self.lockstep_reanswers += 1  # asked again: our answer was lost or late
             return
-        measured = self.imu.measured_rate(t, self.rate_hz)
-        if measured is not None:
-            self._rate_differs(t, measured)
-        if self.imu.first_t is None:
+        if imu_stream.rate is not None:
+            self._rate_differs(t, imu_stream.rate)
+        if first:
             self._first_sample(t)
-        ended = self.imu.accept(t, read_wall)
-        if ended is not None:
-            self.core.note(ended[0], t, ended[1])
+        if imu_stream.ended is not None:
+            self.core.note(imu_stream.ended[0], t, imu_stream.ended[1])
         self.loop.arrival.append((read_wall,))
         core = self.core
         if not answer:  # a newer sample is already read: answering this one would be out of date
@@ -355,21 +356,23 @@ class Companion:
         if self.stop_requests and not self._stop_handled:
             self._stop_handled = True
             core.operator_stop(t)
-        self.phases.before_step(t)
-        cyc = core.step(t, armed=self.flying)
+        phases = self.phases
+        phases.before_step(t)
+        cyc = core.step(t, armed=phases.phase is _FLYING)
         if core.halted is not None:
             if core.halted == "estimator_diverged":  # no state to land on: level, and the board's failsafe
-                self.board.hold(t, self.flying)
-            self.phases.go(LinkPhase.DONE, core.halted)
+                self.board.hold(t, phases.flying)
+            phases.go(LinkPhase.DONE, core.halted)
             return
-        self.phases.after_step(t)
-        out, state = cyc.output, cyc.state
-        self.board.setpoint(t, out, state.body_rate_rad_s, self.armed_or_arming, self.phase is LinkPhase.DISARMING)
+        phases.after_step(t)
+        out, state, phase = cyc.output, cyc.state, phases.phase
+        self.board.setpoint(t, out, state.body_rate_rad_s, phase is _FLYING or phase is _ARMING,
+                            phase is _DISARMING)  # fmt: skip
         end = time.perf_counter()
         late = end - read_wall > 1.0 / self.rate_hz
         if late:
             self.loop.deadline_misses += 1
-        if not self.cfg.lockstep and self.flying:
+        if not self.cfg.lockstep and phase is _FLYING:
             core.feed_deadline(t, late)
         self.rows.append(t, cyc.command, out, state, core.est.q)
         core.est.finish_cycle()  # off the latency path: the covariance step (the same estimate)

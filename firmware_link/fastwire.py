@@ -2,8 +2,8 @@
 
 The companion's cycle reads one IMU message and writes one setpoint per period; through
 pymavlink each costs a message object, a dict of attributes and a CRC object. Here each hot
-message is one precomputed :class:`struct.Struct` and a table-driven CRC-16/MCRF4XX (the
-MAVLink checksum, seeded with the message's CRC_EXTRA), for MAVLink 2 and 1. The layouts are
+message is one precomputed :class:`struct.Struct` and the standard library's C CRC turned into
+CRC-16/MCRF4XX (the MAVLink checksum, seeded with the message's CRC_EXTRA), for MAVLink 2 and 1. The layouts are
 taken from pymavlink's own generated classes at import (wire order, array lengths, CRC_EXTRA;
 MAVLink 1 from the v1.0 dialect, which has no extension fields), so the definitions cannot
 drift apart; the tests hold the bytes and the decoded values to pymavlink's on 10⁵ random
@@ -16,10 +16,10 @@ ranges: :mod:`firmware_link.codec` does that on the values, for both paths alike
 
 from __future__ import annotations
 
+import binascii
 import struct
 from dataclasses import dataclass
 
-import numpy as np
 from pymavlink.dialects.v10 import common as mavlink1
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -29,47 +29,19 @@ STX_V2, STX_V1 = 0xFD, 0xFE
 SIGNED = 0x01  # MAVLink 2 incompat flag: a 13-byte signature follows the checksum
 
 
-def _crc_table() -> tuple[int, ...]:
-    """CRC-16/MCRF4XX (reflected 0x8408), one entry per byte value."""
-    table = []
-    for b in range(256):
-        crc = b
-        for _ in range(8):
-            crc = (crc >> 1) ^ 0x8408 if crc & 1 else crc >> 1
-        table.append(crc)
-    return tuple(table)
+#: Each byte value with its bits reversed.
+_REVERSED = bytes(int(f"{b:08b}"[::-1], 2) for b in range(256))
 
 
-_TABLE = _crc_table()
-
-
-def crc16_reference(data: bytes, crc: int = 0xFFFF) -> int:
-    """The MAVLink checksum of ``data`` (X.25 / MCRF4XX), continuing from ``crc``: the table-driven
-    Python reference :func:`crc16` is held to."""
-    table = _TABLE
-    for b in data:
-        crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
-    return crc
-
-
-try:
-    from numba import njit
-
-    _TABLE_NP = np.array(_TABLE, dtype=np.uint16)
-
-    @njit(cache=True)
-    def _crc16_kernel(buf, crc, table):  # pragma: no cover - compiled
-        for b in buf:
-            crc = (crc >> 8) ^ table[(crc ^ b) & 0xFF]
-        return crc
-
-    def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-        """The MAVLink checksum of ``data``, continuing from ``crc`` (compiled: ~4 µs a frame in Python)."""
-        return int(_crc16_kernel(np.frombuffer(data, dtype=np.uint8), np.uint16(crc), _TABLE_NP))
-
-    crc16(b"\x00")  # compiled (or loaded from the cache) at import, not in a cycle
-except ImportError:  # numba is a dependency; without it the reference runs
-    crc16 = crc16_reference
+def crc16(data: bytes, crc: int = 0xFFFF) -> int:
+    """The MAVLink checksum of ``data`` (CRC-16/MCRF4XX: X.25's, reflected 0x8408), continuing
+    from ``crc``. The C CRC of the standard library (:func:`binascii.crc_hqx`, CRC-CCITT: the same
+    polynomial, not reflected) on the bytes with their bits reversed is the reflected CRC with its
+    bits reversed — 0.5 µs a 60-byte frame here, against 1.8 for a compiled table loop (its call
+    and its array) and 4.3 for the loop in Python; held to pymavlink's own on random data."""
+    rev = _REVERSED
+    out = binascii.crc_hqx(data.translate(rev), (rev[crc & 0xFF] << 8) | rev[crc >> 8])
+    return (rev[out & 0xFF] << 8) | rev[out >> 8]
 
 
 class FrameError(ValueError):

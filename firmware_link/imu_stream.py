@@ -45,26 +45,31 @@ class ImuStream:
         self._measured = False
         self._timed_out = self._failed = False
         self._gap_from_wall = 0.0
+        self.rate: float | None = None  # set by take(): the board's rate, once, if it is another
+        self.ended: tuple[str, str | None] | None = None  # set by take(): a silence's end
 
-    def check(self, t: float, wall: float) -> str:
-        """``"ok"``, ``"repeat"`` (the last stamp again), ``"old"`` or ``"jump"`` (refused)."""
-        if t <= self.last_t:
-            return "repeat" if t == self.last_t else "old"
-        if self.last_wall is None:
-            return "ok"
-        ahead = t - self.last_t - (wall - self.last_wall)
-        if ahead <= IMU_JUMP_LIMIT_S:
-            return "ok"
-        if ahead <= IMU_JUMP_LIMIT_S + self._stall_credit_s:  # the time this process itself did not run
-            self._stall_credit_s = 0.0
-            return "ok"
-        return "jump"
+    def take(self, t: float, wall: float, rate_hz: float) -> str:
+        """A sample stamped ``t``, read at ``wall``: ``"ok"`` (the newest sample now), ``"repeat"``
+        (the last stamp again), ``"old"`` or ``"jump"`` (refused). An accepted one may leave
+        :attr:`rate` (the rate the board streams at, once, if it is not ``rate_hz``) and
+        :attr:`ended` (the end of a silence: a ``(notice, detail)`` pair) for the caller."""
+        last = self.last_t
+        if t <= last:
+            return "repeat" if t == last else "old"
+        if self.last_wall is not None:
+            ahead = t - last - (wall - self.last_wall)
+            if ahead > IMU_JUMP_LIMIT_S:
+                if ahead > IMU_JUMP_LIMIT_S + self._stall_credit_s:
+                    return "jump"
+                self._stall_credit_s = 0.0  # the time this process itself did not run
+        self.rate = self._measure(t, rate_hz) if not self._measured and self.first_t is not None else None
+        self.last_t, self.last_wall = t, wall
+        if self.first_t is None:
+            self.first_t = t
+        self.ended = self._end_of_silence(wall) if self._timed_out else None
+        return "ok"
 
-    def measured_rate(self, t: float, rate_hz: float) -> float | None:
-        """Before accepting ``t``: once RATE_SAMPLES intervals are in, the rate the board streams at
-        if it is not ``rate_hz`` (None otherwise, and before)."""
-        if self._measured or not math.isfinite(self.last_t):
-            return None
+    def _measure(self, t: float, rate_hz: float) -> float | None:
         self._periods.append(t - self.last_t)
         if len(self._periods) < RATE_SAMPLES:
             return None
@@ -74,14 +79,7 @@ class ImuStream:
         measured = len(kept) / sum(kept)
         return None if abs(measured / rate_hz - 1.0) <= RATE_TOLERANCE else measured
 
-    def accept(self, t: float, wall: float) -> tuple[str, str | None] | None:
-        """``t`` is the newest sample, read at ``wall``; the end of a silence, if one ended: a
-        ``(notice, detail)`` pair."""
-        self.last_t, self.last_wall = t, wall
-        if self.first_t is None:
-            self.first_t = t
-        if not self._timed_out:
-            return None
+    def _end_of_silence(self, wall: float) -> tuple[str, str | None]:
         self._timed_out = False
         if self._failed:
             self._failed = False

@@ -44,6 +44,11 @@ class LinkPhase(StrEnum):
     DONE = "done"
 
 
+# Read each cycle, as module globals: a member read through its Enum class costs ~100 ns in
+# CPython 3.11, a global ~20 (controller.phases says the same of the flight's phases).
+_FLYING, _ARMING, _DISARMING = LinkPhase.FLYING, LinkPhase.ARMING, LinkPhase.DISARMING
+
+
 class LinkPhases:
     """The link's phases for one flight of ``core`` through ``board`` (module docstring). Times:
     ``t`` the IMU's (s), the log's and the disarm's the wall clock's (``clock``, s)."""
@@ -125,6 +130,8 @@ class LinkPhases:
     # -- around the core's step ----------------------------------------------------------------
     def before_step(self, t: float) -> None:
         """Ask for the arm when the core wants it, again each second; end on the ground if refused."""
+        if self.phase is _FLYING:
+            return
         if self.phase is LinkPhase.READY:
             if self.core.wants_armed:
                 status = self.board.arm(t)
@@ -144,7 +151,7 @@ class LinkPhases:
 
     def after_step(self, t: float) -> None:
         """Landed (or cut): ask for the disarm."""
-        if not (self.flying and self.core.over):
+        if self.phase is not _FLYING or not self.core.over:
             return
         force = self.core.force_disarm
         self.disarmed_at_s = t

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from controller.phases import PHASES
+from controller.phase_types import PHASES
 from firmware_link.rowlog import RowLog
 
 #: The per-cycle record's columns (name, width).

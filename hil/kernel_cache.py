@@ -24,7 +24,7 @@ from pathlib import Path
 
 #: The modules whose kernels are compiled (their source, with numba's and Python's versions, keys the record).
 KERNEL_MODULES = ("controller/kernels.py", "controller/fractional.py", "controller/eskf_kernels.py",
-                  "controller/eskf_compiled.py", "sim/kernels.py", "firmware_link/fastwire.py")  # fmt: skip
+                  "controller/eskf_compiled.py", "sim/kernels.py")  # fmt: skip
 ROOT = Path(__file__).resolve().parent.parent
 RECORD = "ftfosmc-kernels.json"
 

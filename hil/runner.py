@@ -18,7 +18,7 @@ import numpy as np
 
 from controller.cascade import StateEstimate
 from controller.flight import FailsafeConfig
-from controller.phases import PHASES
+from controller.phase_types import PHASES
 from firmware_link.codec import Codec
 from firmware_link.controller_file import config_summary
 from firmware_link.files import ConfigError

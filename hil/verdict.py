@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controller.phases import PHASES
+from controller.phase_types import PHASES
 
 #: The phases of the record grouped as the verdict reports them.
 PHASE_GROUPS = {"takeoff": ("spool_up", "takeoff"), "mission": ("mission", "hold", "return"),

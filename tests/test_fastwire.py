@@ -71,16 +71,18 @@ def _same(a, b):
 
 
 def test_the_crc_is_mavlinks():
-    """The compiled CRC, its table-driven Python reference and pymavlink's agree."""
+    """Ours and pymavlink's agree, from the MAVLink seed and from any other."""
     from pymavlink.generator.mavcrc import x25crc_slow
 
-    from firmware_link.fastwire import crc16_reference
-
     rng = np.random.default_rng(5)
-    for n in (0, 1, 7, 64, 280):
+    for n in (0, 1, 7, 64, 280, *rng.integers(2, 300, 200)):
         data = bytes(rng.integers(0, 256, n, dtype=np.uint8))
-        assert crc16(data) == crc16_reference(data) == x25crc_slow(data).crc
-        assert crc16(data, 0x1234) == crc16_reference(data, 0x1234)
+        assert crc16(data) == x25crc_slow(data).crc
+        seed = int(rng.integers(0, 1 << 16))
+        theirs = x25crc_slow()
+        theirs.crc = seed
+        theirs.accumulate(data)
+        assert crc16(data, seed) == theirs.crc
     assert crc16(b"123456789") == 0x6F91  # CRC-16/MCRF4XX check value
 
 
@@ -155,7 +157,7 @@ def test_the_link_takes_hot_datagrams_on_the_fast_path_and_the_rest_through_pyma
     them (every field), a sensor datagram arrives as a FastMessage with pymavlink's values, a bad
     checksum is counted as malformed and yields nothing, and a datagram of two frames (or a
     heartbeat) still goes through pymavlink."""
-    from firmware_link.codec import Codec, MotorSetpoint, RateSetpoint
+    from firmware_link.codec import Codec
     from firmware_link.fastwire import FastMessage
     from firmware_link.link import Link
 
@@ -163,8 +165,8 @@ def test_the_link_takes_hot_datagrams_on_the_fast_path_and_the_rest_through_pyma
     port = rx.conn.port.getsockname()[1]
     tx = Link(f"udpout:127.0.0.1:{port}", system_id=1, component_id=191)
     try:
-        tx.send_hot("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(MotorSetpoint(1.25, (0.1, 0.2, 0.3, 0.4), True, True)))
-        tx.send_hot("SET_ATTITUDE_TARGET", Codec.rates_flat(RateSetpoint(2.5, (0.1, -0.2, 0.3), 0.55), 1, 1))
+        tx.send_hot("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(1.25, (0.1, 0.2, 0.3, 0.4), True, True))
+        tx.send_hot("SET_ATTITUDE_TARGET", Codec.rates_flat(2.5, (0.1, -0.2, 0.3), 0.55, 1, 1))
         imu = tx.codec.hil_sensor(_imu_sample())
         tx.send(imu)
         good = bytearray(imu.pack(tx.codec.mav))

@@ -57,3 +57,22 @@ def test_no_module_is_over_600_lines_and_the_companion_stays_thin():
              for room in LAYERS for p in (ROOT / room).rglob("*.py")}  # fmt: skip
     assert not {k: n for k, n in sizes.items() if n > 600}
     assert sizes["firmware_link/companion.py"] < 450
+
+
+def test_every_package_is_installed_with_its_data():
+    """A package left out of pyproject's list works from the checkout (editable) and is missing
+    from a wheel: the companion's install (a non-editable one) would fail on its first import."""
+    import tomllib
+
+    setup = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    listed, data = set(setup["packages"]), setup.get("package-data", {})
+    found = {
+        ".".join(p.parent.relative_to(ROOT).parts)
+        for room in LAYERS
+        for p in (ROOT / room).rglob("*")
+        if p.name == "__init__.py" or (p.suffix == ".toml" and p.parent != ROOT / room)
+    }
+    assert found - listed == set(), "packages (or folders of data files) missing from pyproject's list"
+    for pkg in sorted(listed):
+        if any((ROOT / pkg.replace(".", "/")).glob("*.toml")):
+            assert "*.toml" in data.get(pkg, []), f"{pkg}'s TOML files are not package data"

@@ -189,23 +189,24 @@ def test_px4_sim_is_armed_by_its_setpoints_and_disarmed_by_them():
 
 def test_the_imu_stream_refuses_old_stamps_and_jumps_and_allows_for_its_own_stall():
     s = ImuStream()
-    assert s.check(1.0, 100.0) == "ok" and s.accept(1.0, 100.0) is None
-    assert s.check(1.0, 100.001) == "repeat" and s.check(0.5, 100.001) == "old"
-    assert s.check(1.0 + IMU_JUMP_LIMIT_S + 0.1, 100.004) == "jump"  # ahead of the wall clock
-    assert s.check(2.0, 101.0) == "ok"  # a second of the board's clock in a second of ours
+    assert s.take(1.0, 100.0, 250.0) == "ok" and s.ended is None and s.rate is None
+    assert s.take(1.0, 100.001, 250.0) == "repeat" and s.take(0.5, 100.001, 250.0) == "old"
+    assert s.take(1.0 + IMU_JUMP_LIMIT_S + 0.1, 100.004, 250.0) == "jump"  # ahead of the wall clock
+    assert s.last_t == 1.0  # a refused stamp is never adopted
+    assert s.take(2.0, 101.0, 250.0) == "ok"  # a second of the board's clock in a second of ours
     s.stalled(2.0)  # this process did not run for 2 s: the board's samples of that time come in a burst
-    assert s.check(3.2, 102.21) == "ok"  # (2.2 s of samples read in 0.21 s: the stall's credit)
-    s.accept(3.2, 102.21)
-    assert s.check(5.0, 102.22) == "jump"  # the credit is spent
+    assert s.take(3.2, 102.21, 250.0) == "ok"  # (1.2 s of samples after 1.21 s, 2 s of it stalled: the credit)
+    assert s.take(5.0, 102.22, 250.0) == "jump"  # the credit is spent
 
 
 def test_the_rate_is_measured_by_the_mean_without_the_gaps_of_lost_samples():
     def measure(intervals, configured):
         s, t, out = ImuStream(), 0.0, []
+        s.take(t, t, configured)
         for dt in intervals:
             t += dt
-            out.append(s.measured_rate(t, configured))
-            s.accept(t, t)
+            assert s.take(t, t, configured) == "ok"
+            out.append(s.rate)
         return [r for r in out if r is not None]
 
     # A stack's 250 Hz stream from a 400 Hz loop: 2.5 and 5 ms by turns (the median says 200 or 400).
@@ -219,13 +220,17 @@ def test_the_rate_is_measured_by_the_mean_without_the_gaps_of_lost_samples():
 
 def test_a_silence_is_a_gap_until_it_fails_then_a_recovery():
     s = ImuStream()
-    s.accept(1.0, 10.0)
+    s.take(1.0, 10.0, 250.0)
     assert s.silence(10.04, 0.05, 0.25) == (pytest.approx(0.04), False)
     assert s.silence(10.1, 0.05, 0.25)[1] is False
-    assert s.accept(1.1, 10.12) == ("imu_gap", "120 ms without an IMU sample, held level")
-    assert s.silence(10.5, 0.05, 0.25) == (pytest.approx(0.38), True)
+    s.take(1.1, 10.12, 250.0)
+    assert s.ended == ("imu_gap", "120 ms without an IMU sample, held level")
+    s.take(1.104, 10.124, 250.0)
+    assert s.ended is None  # said once
+    assert s.silence(10.5, 0.05, 0.25) == (pytest.approx(0.376), True)
     assert s.silence(10.6, 0.05, 0.25)[1] is False  # said once
-    assert s.accept(1.6, 10.7) == ("imu_recovered", None)
+    s.take(1.6, 10.7, 250.0)
+    assert s.ended == ("imu_recovered", None)
 
 
 # -- the boards ------------------------------------------------------------------------------

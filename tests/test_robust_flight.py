@@ -398,7 +398,7 @@ def test_released_at_60_degrees_and_3_rad_s_it_is_back_in_hover_within_3_s(rate_
     would have been running in the hand). "Back in hover": within 0.2 m of the hover point at
     under 0.3 m/s from then on; the vertical stays above 1 m throughout; the release is the
     vehicle's state at arming, so the flight is still a success."""
-    from controller.phases import PHASES
+    from controller.phase_types import PHASES
 
     result, m = _fly(_released(rate_hz, model), estimator="truth")
     assert m["flight_ok"], m["verdict"]["reasons"]

@@ -114,7 +114,7 @@ def release_figures(rate_hz: float, model: str, law: str = "ftfosmc") -> dict:
     point at under 0.3 m/s from then on, before landing) and the lowest height."""
     import numpy as np
 
-    from controller.phases import PHASES
+    from controller.phase_types import PHASES
 
     sc = load_scenario("hover", model=model)
     sc.plant.rate_hz = rate_hz

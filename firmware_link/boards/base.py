@@ -133,16 +133,17 @@ class Board:
         ``armed``: the companion holds the board armed; ``grounded``: landed, disarming."""
         if self.mode == "motors":
             lo, span = self._lo, self._span
-            c = tuple(min(max((v - lo) / span, 0.0), 1.0) for v in out.levels.tolist())
-            self._answer = ("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(MotorSetpoint(t, c, armed, True)))
+            u = [(v - lo) / span for v in out.levels.tolist()]  # (NaN passes, as min/max would pass it)
+            c = [0.0 if x < 0.0 else 1.0 if x > 1.0 else x for x in u]
+            self._answer = ("HIL_ACTUATOR_CONTROLS", Codec.motors_flat(t, c, armed, True))
         else:
             # The board's rate loop Γ = I P (ω_cmd − ω): the rate at which it produces the moment the
             # attitude law asked for is ω̂ + Γ/(I P) (sim.board; PX4's works alike, normalised).
             m, ip = out.moments_nm, self._ip
             w = [rates_flu[i] + m[i] / ip[i] for i in range(3)]
             thrust = min(max(out.thrust_n / self._thrust_full, 0.0), 1.0)
-            sp = RateSetpoint(t, (w[0], -w[1], -w[2]), thrust)
-            self._answer = ("SET_ATTITUDE_TARGET", Codec.rates_flat(sp, self.opts.target_system,
+            self._answer = ("SET_ATTITUDE_TARGET", Codec.rates_flat(t, (w[0], -w[1], -w[2]), thrust,
+                                                                    self.opts.target_system,
                                                                     self.opts.target_component))  # fmt: skip
         self.link.send_hot(*self._answer)
 
