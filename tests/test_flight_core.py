@@ -13,8 +13,7 @@ import pytest
 
 from controller.cascade import StateEstimate
 from controller.config import ControllerConfig
-from controller.estimator import EstimatorHealth
-from controller.flight import NOTICES, FailsafeConfig, FlightCore
+from controller.flight import NOTICES, FailsafeConfig, FlightCore, TruthState
 from controller.phases import Phase
 from controller.reference import ReferenceSample
 from hil.build import make_core
@@ -24,18 +23,14 @@ RATE = 250.0
 DT = 1.0 / RATE
 
 
-class Scripted:
-    """An estimator whose estimate the test sets (the Estimator protocol, nothing more)."""
+class Scripted(TruthState):
+    """An estimator whose estimate the test sets (the Estimator protocol, nothing more): the truth
+    state's members, with a GPS, a readiness and a divergence the test sets."""
 
     uses_gps = True
-    takes_autopilot_state = False
-    defer_covariance = False
-    home = None
-    cfg = None
 
     def __init__(self) -> None:
-        self.health = EstimatorHealth(imu_fresh=True, gps_fresh=True, baro_fresh=True, attitude_initialised=True)
-        self.q = (1.0, 0.0, 0.0, 0.0)
+        super().__init__()
         self.now = _at((0.0, 0.0, 0.0))
         self.is_ready = True
         self.samples = 0
@@ -50,14 +45,8 @@ class Scripted:
     def ready(self) -> bool:
         return self.is_ready and not self.health.diverged
 
-    def finish_cycle(self) -> None:
-        pass
-
     def position_sigma_m(self):
         return (0.01, 0.01, 0.01)
-
-    def set_origin(self, lat_deg, lon_deg, alt_m) -> None:
-        pass
 
 
 class StillAbove:

@@ -75,6 +75,16 @@ def _phases(board_cls=None, mode="motors"):
     return LinkPhases(board, core, clock), link, core, clock
 
 
+def _armed_phases():
+    """Phases of a board that armed at 1 s (its acknowledgement in), the flight running."""
+    ph, link, core, clock = _phases()
+    ph.heartbeat(False, False, 0.0)
+    core.wants_armed = True
+    ph.before_step(1.0)
+    ph.ack(True, 1.0)
+    return ph, link, core, clock
+
+
 def _output(thrust=7.0, levels=(500.0,) * 4, euler=(0.1, -0.2, 0.5)) -> ControlOutput:
     z3 = np.zeros(3)
     return ControlOutput(thrust, np.array([0.01, -0.02, 0.0]), np.array(levels), np.zeros(4), np.array(euler), z3,
@@ -111,11 +121,7 @@ def test_the_arm_and_the_disarm_as_the_board_confirms_them_each_logged():
 
 
 def test_a_refused_disarm_is_asked_again_and_never_called_disarmed():
-    ph, link, core, clock = _phases()
-    ph.heartbeat(False, False, 0.0)
-    core.wants_armed = True
-    ph.before_step(1.0)
-    ph.ack(True, 1.0)
+    ph, link, core, clock = _armed_phases()
     core.over = True
     ph.after_step(20.0)
     ph.ack(False, 20.01)
@@ -131,11 +137,7 @@ def test_a_refused_disarm_is_asked_again_and_never_called_disarmed():
 
 
 def test_a_disarmed_heartbeat_confirms_a_disarm_whose_acknowledgement_was_lost():
-    ph, link, core, clock = _phases()
-    ph.heartbeat(False, False, 0.0)
-    core.wants_armed = True
-    ph.before_step(1.0)
-    ph.ack(True, 1.0)
+    ph, link, core, clock = _armed_phases()
     core.over = True
     ph.after_step(5.0)
     ph.heartbeat(False, False, 5.3)
@@ -149,11 +151,7 @@ def test_a_refused_arm_ends_the_flight_on_the_ground_and_a_failsafe_heartbeat_in
     ph.before_step(1.0)
     ph.ack(False, 1.0)
     assert ph.done and core.events == [("arm_denied", 1.0, "the board refused the arm")]
-    ph, link, core, clock = _phases()
-    ph.heartbeat(False, False, 0.0)
-    core.wants_armed = True
-    ph.before_step(1.0)
-    ph.ack(True, 1.0)
+    ph, link, core, clock = _armed_phases()
     ph.heartbeat(True, True, 4.0)
     assert ph.done and core.events[-1][0] == "board_failsafe"
 
