@@ -32,8 +32,9 @@ Pure: ``step(state, reference)`` once per control period, no clock, no I/O.
 * **[choice] D̂ of the x and y laws** (MATH.md leaves D̂ = 0; the laws take it): the world
   acceleration the estimator measures, less what the last period's *achieved* collective along
   the estimated body z axis and the drag model ``F`` explain, through a first-order low-pass
-  (``disturbance_observer_hz``, 4 Hz). On by default only for a loop the bandwidth rule slowed
-  (``disturbance_observer = "auto"``, position scale < 0.5: a weak or lagging actuator); an
+  (``disturbance_observer_hz``, 4 Hz; with ``"auto"`` at most the attitude loop's bandwidth over 5,
+  :data:`controller.config.DOB_ATTITUDE_RATIO`). On by default only for a loop the bandwidth rule
+  slowed (``disturbance_observer = "auto"``, position scale < 0.5: a weak or lagging actuator); an
   estimate without an accelerometer (truth-fed, the paper's comparison) leaves it at 0; it is reset
   with the laws. Why: on the estimate the slowed sliding-mode loop rejects the paper's 1 rad/s
   disturbance less, and compact at 250 Hz and the 20 ms-lag rotor left x's first leg unsettled
@@ -312,8 +313,10 @@ class CascadeController:
     def from_config(cls, model: VehicleModel, cfg, dt_s: float) -> CascadeController:
         """The cascade of a :class:`controller.config.ControllerConfig`, its bandwidth resolved
         for this vehicle (:func:`controller.config.cascade_scales`)."""
+        from controller.airframe import fit_to_vehicle
         from controller.config import cascade_scales, disturbance_observer_hz
 
+        cfg = fit_to_vehicle(cfg, model)
         mixer = Mixer(model)
         lim = mixer.moment_limits()
         authority = min(lim[0] / model.inertia_kg_m2[0], lim[1] / model.inertia_kg_m2[1])
@@ -324,7 +327,7 @@ class CascadeController:
                    min_thrust_fraction=cfg.min_thrust_fraction,
                    tilt_floor_fraction=cfg.tilt_floor_fraction, kernel=cfg.kernel,
                    measured_accel=cfg.measured_accel,
-                   disturbance_observer_hz=disturbance_observer_hz(cfg, s_pos))  # fmt: skip
+                   disturbance_observer_hz=disturbance_observer_hz(cfg, s_pos, k_att))  # fmt: skip
 
     def hold(self, thrust_n: float, ref: ReferenceSample) -> ControlOutput:
         """On the ground (spool-up, take-off ramp): ``thrust_n`` with zero moments, every law

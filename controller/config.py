@@ -43,6 +43,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from controller.laws import BsmcGains, FosmcGains, FtfosmcGains
 
 LAW_NAMES = ("ftfosmc", "fosmc", "bsmc")
@@ -145,6 +147,9 @@ class ControllerConfig:
     # actuator: the slowed sliding-mode loop rejects less); "on", "off" (the paper's D̂ = 0).
     disturbance_observer: str = "auto"
     disturbance_observer_hz: float = 4.0
+    # "auto": the tilt and the governor's limits lowered to what the vehicle's thrust margin gives
+    # (controller/airframe.py; never raised); "fixed": max_tilt_deg and [limits] as given.
+    vehicle_limits: str = "auto"
     land_height_m: float = 0.03
     land_speed_m_s: float = 0.4
     landing_timeout_s: float = 30.0
@@ -159,6 +164,8 @@ class ControllerConfig:
             raise ValueError(f"controller.kernel: {self.kernel!r}; expected python or numba")
         if self.bandwidth not in ("auto", "fixed"):
             raise ValueError(f"controller.bandwidth: {self.bandwidth!r}; expected auto or fixed")
+        if self.vehicle_limits not in ("auto", "fixed"):
+            raise ValueError(f"controller.vehicle_limits: {self.vehicle_limits!r}; expected auto or fixed")
         dob, dob_hz = self.disturbance_observer, self.disturbance_observer_hz
         if dob not in ("auto", "on", "off"):
             raise ValueError(f"controller.disturbance_observer: {dob!r}; expected auto, on or off")
@@ -181,11 +188,17 @@ DELAY_WEIGHT = 2.0
 PERIOD_WEIGHT = 3.0
 
 
+def effective_lag_s(rotor_time_constant_s: float, loop_delay_s: float = 0.0, period_s: float = 0.0) -> float:
+    """τ of the module docstring: the rotor's lag plus twice the transport delay, or three control
+    periods if more — the lag the loop sees between its command and the moment."""
+    return max(max(rotor_time_constant_s, 0.0) + DELAY_WEIGHT * max(loop_delay_s, 0.0), PERIOD_WEIGHT * period_s)
+
+
 def actuator_scale(rotor_time_constant_s: float, loop_delay_s: float, authority_rad_s2: float,
                    lag_margin_s: float = 0.01, authority_ref_rad_s2: float = 508.0,
                    period_s: float = 0.0) -> float:  # fmt: skip
     """``a`` of the module docstring: 1 for an actuator that Table 2's gains fly, less otherwise."""
-    tau = max(max(rotor_time_constant_s, 0.0) + DELAY_WEIGHT * max(loop_delay_s, 0.0), PERIOD_WEIGHT * period_s)
+    tau = effective_lag_s(rotor_time_constant_s, loop_delay_s, period_s)
     inv2 = (tau / lag_margin_s) ** 2 + (authority_ref_rad_s2 / authority_rad_s2 if authority_rad_s2 > 0 else math.inf)
     return min(1.0, 1.0 / math.sqrt(inv2)) if inv2 > 0 else 1.0
 
@@ -197,10 +210,40 @@ def actuator_scale(rotor_time_constant_s: float, loop_delay_s: float, authority_
 DOB_AUTO_SCALE = 0.5
 
 
-def disturbance_observer_hz(cfg: ControllerConfig, position_scale: float) -> float:
-    """The observer's bandwidth for a loop of this position scale (0: off)."""
+#: A loop's bandwidth at time scale 1, rad/s: FTFOSMC's sliding-surface slope γ (Table 2: 12); the
+#: other laws are time-scaled the same way from gains of the same speed, and take Table 2's.
+TABLE2_BANDWIDTH_RAD_S = 12.0
+
+
+def loop_bandwidth_rad_s(cfg: ControllerConfig, time_scale: float) -> float:
+    """The bandwidth of a loop flown at ``time_scale`` (the position scale or the attitude speed-up)."""
+    gamma = float(np.max(cfg.ftfosmc.gamma)) if cfg.law == "ftfosmc" else TABLE2_BANDWIDTH_RAD_S
+    return gamma * time_scale
+
+
+#: With ``"auto"``, the observer's bandwidth at most the attitude loop's (γ × the attitude speed-up,
+#: rad/s) over this. The observer closes a loop through the attitude loop (D̂ → tilt target →
+#: attitude → the accelerometer → D̂): at 4 Hz beside a slowed attitude loop (5–13 rad/s) it climbed
+#: away on the ESKF (the 450-class and racer of issue 30; 3 of 6 generated airframes, tilt 54–63°).
+#: Measured on 16 generated airframes (docs/robust-flight.md, "Any airframe"): a ratio of 3 lost one
+#: of them on the ESKF (position watchdog, 54°), 5 and 8 flew all 16 and a second 16 drawn after;
+#: 8 left the paper vehicle with a 20 ms rotor a leg unsettled (15.9 mm), 5 settles it (15.6 mm,
+#: against 11.6–14 at the old fixed 4 Hz).
+DOB_ATTITUDE_RATIO = 5.0
+
+
+def disturbance_observer_hz(cfg: ControllerConfig, position_scale: float,
+                            attitude_speedup: float | None = None) -> float:  # fmt: skip
+    """The observer's bandwidth for a loop of these time scales (0: off): ``"on"`` at
+    ``disturbance_observer_hz``; ``"auto"`` on below :data:`DOB_AUTO_SCALE`, at most the attitude
+    loop's bandwidth over :data:`DOB_ATTITUDE_RATIO` (``attitude_speedup`` given)."""
     on = cfg.disturbance_observer == "on" or (cfg.disturbance_observer == "auto" and position_scale < DOB_AUTO_SCALE)
-    return cfg.disturbance_observer_hz if on else 0.0
+    if not on:
+        return 0.0
+    if cfg.disturbance_observer == "auto" and attitude_speedup is not None:
+        w_att = loop_bandwidth_rad_s(cfg, attitude_speedup)
+        return min(cfg.disturbance_observer_hz, w_att / (2.0 * math.pi * DOB_ATTITUDE_RATIO))
+    return cfg.disturbance_observer_hz
 
 
 def cascade_scales(cfg: ControllerConfig, rotor_time_constant_s: float, authority_rad_s2: float,

@@ -48,6 +48,7 @@ from collections import deque
 from dataclasses import dataclass, replace
 from typing import Protocol
 
+from controller.airframe import PreflightReport
 from controller.cascade import ControlOutput, StateEstimate
 from controller.config import RecoveryConfig
 from controller.estimator import EstimatorHealth
@@ -182,11 +183,13 @@ class Cycle:
 class FlightCore:
     """One flight (module docstring). ``rate_hz``: the control rate the cascade was built for;
     ``wait_for_start``: on the ground, the estimate ready, until :meth:`start` (a ground station's
-    arm) or :meth:`takeoff`."""
+    arm) or :meth:`takeoff`; ``preflight``: the check that let it fly, for the reports."""
 
     def __init__(self, estimator: Estimator, cascade: Cascade, director: FlightDirector, *, rate_hz: float,
-                 failsafes: FailsafeConfig | None = None, wait_for_start: bool = False) -> None:  # fmt: skip
+                 failsafes: FailsafeConfig | None = None, wait_for_start: bool = False,
+                 preflight: PreflightReport | None = None) -> None:  # fmt: skip
         self.est = estimator
+        self.preflight = preflight  # the pre-flight check it was built after (controller.airframe)
         self.cascade = cascade
         self.director = director
         self.rate_hz = float(rate_hz)

@@ -417,32 +417,23 @@ if njit is not None:
             kk = span / spread
             for r in range(4):
                 rp[r] = rp[r] * kk
-                yaw[r] = 0.0
-        else:
-            both = rp + yaw
-            if both.max() - both.min() > span:
-                lo, hi = 0.0, 1.0
-                for _ in range(30):
-                    mid = 0.5 * (lo + hi)
-                    bb = np.empty(4)
-                    for r in range(4):
-                        bb[r] = rp[r] + mid * yaw[r]
-                    if bb.max() - bb.min() <= span:
-                        lo = mid
-                    else:
-                        hi = mid
-                for r in range(4):
-                    yaw[r] = yaw[r] * lo
-        diff = np.empty(4)
-        for r in range(4):
-            diff[r] = rp[r] + yaw[r]
         collective = thrust_n / 4.0
-        shift_lo = t_min - diff.min()
-        shift_hi = t_max - diff.max()
+        shift_lo = t_min - rp.min()
+        shift_hi = t_max - rp.max()
         if collective < shift_lo:
             collective = shift_lo
         elif collective > shift_hi:
             collective = shift_hi
+        f = 1.0
+        for r in range(4):
+            if yaw[r] > 0.0:
+                f = min(f, (t_max - collective - rp[r]) / yaw[r])
+            elif yaw[r] < 0.0:
+                f = min(f, (t_min - collective - rp[r]) / yaw[r])
+        f = max(f, 0.0)
+        diff = np.empty(4)
+        for r in range(4):
+            diff[r] = rp[r] + f * yaw[r]
         th = np.empty(4)
         for r in range(4):
             th[r] = min(max(collective + diff[r], t_min), t_max)

@@ -9,9 +9,14 @@ collective part (Γ1/4 each), a roll/pitch part and a yaw part. Saturation keeps
 attitude authority first, in this order:
 
 1. roll and pitch — if their spread alone exceeds the thrust range, they are scaled
-   down together (the tilt direction is kept) and yaw gets nothing;
-2. yaw — scaled down to what fits beside roll and pitch;
-3. collective — shifted (up or down) so that every rotor is in range.
+   down together (the tilt direction is kept);
+2. collective — shifted (up or down) only as far as roll and pitch need to fit;
+3. yaw — scaled down to what fits around them (nothing when roll and pitch take it all).
+
+[choice] Yaw yields to the collective, as PX4's mixer without yaw air-mode: a heavy vehicle has
+little yaw authority (the paper's 2 rad/s² yaw disturbance is a third of a 6 kg frame's), and
+when yaw came before the collective a saturated yaw loop shifted the collective and the vehicle
+lost 1.7 m of height (measured, truth-fed, a generated 0.5 kg airframe; docs/robust-flight.md).
 
 The result is converted to the actuator's command: ``sqrt(T/kf)`` rad/s for a
 quadratic actuator, ``T/T_max`` for a linear one.
@@ -68,26 +73,24 @@ class Mixer:
         if spread > span:
             k = span / spread
             rp = [v * k for v in rp]
-            yaw = [0.0] * 4
             saturated = True
-        else:
-            both = [a + b for a, b in zip(rp, yaw)]
-            if max(both) - min(both) > span:
-                lo, hi = 0.0, 1.0  # largest yaw fraction that fits (the spread is convex in it)
-                for _ in range(30):
-                    mid = 0.5 * (lo + hi)
-                    b = [a + mid * y for a, y in zip(rp, yaw)]
-                    lo, hi = (mid, hi) if max(b) - min(b) <= span else (lo, mid)
-                yaw = [y * lo for y in yaw]
-                saturated = True
-        diff = [a + b for a, b in zip(rp, yaw)]
         collective = thrust_n / 4.0
-        shift_lo = self.t_min - min(diff)
-        shift_hi = self.t_max - max(diff)
+        shift_lo = self.t_min - min(rp)
+        shift_hi = self.t_max - max(rp)
         if collective < shift_lo:
             collective, saturated = shift_lo, True
         elif collective > shift_hi:
             collective, saturated = shift_hi, True
+        # The largest yaw share f in [0, 1] with every rotor in range around that collective.
+        f = 1.0
+        for a, y in zip(rp, yaw):
+            if y > 0.0:
+                f = min(f, (self.t_max - collective - a) / y)
+            elif y < 0.0:
+                f = min(f, (self.t_min - collective - a) / y)
+        if f < 1.0:
+            f, saturated = max(f, 0.0), True
+        diff = [a + f * y for a, y in zip(rp, yaw)]
         t_lo, t_hi = self.t_min, self.t_max
         thrusts = [min(max(collective + d, t_lo), t_hi) for d in diff]
         kf = self.model.thrust_coefficient

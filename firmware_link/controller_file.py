@@ -27,6 +27,7 @@ _GE_ZERO = {"delta1", "delta3", "lam", "lam_p", "eta", "k", "idle_thrust_fractio
 _OPEN_UNIT = {"r", "alpha"}
 #: The string fields' choices and the other fields whose type or range is not the rule above.
 _SPECIAL = {"law": choice(*LAW_NAMES), "kernel": choice("python", "numba"), "bandwidth": choice("auto", "fixed"),
+            "vehicle_limits": choice("auto", "fixed"),
             "disturbance_observer": choice("auto", "on", "off"), "measured_accel": Boolean,
             "max_tilt_deg": number(gt=0.0, lt=80.0)}  # fmt: skip
 

@@ -429,8 +429,11 @@ def _sitl_bench(b: Bench, out: Path, rrd: bool, windows: list[Window] | None = N
     windows, path, scenario = _prepare(b, out, windows)
     task = FanSchedule(plan, windows)
     tel = TelemetryConfig(rrd=str(out / "metrics.rrd"), name=f"bench {plan.name}") if rrd else None
+    # force: a plan flies its fans whatever the pre-flight check predicts — characterising the response
+    # up to failure is what a bench is for, and its criteria judge it.
     metrics, result = run_sitl(scenario, str(path), mode="motors", companion_hook=lambda c: c.tasks.append(task),
-                               telemetry=tel, tlog=str(out / "metrics.tlog"), workdir=out / "plant")  # fmt: skip
+                               telemetry=tel, tlog=str(out / "metrics.tlog"), workdir=out / "plant",
+                               force=True)  # fmt: skip
     t0 = metrics["phases"]["mission_start_s"]
     rec = result.record if result is not None else None
     implied = _forces(rec, scenario, out, truth_wind=True)
@@ -483,7 +486,7 @@ def run_bench_connected(b: Bench, url: str, out: Path, *, lockstep: bool = False
         operator = Operator()
     tlog = out / "metrics.tlog"
     options = FlightOptions(mode="motors", lockstep=lockstep, rt_priority=rt_priority, tlog=str(tlog),
-                            scenario_arg=str(path), key=key, baud=baud)  # fmt: skip
+                            scenario_arg=str(path), key=key, baud=baud, force=True)  # fmt: skip (as above)
     tel = TelemetryConfig(rrd=str(out / "metrics.rrd"), name=f"bench {plan.name} (vehicle)") if rrd else None
     task = FanSchedule(plan, windows, operator if plan.fan.switch == "operator" else None)
     with flight_session(scenario, url, options, telemetry=tel) as companion:  # (the vehicle's streams in the tlog)

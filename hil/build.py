@@ -4,10 +4,14 @@ construction for every runner (in-process, SITL, a board)."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
+import numpy as np
+
+from controller.airframe import Demand, PreflightReport, authority, fit_to_vehicle, preflight
 from controller.cascade import CascadeController
-from controller.config import ControllerConfig
+from controller.config import ControllerConfig, effective_lag_s
 from controller.eskf import EskfEstimator
 from controller.estimator import EstimatorConfig, MahonyEstimator
 from controller.flight import FailsafeConfig, FlightCore, TruthState
@@ -62,6 +66,7 @@ def make_controller(scenario: FlightScenario, law: str = "ftfosmc", r: float | N
 def make_director(scenario: FlightScenario, controller: CascadeController, config: ControllerConfig,
                   duration_s: float | None = None) -> FlightDirector:  # fmt: skip
     m = controller.model
+    config = fit_to_vehicle(config, m)
     return FlightDirector(scenario.build_reference(), duration_s or scenario.duration_s, config, m.weight_n,
                           controller.dt_s, 4.0 * m.thrust_max_n)  # fmt: skip
 
@@ -83,7 +88,34 @@ def install_laws(controller: CascadeController, position_law=None, attitude_law=
 def bandwidth_report(controller: CascadeController) -> dict:
     return {"position_scale": controller.position_scale, "attitude_speedup": controller.attitude_speedup,
             "disturbance_observer_hz": controller.disturbance_observer_hz,
-            "rotor_time_constant_s": controller.model.rotor_time_constant_s}  # fmt: skip
+            "rotor_time_constant_s": controller.model.rotor_time_constant_s,
+            "max_tilt_deg": math.degrees(controller.max_tilt_rad)}  # fmt: skip
+
+
+def choices_line(core: FlightCore, estimator: str, config: ControllerConfig) -> str:
+    """What the automatic choices chose for this flight, in one line (printed at start): the
+    position scale, the attitude speed-up and the term that limited them, the disturbance
+    observer (off when the estimate has no accelerometer: truth-fed), the tilt limit, the check."""
+    c = core.cascade
+    m = c.model
+    lag_s = effective_lag_s(m.rotor_time_constant_s, config.loop_delay_s, c.dt_s)
+    alpha = min(authority(m).angular_accel_rad_s2[:2])
+    if c.attitude_speedup >= 3.0 - 1e-9:
+        why = "none: Table 2's"
+    else:
+        lag_term, auth_term = (lag_s / config.lag_margin_s) ** 2, config.authority_ref_rad_s2 / alpha
+        why = (f"rotor lag and loop period ({1000 * lag_s:.0f} ms)" if lag_term >= auth_term
+               else f"roll/pitch authority ({alpha:.0f} rad/s²)")  # fmt: skip
+    hz = c.disturbance_observer_hz
+    dob = "off (truth-fed: no accelerometer)" if estimator == "truth" and hz > 0 else (
+        f"on at {hz:.2g} Hz" if hz > 0 else "off")
+    p = core.preflight
+    check = "not run" if p is None else ("ok" if p.ok else "REFUSED, flown with --force")
+    share = "" if p is None or not math.isfinite(p.disturbance_fraction) else \
+        f" (it accepts up to {p.disturbance_fraction:.2f} × the scenario's disturbance)"
+    return (f"controller: position scale {c.position_scale:.3f}, attitude speed-up {c.attitude_speedup:.2f} "
+            f"(limited by {why}), disturbance observer {dob}, tilt limit {math.degrees(c.max_tilt_rad):.0f}°; "
+            f"pre-flight check {check}{share}")
 
 
 def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel: str = "python"):
@@ -119,13 +151,51 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel
 
 
 
+class PreflightRefused(ConfigError):
+    """The pre-flight check refused the flight (:func:`controller.airframe.preflight`)."""
+
+    def __init__(self, report: PreflightReport) -> None:
+        self.report = report
+        super().__init__("pre-flight check refused the flight: " + "; ".join(report.reasons())
+                         + " (--force flies it anyway)")  # fmt: skip
+
+
+def mission_demand(scenario: FlightScenario, step_s: float = 0.01) -> Demand:
+    """What ``scenario`` will ask beyond hover: its reference's peak accelerations and its
+    disturbances' (:meth:`sim.disturbances.DisturbanceSet.peak_accelerations`)."""
+    ref = scenario.build_reference()
+    h = v = 0.0
+    for t in np.arange(0.0, scenario.duration_s + step_s, step_s):
+        a = ref.sample(float(t)).accel_m_s2
+        h, v = max(h, math.hypot(a[0], a[1])), max(v, abs(a[2]))
+    dist = scenario.plant.build_disturbances()
+    dh, dv, drp, dyaw = dist.peak_accelerations(scenario.duration_s)
+    series = dist.direct_series(scenario.duration_s, step_s)[:, :3] if dist.sustained() else None
+    return Demand(h, v, dh, dv, drp, dyaw, series, step_s)
+
+
+def preflight_report(scenario: FlightScenario, cascade: CascadeController, config: ControllerConfig,
+                     observer: bool = False) -> PreflightReport:  # fmt: skip
+    """The pre-flight check of this cascade (its vehicle model and time scales) on ``scenario``;
+    ``observer``: its disturbance observer will run (an estimate with an accelerometer)."""
+    cfg = fit_to_vehicle(config, cascade.model)
+    return preflight(cascade.model, cfg, cascade.position_scale, cascade.attitude_speedup, mission_demand(scenario),
+                     cascade.dt_s, scenario.verdict.tracking_rmse_m,
+                     cascade.disturbance_observer_hz if observer else 0.0)  # fmt: skip
+
+
 def make_core(scenario: FlightScenario, config: ControllerConfig, estimator, *, controller_vehicle=None,
               failsafes: FailsafeConfig | None = None, wait_for_start: bool = False,
-              duration_s: float | None = None) -> FlightCore:  # fmt: skip
+              duration_s: float | None = None, force: bool = False) -> FlightCore:  # fmt: skip
     """The flight core for ``scenario`` at its plant's rate: the cascade (for ``controller_vehicle``,
-    default the plant's), the phases, ``estimator`` ("truth" for the true state, else an estimator)."""
+    default the plant's), the phases, ``estimator`` ("truth" for the true state, else an estimator).
+    The pre-flight check first: a :class:`PreflightRefused` unless it passes or ``force``; the core
+    keeps its report (``core.preflight``)."""
     cascade = make_controller(scenario, config=config, vehicle=controller_vehicle)
+    report = preflight_report(scenario, cascade, config, observer=estimator != "truth")
+    if not report.ok and not force:
+        raise PreflightRefused(report)
     director = make_director(scenario, cascade, config, duration_s)
     est = TruthState() if estimator == "truth" else estimator
     return FlightCore(est, cascade, director, rate_hz=scenario.plant.rate_hz, failsafes=failsafes,
-                      wait_for_start=wait_for_start)  # fmt: skip
+                      wait_for_start=wait_for_start, preflight=report)  # fmt: skip

@@ -123,6 +123,8 @@ class CampaignFile(Schema):
     scenario: String = "paper-2"
     duration_s: number(gt=0.0) | None = None  # default: the scenario's
     model: choice("paper", "rigid-body") | None = None
+    vehicle: String | None = None  # a bundled vehicle or a TOML path (beside the file); default: the scenario's
+    rate_hz: number(gt=0.0) | None = None  # the loop's rate; default: the scenario's
     sample: SampleTable = SampleTable()
     axes: AxesTable = AxesTable()
 
@@ -201,8 +203,13 @@ def _build(c: Campaign, params: dict, gains: dict | None = None):
 
     spec = c.spec
     name = c.path.parent / spec.scenario if spec.scenario.endswith(".toml") else spec.scenario
-    scenario = load_scenario(name, model=spec.model, duration_s=spec.duration_s)
+    vehicle = spec.vehicle
+    if vehicle is not None and vehicle.endswith(".toml"):
+        vehicle = str((c.path.parent / vehicle).resolve())
+    scenario = load_scenario(name, model=spec.model, duration_s=spec.duration_s, vehicle=vehicle)
     plant = scenario.plant
+    if spec.rate_hz is not None:
+        plant.rate_hz = spec.rate_hz
     if "seed" in params:
         plant.seed = int(params["seed"])
     dist = plant.disturbances
@@ -253,6 +260,7 @@ def fly(c: Campaign, params: dict, gains: dict | None = None) -> dict:
     """One flight's row: its parameters, the outcome, the verdict's and the metrics' figures. A
     flight that raises is a row too (``outcome`` says why, the figures are null). ``gains``: a
     controller file's data over the scenario's controller."""
+    from hil.build import PreflightRefused
     from hil.runner import run_flight
 
     row: dict = {"campaign": c.name, **params, "outcome": "", "flight_ok": False,
@@ -279,6 +287,9 @@ def fly(c: Campaign, params: dict, gains: dict | None = None) -> dict:
         effort = m.get("control_effort", {})
         row["effort_moments"] = float(sum(effort.get(k, 0.0) for k in ("roll", "pitch", "yaw")))
         row["mission_s"] = float(res.duration_s)
+    except PreflightRefused as exc:  # a flight the check refuses is a failed flight, with the check's reason
+        row["outcome"] = f"failed: {exc}"
+        row["flight_ok"] = False
     except Exception as exc:  # noqa: BLE001 - a flight that crashes is a result, not a lost campaign
         row["outcome"] = f"error: {type(exc).__name__}: {exc}"
         row["traceback"] = traceback.format_exc(limit=8)

@@ -11,6 +11,8 @@ an estimator fed by the simulated sensors, which never sees the truth.
 
 from __future__ import annotations
 
+import math
+import sys
 import time
 from dataclasses import replace
 
@@ -26,6 +28,7 @@ from firmware_link.samples import GpsSample, ImuSample
 from hil.build import (
     ESTIMATORS,
     bandwidth_report,
+    choices_line,
     install_laws,
     make_core,
     make_estimator,
@@ -49,7 +52,7 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
                noise: bool | None = None, wire: bool = False, telemetry=None, gains: str | None = None,
                controller_config=None, controller_vehicle=None, extra_s: float = 40.0, kernel: str | None = None,
                progress: str | None = None, laws: tuple | None = None, failsafes: FailsafeConfig | None = None,
-               before_step=None) -> FlightResult:  # fmt: skip
+               before_step=None, force: bool = False) -> FlightResult:  # fmt: skip
     """Fly the scenario through every flight phase (:mod:`controller.phases`): wait for the
     estimate, arm, spool up, take off, the mission (``duration_s`` of the reference), land.
     The metrics are over the mission, on its clock; the verdict over the mission and the phases
@@ -68,7 +71,8 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
     ``progress``: a label for a status line (:mod:`hil.progress`). ``laws``: your own (position
     law, attitude law) in place of the configured ones (:class:`controller.laws.Law`; None keeps
     that loop's), flown by the Python cascade. ``before_step(t, core)``: called before each
-    core step (a planted fault: the tests')."""
+    core step (a planted fault: the tests'). ``force``: fly what the pre-flight check refuses
+    (:class:`hil.build.PreflightRefused` otherwise)."""
     if estimator not in IN_PROCESS_ESTIMATORS:
         raise ConfigError(f"estimator: unknown estimator {estimator!r}; expected one of "
                           f"{', '.join(IN_PROCESS_ESTIMATORS)}")  # fmt: skip
@@ -90,7 +94,9 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
         est = make_estimator(scenario, profile, estimator, cfg.kernel)
         est.defer_covariance = wire  # the companion runs the covariance step after the setpoint
     core = make_core(scenario, cfg, est if est is not None else "truth", controller_vehicle=controller_vehicle,
-                     failsafes=failsafes)  # fmt: skip
+                     failsafes=failsafes, force=force)  # fmt: skip
+    if progress:  # a command's flight: what the automatic choices chose, before it flies
+        print(choices_line(core, estimator, cfg), file=sys.stderr, flush=True)
     if laws is not None:
         install_laws(core.cascade, *laws)
     rate = scenario.plant.rate_hz
@@ -186,7 +192,8 @@ def _result(scenario, cfg, core, full, wall, plant, estimator, profile, est, r) 
         estimator=estimator, sensors=profile.name if profile else None, estimator_health=health,
         mission_start_s=d.mission_start_s, transitions=list(d.transitions), upsets=[u.summary() for u in d.upsets],
         failures=core.failures(final=True), failsafes=list(core.events), verdict_config=scenario.verdict,
-        max_tilt_deg=cfg.max_tilt_deg, controller_config=config_summary(cfg), bandwidth=bandwidth_report(core.cascade),
+        max_tilt_deg=math.degrees(core.cascade.max_tilt_rad), controller_config=config_summary(cfg),
+        bandwidth=bandwidth_report(core.cascade),
         full_record=full,
     )  # fmt: skip
 

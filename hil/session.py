@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -31,6 +32,7 @@ from firmware_link.signing import Signer
 from hil import warmup
 from hil.build import (
     bandwidth_report,
+    choices_line,
     make_controller,
     make_core,
     make_director,
@@ -76,6 +78,7 @@ class FlightOptions:
     gcs_baud: int = 57600
     params_path: str | None = None
     wait_for_start: bool = False
+    force: bool = False  # fly what the pre-flight check refuses
     failsafes: FailsafeConfig = field(default_factory=FailsafeConfig)
 
     @property
@@ -140,7 +143,8 @@ def build_companion(link, scenario: FlightScenario, options: FlightOptions) -> C
     fs = o.failsafes
     if board_cls.defaults.estimate_timeout_s is not None:
         fs = replace(fs, estimate_timeout_s=max(fs.estimate_timeout_s, board_cls.defaults.estimate_timeout_s))
-    core = make_core(scenario, cfg, est, failsafes=fs, wait_for_start=o.wait_for_start)
+    core = make_core(scenario, cfg, est, failsafes=fs, wait_for_start=o.wait_for_start, force=o.force)
+    print(choices_line(core, "eskf" if o.state != "autopilot" else "autopilot", cfg), file=sys.stderr, flush=True)
     board = board_cls(link, core.cascade.model, core.cascade.mixer.hover_levels(),
                       BoardOptions(mode=o.setpoints, board_rate_p=tuple(o.board_rate_p),
                                    rate_hz=scenario.plant.rate_hz))  # fmt: skip
@@ -283,7 +287,8 @@ def companion_result(companion: Companion, report: dict, scenario: FlightScenari
         plant_commands={}, estimator="autopilot" if companion.core.est.takes_autopilot_state else "eskf",
         mission_start_s=t0, transitions=[(tr["t_s"], tr["phase"], tr["why"]) for tr in report["phases"]["transitions"]],
         upsets=report["phases"].get("upsets", []), failures=failures, failsafes=report["failsafes"],
-        verdict_config=scenario.verdict, max_tilt_deg=cfg.max_tilt_deg, controller_config=config_summary(cfg),
+        verdict_config=scenario.verdict, max_tilt_deg=math.degrees(companion.core.cascade.max_tilt_rad),
+        controller_config=config_summary(cfg),
         bandwidth=bandwidth_report(companion.core.cascade), full_record=full,
     )  # fmt: skip
     result.verdict_source = source

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import shutil
 import socket
@@ -300,7 +301,8 @@ def _metrics(scenario, companion, comp_report, plant_report, plant_rec, wall, fl
         estimator_health=comp_report["estimator_health"], mission_start_s=t0,
         transitions=[(tr["t_s"], tr["phase"], tr["why"]) for tr in comp_report["phases"]["transitions"]],
         upsets=comp_report["phases"].get("upsets", []), failures=failures, failsafes=comp_report["failsafes"],
-        verdict_config=scenario.verdict, max_tilt_deg=cfg.max_tilt_deg, controller_config=config_summary(cfg),
+        verdict_config=scenario.verdict, max_tilt_deg=math.degrees(companion.core.cascade.max_tilt_rad),
+        controller_config=config_summary(cfg),
         bandwidth=bandwidth_report(companion.core.cascade), full_record=full,
     )  # fmt: skip
     metrics.update(result.metrics())

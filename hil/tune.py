@@ -50,6 +50,8 @@ class TuneFile(Schema):
     scenario: String = "paper-2"
     duration_s: number(gt=0.0) | None = None
     model: choice("paper", "rigid-body") | None = None
+    vehicle: String | None = None  # a bundled vehicle or a TOML path (beside the file); default: the scenario's
+    rate_hz: number(gt=0.0) | None = None  # the loop's rate; default: the scenario's
     controller: choice("ftfosmc", "fosmc", "bsmc") = "ftfosmc"
     trials: Annotated[Integer, Field(ge=1)] = 20
     seed: Annotated[Integer, Field(ge=0)] = 0
@@ -71,8 +73,42 @@ class Tuning:
         s = self.spec
         axes = getattr(s, which).model_copy(update={"controller": [s.controller]})
         spec = CampaignFile(name=f"{s.name}-{which}", scenario=s.scenario, duration_s=s.duration_s, model=s.model,
-                            axes=axes)  # fmt: skip
+                            vehicle=s.vehicle, rate_hz=s.rate_hz, axes=axes)  # fmt: skip
         return Campaign(spec, self.path)
+
+
+def for_vehicle(name_or_path: str | Path, vehicle: str, out: Path) -> Path:
+    """The tuning file ``name_or_path`` for ``vehicle`` (a TOML path): written into ``out`` with
+    the vehicle's absolute path and, where its conditions name no disturbance scale, the paper
+    disturbance scaled to the share of it the pre-flight check accepts for this vehicle
+    (:func:`hil.airframe_trials.checked`). A check that accepts none of it is a ConfigError."""
+    import math
+
+    from hil.airframe_trials import checked
+    from hil.scenario_file import load_scenario
+
+    path = bundled_path(name_or_path, TUNE_DIR, "tuning file")
+    data = load_toml(path)
+    vehicle_path = str(Path(vehicle).resolve()) if vehicle.endswith(".toml") else vehicle
+    data["vehicle"] = vehicle_path
+    scenario = data.get("scenario", "paper-2")
+    if scenario.endswith(".toml"):
+        scenario = str((path.parent / scenario).resolve())
+        data["scenario"] = scenario
+    sc = load_scenario(scenario, duration_s=data.get("duration_s"), vehicle=vehicle_path)
+    if data.get("rate_hz"):
+        sc.plant.rate_hz = float(data["rate_hz"])
+    report, share = checked(sc)
+    if share == 0.0:
+        raise ConfigError(f"tune --vehicle: the pre-flight check refuses {vehicle} on {scenario}: "
+                          + "; ".join(report.reasons()))  # fmt: skip
+    if math.isfinite(share) and share < 1.0:
+        for which in ("train", "test"):
+            data.setdefault(which, {}).setdefault("disturbance_scale", [share])
+    out.mkdir(parents=True, exist_ok=True)
+    target = out / "tune.toml"
+    target.write_text(dump_toml(data, f"{path.name} for the vehicle {vehicle} (ftfosmc tune --vehicle)"))
+    return target
 
 
 def load_tuning(name_or_path: str | Path) -> Tuning:
@@ -149,7 +185,8 @@ def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: st
     from hil.scenario_file import load_scenario
 
     out.mkdir(parents=True, exist_ok=True)
-    (out / "tune.toml").write_bytes(t.path.read_bytes())
+    if t.path != (out / "tune.toml").resolve():
+        (out / "tune.toml").write_bytes(t.path.read_bytes())
     s = t.spec
     name = s.scenario if not s.scenario.endswith(".toml") else t.path.parent / s.scenario
     base = resolve_controller_config(load_scenario(name), s.controller)
@@ -184,6 +221,7 @@ def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: st
                 raise optuna.TrialPruned()
 
         rows = _fly_all(client, t, "train", _gains(values), report)
+        trial.set_user_attr("failed", sum(1 for r in rows if not r.get("flight_ok")))
         if progress:
             progress(trial.number + 1, total)
         return objective(s, rows)
@@ -196,7 +234,12 @@ def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: st
         baseline = next(tr for tr in study.trials if tr.number == 0)
         tuned_gains = _gains(best.params)
         cfg = parse_controller_config(tuned_gains, base=base, path="tune")
-        write_gains(cfg, out / "gains.toml", f"tuned by ftfosmc tune {t.path.name}, trial {best.number}")
+        failed = best.user_attrs.get("failed", 0)
+        gains_file = out / "gains.toml"
+        if failed:  # the best trial did not fly its conditions: no controller file to fly
+            gains_file.unlink(missing_ok=True)
+        else:
+            write_gains(cfg, gains_file, f"tuned by ftfosmc tune {t.path.name}, trial {best.number}")
         held_base = _fly_all(client, t, "test", _gains(start))
         held_best = _fly_all(client, t, "test", tuned_gains)
     finally:
@@ -211,7 +254,8 @@ def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: st
         "pruned": sum(1 for tr in study.trials if tr.state.name == "PRUNED"),
         "start": {"params": start, "train": baseline.value, "test": objective(s, held_base)},
         "best": {"trial": best.number, "params": best.params, "train": best.value, "test": objective(s, held_best)},
-        "gains_file": str(out / "gains.toml"), "controller": config_summary(cfg), "history": trials_out,
+        "gains_file": None if failed else str(gains_file), "flew": not failed, "best_failed_flights": failed,
+        "controller": config_summary(cfg), "history": trials_out,
     }  # fmt: skip
     (out / "tune.json").write_text(json.dumps(result, indent=1, default=str))
     (out / "tune.md").write_text(tune_markdown(result))
@@ -231,7 +275,12 @@ def tune_markdown(r: dict) -> str:
              "| gain | starting | tuned |", "|---|---:|---:|"]  # fmt: skip
     for k, v in r["best"]["params"].items():
         lines.append(f"| `{k}` | {r['start']['params'][k]:.4g} | {v:.4g} |")
-    lines += ["", f"Fly it: `ftfosmc simulate --gains {r['gains_file']}`."]
+    if r.get("flew", True):
+        lines += ["", f"Fly it: `ftfosmc simulate --gains {r['gains_file']}`."]
+    else:
+        lines += ["", f"Nothing flew: the best trial failed {r['best_failed_flights']} of its training flights, "
+                      "so no controller file was written (the vehicle, the search space or the conditions "
+                      "need a change first)."]
     return "\n".join(lines) + "\n"
 
 

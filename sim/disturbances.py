@@ -354,6 +354,45 @@ class DisturbanceSet:
             wz += a[2]
         return wx, wy, wz
 
+    def sustained(self) -> list:
+        """The direct profiles that last (the paper's): a knock is an impulse, an upset for the
+        recovery to level, not an acceleration the vehicle's authority must hold."""
+        return [d for d in self.direct if not isinstance(d, Knock)]
+
+    def direct_series(self, duration_s: float, step_s: float = 0.002) -> np.ndarray:
+        """The sustained direct profiles' accelerations every ``step_s`` over ``duration_s`` of flight:
+        an (n, 6) array, x y z in m/s² and roll pitch yaw in rad/s² (the pre-flight check's input)."""
+        t = np.arange(0.0, duration_s + step_s, step_s)
+        out = np.zeros((len(t), 6))
+        for d in self.sustained():
+            out += np.array([d.acceleration(float(x)) for x in t])
+        return out
+
+    def peak_accelerations(self, duration_s: float, step_s: float = 0.002) -> tuple[float, float, float, float]:
+        """The largest accelerations the disturbances can give over ``duration_s`` of flight, for the
+        pre-flight check (:mod:`controller.airframe`): (horizontal m/s², vertical m/s², roll/pitch
+        rad/s², yaw rad/s²). The direct profiles sampled every ``step_s`` (the paper's 12 rad/s is 260
+        samples a period at 2 ms); the air sources at their peak speed through the drag on a vehicle at
+        rest (a vehicle moving with the air feels less), each along its direction, turbulence at 3 σ on
+        every axis."""
+        m = self.vehicle.mass_kg
+        a = self.direct_series(duration_s, step_s) if self.sustained() else np.zeros((1, 6))
+        h, v = float(np.hypot(a[:, 0], a[:, 1]).max()), float(np.abs(a[:, 2]).max())
+        rp, yaw = float(np.abs(a[:, 3:5]).max()), float(np.abs(a[:, 5]).max())
+        # Air: each source's peak speed along its direction, summed (they may all blow at once).
+        air = np.zeros(3)
+        for src in self.air:
+            top = src.speed_m_s + src.amplitude_m_s if src.shape == "sinusoid" else src.speed_m_s
+            d = np.asarray(src.direction, dtype=float)
+            air += abs(top) * np.abs(d) / max(float(np.linalg.norm(d)), 1e-12)
+        if self.switched is not None:
+            d = np.asarray(self.switched.direction, dtype=float)
+            air += self.switched.max_speed_m_s * np.abs(d) / max(float(np.linalg.norm(d)), 1e-12)
+        for turb in self.turbulence:
+            air += 3.0 * np.asarray(turb.sigma_m_s, dtype=float)
+        k = self._k_drag * float(np.linalg.norm(air)) / m  # the drag ½ρCdA|w|w per kilogram
+        return h + k * float(np.hypot(air[0], air[1])), v + k * float(air[2]), rp, yaw
+
     def start_clock(self, t: float) -> None:
         """The vehicle left the ground at plant time ``t`` (first time only)."""
         if self.origin_s is None:

@@ -160,7 +160,8 @@ def test_a_crash_and_a_failure_are_rows_and_an_interrupted_campaign_resumes(tmp_
         assert crash["rmse_m"] is None
     blown = by[("rtk", 25.0)]
     assert blown["flight_ok"] is False and blown["outcome"].startswith("failed: ")
-    assert "position_excursion" in blown["outcome"] or "tracking" in blown["outcome"]
+    # refused before it flew: 25 m/s of air is 36 m/s² of drag against the 6.9 that 35° of tilt gives
+    assert "pre-flight check refused the flight: horizontal demand" in blown["outcome"]
     md = (out / "summary.md").read_text()
     assert "| ftfosmc | 4 | 25.0 % |" in md and "--fly f0" in md
     assert (out / "rmse_by_controller.png").stat().st_size > 1000 and (out / "rmse_vs_fan_speed_m_s.png").exists()

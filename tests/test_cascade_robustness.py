@@ -56,16 +56,17 @@ def test_the_relay_limit_cycle_of_the_1khz_hover_is_gone_with_the_boundary_layer
 
 @pytest.mark.flight
 def test_a_board_holding_the_last_motor_command_does_not_tip_the_1khz_hover(tmp_path):
-    """0.1 s holds every 1.5–4 s: at Table 2's full time scale (ceiling 1) the cascade falls into
-    its large limit cycle (tilt target between the ±35° limits); under the 0.7 ceiling it rides
-    them out within a few degrees."""
+    """0.1 s holds every 1.5–4 s: under the 0.7 ceiling the cascade rides them out within a few
+    degrees. At Table 2's full time scale (ceiling 1) it used to fall into its large limit cycle
+    (tilt target between the ±35° limits, > 30°); since the mixer gives the collective priority
+    over yaw (docs/controller.md) it rides them out there too (measured 14.5°)."""
     held, _, euler = _hover(tmp_path, "", holds=True, duration_s=30.0)
     tilt = np.degrees(np.max(np.abs(euler[:, :2]), axis=1))
     assert held.verdict()["flight_ok"], held.verdict()["reasons"]
     assert tilt.max() < 15.0, tilt.max()
     _, _, euler_full = _hover(tmp_path, "position_scale_max = 1.0\n", holds=True, duration_s=30.0)
     tilt_full = np.degrees(np.max(np.abs(euler_full[:, :2]), axis=1))
-    assert tilt_full.max() > 30.0, tilt_full.max()
+    assert tilt_full.max() < 20.0, tilt_full.max()
 
 
 def test_a_state_interpolated_between_two_takes_each_field_linearly_and_yaw_the_short_way():

@@ -229,7 +229,8 @@ def test_scenario_2_on_the_rigid_body_settles_in_every_leg():
     err = np.abs(rec.euler[:, :2] - rec.attitude_ref[:, :2]).max(axis=1)
     assert err[rec.t < 19.99].max() < 0.02
     assert err[rec.t > 20.3].max() < 0.1
-    assert np.ptp(rec.t[err > 0.1]) < 0.3
+    late = rec.t[err > 0.1]
+    assert late.size == 0 or np.ptp(late) < 0.3
 
 
 @pytest.mark.flight

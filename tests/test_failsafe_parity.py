@@ -55,10 +55,11 @@ def flights(tmp_path_factory):
         path.write_text(text)
         sc = load_scenario(path)
         sc.plant.rate_hz = 250.0
-        inproc = run_flight(sc, estimator="eskf", wire=True, before_step=_planted(name)).metrics()
+        # force: the fan and the push are past what the pre-flight check accepts — the point
+        inproc = run_flight(sc, estimator="eskf", wire=True, before_step=_planted(name), force=True).metrics()
         sc = load_scenario(path)
         fault = _planted(name)
-        sitl, _ = run_sitl(sc, str(path), rate=250.0, workdir=folder / name,
+        sitl, _ = run_sitl(sc, str(path), rate=250.0, workdir=folder / name, force=True,
                            companion_hook=lambda c, f=fault: c.before_cycle.append(lambda t, comp: f(t, comp.core)))
         plant_rec = dict(np.load(folder / name / "plant.npz"))
         out[name] = (inproc, sitl, plant_rec)

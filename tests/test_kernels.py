@@ -165,7 +165,7 @@ def test_the_mixer_kernel_follows_the_reference_through_its_saturations(vehicle)
 @pytest.mark.flight
 def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estimator, law):
     """Scenario 2 through every phase at 1 kHz on the compiled cascade against the Python one:
-    positions within 1e-9 m and rotor commands within 1e-9 of their range at every step. Not bit
+    positions within 1e-9 m and rotor thrusts within 1e-9 of their range at every step. Not bit
     for bit: the fractional memories' row sums run in another order than numpy's (1e-16), and the
     ESKF-fed loop carries that rounding to ~1e-7 rad/s of a 600 rad/s rotor command.
     ``tools/bench_kernels.py --verify`` flies the issue's full set (60 s, both models, both feeds)."""
@@ -183,7 +183,9 @@ def test_a_whole_flight_on_the_fused_cascade_matches_the_reference(model, estima
     ref, fast = runs
     assert len(ref.t) == len(fast.t) > (20000 if law == "ftfosmc" else 10000)
     assert np.max(np.abs(ref.position - fast.position)) < 1e-9
-    assert np.max(np.abs(ref.levels - fast.levels)) < 1e-9 * np.max(np.abs(ref.levels))
+    # In thrust (ω² for the paper's speed-commanded rotors): a rotor the mixer puts exactly at zero
+    # thrust is there to a rounding (1e-17 N), which the square root makes 5e-6 rad/s.
+    assert np.max(np.abs(ref.levels**2 - fast.levels**2)) < 1e-9 * np.max(ref.levels**2)
 
 
 @pytest.mark.flight

@@ -88,7 +88,10 @@ def test_the_disturbance_observer_is_on_for_a_loop_the_rule_slowed_only():
     from controller.config import disturbance_observer_hz
 
     cfg = ControllerConfig()
-    assert disturbance_observer_hz(cfg, 0.34) == 4.0  # compact at 250 Hz
+    assert disturbance_observer_hz(cfg, 0.34) == 4.0  # compact at 250 Hz, the attitude loop not given
+    # ... and under the attitude loop's bandwidth (12 rad/s × 1.46 for compact at 250 Hz) over 5:
+    assert disturbance_observer_hz(cfg, 0.34, 1.46) == pytest.approx(12.0 * 1.46 / (2 * math.pi * 5.0))
+    assert disturbance_observer_hz(cfg, 0.34, 30.0) == 4.0  # never above the configured bandwidth
     assert disturbance_observer_hz(cfg, 0.59) == 0.0  # the paper vehicle at 250 Hz: as before
     assert disturbance_observer_hz(replace(cfg, disturbance_observer="on"), 1.0) == 4.0
     assert disturbance_observer_hz(replace(cfg, disturbance_observer="off"), 0.3) == 0.0
@@ -129,7 +132,8 @@ def test_other_airframes_fly_scenario_2(vehicle, rate_hz):
     assert m["verdict"]["tilt_max_deg"] < 35.0 + 5.0
     if vehicle == "compact":
         assert m["bandwidth"]["position_scale"] < 0.5  # the rule slowed it: the disturbance observer is on
-        assert m["bandwidth"]["disturbance_observer_hz"] == 4.0
+        w_att = 12.0 * m["bandwidth"]["attitude_speedup"]
+        assert m["bandwidth"]["disturbance_observer_hz"] == pytest.approx(min(4.0, w_att / (2 * math.pi * 5.0)))
     assert _settled(m), {a: m["axes"][a]["settled"] for a in "xyz"}
     # Scenario 2 touches down at ~53 s: the impact (an accelerometer sample at its range) does not
     # throw the estimate. Measured 2.6 cm / 0.13 m/s at 250 Hz, 6.4 cm / 0.56 m/s at 1 kHz; before the
@@ -169,10 +173,16 @@ def test_px4_simulator_timing_flies_scenario_2_without_a_limit_cycle():
 @pytest.mark.parametrize("lag_s", [0.005, 0.02, 0.05])
 def test_rotor_lag_on_the_paper_vehicle(lag_s):
     """5 and 20 ms: every leg settled; 20 ms within 3× of the ideal tracking (measured 12/13/14 mm
-    against 8/10/10). 50 ms: flies, no crash, tilt within the limit; the tracking (measured
-    25/19/77 mm) is reported, not bounded."""
+    against 8/10/10). 50 ms: the pre-flight check refuses the full disturbance (the position loop it
+    slows to 1.6 rad/s would leave about 0.1 m of RMSE, the verdict's bound); flown anyway it flies,
+    no crash, tilt within the limit, the tracking (measured 25/19/77 mm) reported, not bounded."""
+    from hil.build import PreflightRefused
+
     _, ideal = _fly(_scenario())
-    result, m = _fly(_scenario(lag_s=lag_s))
+    if lag_s >= 0.05:
+        with pytest.raises(PreflightRefused, match="disturbance tracking"):
+            _fly(_scenario(lag_s=lag_s))
+    result, m = _fly(_scenario(lag_s=lag_s), force=lag_s >= 0.05)
     assert m["finite"] and m["verdict"]["tilt_max_deg"] < 35.0
     assert m["verdict"]["position_max_error_m"] < 1.0 and m["verdict"]["altitude_max_error_m"] < 0.5
     if lag_s <= 0.02:
@@ -264,11 +274,17 @@ def test_a_vehicle_that_cannot_lift_off_never_took_off():
 
 
 def test_a_lag_the_fixed_gains_cannot_fly_fails_with_its_reasons():
-    """Table 2 with the attitude 3× faster, forced (``bandwidth = "fixed"``), on a 20 ms rotor:
-    it flips or flies away, and the verdict says so."""
+    """Table 2 with the attitude 3× faster (``bandwidth = "fixed"``) on a 20 ms rotor: the pre-flight
+    check refuses it (36 rad/s of attitude bandwidth against half the actuator's 50); flown anyway it
+    flips or flies away, and the verdict says so — the check was right."""
+    from hil.build import PreflightRefused
+
     cfg = replace(ControllerConfig(), bandwidth="fixed")
+    with pytest.raises(PreflightRefused, match="attitude bandwidth: 36 rad/s > 25"):
+        _fly(_scenario("paper-1", rate_hz=1000.0, lag_s=0.02, duration_s=20.0), estimator="truth",
+             controller_config=cfg)  # fmt: skip
     result, m = _fly(_scenario("paper-1", rate_hz=1000.0, lag_s=0.02, duration_s=20.0), estimator="truth",
-                     controller_config=cfg)  # fmt: skip
+                     controller_config=cfg, force=True)  # fmt: skip
     assert not m["flight_ok"]
     reasons = " ".join(m["verdict"]["reasons"])
     assert "tilt" in reasons or "flipped" in reasons or "excursion" in reasons
@@ -362,7 +378,9 @@ def test_simulate_exits_non_zero_with_the_reason(tmp_path, capsys):
             "--no-rrd"]  # fmt: skip
     (tmp_path / "v.toml").write_text((VEHICLE_DIR / "paper.toml").read_text()
                                      .replace("time_constant_s = 0.0", "time_constant_s = 0.02"))  # fmt: skip
-    assert cli(args) == 1
+    assert cli(args) == 2  # refused before it flies, with the check's reason
+    assert "pre-flight check refused the flight: attitude bandwidth" in capsys.readouterr().err
+    assert cli([*args, "--force"]) == 1  # flown anyway: it fails, and says why
     assert "flight failed" in capsys.readouterr().err
     args = ["simulate", "--no-figures", "--scenario", "paper-1", "--estimator", "truth", "--duration", "12",
             "--json", str(tmp_path / "ok.json"), "--no-rrd"]  # fmt: skip

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 
@@ -30,7 +31,8 @@ def test_sitl_flies_the_compact_airframe_at_250_hz():
     assert np.all(_rmse(m) < 0.025)
     assert all(all(m["axes"][a]["settled"]) for a in "xyz"), {a: m["axes"][a]["settled"] for a in "xyz"}
     assert m["bandwidth"]["rotor_time_constant_s"] == 0.005
-    assert m["bandwidth"]["disturbance_observer_hz"] == 4.0
+    w_att = 12.0 * m["bandwidth"]["attitude_speedup"]
+    assert 0.0 < m["bandwidth"]["disturbance_observer_hz"] == pytest.approx(w_att / (2 * math.pi * 5.0))
 
 
 def test_sitl_with_px4_simulator_timing(tmp_path):

@@ -77,3 +77,21 @@ def test_a_search_over_a_field_the_controller_lacks_or_out_of_its_range_is_refus
     bad.write_text(SPEC.replace('"ftfosmc.gamma" = { min = 4.0', '"ftfosmc.r" = { min = 0.3, max = 1.2 }\n#'))
     with pytest.raises(ConfigError, match=r"tune.search.ftfosmc.r: must be < 1.0, got 1.2"):
         load_tuning(bad)
+
+
+NOTHING_FLIES = SPEC.replace("trials = 20", "trials = 2").replace("fan_speed_m_s = [5.0]", "fan_speed_m_s = [20.0]")
+
+
+def test_a_study_whose_best_trial_did_not_fly_exits_non_zero_and_writes_no_controller_file(tmp_path, capsys):
+    """A 20 m/s fan on the paper's vehicle (drag 22 m/s², three times what 35° of tilt gives): every
+    training flight refused or failed, Table 2's too. The command says so, exits 1, writes no gains."""
+    from hil.cli import main
+
+    spec = tmp_path / "none.toml"
+    spec.write_text(NOTHING_FLIES)
+    out = tmp_path / "run"
+    assert main(["tune", str(spec), "--out", str(out), "--workers", "1"]) == 1
+    assert not (out / "gains.toml").exists()
+    r = json.loads((out / "tune.json").read_text())
+    assert r["flew"] is False and r["best_failed_flights"] >= 1 and r["gains_file"] is None
+    assert "Nothing flew" in capsys.readouterr().out

@@ -21,6 +21,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from hil.build import PreflightRefused  # noqa: E402
 from hil.runner import run_flight  # noqa: E402
 from hil.scenario_file import load_scenario
 from sim.plant import GroundModel, InitialState  # noqa: E402
@@ -92,8 +93,13 @@ def fly(name: str, law: str, rate: float, estimator: str, seed: int | None = Non
     if seed is not None:
         sc.plant.seed = seed
     believed = mod(sc) if mod else None
-    result = run_flight(sc, law, estimator=opts.get("estimator", estimator), controller_vehicle=believed, gains=gains)
-    return result.metrics()
+    kw = dict(estimator=opts.get("estimator", estimator), controller_vehicle=believed, gains=gains)
+    try:
+        return run_flight(sc, law, **kw).metrics()
+    except PreflightRefused as exc:  # flown anyway, to show whether the check was right
+        m = run_flight(sc, law, force=True, **kw).metrics()
+        m["refused"] = exc.report.reasons()
+        return m
 
 
 def row(name: str, law: str, m: dict) -> str:
@@ -105,7 +111,8 @@ def row(name: str, law: str, m: dict) -> str:
     ups = m["phases"].get("upsets") or []
     upsets = ", ".join(f"{u['tilt_deg']:.0f}° → level in {u['duration_s']:.2f} s" if u["duration_s"] is not None
                        else f"{u['tilt_deg']:.0f}° (not level)" for u in ups) or "-"  # fmt: skip
-    return (f"| {name} | {law} | {'ok' if v['flight_ok'] else 'FAIL'} | {rmse} | {v.get('tilt_max_deg', math.nan):.1f} "
+    verdict = ("refused, forced: " if m.get("refused") else "") + ("ok" if v["flight_ok"] else "FAIL")
+    return (f"| {name} | {law} | {verdict} | {rmse} | {v.get('tilt_max_deg', math.nan):.1f} "
             f"| {'yes' if settled else 'no'} | {upsets} | {why} |")  # fmt: skip
 
 

@@ -26,6 +26,9 @@ def scenario_args(p, model_default="the scenario's"):
     p.add_argument("--kernel", choices=("python", "numba"),
                    help="compiled kernels (numba) or the pure-Python reference, for the control step and the "
                         "bundled plant's step (default: numba, or the gains file's / the scenario's)")
+    p.add_argument("--force", action="store_true",
+                   help="fly what the pre-flight check refuses (the vehicle, the gains and the mission cannot "
+                        "fly together: for tests of failure)")
 
 
 def flight_args(p, estimator="eskf"):

@@ -173,7 +173,8 @@ def _simulate(args: argparse.Namespace) -> int:
     try:
         result = run_flight(scenario, args.controller, r=args.r, attitude_speedup=args.attitude_speedup,
                             estimator=args.estimator, sensors=args.sensors, telemetry=tel,
-                            gains=args.gains, kernel=args.kernel, progress=f"simulate {scenario.name}")  # fmt: skip
+                            gains=args.gains, kernel=args.kernel, progress=f"simulate {scenario.name}",
+                            force=args.force)  # fmt: skip
     finally:
         if tel:
             tel.close()
@@ -322,7 +323,8 @@ def _fly_options(args: argparse.Namespace):
                             lockstep=args.lockstep, loop_delay_s=args.loop_delay, rt_priority=args.rt_priority,
                             rt_cpu=args.cpu, rt_lock_memory=args.mlock, tlog_clock=args.tlog_clock, baud=args.baud,
                             impairment=impairment(args), gcs=args.gcs, gcs_baud=args.gcs_baud,
-                            params_path=args.params, wait_for_start=args.wait_for_start)  # fmt: skip
+                            params_path=args.params, wait_for_start=args.wait_for_start,
+                            force=args.force)  # fmt: skip
     check_mode(options)
     return options
 
@@ -350,7 +352,7 @@ def _sitl(args: argparse.Namespace) -> int:
                           tlog=tlog, gains=args.gains, vehicle=args.vehicle, kernel=args.kernel,
                           key_file=args.key, signed=not args.unsigned, impairment=impairment(args), gcs=args.gcs,
                           gcs_baud=args.gcs_baud, params_path=args.params,
-                          wait_for_start=args.wait_for_start)  # fmt: skip
+                          wait_for_start=args.wait_for_start, force=args.force)  # fmt: skip
     if metrics.get("axes"):  # (a flight that never flew its mission has no tracking to print)
         print(print_table(metrics))
     loop = metrics["loop"]

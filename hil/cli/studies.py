@@ -61,6 +61,10 @@ def _add_tune(sub) -> None:
                     help="local cluster size (default: this machine's cores)")
     tu.add_argument("--out", help="the run's folder (default runs/tune-<name>-<UTC time>/); an existing one of "
                     "the same file resumes its study")  # fmt: skip
+    tu.add_argument("--vehicle", metavar="FILE",
+                    help="tune for this vehicle file: its own conditions (the file's, flown by this vehicle, the "
+                         "disturbance scaled to what the pre-flight check accepts); e.g. tune airframe --vehicle "
+                         "my-quad.toml")  # fmt: skip
     tu.set_defaults(func=_tune)
 
 
@@ -145,15 +149,26 @@ def _bench(args: argparse.Namespace) -> int:
 def _tune(args: argparse.Namespace) -> int:
     """Tune the controller's gains with Optuna over a campaign's conditions."""
     from hil.progress import Progress
-    from hil.tune import load_tuning, run_tuning
+    from hil.tune import for_vehicle, load_tuning, run_tuning
 
-    t = load_tuning(args.spec)
-    out = run_out(args, "tune", t.spec.name, t.path)
+    if args.vehicle:  # the file for this vehicle, written where the run keeps its copy
+        import tempfile
+
+        made = for_vehicle(args.spec, args.vehicle, Path(tempfile.mkdtemp(prefix="tune-")))
+        out = run_out(args, "tune", load_tuning(made).spec.name, made)
+        (out / "tune.toml").write_bytes(made.read_bytes())
+        t = load_tuning(out / "tune.toml")
+    else:
+        t = load_tuning(args.spec)
+        out = run_out(args, "tune", t.spec.name, t.path)
     state = {"done": 0, "total": args.trials or t.spec.trials}
     with Progress(lambda: f"tune {t.spec.name}: trial {state['done']}/{state['total']}"):
-        run_tuning(t, out, trials=args.trials, scheduler=args.scheduler, workers=args.workers,
-                   progress=lambda done, total: state.update(done=done, total=total))  # fmt: skip
+        result = run_tuning(t, out, trials=args.trials, scheduler=args.scheduler, workers=args.workers,
+                            progress=lambda done, total: state.update(done=done, total=total))  # fmt: skip
     print((out / "tune.md").read_text())
+    if not result["flew"]:
+        print("wrote", out / "tune.md", out / "tune.json", "(no gains.toml: nothing flew)")
+        return 1
     print("wrote", out / "gains.toml", out / "tune.md")
     return 0
 
