@@ -122,19 +122,13 @@ class Demand:
     series_step_s: float = 0.01
 
 
-def predicted_tracking_rmse_m(series_m_s2: np.ndarray, step_s: float, bandwidth_rad_s: float,
-                              observer_hz: float = 0.0) -> float:  # fmt: skip
+def predicted_tracking_rmse_m(series_m_s2: np.ndarray, step_s: float, bandwidth_rad_s: float) -> float:
     """The 3D position RMSE a disturbance ``series_m_s2`` (n, 3) leaves through a position loop of
-    this bandwidth: each axis through the critically damped ``1 / (s² + 2 ω s + ω²)``, after what a
-    disturbance observer of ``observer_hz`` leaves of it on x and y (the high-pass ``s / (s + ω_o)``:
-    it cancels its own low-pass of the disturbance)."""
+    this bandwidth: each axis through the critically damped ``1 / (s² + 2 ω s + ω²)``. The
+    disturbance observer is given no credit: its ideal high-pass ``s / (s + ω_o)`` predicted a
+    generated airframe at 1 kHz on the ESKF inside the bound (0.02 m) where it flew 0.2–1.2 m."""
     from scipy import signal
 
-    if observer_hz > 0.0:
-        wo = 2.0 * math.pi * observer_hz
-        b, a, _ = signal.cont2discrete(([1.0, 0.0], [1.0, wo]), step_s, method="zoh")
-        series_m_s2 = np.array(series_m_s2, dtype=float)
-        series_m_s2[:, :2] = signal.lfilter(np.ravel(b), a, series_m_s2[:, :2], axis=0)
     w = bandwidth_rad_s
     b, a, _ = signal.cont2discrete(([1.0], [1.0, 2.0 * w, w * w]), step_s, method="zoh")
     y = signal.lfilter(np.ravel(b), a, series_m_s2, axis=0)
@@ -181,12 +175,11 @@ class PreflightReport:
 
 
 def preflight(model: VehicleModel, cfg: ControllerConfig, position_scale: float, attitude_speedup: float,
-              demand: Demand, period_s: float = 0.0, tracking_rmse_m: float | None = None,
-              observer_hz: float = 0.0) -> PreflightReport:  # fmt: skip
+              demand: Demand, period_s: float = 0.0,
+              tracking_rmse_m: float | None = None) -> PreflightReport:  # fmt: skip
     """The checks of the module docstring for a cascade of these time scales (``cfg`` already fitted
     to the vehicle: :func:`fit_to_vehicle`); ``tracking_rmse_m``: the verdict's bound, against which
-    the disturbance's predicted tracking error is checked (None: not checked); ``observer_hz``: the
-    disturbance observer that will run (0: none, as truth-fed)."""
+    the disturbance's predicted tracking error is checked (None: not checked)."""
     a = authority(model, period_s, cfg.loop_delay_s)
     g = model.gravity_m_s2
     w_pos, w_att = loop_bandwidth_rad_s(cfg, position_scale), loop_bandwidth_rad_s(cfg, attitude_speedup)
@@ -216,7 +209,7 @@ def preflight(model: VehicleModel, cfg: ControllerConfig, position_scale: float,
     ]  # fmt: skip
     if tracking_rmse_m is not None and demand.series_m_s2 is not None and len(demand.series_m_s2):
         w_p = TRACKING_KAPPA * w_pos
-        e = predicted_tracking_rmse_m(demand.series_m_s2, demand.series_step_s, w_p, observer_hz)
+        e = predicted_tracking_rmse_m(demand.series_m_s2, demand.series_step_s, w_p)
         allowed = TRACKING_SHARE * tracking_rmse_m
         checks.append(Check("disturbance tracking", e, allowed, "m",
                             f"the position RMSE the disturbance leaves through the {w_p:.2g} rad/s position loop, "

@@ -174,14 +174,11 @@ def mission_demand(scenario: FlightScenario, step_s: float = 0.01) -> Demand:
     return Demand(h, v, dh, dv, drp, dyaw, series, step_s)
 
 
-def preflight_report(scenario: FlightScenario, cascade: CascadeController, config: ControllerConfig,
-                     observer: bool = False) -> PreflightReport:  # fmt: skip
-    """The pre-flight check of this cascade (its vehicle model and time scales) on ``scenario``;
-    ``observer``: its disturbance observer will run (an estimate with an accelerometer)."""
+def preflight_report(scenario: FlightScenario, cascade: CascadeController, config: ControllerConfig) -> PreflightReport:
+    """The pre-flight check of this cascade (its vehicle model and time scales) on ``scenario``."""
     cfg = fit_to_vehicle(config, cascade.model)
     return preflight(cascade.model, cfg, cascade.position_scale, cascade.attitude_speedup, mission_demand(scenario),
-                     cascade.dt_s, scenario.verdict.tracking_rmse_m,
-                     cascade.disturbance_observer_hz if observer else 0.0)  # fmt: skip
+                     cascade.dt_s, scenario.verdict.tracking_rmse_m)  # fmt: skip
 
 
 def make_core(scenario: FlightScenario, config: ControllerConfig, estimator, *, controller_vehicle=None,
@@ -192,7 +189,7 @@ def make_core(scenario: FlightScenario, config: ControllerConfig, estimator, *, 
     The pre-flight check first: a :class:`PreflightRefused` unless it passes or ``force``; the core
     keeps its report (``core.preflight``)."""
     cascade = make_controller(scenario, config=config, vehicle=controller_vehicle)
-    report = preflight_report(scenario, cascade, config, observer=estimator != "truth")
+    report = preflight_report(scenario, cascade, config)
     if not report.ok and not force:
         raise PreflightRefused(report)
     director = make_director(scenario, cascade, config, duration_s)

@@ -95,6 +95,7 @@ class AxesTable(Schema):
     fan_start_s: _axis(number(ge=0.0)) = None
     dryden_m_s: _axis(number(ge=0.0)) = None
     rotor_lag_s: _axis(number(ge=0.0)) = None
+    rate_hz: _axis(number(gt=0.0)) = None  # the loop's rate (the campaign file's rate_hz, else the scenario's)
     mass_error: _axis(number(gt=-1.0)) = None  # the controller believes m (1 + e)
     inertia_error: _axis(number(gt=-1.0)) = None  # ... and I (1 + e)
 
@@ -208,8 +209,8 @@ def _build(c: Campaign, params: dict, gains: dict | None = None):
         vehicle = str((c.path.parent / vehicle).resolve())
     scenario = load_scenario(name, model=spec.model, duration_s=spec.duration_s, vehicle=vehicle)
     plant = scenario.plant
-    if spec.rate_hz is not None:
-        plant.rate_hz = spec.rate_hz
+    if "rate_hz" in params or spec.rate_hz is not None:
+        plant.rate_hz = float(params.get("rate_hz", spec.rate_hz))
     if "seed" in params:
         plant.seed = int(params["seed"])
     dist = plant.disturbances

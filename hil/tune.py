@@ -236,12 +236,16 @@ def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: st
         cfg = parse_controller_config(tuned_gains, base=base, path="tune")
         failed = best.user_attrs.get("failed", 0)
         gains_file = out / "gains.toml"
-        if failed:  # the best trial did not fly its conditions: no controller file to fly
+        held_base = _fly_all(client, t, "test", _gains(start))
+        held_best = _fly_all(client, t, "test", tuned_gains)
+        # Held out: the tuned controller must fly every held-out flight the starting one flew, and
+        # be no worse there — else it learned its training conditions, not the vehicle.
+        lost = sum(1 for a, b in zip(held_base, held_best) if a.get("flight_ok") and not b.get("flight_ok"))
+        worse = objective(s, held_best) > objective(s, held_base)
+        if failed or lost or worse:  # no controller file to fly
             gains_file.unlink(missing_ok=True)
         else:
             write_gains(cfg, gains_file, f"tuned by ftfosmc tune {t.path.name}, trial {best.number}")
-        held_base = _fly_all(client, t, "test", _gains(start))
-        held_best = _fly_all(client, t, "test", tuned_gains)
     finally:
         if own is not None:
             own.close()
@@ -254,7 +258,8 @@ def run_tuning(t: Tuning, out: Path, *, trials: int | None = None, scheduler: st
         "pruned": sum(1 for tr in study.trials if tr.state.name == "PRUNED"),
         "start": {"params": start, "train": baseline.value, "test": objective(s, held_base)},
         "best": {"trial": best.number, "params": best.params, "train": best.value, "test": objective(s, held_best)},
-        "gains_file": None if failed else str(gains_file), "flew": not failed, "best_failed_flights": failed,
+        "gains_file": str(gains_file) if gains_file.exists() else None, "flew": not failed,
+        "best_failed_flights": failed, "held_out_lost": lost, "held_out_worse": worse, "vehicle": s.vehicle,
         "controller": config_summary(cfg), "history": trials_out,
     }  # fmt: skip
     (out / "tune.json").write_text(json.dumps(result, indent=1, default=str))
@@ -275,12 +280,18 @@ def tune_markdown(r: dict) -> str:
              "| gain | starting | tuned |", "|---|---:|---:|"]  # fmt: skip
     for k, v in r["best"]["params"].items():
         lines.append(f"| `{k}` | {r['start']['params'][k]:.4g} | {v:.4g} |")
-    if r.get("flew", True):
-        lines += ["", f"Fly it: `ftfosmc simulate --gains {r['gains_file']}`."]
-    else:
+    if not r.get("flew", True):
         lines += ["", f"Nothing flew: the best trial failed {r['best_failed_flights']} of its training flights, "
                       "so no controller file was written (the vehicle, the search space or the conditions "
                       "need a change first)."]
+    elif r.get("held_out_lost") or r.get("held_out_worse"):
+        lines += ["", f"Not kept: on the held-out conditions the tuned controller lost {r['held_out_lost']} flight(s) "
+                      "the starting one flew" + (" and was worse" if r["held_out_worse"] else "")
+                  + ", so no controller file was written (it fitted its training conditions, not the vehicle)."]
+    else:
+        vehicle = f"--vehicle {r['vehicle']} " if r.get("vehicle") else ""
+        lines += ["", f"Fly it: `ftfosmc simulate {vehicle}--gains {r['gains_file']}` (it holds for the conditions "
+                      "it was tuned and checked on, above)."]
     return "\n".join(lines) + "\n"
 
 

@@ -166,8 +166,9 @@ def _tune(args: argparse.Namespace) -> int:
         result = run_tuning(t, out, trials=args.trials, scheduler=args.scheduler, workers=args.workers,
                             progress=lambda done, total: state.update(done=done, total=total))  # fmt: skip
     print((out / "tune.md").read_text())
-    if not result["flew"]:
-        print("wrote", out / "tune.md", out / "tune.json", "(no gains.toml: nothing flew)")
+    if result["gains_file"] is None:
+        why = "nothing flew" if not result["flew"] else "it did not hold on the held-out conditions"
+        print("wrote", out / "tune.md", out / "tune.json", f"(no gains.toml: {why})")
         return 1
     print("wrote", out / "gains.toml", out / "tune.md")
     return 0
