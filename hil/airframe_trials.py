@@ -104,3 +104,33 @@ def fly_airframe(vehicle_table: dict, estimator: str, scenario: str = "paper-2",
                tilt_max_deg=float(v.get("tilt_max_deg", math.nan)),
                tilt_limit_deg=float(m["bandwidth"]["max_tilt_deg"]), bandwidth=m["bandwidth"])  # fmt: skip
     return row
+
+
+def fly_airframe_sitl(vehicle_table: dict, rate_hz: float, folder: str | Path, scenario: str = "paper-2") -> dict:
+    """The airframe over MAVLink in lockstep SITL (the plant its own process, given the vehicle file
+    and a scenario file holding the check's share of the disturbance), ESKF-fed."""
+    from firmware_link.files import load_toml
+    from hil.scenario_file import SCENARIO_DIR
+    from hil.sitl import run_sitl
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    sc = scenario_for(vehicle_table, scenario, rate_hz, folder=folder)
+    report, share = checked(sc)
+    row = {"name": vehicle_table["name"], "rate_hz": rate_hz, "share": share, "accepted": share > 0.0}
+    if share == 0.0:
+        return row
+    data = load_toml(SCENARIO_DIR / f"{scenario}.toml")
+    data.setdefault("plant", {}).update(vehicle=str(folder / f"{vehicle_table['name']}.toml"), rate_hz=rate_hz)
+    if share < 1.0:
+        data.setdefault("disturbances", {})["paper"] = {"scale": share}
+    path = folder / f"{vehicle_table['name']}-{scenario}.toml"
+    path.write_text(dump_toml(data))
+    flown = load_scenario(path)
+    m, _ = run_sitl(flown, str(path), rate=rate_hz, workdir=folder / f"sitl-{int(rate_hz)}")
+    ax = m.get("axes") or {}
+    row.update(flight_ok=bool(m["flight_ok"]), reason=(m["verdict"]["reasons"] or [""])[0],
+               rmse_m=math.sqrt(sum(ax[a]["rmse"] ** 2 for a in "xyz")) if ax else math.nan,
+               tilt_max_deg=float(m["verdict"].get("tilt_max_deg", math.nan)),
+               tilt_limit_deg=float(m["bandwidth"]["max_tilt_deg"]))  # fmt: skip
+    return row

@@ -156,15 +156,14 @@ def test_a_generated_airframe_flies_the_square_in_lockstep_sitl_at_250_hz(tmp_pa
     under its whole disturbance (the check accepts all of it for this 0.75 kg, 15 ms airframe):
     flight_ok over the wire, the tilt under the limit, the ESKF-fed tracking within 3× the in-process
     truth-fed flight's."""
-    from hil.sitl import run_sitl
+    from hil.airframe_trials import fly_airframe_sitl
 
     table = GENERATED[0]
     sc = scenario_for(table, "paper-2", 250.0, folder=tmp_path)
     report, share = checked(sc)
     assert report.ok and share == 1.0
     truth = fly_airframe(table, "truth")
-    m, _ = run_sitl(sc, "paper-2", rate=250.0, vehicle=str(tmp_path / f"{table['name']}.toml"), workdir=tmp_path / "s")
-    assert m["flight_ok"], m["verdict"]["reasons"]
-    assert m["verdict"]["tilt_max_deg"] < m["bandwidth"]["max_tilt_deg"]
-    rmse = math.sqrt(sum(m["axes"][a]["rmse"] ** 2 for a in "xyz"))
-    assert rmse < 3.0 * truth["rmse_m"], (rmse, truth["rmse_m"])
+    r = fly_airframe_sitl(table, 250.0, tmp_path / "sitl")
+    assert r["flight_ok"], r["reason"]
+    assert r["share"] == 1.0 and r["tilt_max_deg"] < r["tilt_limit_deg"]
+    assert r["rmse_m"] < 3.0 * truth["rmse_m"], (r["rmse_m"], truth["rmse_m"])

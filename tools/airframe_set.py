@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from hil.airframe_trials import MODEL_ERRORS, fly_airframe  # noqa: E402
+from hil.airframe_trials import MODEL_ERRORS, fly_airframe, fly_airframe_sitl  # noqa: E402
 from sim.airframes import airframe_table  # noqa: E402
 
 ESTIMATORS = ("truth", "eskf")
@@ -102,9 +102,26 @@ def main() -> int:
     p.add_argument("--model-error", action="store_true",
                    help="ESKF-fed, each airframe nominal and under the model-error set (±30 %% mass, ±30 %% "
                         "inertia, rotors 20 %% weaker, twice the lag): the plant off, the controller on the file")
+    p.add_argument("--sitl", action="store_true",
+                   help="lockstep SITL over MAVLink instead (ESKF-fed, at 250 Hz and 1 kHz, one flight at a time)")
     args = p.parse_args()
     tabs = [t for t in tables(args.count, args.seed) if not args.only or t["name"] == args.only]
     start = time.perf_counter()
+    if args.sitl:
+        import tempfile
+
+        folder = Path(tempfile.mkdtemp(prefix="airframe-sitl-"))
+        print("| airframe | disturbance | 250 Hz: verdict, RMSE (mm), tilt (°) | 1 kHz: verdict, RMSE (mm), tilt (°) |")
+        print("|---|---:|---|---|")
+        for t in tabs:
+            cells = []
+            for rate in (250.0, 1000.0):
+                r = fly_airframe_sitl(t, rate, folder / t["name"])
+                ok = "-" if "flight_ok" not in r else ("ok" if r["flight_ok"] else f"FAIL ({r['reason'][:40]})")
+                cells.append(f"{ok}, {1000 * r.get('rmse_m', math.nan):.0f}, {r.get('tilt_max_deg', math.nan):.0f}")
+            print(f"| {t['name']} | {r['share']:.2f} | {cells[0]} | {cells[1]} |", flush=True)
+        print(f"\n{time.perf_counter() - start:.0f} s", file=sys.stderr)
+        return 0
     if args.model_error:
         jobs = [(t, "eskf", args.rate, args.duration, e) for t in tabs for e in ("nominal", *MODEL_ERRORS)]
         with ProcessPoolExecutor(args.workers) as pool:
