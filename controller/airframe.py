@@ -11,7 +11,7 @@ collective the position loop may use is ``(1 − ρ) TW`` weights and
 
     tilt limit      θ_max = acos(1 / ((1 − ρ) TW))              (never above max_tilt_deg)
     up acceleration a_up  = g ((1 − ρ) TW − 1)                   (level)
-    horizontal      a_h   = g tan θ_max
+    horizontal      a_h   = g tan θ_max                         (at the tilt limit)
 
 With ρ = 0.25: the paper's vehicle (TW 4.4) keeps the controller's 35°, TW 2 gets 48° (35°), TW 1.5
 gets 27°. The reference governor is then given at most :data:`MISSION_SHARE` of each (the rest is
@@ -66,20 +66,20 @@ class Authority:
     hover_share: float  # of the full thrust, at hover
     tilt_max_deg: float  # the tilt that still holds altitude with the attitude's reserve
     up_accel_m_s2: float  # the most upward acceleration, level, with the reserve
-    horizontal_accel_m_s2: float  # g tan(tilt_max)
     angular_accel_rad_s2: tuple[float, float, float]  # roll, pitch, yaw at hover (one axis alone)
     lag_s: float  # the actuator's effective lag (controller.config.effective_lag_s)
 
 
 def authority(model: VehicleModel, period_s: float = 0.0, loop_delay_s: float = 0.0) -> Authority:
+    """The vehicle's :class:`Authority` for a loop of this period and transport delay."""
     tw = model.thrust_max_n * 4.0 / model.weight_n
     usable = (1.0 - ATTITUDE_RESERVE) * tw
     tilt = math.degrees(math.acos(min(1.0, 1.0 / usable))) if usable > 0 else 0.0
-    g = model.gravity_m_s2
     lim = Mixer(model).moment_limits()
     alpha = tuple(float(lim[k] / model.inertia_kg_m2[k]) for k in range(3))
-    return Authority(thrust_to_weight=tw, hover_share=1.0 / tw, tilt_max_deg=tilt, up_accel_m_s2=g * (usable - 1.0),
-                     horizontal_accel_m_s2=g * math.tan(math.radians(tilt)), angular_accel_rad_s2=alpha,
+    return Authority(thrust_to_weight=tw, hover_share=1.0 / tw, tilt_max_deg=tilt,
+                     up_accel_m_s2=model.gravity_m_s2 * (usable - 1.0),
+                     angular_accel_rad_s2=alpha,
                      lag_s=effective_lag_s(model.rotor_time_constant_s, loop_delay_s, period_s))  # fmt: skip
 
 

@@ -313,14 +313,12 @@ class CascadeController:
     def from_config(cls, model: VehicleModel, cfg, dt_s: float) -> CascadeController:
         """The cascade of a :class:`controller.config.ControllerConfig`, its bandwidth resolved
         for this vehicle (:func:`controller.config.cascade_scales`)."""
-        from controller.airframe import fit_to_vehicle
+        from controller.airframe import authority, fit_to_vehicle
         from controller.config import cascade_scales, disturbance_observer_hz
 
         cfg = fit_to_vehicle(cfg, model)
-        mixer = Mixer(model)
-        lim = mixer.moment_limits()
-        authority = min(lim[0] / model.inertia_kg_m2[0], lim[1] / model.inertia_kg_m2[1])
-        s_pos, k_att = cascade_scales(cfg, model.rotor_time_constant_s, authority, period_s=dt_s)
+        alpha = min(authority(model).angular_accel_rad_s2[:2])  # the smaller roll/pitch authority at hover
+        s_pos, k_att = cascade_scales(cfg, model.rotor_time_constant_s, alpha, period_s=dt_s)
         return cls(model, cfg.law, dt_s, position_gains=cfg.gains, max_tilt_rad=math.radians(cfg.max_tilt_deg),
                    attitude_filter_hz=cfg.attitude_filter_hz, land_height_m=cfg.land_height_m,
                    attitude_speedup=k_att, position_scale=s_pos,

@@ -194,12 +194,21 @@ def effective_lag_s(rotor_time_constant_s: float, loop_delay_s: float = 0.0, per
     return max(max(rotor_time_constant_s, 0.0) + DELAY_WEIGHT * max(loop_delay_s, 0.0), PERIOD_WEIGHT * period_s)
 
 
+def actuator_scale_terms(rotor_time_constant_s: float, loop_delay_s: float, authority_rad_s2: float,
+                         lag_margin_s: float = 0.01, authority_ref_rad_s2: float = 508.0,
+                         period_s: float = 0.0) -> tuple[float, float]:  # fmt: skip
+    """The two terms under the root of ``a`` (module docstring): the lag's ``(τ / lag_margin)²`` and
+    the authority's ``authority_ref / α`` — the larger is what limits the cascade."""
+    tau = effective_lag_s(rotor_time_constant_s, loop_delay_s, period_s)
+    return (tau / lag_margin_s) ** 2, (authority_ref_rad_s2 / authority_rad_s2 if authority_rad_s2 > 0 else math.inf)
+
+
 def actuator_scale(rotor_time_constant_s: float, loop_delay_s: float, authority_rad_s2: float,
                    lag_margin_s: float = 0.01, authority_ref_rad_s2: float = 508.0,
                    period_s: float = 0.0) -> float:  # fmt: skip
     """``a`` of the module docstring: 1 for an actuator that Table 2's gains fly, less otherwise."""
-    tau = effective_lag_s(rotor_time_constant_s, loop_delay_s, period_s)
-    inv2 = (tau / lag_margin_s) ** 2 + (authority_ref_rad_s2 / authority_rad_s2 if authority_rad_s2 > 0 else math.inf)
+    inv2 = sum(actuator_scale_terms(rotor_time_constant_s, loop_delay_s, authority_rad_s2, lag_margin_s,
+                                    authority_ref_rad_s2, period_s))  # fmt: skip
     return min(1.0, 1.0 / math.sqrt(inv2)) if inv2 > 0 else 1.0
 
 

@@ -15,7 +15,7 @@ from firmware_link.files import dump_toml
 from firmware_link.schema import validate
 from hil.build import make_controller, preflight_report, resolve_controller_config
 from hil.scenario_file import FlightScenario, load_scenario
-from sim.disturbances import DisturbancesTable
+from sim.disturbances import DisturbancesTable, PaperTable
 
 
 def scenario_for(vehicle_table: dict, scenario: str = "paper-2", rate_hz: float = 250.0,
@@ -34,7 +34,7 @@ def scale_paper_disturbance(sc: FlightScenario, fraction: float) -> None:
     """The scenario's paper disturbance (Eqs. 13–14) times ``fraction``."""
     data = sc.plant.disturbances.model_dump(exclude_unset=True)
     paper = sc.plant.disturbances.paper
-    base = paper.scale if hasattr(paper, "scale") else 1.0
+    base = paper.scale if isinstance(paper, PaperTable) else 1.0
     data["paper"] = {"scale": base * fraction}
     sc.plant.disturbances = validate(DisturbancesTable, data, "disturbances")
 

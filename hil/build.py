@@ -11,7 +11,7 @@ import numpy as np
 
 from controller.airframe import Demand, PreflightReport, authority, fit_to_vehicle, preflight
 from controller.cascade import CascadeController
-from controller.config import ControllerConfig, effective_lag_s
+from controller.config import ControllerConfig, actuator_scale_terms, effective_lag_s
 from controller.eskf import EskfEstimator
 from controller.estimator import EstimatorConfig, MahonyEstimator
 from controller.flight import FailsafeConfig, FlightCore, TruthState
@@ -98,12 +98,16 @@ def choices_line(core: FlightCore, estimator: str, config: ControllerConfig) -> 
     observer (off when the estimate has no accelerometer: truth-fed), the tilt limit, the check."""
     c = core.cascade
     m = c.model
-    lag_s = effective_lag_s(m.rotor_time_constant_s, config.loop_delay_s, c.dt_s)
-    alpha = min(authority(m).angular_accel_rad_s2[:2])
-    if c.attitude_speedup >= 3.0 - 1e-9:
-        why = "none: Table 2's"
+    if config.bandwidth == "fixed":
+        why = "nothing: bandwidth = \"fixed\""
+    elif c.attitude_speedup >= config.attitude_speedup:
+        why = "nothing: Table 2's time scales"
     else:
-        lag_term, auth_term = (lag_s / config.lag_margin_s) ** 2, config.authority_ref_rad_s2 / alpha
+        alpha = min(authority(m).angular_accel_rad_s2[:2])
+        lag_term, auth_term = actuator_scale_terms(m.rotor_time_constant_s, config.loop_delay_s, alpha,
+                                                   config.lag_margin_s, config.authority_ref_rad_s2,
+                                                   c.dt_s)  # fmt: skip
+        lag_s = effective_lag_s(m.rotor_time_constant_s, config.loop_delay_s, c.dt_s)
         why = (f"rotor lag and loop period ({1000 * lag_s:.0f} ms)" if lag_term >= auth_term
                else f"roll/pitch authority ({alpha:.0f} rad/s²)")  # fmt: skip
     hz = c.disturbance_observer_hz
@@ -160,6 +164,11 @@ class PreflightRefused(ConfigError):
                          + " (--force flies it anyway)")  # fmt: skip
 
 
+#: The disturbance sampled every 2 ms for its peaks (the paper's 12 rad/s: 260 samples a period),
+#: every ``step_s`` of :func:`mission_demand` of that for the tracking prediction.
+PEAK_STEP_S = 0.002
+
+
 def mission_demand(scenario: FlightScenario, step_s: float = 0.01) -> Demand:
     """What ``scenario`` will ask beyond hover: its reference's peak accelerations and its
     disturbances' (:meth:`sim.disturbances.DisturbanceSet.peak_accelerations`)."""
@@ -169,9 +178,11 @@ def mission_demand(scenario: FlightScenario, step_s: float = 0.01) -> Demand:
         a = ref.sample(float(t)).accel_m_s2
         h, v = max(h, math.hypot(a[0], a[1])), max(v, abs(a[2]))
     dist = scenario.plant.build_disturbances()
-    dh, dv, drp, dyaw = dist.peak_accelerations(scenario.duration_s)
-    series = dist.direct_series(scenario.duration_s, step_s)[:, :3] if dist.sustained() else None
-    return Demand(h, v, dh, dv, drp, dyaw, series, step_s)
+    fine = dist.direct_series(scenario.duration_s, PEAK_STEP_S) if dist.sustained() else None
+    dh, dv, drp, dyaw = dist.peak_accelerations(scenario.duration_s, series=fine)
+    every = max(1, round(step_s / PEAK_STEP_S))
+    series = fine[::every, :3] if fine is not None else None
+    return Demand(h, v, dh, dv, drp, dyaw, series, every * PEAK_STEP_S)
 
 
 def preflight_report(scenario: FlightScenario, cascade: CascadeController, config: ControllerConfig) -> PreflightReport:

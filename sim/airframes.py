@@ -67,10 +67,16 @@ def airframe_table(rng: np.random.Generator, name: str, mass_kg=MASS_KG, thrust_
     }  # fmt: skip
 
 
-def generate_airframes(count: int, seed: int = 0, **ranges) -> list[Vehicle]:
-    """``count`` airframes from the class, seeded (``gen-<seed>-<i>``)."""
+def airframe_tables(count: int, seed: int = 0, **ranges) -> list[dict]:
+    """``count`` airframes from the class as vehicle-file tables, drawn from one generator seeded
+    ``seed`` (``gen-<seed>-<i>``: the same seed, the same set; a prefix of a larger set)."""
     rng = np.random.default_rng(seed)
-    return [parse_vehicle(airframe_table(rng, f"gen-{seed}-{i}", **ranges), f"gen-{seed}-{i}") for i in range(count)]
+    return [airframe_table(rng, f"gen-{seed}-{i}", **ranges) for i in range(count)]
+
+
+def generate_airframes(count: int, seed: int = 0, **ranges) -> list[Vehicle]:
+    """:func:`airframe_tables` as vehicles."""
+    return [parse_vehicle(t, t["name"]) for t in airframe_tables(count, seed, **ranges)]
 
 
 def thrust_to_weight(vehicle: Vehicle) -> float:

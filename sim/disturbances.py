@@ -368,15 +368,18 @@ class DisturbanceSet:
             out += np.array([d.acceleration(float(x)) for x in t])
         return out
 
-    def peak_accelerations(self, duration_s: float, step_s: float = 0.002) -> tuple[float, float, float, float]:
+    def peak_accelerations(self, duration_s: float, step_s: float = 0.002,
+                           series: np.ndarray | None = None) -> tuple[float, float, float, float]:  # fmt: skip
         """The largest accelerations the disturbances can give over ``duration_s`` of flight, for the
         pre-flight check (:mod:`controller.airframe`): (horizontal m/s², vertical m/s², roll/pitch
         rad/s², yaw rad/s²). The direct profiles sampled every ``step_s`` (the paper's 12 rad/s is 260
-        samples a period at 2 ms); the air sources at their peak speed through the drag on a vehicle at
-        rest (a vehicle moving with the air feels less), each along its direction, turbulence at 3 σ on
-        every axis."""
+        samples a period at 2 ms; ``series``: :meth:`direct_series` already taken); the air sources at
+        their peak speed through the drag on a vehicle at rest (a vehicle moving with the air feels
+        less), each along its direction, turbulence at 3 σ on every axis."""
         m = self.vehicle.mass_kg
-        a = self.direct_series(duration_s, step_s) if self.sustained() else np.zeros((1, 6))
+        if series is None:
+            series = self.direct_series(duration_s, step_s) if self.sustained() else np.zeros((1, 6))
+        a = series
         h, v = float(np.hypot(a[:, 0], a[:, 1]).max()), float(np.abs(a[:, 2]).max())
         rp, yaw = float(np.abs(a[:, 3:5]).max()), float(np.abs(a[:, 5]).max())
         # Air: each source's peak speed along its direction, summed (they may all blow at once).

@@ -19,7 +19,7 @@ from hil.airframe_trials import checked, fly_airframe, scenario_for
 from hil.build import PreflightRefused, make_controller, resolve_controller_config
 from hil.runner import run_flight
 from hil.scenario_file import load_scenario
-from sim.airframes import airframe_table, generate_airframes, thrust_to_weight
+from sim.airframes import airframe_table, airframe_tables, generate_airframes, thrust_to_weight
 from sim.vehicle import load_vehicle, parse_vehicle
 
 
@@ -105,7 +105,7 @@ def test_a_combination_that_cannot_fly_is_refused_with_its_reason_and_fails_when
     assert not m["flight_ok"]
 
 
-GENERATED = [airframe_table(np.random.default_rng(2), f"gen-2-{i}") for i in range(16)][:12]
+GENERATED = airframe_tables(12, seed=2)
 
 
 @pytest.mark.flight
@@ -113,8 +113,8 @@ def test_generated_airframes_the_check_accepts_fly_the_paper_square_truth_and_es
     """Twelve airframes drawn from the class (seed 2), each through the pre-flight check and then the
     paper's square under Eqs. 13–14 (the share the check accepts, stated), at 250 Hz through every
     phase: flight_ok truth- and ESKF-fed, the ESKF-fed RMSE within 3× the truth-fed one, the largest
-    tilt under the vehicle's limit. Measured (tools/airframe_set.py --seed 2): every one accepted, shares
-    0.16–1, 18–87 mm truth-fed, ESKF/truth 0.86–1.28."""
+    tilt under the vehicle's limit. Measured (tools/airframe_set.py --count 12 --seed 2): every one
+    accepted, shares 0.17–1, 28–73 mm truth-fed, ESKF/truth 0.80–1.04."""
     from concurrent.futures import ProcessPoolExecutor
 
     jobs = [(t, e) for t in GENERATED for e in ("truth", "eskf")]

@@ -75,13 +75,13 @@ def _phases(board_cls=None, mode="motors"):
     return LinkPhases(board, core, clock), link, core, clock
 
 
-def _armed_phases():
-    """Phases of a board that armed at 1 s (its acknowledgement in), the flight running."""
+def _armed_phases(accepted: bool = True):
+    """Phases of a board asked to arm at 1 s and answering ``accepted`` (the flight running if so)."""
     ph, link, core, clock = _phases()
     ph.heartbeat(False, False, 0.0)
     core.wants_armed = True
     ph.before_step(1.0)
-    ph.ack(True, 1.0)
+    ph.ack(accepted, 1.0)
     return ph, link, core, clock
 
 
@@ -145,11 +145,7 @@ def test_a_disarmed_heartbeat_confirms_a_disarm_whose_acknowledgement_was_lost()
 
 
 def test_a_refused_arm_ends_the_flight_on_the_ground_and_a_failsafe_heartbeat_in_flight_ends_it():
-    ph, link, core, clock = _phases()
-    ph.heartbeat(False, False, 0.0)
-    core.wants_armed = True
-    ph.before_step(1.0)
-    ph.ack(False, 1.0)
+    ph, link, core, clock = _armed_phases(accepted=False)
     assert ph.done and core.events == [("arm_denied", 1.0, "the board refused the arm")]
     ph, link, core, clock = _armed_phases()
     ph.heartbeat(True, True, 4.0)

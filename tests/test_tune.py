@@ -98,18 +98,16 @@ def test_a_study_whose_best_trial_did_not_fly_exits_non_zero_and_writes_no_contr
 
 
 def test_tune_for_a_generated_airframe_improves_its_held_out_square_in_seconds(tmp_path, capsys):
-    """``tune airframe --vehicle FILE`` on a 0.41 kg airframe with 38 ms rotors (drawn from the
-    class, seed 3): six trials around its derived gains, the paper's square at the share of the
+    """``tune airframe --vehicle FILE`` on a 0.41 kg airframe with 38 ms rotors (gen-3-0, drawn
+    from the class): six trials around its derived gains, the paper's square at the share of the
     disturbance the check accepts (0.41), ESKF-fed; held out on two other seeds at 250 Hz and
     1 kHz. Measured: 54.7 → 29.5 mm held out, 22 s on two cores; the gains file flies."""
-    import numpy as np
-
     from firmware_link.files import dump_toml
     from hil.cli import main
-    from sim.airframes import airframe_table
+    from sim.airframes import airframe_tables
 
-    table = [airframe_table(np.random.default_rng(3), f"gen-3-{i}") for i in range(6)][5]
-    vehicle = tmp_path / "gen-3-5.toml"
+    table = airframe_tables(1, seed=3)[0]
+    vehicle = tmp_path / "gen-3-0.toml"
     vehicle.write_text(dump_toml(table))
     out = tmp_path / "run"
     assert main(["tune", "airframe", "--vehicle", str(vehicle), "--out", str(out), "--workers", "2",

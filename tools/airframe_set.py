@@ -20,19 +20,12 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from hil.airframe_trials import MODEL_ERRORS, fly_airframe, fly_airframe_sitl  # noqa: E402
-from sim.airframes import airframe_table  # noqa: E402
+from sim.airframes import airframe_tables  # noqa: E402
 
 ESTIMATORS = ("truth", "eskf")
-
-
-def tables(count: int, seed: int) -> list[dict]:
-    rng = np.random.default_rng(seed)
-    return [airframe_table(rng, f"gen-{seed}-{i}") for i in range(count)]
 
 
 def _fly(args):
@@ -105,7 +98,7 @@ def main() -> int:
     p.add_argument("--sitl", action="store_true",
                    help="lockstep SITL over MAVLink instead (ESKF-fed, at 250 Hz and 1 kHz, one flight at a time)")
     args = p.parse_args()
-    tabs = [t for t in tables(args.count, args.seed) if not args.only or t["name"] == args.only]
+    tabs = [t for t in airframe_tables(args.count, args.seed) if not args.only or t["name"] == args.only]
     start = time.perf_counter()
     if args.sitl:
         import tempfile
