@@ -137,6 +137,9 @@ class CascadeController:
         disturbance_observer_hz: float = 0.0,
     ) -> None:
         self.land_height_m = land_height_m
+        # The mass the collective is computed for (Eq. 3): the file's until a hover-thrust estimate
+        # says otherwise (set_hover_thrust, controller.hover_thrust).
+        self.mass_kg = model.mass_kg
         self.measured_accel = measured_accel  # the position law's ë from state.accel_m_s2 (config.py)
         self.landed = False
         self.model = model
@@ -229,7 +232,7 @@ class CascadeController:
             phi, theta, psi = state.euler_rad
             cph, sph, sth = math.cos(phi), math.sin(phi), math.sin(theta)
             cps, sps = math.cos(psi), math.sin(psi)
-            a_t = self._applied_thrust / self.model.mass_kg
+            a_t = self._applied_thrust / self.mass_kg
             vx, vy = state.velocity_m_s[0], state.velocity_m_s[1]
             d[0] += k * (acc[0] - a_t * (cph * sth * cps + sph * sps) - j[8] * vx - d[0])
             d[1] += k * (acc[1] - a_t * (cph * sth * sps - sph * cps) - j[9] * vy - d[1])
@@ -243,7 +246,7 @@ class CascadeController:
         p = np.zeros(kernels.P_SIZE)
         self._write_kernel_gains(p)
         f = self.filter
-        scalars = [1.0 / self.dt_s, m.mass_kg, m.gravity_m_s2, self._tan_tilt, self._gz_floor, self._gz_tilt_floor,
+        scalars = [1.0 / self.dt_s, self.mass_kg, m.gravity_m_s2, self._tan_tilt, self._gz_floor, self._gz_tilt_floor,
                    self._thrust_max, *self._j, *self._b_att, *self._pos_lo, *self._pos_hi, *self._mom_lo,
                    *self._mom_hi, f._a11, f._a12, f._a21, f._a22, f._b1, f._b2, f._w2, f._2w,
                    1.0 if m.actuator == "linear" else 0.0, m.speed_max_rad_s, *m.rotor_spin,
@@ -281,6 +284,27 @@ class CascadeController:
             for axis, gains in enumerate(_kernel_gains(law)):
                 start = kernels.P_GAINS + kernels.GAINS_PER_LAW * law_i + kernels.GAINS_PER_AXIS * axis
                 p[start : start + len(gains)] = gains
+
+    @property
+    def applied_thrust_n(self) -> float:
+        """The collective the last output's rotor commands give (N): what was applied since."""
+        return self._applied_thrust
+
+    def set_hover_thrust(self, thrust_n: float) -> None:
+        """Fly with this hover collective (N) from the next step: Eq. 3's mass becomes
+        ``thrust_n / g`` (:mod:`controller.hover_thrust`) and the attitude law's moment limits what
+        one axis can have around it (a lighter vehicle hovers lower, with less room below); a value
+        that is not finite and positive is refused (a ValueError, nothing changed)."""
+        mass = float(thrust_n) / self.model.gravity_m_s2
+        if not (math.isfinite(mass) and mass > 0.0):
+            raise ValueError(f"hover thrust: {thrust_n!r} N; expected finite and > 0")
+        self.mass_kg = mass
+        lim = self.mixer.moment_limits(float(thrust_n))  # what one axis can have around that collective
+        self._mom_lo, self._mom_hi = (-lim).tolist(), lim.tolist()
+        if self._fast:
+            self._kp[kernels.P_MASS] = mass
+            self._kp[kernels.P_MOMENT_LO : kernels.P_MOMENT_LO + 3] = self._mom_lo
+            self._kp[kernels.P_MOMENT_HI : kernels.P_MOMENT_HI + 3] = self._mom_hi
 
     def retune(self, gains) -> None:
         """Fly the law's base gains ``gains`` (Table 2's form, before the time scaling) from the next
@@ -416,14 +440,14 @@ class CascadeController:
         wanted = [min(max(-k_angle * e, -lim), lim) for e in (ex, ey, 0.0)]
         axes = zip(m.inertia_kg_m2, wanted, rates, self._mom_lo, self._mom_hi)
         moments = [min(max(i * k_rate * (w_d - w), lo), hi) for i, w_d, w, lo, hi in axes]
-        w = m.weight_n
-        top = min(self._thrust_max, cfg.max_thrust_fraction * w)
-        floor = self._gz_floor * m.mass_kg
-        want = m.mass_kg * (m.gravity_m_s2 - cfg.climb_gain_per_s * float(state.velocity_m_s[2]))
+        mass = self.mass_kg
+        top = min(self._thrust_max, cfg.max_thrust_fraction * mass * m.gravity_m_s2)
+        floor = self._gz_floor * mass
+        want = mass * (m.gravity_m_s2 - cfg.climb_gain_per_s * float(state.velocity_m_s[2]))
         s_tilt = math.sin(angle)
         thrust = want / c_tilt if c_tilt > 1e-3 else floor
         if s_tilt > 1e-6:
-            thrust = min(thrust, m.mass_kg * cfg.max_lateral_accel_m_s2 / s_tilt)
+            thrust = min(thrust, mass * cfg.max_lateral_accel_m_s2 / s_tilt)
         thrust = min(max(thrust, floor), top)
         mix = self.mixer.mix(thrust, moments)
         self._levels = mix.levels
@@ -492,7 +516,7 @@ class CascadeController:
         # Eq. 3.
         psi_d = ref.yaw_rad
         cpsi, spsi = math.cos(psi_d), math.sin(psi_d)
-        thrust = m.mass_kg * math.sqrt(gx * gx + gy * gy + gz_g * gz_g)
+        thrust = self.mass_kg * math.sqrt(gx * gx + gy * gy + gz_g * gz_g)
         theta_d = math.atan((gx * cpsi + gy * spsi) / gz_t)
         phi_d = math.atan(math.cos(theta_d) * (gx * spsi - gy * cpsi) / gz_t)
         thrust = min(max(thrust, 0.0), self._thrust_max)

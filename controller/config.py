@@ -147,6 +147,12 @@ class ControllerConfig:
     # actuator: the slowed sliding-mode loop rejects less); "on", "off" (the paper's D̂ = 0).
     disturbance_observer: str = "auto"
     disturbance_observer_hz: float = 4.0
+    # The hover-thrust estimator (controller/hover_thrust.py): Eq. 3's mass learned in flight from the
+    # accelerometer (a payload, weaker rotors than the file's). "auto": on where the bandwidth rule
+    # slowed the position loop below DOB_AUTO_SCALE (at full bandwidth the laws reject a 30 % error
+    # themselves); "on", "off" (the file's mass, the paper's). Its time constant at steady state:
+    hover_thrust_estimator: str = "auto"
+    hover_thrust_time_constant_s: float = 1.0
     # "auto": the tilt and the governor's limits lowered to what the vehicle's thrust margin gives
     # (controller/airframe.py; never raised); "fixed": max_tilt_deg and [limits] as given.
     vehicle_limits: str = "auto"
@@ -171,6 +177,12 @@ class ControllerConfig:
             raise ValueError(f"controller.disturbance_observer: {dob!r}; expected auto, on or off")
         if not (0.0 <= dob_hz < 1e3):
             raise ValueError(f"controller.disturbance_observer_hz: {dob_hz!r}; expected 0 to 1000")
+        if self.hover_thrust_estimator not in ("auto", "on", "off"):
+            raise ValueError(f"controller.hover_thrust_estimator: {self.hover_thrust_estimator!r}; "
+                             "expected auto, on or off")  # fmt: skip
+        if not (0.05 <= self.hover_thrust_time_constant_s <= 100.0):
+            raise ValueError(f"controller.hover_thrust_time_constant_s: {self.hover_thrust_time_constant_s!r}; "
+                             "expected 0.05 to 100 s")  # fmt: skip
 
     @property
     def gains(self):
@@ -253,6 +265,14 @@ def disturbance_observer_hz(cfg: ControllerConfig, position_scale: float,
         w_att = loop_bandwidth_rad_s(cfg, attitude_speedup)
         return min(cfg.disturbance_observer_hz, w_att / (2.0 * math.pi * DOB_ATTITUDE_RATIO))
     return cfg.disturbance_observer_hz
+
+
+def hover_thrust_on(cfg: ControllerConfig, position_scale: float) -> bool:
+    """Whether the hover-thrust estimator flies: ``"on"``, or ``"auto"`` below :data:`DOB_AUTO_SCALE`
+    (the same slowed loops the observer serves; the paper vehicle, at full bandwidth, flies the file's
+    mass and Table 2's comparison unchanged)."""
+    mode = cfg.hover_thrust_estimator
+    return mode == "on" or (mode == "auto" and position_scale < DOB_AUTO_SCALE)
 
 
 def cascade_scales(cfg: ControllerConfig, rotor_time_constant_s: float, authority_rad_s2: float,

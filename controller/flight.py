@@ -52,6 +52,7 @@ from controller.airframe import PreflightReport
 from controller.cascade import ControlOutput, StateEstimate
 from controller.config import RecoveryConfig
 from controller.estimator import EstimatorHealth
+from controller.hover_thrust import HoverThrustEstimator
 from controller.phase_types import Phase, PhaseCommand
 from controller.phases import FlightDirector
 from controller.reference import ReferenceSample
@@ -114,6 +115,11 @@ class Cascade(Protocol):
     def resume(self) -> None: ...
 
     def retune(self, gains) -> None: ...
+
+    @property
+    def applied_thrust_n(self) -> float: ...
+
+    def set_hover_thrust(self, thrust_n: float) -> None: ...
 
 
 class TruthState:
@@ -187,8 +193,12 @@ class FlightCore:
 
     def __init__(self, estimator: Estimator, cascade: Cascade, director: FlightDirector, *, rate_hz: float,
                  failsafes: FailsafeConfig | None = None, wait_for_start: bool = False,
-                 preflight: PreflightReport | None = None) -> None:  # fmt: skip
+                 preflight: PreflightReport | None = None,
+                 hover_thrust: HoverThrustEstimator | None = None) -> None:  # fmt: skip
         self.est = estimator
+        # The collective that holds the vehicle up, learned in flight and given to the cascade each
+        # period (controller.hover_thrust; None: the file's mass).
+        self.hover_thrust = hover_thrust
         self.preflight = preflight  # the pre-flight check it was built after (controller.airframe)
         self.cascade = cascade
         self.director = director
@@ -397,7 +407,17 @@ class FlightCore:
         if cmd.phase is _MISSION:
             self._watch_position(t, state, cmd.reference)
         self._sync_director(t)
+        if self.hover_thrust is not None:
+            self._learn_hover_thrust(state, cmd)
         return self._record(Cycle(t, state, cmd, d.run(self.cascade, cmd, state)))
+
+    def _learn_hover_thrust(self, state: StateEstimate, cmd: PhaseCommand) -> None:
+        """The hover-thrust estimate from the period that ends now, then the cascade's mass for this
+        one: in free flight only (the laws flying, not the landing's descent to the ground)."""
+        c, h = self.cascade, self.hover_thrust
+        free = cmd.fly and not cmd.recover and cmd.phase is not Phase.LANDING and not c.landed
+        if h.step(state, c.applied_thrust_n, free):
+            c.set_hover_thrust(h.hover_thrust_n)
 
     def _record(self, cycle: Cycle) -> Cycle:
         self.last = cycle

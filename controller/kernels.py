@@ -95,6 +95,8 @@ P_GAINS = 0
 GAINS_PER_AXIS = 12
 GAINS_PER_LAW = 3 * GAINS_PER_AXIS
 P_SCALARS = 2 * GAINS_PER_LAW
+P_MASS = P_SCALARS + 1  # the mass Eq. 3's collective is computed for (CascadeController.set_hover_thrust)
+P_MOMENT_LO, P_MOMENT_HI = P_SCALARS + 27, P_SCALARS + 30  # the attitude law's moment limits (3 each)
 P_LAND = P_SCALARS + 84  # land_height_m
 P_DOB_GAIN = P_LAND + 1  # the disturbance observer's gain per period (0: off)
 P_MEASURED_ACCEL = P_LAND + 2  # 1: the position law's ë from the measured acceleration
@@ -292,7 +294,7 @@ if njit is not None:
             return STEP_LANDED
         st[ST_LANDED] = 0.0
         k = P_SCALARS
-        mass, g, tan_tilt = p[k + 1], p[k + 2], p[k + 3]
+        mass, g, tan_tilt = p[P_MASS], p[k + 2], p[k + 3]
         gz_floor, gz_tilt_floor, thrust_max = p[k + 4], p[k + 5], p[k + 6]
         j = p[k + 7 : k + 18]
         px, py, pz, vx, vy, vz = x[0], x[1], x[2], x[3], x[4], x[5]
@@ -306,7 +308,7 @@ if njit is not None:
         dde = np.array([x[24] - x[18], x[25] - x[19], x[26] - x[20]])
         b_pos = np.ones(3)
         pos_lo, pos_hi = p[k + 21 : k + 24], p[k + 24 : k + 27]
-        mom_lo, mom_hi = p[k + 27 : k + 30], p[k + 30 : k + 33]
+        mom_lo, mom_hi = p[P_MOMENT_LO : P_MOMENT_LO + 3], p[P_MOMENT_HI : P_MOMENT_HI + 3]
         # The disturbance observer (CascadeController._observe_disturbance).
         kd = p[P_DOB_GAIN]
         if has_acc and kd > 0.0:

@@ -29,6 +29,8 @@ _OPEN_UNIT = {"r", "alpha"}
 _SPECIAL = {"law": choice(*LAW_NAMES), "kernel": choice("python", "numba"), "bandwidth": choice("auto", "fixed"),
             "vehicle_limits": choice("auto", "fixed"),
             "disturbance_observer": choice("auto", "on", "off"), "measured_accel": Boolean,
+            "hover_thrust_estimator": choice("auto", "on", "off"),
+            "hover_thrust_time_constant_s": number(ge=0.05, le=100.0),
             "max_tilt_deg": number(gt=0.0, lt=80.0)}  # fmt: skip
 
 

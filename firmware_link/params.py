@@ -45,7 +45,8 @@ ABBREVIATIONS = {
     "filter": "FLT", "measured": "MEAS", "landing": "LAND", "governor": "GOV", "lateral": "LAT", "angle": "ANG",
     "gain": "G", "ratio": "R", "to": "", "climb": "CLB", "descent": "DSC", "spool": "SPL", "floor": "FLR",
     "limit": "LIM", "delay": "DLY", "sigma": "SIG", "watchdog": "WD", "deadline": "DL", "estimate": "EST",
-    "lockstep": "LS", "connect": "CONN", "sigma_m": "SD", "release": "REL",
+    "lockstep": "LS", "connect": "CONN", "sigma_m": "SD", "release": "REL", "hover": "HOV", "estimator": "EST",
+    "time": "T", "constant": "C",
 }  # fmt: skip
 #: The companion's failsafe settings that are parameters.
 FAILSAFE_FIELDS = ("imu_timeout_s", "imu_gap_fail_s", "gps_timeout_s", "estimate_timeout_s", "peer_lost_s",

@@ -11,10 +11,11 @@ import numpy as np
 
 from controller.airframe import Demand, PreflightReport, authority, fit_to_vehicle, preflight
 from controller.cascade import CascadeController
-from controller.config import ControllerConfig, actuator_scale_terms, effective_lag_s
+from controller.config import ControllerConfig, actuator_scale_terms, effective_lag_s, hover_thrust_on
 from controller.eskf import EskfEstimator
 from controller.estimator import EstimatorConfig, MahonyEstimator
 from controller.flight import FailsafeConfig, FlightCore, TruthState
+from controller.hover_thrust import HoverThrustEstimator, HoverThrustSettings
 from controller.laws import LAW_MEMBERS, Law
 from controller.model import vehicle_model_from_sim
 from controller.phases import FlightDirector
@@ -92,6 +93,11 @@ def bandwidth_report(controller: CascadeController) -> dict:
             "max_tilt_deg": math.degrees(controller.max_tilt_rad)}  # fmt: skip
 
 
+def hover_thrust_report(core: FlightCore) -> dict | None:
+    """The hover-thrust estimator's end state, for the report (None: it did not fly)."""
+    return None if core.hover_thrust is None else core.hover_thrust.summary()
+
+
 def choices_line(core: FlightCore, estimator: str, config: ControllerConfig) -> str:
     """What the automatic choices chose for this flight, in one line (printed at start): the
     position scale, the attitude speed-up and the term that limited them, the disturbance
@@ -113,12 +119,15 @@ def choices_line(core: FlightCore, estimator: str, config: ControllerConfig) -> 
     hz = c.disturbance_observer_hz
     dob = "off (truth-fed: no accelerometer)" if estimator == "truth" and hz > 0 else (
         f"on at {hz:.2g} Hz" if hz > 0 else "off")
+    h = core.hover_thrust
+    hte = "off" if h is None else f"on (from the file's {h.file_mass_kg:.3g} kg, τ {h.settings.time_constant_s:g} s)"
     p = core.preflight
     check = "not run" if p is None else ("ok" if p.ok else "REFUSED, flown with --force")
     share = "" if p is None or not math.isfinite(p.disturbance_fraction) else \
         f" (it accepts up to {p.disturbance_fraction:.2f} × the scenario's disturbance)"
     return (f"controller: position scale {c.position_scale:.3f}, attitude speed-up {c.attitude_speedup:.2f} "
-            f"(limited by {why}), disturbance observer {dob}, tilt limit {math.degrees(c.max_tilt_rad):.0f}°; "
+            f"(limited by {why}), disturbance observer {dob}, hover-thrust estimator {hte}, "
+            f"tilt limit {math.degrees(c.max_tilt_rad):.0f}°; "
             f"pre-flight check {check}{share}")
 
 
@@ -206,4 +215,16 @@ def make_core(scenario: FlightScenario, config: ControllerConfig, estimator, *, 
     director = make_director(scenario, cascade, config, duration_s)
     est = TruthState() if estimator == "truth" else estimator
     return FlightCore(est, cascade, director, rate_hz=scenario.plant.rate_hz, failsafes=failsafes,
-                      wait_for_start=wait_for_start, preflight=report)  # fmt: skip
+                      wait_for_start=wait_for_start, preflight=report,
+                      hover_thrust=make_hover_thrust(cascade, config))  # fmt: skip
+
+
+def make_hover_thrust(cascade, config: ControllerConfig) -> HoverThrustEstimator | None:
+    """The hover-thrust estimator for this cascade's vehicle file, where the configuration flies one
+    (:func:`controller.config.hover_thrust_on`)."""
+    if not hover_thrust_on(config, cascade.position_scale):
+        return None
+    m = cascade.model
+    return HoverThrustEstimator(m.mass_kg, m.gravity_m_s2, cascade.dt_s, m.rotor_time_constant_s,
+                                m.translational_drag_ns_m[2],
+                                HoverThrustSettings(time_constant_s=config.hover_thrust_time_constant_s))  # fmt: skip

@@ -103,6 +103,7 @@ class FlightResult:
     max_tilt_deg: float = 35.0
     controller_config: dict | None = None
     bandwidth: dict | None = None
+    hover_thrust_estimate: dict | None = None  # the hover-thrust estimator's end state (None: it did not fly)
     full_record: FlightRecord | None = None  # every period, the phases before and after the mission too
     verdict_source: str = "truth"  # what the verdict's figures come from ("estimate" on a real board)
 
@@ -139,6 +140,7 @@ class FlightResult:
                        "transitions": [{"t_s": t, "phase": p, "why": w} for t, p, w in self.transitions],
                        "upsets": list(self.upsets)},
             **({"bandwidth": self.bandwidth} if self.bandwidth else {}),
+            "hover_thrust_estimate": self.hover_thrust_estimate,
             **({"controller_config": self.controller_config} if self.controller_config else {}),
             **({"estimation": estimation_metrics(rec), "estimator_health": self.estimator_health}
                if self.estimator != "truth" and len(rec.t) and rec.quaternion is not None else {}),

@@ -29,6 +29,7 @@ from hil.build import (
     ESTIMATORS,
     bandwidth_report,
     choices_line,
+    hover_thrust_report,
     install_laws,
     make_core,
     make_estimator,
@@ -193,7 +194,7 @@ def _result(scenario, cfg, core, full, wall, plant, estimator, profile, est, r) 
         mission_start_s=d.mission_start_s, transitions=list(d.transitions), upsets=[u.summary() for u in d.upsets],
         failures=core.failures(final=True), failsafes=list(core.events), verdict_config=scenario.verdict,
         max_tilt_deg=math.degrees(core.cascade.max_tilt_rad), controller_config=config_summary(cfg),
-        bandwidth=bandwidth_report(core.cascade),
+        bandwidth=bandwidth_report(core.cascade), hover_thrust_estimate=hover_thrust_report(core),
         full_record=full,
     )  # fmt: skip
 

@@ -33,6 +33,7 @@ from hil import warmup
 from hil.build import (
     bandwidth_report,
     choices_line,
+    hover_thrust_report,
     make_controller,
     make_core,
     make_director,
@@ -289,7 +290,8 @@ def companion_result(companion: Companion, report: dict, scenario: FlightScenari
         upsets=report["phases"].get("upsets", []), failures=failures, failsafes=report["failsafes"],
         verdict_config=scenario.verdict, max_tilt_deg=math.degrees(companion.core.cascade.max_tilt_rad),
         controller_config=config_summary(cfg),
-        bandwidth=bandwidth_report(companion.core.cascade), full_record=full,
+        bandwidth=bandwidth_report(companion.core.cascade), hover_thrust_estimate=hover_thrust_report(companion.core),
+        full_record=full,
     )  # fmt: skip
     result.verdict_source = source
     return result

@@ -34,7 +34,7 @@ from firmware_link.boards import board_class
 from firmware_link.controller_file import config_summary
 from firmware_link.files import ConfigError
 from firmware_link.signing import read_key, write_key
-from hil.build import bandwidth_report
+from hil.build import bandwidth_report, hover_thrust_report
 from hil.progress import Progress, companion_status
 from hil.results import FlightRecord, FlightResult, mission_window
 from hil.scenario_file import FlightScenario
@@ -303,7 +303,8 @@ def _metrics(scenario, companion, comp_report, plant_report, plant_rec, wall, fl
         upsets=comp_report["phases"].get("upsets", []), failures=failures, failsafes=comp_report["failsafes"],
         verdict_config=scenario.verdict, max_tilt_deg=math.degrees(companion.core.cascade.max_tilt_rad),
         controller_config=config_summary(cfg),
-        bandwidth=bandwidth_report(companion.core.cascade), full_record=full,
+        bandwidth=bandwidth_report(companion.core.cascade), hover_thrust_estimate=hover_thrust_report(companion.core),
+        full_record=full,
     )  # fmt: skip
     metrics.update(result.metrics())
     metrics.update({
