@@ -17,6 +17,18 @@ is a failure when any of these holds (bounds from the scenario's ``[verdict]`` t
 * ``takeoff: …`` / ``landing: …`` — over the whole flight's record (``full``), the take-off and the
   landing judged as the mission is: tilt past the limit plus the margin, or farther than
   ``max_error_m`` from the phase's own reference (a landing that swung out, a take-off that leapt);
+* ``attitude_error`` / ``attitude_oscillation`` / ``tilt_command_at_limit`` — over the whole
+  flight's airborne periods (take-off, mission, hold, return, landing; a recovery is the upsets'),
+  the attitude against the attitude the position loop asked for: its RMS above
+  ``attitude_error_rms_deg``; the largest component of its spectrum (roll or pitch, 0.2–25 Hz, a
+  Hann window) above ``attitude_oscillation_deg`` in amplitude, named with its frequency; the tilt
+  command at the controller's limit in more than ``tilt_at_limit_share`` of the periods. A limit
+  cycle that stays inside the tilt limit and the tracking bound is a failure too: a stack's
+  attitude loop 150 ms behind the position loop's target swung a hover ±25° at 1.2 Hz with 70 % of
+  its commands at the limit and 6 cm of RMSE (ArduCopter, docs/ardupilot.md). Measured on flights
+  that fly (the paper's scenarios truth- and ESKF-fed at 250 Hz and 1 kHz with the three laws,
+  ``compact``, 16 generated airframes): error RMS 0.0–5.9°, the largest component 0.0–6.1°, the
+  command at its limit in at most 0.1 % of the periods.
 * any failsafe or phase failure reported by the runner (its name is the reason).
 
 Each phase of the flight is reported (``phases``: take-off, mission, recovery, landing, each
@@ -56,6 +68,9 @@ class VerdictConfig:
     tilt_margin_deg: float = 10.0
     min_climb_m: float = 0.1
     settle_band_m: float = 0.02  # a leg is "settled" inside max(2 % of its step, this)
+    attitude_error_rms_deg: float = 10.0  # the attitude against the position loop's, airborne
+    attitude_oscillation_deg: float = 10.0  # the amplitude of its largest spectral component
+    tilt_at_limit_share: float = 0.05  # of the airborne periods with the tilt command at the limit
 
 
 def parse_verdict(table) -> VerdictConfig:
@@ -89,6 +104,61 @@ def phase_figures(full) -> dict:
                       "start_s": float(t[0]), "tilt_max_deg": float(tilt[k]) if finite else None,
                       "tilt_max_at_s": float(t[k]), "error_max_m": float(err[j]) if finite else None,
                       "error_max_at_s": float(t[j])}  # fmt: skip
+    return out
+
+
+#: The phases whose attitude is judged (a recovery levels the vehicle on its own law: the upsets').
+ATTITUDE_PHASES = ("takeoff", "mission", "hold", "return", "landing")
+_ATTITUDE_INDEX = [PHASES.index(p) for p in ATTITUDE_PHASES]
+#: Hz. The band the oscillation is looked for in.
+OSCILLATION_BAND_HZ = (0.2, 25.0)
+
+
+def attitude_figures(full, max_tilt_deg: float) -> dict | None:
+    """The attitude over a whole flight's airborne periods against the attitude the position loop
+    asked for (the record's ``attitude_ref``): the error's RMS (deg), its largest spectral component
+    (roll or pitch: amplitude in deg, frequency in Hz), the share of periods with the tilt command
+    within 1° of ``max_tilt_deg``. None without a record of at least a second in the air."""
+    if full is None or full.phase is None or len(full.t) < 2:
+        return None
+    sel = np.isin(full.phase, _ATTITUDE_INDEX)
+    if full.airborne is not None:
+        sel &= np.asarray(full.airborne, dtype=bool)
+    dt = float(full.t[1] - full.t[0])
+    n = int(np.sum(sel))
+    if dt <= 0.0 or n * dt < 1.0:
+        return None
+    e, r = full.euler[sel, :2], full.attitude_ref[sel, :2]
+    if not (np.isfinite(e).all() and np.isfinite(r).all()):
+        return None
+    err = np.degrees(e - r)
+    rms = float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+    window = np.hanning(n)
+    freq = np.fft.rfftfreq(n, dt)
+    band = (freq >= OSCILLATION_BAND_HZ[0]) & (freq <= OSCILLATION_BAND_HZ[1])
+    amp_deg, at_hz, axis = 0.0, 0.0, "roll"
+    if band.any():
+        for k, name in enumerate(("roll", "pitch")):
+            x = err[:, k] - err[:, k].mean()
+            amp = 2.0 * np.abs(np.fft.rfft(x * window)) / window.sum()
+            j = int(np.argmax(np.where(band, amp, 0.0)))
+            if amp[j] > amp_deg:
+                amp_deg, at_hz, axis = float(amp[j]), float(freq[j]), name
+    tilt_cmd = tilt_deg(full.attitude_ref[sel])
+    return {"error_rms_deg": rms, "oscillation_deg": amp_deg, "oscillation_hz": at_hz, "oscillation_axis": axis,
+            "tilt_at_limit_share": float(np.mean(tilt_cmd >= max_tilt_deg - 1.0)), "duration_s": n * dt}
+
+
+def _attitude_reasons(f: dict, cfg: VerdictConfig) -> list[str]:
+    out = []
+    if f["error_rms_deg"] > cfg.attitude_error_rms_deg:
+        out.append(f"attitude_error: RMS {f['error_rms_deg']:.1f} deg > {cfg.attitude_error_rms_deg:g} deg")
+    if f["oscillation_deg"] > cfg.attitude_oscillation_deg:
+        out.append(f"attitude_oscillation: ±{f['oscillation_deg']:.1f} deg in {f['oscillation_axis']} at "
+                   f"{f['oscillation_hz']:.2f} Hz > {cfg.attitude_oscillation_deg:g} deg")  # fmt: skip
+    if f["tilt_at_limit_share"] > cfg.tilt_at_limit_share:
+        out.append(f"tilt_command_at_limit: {100 * f['tilt_at_limit_share']:.0f} % of the flight > "
+                   f"{100 * cfg.tilt_at_limit_share:g} %")  # fmt: skip
     return out
 
 
@@ -156,6 +226,10 @@ def judge(t, position, position_ref, euler, airborne, *, max_tilt_deg: float, re
     if figures:
         out["phases"] = figures
         reasons += [r for r in _phase_reasons(figures, max_tilt_deg, cfg) if r not in reasons]
+    attitude = attitude_figures(full, max_tilt_deg)
+    if attitude is not None:
+        out["attitude"] = attitude
+        reasons += _attitude_reasons(attitude, cfg)
     out["flight_ok"] = not reasons
     out["reasons"] = reasons
     return out

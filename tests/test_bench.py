@@ -80,10 +80,14 @@ def test_a_plan_flies_end_to_end_and_a_fan_too_strong_fails_by_its_criterion(tmp
     """Three runs: a gentle ramp that passes; a 7 m/s step the vehicle holds (2.5 cm) but only by
     tilting past its run's 10° criterion — failed by that criterion alone; and a fan too strong for
     the vehicle (14 m/s: more than its 35° tilt limit can hold), failed by its deviation and stopped
-    at the hard limit, which stops the fan and lands the vehicle."""
+    at the hard limit, which stops the fan and lands the vehicle (the flight failed by that, and by
+    the tilt command it held at the limit against the fan: 8 % of the flight, measured)."""
     out = tmp_path / "out"
     report = run_bench(_plan(tmp_path, SERVO_PLAN), out)
-    assert report["flight_failures"] == ["bench_hard_limit", "mission_incomplete"] and not report["flight_ok"]
+    failures = report["flight_failures"]
+    assert failures[:2] == ["bench_hard_limit", "mission_incomplete"] and not report["flight_ok"]
+    # and what the too-strong fan did to the attitude, if it shows (the tilt command at its limit)
+    assert all(f.startswith("tilt_command_at_limit") for f in failures[2:]), failures
     gentle, steep, strong = report["runs"]
     assert gentle["flown"] and gentle["passed"], gentle
     assert 0.0 < gentle["max_deviation_m"] < 0.2 and gentle["recovery_s"] is not None
