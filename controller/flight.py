@@ -273,11 +273,13 @@ class FlightCore:
         """The board confirmed the disarm (never before it: a refused disarm is not ``disarmed``)."""
         self.director.disarmed(t)
 
-    def reconfigure(self, cascade: Cascade, director: FlightDirector, rate_hz: float | None = None) -> None:
+    def reconfigure(self, cascade: Cascade, director: FlightDirector, hover_thrust: HoverThrustEstimator | None = None,
+                    rate_hz: float | None = None) -> None:  # fmt: skip
         """Another cascade and phases for the same flight, on the ground (a board streaming at another
-        rate, a ground station's parameters): the estimator, the events and a commanded take-off stay."""
+        rate, a ground station's parameters), with the hover-thrust estimator built for them (None:
+        none): the estimator, the events and a commanded take-off stay."""
         director.takeoff_altitude_m = self.director.takeoff_altitude_m
-        self.cascade, self.director = cascade, director
+        self.cascade, self.director, self.hover_thrust = cascade, director, hover_thrust
         self._director_failures = len(director.failures)
         if rate_hz is not None:
             self.rate_hz = float(rate_hz)

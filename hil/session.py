@@ -38,6 +38,7 @@ from hil.build import (
     make_core,
     make_director,
     make_estimator,
+    make_hover_thrust,
     resolve_controller_config,
 )
 from hil.results import FlightRecord, FlightResult, mission_window
@@ -157,7 +158,7 @@ def build_companion(link, scenario: FlightScenario, options: FlightOptions) -> C
         config = config or companion.controller_config
         sc = replace(scenario, plant=replace(scenario.plant, rate_hz=rate_hz))
         cascade = make_controller(sc, config=config)
-        return cascade, make_director(sc, cascade, config)
+        return cascade, make_director(sc, cascade, config), make_hover_thrust(cascade, config)
 
     companion = Companion(link, core, board, ccfg, rebuild=rebuild if o.adopt_rate else None, controller_config=cfg)
     companion.reconfigure = lambda config: rebuild(companion.rate_hz, config)

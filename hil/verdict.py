@@ -150,16 +150,15 @@ def attitude_figures(full, max_tilt_deg: float) -> dict | None:
 
 
 def _attitude_reasons(f: dict, cfg: VerdictConfig) -> list[str]:
-    out = []
-    if f["error_rms_deg"] > cfg.attitude_error_rms_deg:
-        out.append(f"attitude_error: RMS {f['error_rms_deg']:.1f} deg > {cfg.attitude_error_rms_deg:g} deg")
-    if f["oscillation_deg"] > cfg.attitude_oscillation_deg:
-        out.append(f"attitude_oscillation: ±{f['oscillation_deg']:.1f} deg in {f['oscillation_axis']} at "
-                   f"{f['oscillation_hz']:.2f} Hz > {cfg.attitude_oscillation_deg:g} deg")  # fmt: skip
-    if f["tilt_at_limit_share"] > cfg.tilt_at_limit_share:
-        out.append(f"tilt_command_at_limit: {100 * f['tilt_at_limit_share']:.0f} % of the flight > "
-                   f"{100 * cfg.tilt_at_limit_share:g} %")  # fmt: skip
-    return out
+    """Each attitude figure past its bound, in words: (figure, bound, reason)."""
+    share, limit = 100 * f["tilt_at_limit_share"], 100 * cfg.tilt_at_limit_share
+    rules = ((f["error_rms_deg"], cfg.attitude_error_rms_deg,
+              f"attitude_error: RMS {f['error_rms_deg']:.1f} deg > {cfg.attitude_error_rms_deg:g} deg"),
+             (f["oscillation_deg"], cfg.attitude_oscillation_deg,
+              f"attitude_oscillation: ±{f['oscillation_deg']:.1f} deg in {f['oscillation_axis']} at "
+              f"{f['oscillation_hz']:.2f} Hz > {cfg.attitude_oscillation_deg:g} deg"),
+             (share, limit, f"tilt_command_at_limit: {share:.0f} % of the flight > {limit:g} %"))  # fmt: skip
+    return [why for value, bound, why in rules if value > bound]
 
 
 def _phase_reasons(figures: dict, max_tilt_deg: float, cfg: VerdictConfig) -> list[str]:
