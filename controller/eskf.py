@@ -65,7 +65,7 @@ from collections import deque
 import numpy as np
 
 from controller.cascade import StateEstimate
-from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd
+from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd, measured_velocity
 from controller.frames import quat_times_exp
 
 #: m/s²/√Hz. The velocity propagation errs by more than the accelerometer's white noise:
@@ -520,8 +520,9 @@ class EskfEstimator(SampleFrontEnd):
 
     def _fuse_gps_now(self, t: float, local, vel) -> None:
         pos = np.array(local)
-        vel_nwu = np.array(vel)
         cfg = self.cfg
+        v_meas, v_var = measured_velocity(vel, self.v, cfg.gps_vel_sigma_m_s**2)
+        vel_nwu = np.array(v_meas)
         sh, sv = cfg.gps_pos_sigma_m
         if not self._gps_aligned:
             # The first fix: position and velocity start there (as EKF2 aligns), not at the origin
@@ -536,7 +537,7 @@ class EskfEstimator(SampleFrontEnd):
             self.health.fused["gps"] += 1
             return
         r_pos = np.array([sh * sh, sh * sh, sv * sv])
-        r_vel = np.full(3, cfg.gps_vel_sigma_m_s**2)
+        r_vel = np.array(v_var)
         ok_p = self._correct(slice(0, 3), pos - np.array(self.p), r_pos, "gps_position")
         ok_v = self._correct(slice(3, 6), vel_nwu - np.array(self.v), r_vel, "gps_velocity")
         self._after_gps(t, ok_p, ok_v, pos, vel_nwu, sh, sv)

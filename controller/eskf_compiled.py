@@ -11,7 +11,14 @@ import numpy as np
 from controller import eskf_layout as L
 from controller.cascade import StateEstimate
 from controller.eskf import MAG_DECIMATION, N_ERROR, EskfEstimator
-from controller.estimator import ACCEL_CLIP_M_S2, ACCEL_LIMIT_M_S2, ACCEL_REJECT_M_S2, GYRO_LIMIT_RAD_S, EstimatorConfig
+from controller.estimator import (
+    ACCEL_CLIP_M_S2,
+    ACCEL_LIMIT_M_S2,
+    ACCEL_REJECT_M_S2,
+    GYRO_LIMIT_RAD_S,
+    EstimatorConfig,
+    measured_velocity,
+)
 
 
 def _slots(name: str, start: int, n: int, doc: str):
@@ -125,7 +132,7 @@ class CompiledEskfEstimator(EskfEstimator):
         k.advance(x, n, imu, out, self.P.copy(), self._phi.copy(), self._q_density, math.inf, True)
         k.healthy(x, self.P)
         k.inject(x, np.zeros(N_ERROR))
-        k.gps_update(x, self.P.copy(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 9.0, self._inhibited_mask)
+        k.gps_update(x, self.P.copy(), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0, 9.0, self._inhibited_mask)
         k.mag_update(x, self.P.copy(), 0.2, 0.0, 0.4, 0.0, 0.0025, 9.0, self._inhibited_mask)
         k.imu_sample(x, n, imu, out, self.P.copy(), self._phi.copy(), self._q_density, 0.002, 0.001, 0.0, 0.0, 9.8,
                      0.0, 0.0, 0.0, False, 0.0, 0.0, 0.0, math.inf, True)  # fmt: skip
@@ -221,10 +228,12 @@ class CompiledEskfEstimator(EskfEstimator):
             return
         cfg = self.cfg
         sh, sv = cfg.gps_pos_sigma_m
-        (px, py, pz), (vx, vy, vz) = local, vel
-        ok_p, ok_v, self.P = self._kx.gps_update(self._x, self.P, px, py, pz, vx, vy, vz, sh * sh, sv * sv,
-                                                 cfg.gps_vel_sigma_m_s**2, cfg.gate_sigma**2,
-                                                 self._inhibited_mask)  # fmt: skip
+        (px, py, pz) = local
+        x = self._x
+        (vx, vy, vz), (rx, ry, rz) = measured_velocity(vel, x[L.X_V : L.X_V + 3], cfg.gps_vel_sigma_m_s**2)
+        ok_p, ok_v, self.P = self._kx.gps_update(x, self.P, px, py, pz, vx, vy, vz, sh * sh, sv * sv, rx, ry, rz,
+                                                 cfg.gate_sigma**2, self._inhibited_mask)  # fmt: skip
+        vel = (vx, vy, vz)
         gated = self.health.gated
         if not ok_p:
             gated["gps_position"] = gated.get("gps_position", 0) + 1

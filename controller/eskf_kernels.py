@@ -539,10 +539,11 @@ def inject(x, dx):
 
 
 @_jit
-def gps_update(x, P, px, py, pz, vx, vy, vz, var_h, var_v, var_vel, gate2, inhibited):
+def gps_update(x, P, px, py, pz, vx, vy, vz, var_h, var_v, var_vx, var_vy, var_vz, gate2, inhibited):
     """``EskfEstimator._fuse_gps_now`` after the alignment: the position update, then the velocity
-    update on the state the first left, each gated and injected. Returns ``(position accepted,
-    velocity accepted, P)``."""
+    update (a variance per axis: :data:`controller.estimator.UNMEASURED_VARIANCE` on one not measured)
+    on the state the first left, each gated and injected. Returns ``(position accepted, velocity
+    accepted, P)``."""
     h = np.zeros((3, N_ERROR))
     innovation = np.empty(3)
     r = np.empty(3)
@@ -557,7 +558,7 @@ def gps_update(x, P, px, py, pz, vx, vy, vz, var_h, var_v, var_vel, gate2, inhib
     h[:, :] = 0.0
     for i in range(3):
         h[i, 3 + i] = 1.0
-        r[i] = var_vel
+    r[0], r[1], r[2] = var_vx, var_vy, var_vz
     innovation[0], innovation[1], innovation[2] = vx - x[X_V], vy - x[X_V + 1], vz - x[X_V + 2]
     ok_v, p_new, dx = correct(P, h, innovation, r, gate2, inhibited)
     if ok_v:

@@ -74,6 +74,17 @@ def _isa_altitude_m(pressure_pa: float) -> float:
     return 288.15 / 0.0065 * (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588))
 
 
+#: m²/s². The variance given a GPS velocity axis the receiver did not measure (GPS_RAW_INT has no
+#: vertical velocity): its innovation is zero, so the update learns nothing from it.
+UNMEASURED_VARIANCE = 1e12
+
+
+def measured_velocity(vel_nwu, current, var: float) -> tuple[list[float], list[float]]:
+    """A fix's velocity (NWU, NaN on an axis not measured) as the update takes it: each axis not
+    measured at the current estimate with :data:`UNMEASURED_VARIANCE`. Returns (velocity, variances)."""
+    v = [float(c) if math.isnan(m) else float(m) for m, c in zip(vel_nwu, current)]
+    return v, [UNMEASURED_VARIANCE if math.isnan(m) else var for m in vel_nwu]
+
 @dataclass
 class EstimatorConfig:
     gravity_m_s2: float = 9.81
@@ -311,7 +322,10 @@ class SampleFrontEnd:
         north = math.radians(sample.lat_deg - lat0) * r_m
         east = math.radians(sample.lon_deg - lon0) * r_e
         self.health.gps_fresh = True
-        fused = self._fuse_gps(t, (north, -east, sample.alt_m - alt0), (vel[0], -vel[1], -vel[2]))
+        axes = getattr(sample, "velocity_axes", 3)
+        vel_nwu = (vel[0], -vel[1], -vel[2]) if axes >= 3 else (
+            (vel[0], -vel[1], math.nan) if axes == 2 else (math.nan, math.nan, math.nan))  # not measured: NaN
+        fused = self._fuse_gps(t, (north, -east, sample.alt_m - alt0), vel_nwu)
         if fused and self.COUNTS_AT_ARRIVAL:
             self.health.fused["gps"] += 1
         return fused
@@ -515,7 +529,8 @@ class MahonyEstimator(SampleFrontEnd):
         fused = False
         for i in (0, 1, 2):
             fused |= self._fuse(i, 0, local[i], rs[i], t, "gps_position")
-            fused |= self._fuse(i, 1, vel_nwu[i], rv, t, "gps_velocity")
+            if not math.isnan(vel_nwu[i]):  # (an axis the receiver did not measure: GPS_RAW_INT's vertical)
+                fused |= self._fuse(i, 1, vel_nwu[i], rv, t, "gps_velocity")
         return fused
 
     def _aid_attitude(self, t: float, vel_nwu) -> None:

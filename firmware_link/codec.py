@@ -1,7 +1,9 @@
 """The MAVLink wire contract (DESIGN.md) as typed samples and setpoints, both directions.
 
 Board → companion: HIGHRES_IMU (accel m/s², gyro rad/s, mag gauss, FRD) → :class:`ImuSample`;
-HIL_GPS (lat/lon 1e-7 deg, alt mm, vn/ve/vd cm/s, NED) → :class:`GpsSample`;
+HIL_GPS (lat/lon 1e-7 deg, alt mm, vn/ve/vd cm/s, NED) → :class:`GpsSample`; GPS_RAW_INT (a flight
+stack's GPS: ground speed cm/s and course cdeg, no vertical velocity) → :class:`GpsSample` with
+``velocity_axes = 2``;
 SCALED_PRESSURE (hPa, cdegC) → :class:`BaroSample`; a flight stack's own estimate,
 ATTITUDE_QUATERNION (FRD → NED) → :class:`AttitudeSample` and LOCAL_POSITION_NED →
 :class:`LocalPositionSample` (``fly --state autopilot``). Companion → board:
@@ -148,6 +150,20 @@ class Codec:
             int(cog), int(s.satellites),
         )  # fmt: skip
 
+    def gps_raw_int(self, s) -> mavlink2.MAVLink_gps_raw_int_message:
+        """The fix as a flight stack's GPS sends it (GPS_RAW_INT): ground speed and course, no
+        vertical velocity; the accuracies in the message's extension fields (mm, mm/s)."""
+        vn, ve, _ = s.vel_ned_m_s
+        ground = math.hypot(vn, ve)
+        cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0 if ground > 0.0 else 0.0
+        return self.mav.gps_raw_int_encode(
+            _usec(s.time_s), int(s.fix_type), int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7)),
+            int(round(s.alt_m * 1000.0)), min(int(round(s.eph_m * 100)), 65535), min(int(round(s.epv_m * 100)), 65535),
+            min(int(round(ground * 100)), 65534), int(round(cog)) % 36000, int(s.satellites),
+            alt_ellipsoid=int(round(s.alt_m * 1000.0)), h_acc=int(round(s.eph_m * 1000)),
+            v_acc=int(round(s.epv_m * 1000)), vel_acc=0, hdg_acc=0, yaw=0,
+        )  # fmt: skip
+
     def baro(self, s) -> mavlink2.MAVLink_scaled_pressure_message:
         return self.mav.scaled_pressure_encode(int(round(s.time_s * 1000)), s.pressure_pa / 100.0, 0.0,
                                                int(round(s.temperature_c * 100)))  # fmt: skip
@@ -261,6 +277,17 @@ class Codec:
             return GpsSample(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
                              (msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01), msg.fix_type, msg.satellites_visible,
                              msg.eph * 0.01, msg.epv * 0.01)  # fmt: skip
+        if kind == "GPS_RAW_INT":
+            _check(kind, {"lat": msg.lat, "lon": msg.lon},
+                   {"lat": (-900_000_000, 900_000_000), "lon": (-1_800_000_000, 1_800_000_000)})  # fmt: skip
+            _check_time(kind, msg.time_usec)
+            known = msg.vel != 65535 and msg.cog != 65535  # UINT16_MAX: unknown
+            speed, course = (msg.vel * 0.01, math.radians(msg.cog * 0.01)) if known else (0.0, 0.0)
+            h_acc, v_acc = getattr(msg, "h_acc", 0), getattr(msg, "v_acc", 0)  # mm (MAVLink 2 extensions)
+            return GpsSample(msg.time_usec * 1e-6, msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3,
+                             (speed * math.cos(course), speed * math.sin(course), 0.0), msg.fix_type,
+                             msg.satellites_visible, h_acc * 1e-3 if h_acc else msg.eph * 0.01,
+                             v_acc * 1e-3 if v_acc else msg.epv * 0.01, velocity_axes=2 if known else 0)  # fmt: skip
         if kind == "SCALED_PRESSURE":
             _check(kind, {"press_abs": msg.press_abs}, {"press_abs": (10.0, 1200.0)})
             p = msg.press_abs * 100.0

@@ -309,10 +309,10 @@ class Companion:
                 self.phases.ack(msg.result == mavlink2.MAV_RESULT_ACCEPTED, self.imu.last_t)
             else:
                 self.command_acks.append((self.imu.last_t, int(msg.command), int(msg.result)))
-        elif kind in ("HIL_GPS", "SCALED_PRESSURE"):
+        elif kind in ("HIL_GPS", "GPS_RAW_INT", "SCALED_PRESSURE"):
             sample = self._decode(msg)
             if sample is not None:
-                if kind == "HIL_GPS":
+                if kind != "SCALED_PRESSURE":
                     self.gps_message(msg, sample.time_s, sample.fix_type >= 3)
                 self.core.fuse(sample)
         elif kind in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and self.core.est.takes_autopilot_state:

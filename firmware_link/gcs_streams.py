@@ -178,6 +178,10 @@ class Streams:
         if g is None:
             return
         self._gps_seen = comp.gps_fixes
+        if g.get_type() == "GPS_RAW_INT":  # the board's own GPS_RAW_INT: passed on as it came
+            self._send(self.mav.gps_raw_int_encode(g.time_usec, g.fix_type, g.lat, g.lon, g.alt, g.eph, g.epv, g.vel,
+                                                   g.cog, g.satellites_visible))  # fmt: skip
+            return
         vn, ve = g.vn / 100.0, g.ve / 100.0
         vel = int(round(math.hypot(vn, ve) * 100))
         self._send(self.mav.gps_raw_int_encode(g.time_usec, g.fix_type, g.lat, g.lon, g.alt, g.eph, g.epv,

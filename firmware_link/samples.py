@@ -38,6 +38,9 @@ class GpsSample:
     satellites: int
     eph_m: float
     epv_m: float
+    # Which of vel_ned_m_s were measured: 3 all (HIL_GPS); 2 north and east only (GPS_RAW_INT's ground
+    # speed and course: no vertical velocity, the down component 0 and not to be fused); 0 none.
+    velocity_axes: int = 3
 
 
 @dataclass(frozen=True)

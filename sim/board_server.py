@@ -83,6 +83,10 @@ HEARTBEAT_PERIOD_S = 0.5
 FIFO_SPIN_S = 0.0002
 
 
+#: The GPS messages the board profile can send (:attr:`ServeOptions.gps_message`).
+GPS_MESSAGES = ("hil_gps", "gps_raw_int")
+
+
 @dataclass(frozen=True)
 class ServeOptions:
     listen: str
@@ -98,6 +102,9 @@ class ServeOptions:
     baud: int = 921600
     tlog: str | None = None
     gps_off_after_s: float | None = None  # a GPS failure from this time on (bench and failsafe tests)
+    # The board profile's GPS message: "hil_gps" (north, east and down velocity) or "gps_raw_int" (what
+    # a flight stack's own GPS sends — ArduPilot's: ground speed and course, no vertical velocity).
+    gps_message: str = "hil_gps"
     spin_s: float = 0.002  # busy-poll this long before sleeping in select() (a sleeping core wakes slow)
     key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing key (never in a repr or a log)
     impairment: Impairment | None = None  # faults put on what the plant receives (tests, rehearsal)
@@ -112,6 +119,8 @@ class ServeOptions:
             raise ValueError(f"profile: {self.profile!r}; expected one of {', '.join(PROFILES)}")
         if self.clock not in CLOCKS:
             raise ValueError(f"clock: {self.clock!r}; expected one of {', '.join(CLOCKS)}")
+        if self.gps_message not in GPS_MESSAGES:
+            raise ValueError(f"gps_message: {self.gps_message!r}; expected one of {', '.join(GPS_MESSAGES)}")
 
 
 def _percentiles_us(values) -> dict:
@@ -242,7 +251,7 @@ class BoardServer:
             if baro is not None:
                 send(c.baro(baro))
             if gps is not None:
-                send(c.gps(gps))
+                send(c.gps_raw_int(gps) if self.opts.gps_message == "gps_raw_int" else c.gps(gps))
             if send_truth:
                 send(self._truth_message(truth))
             if imu is not None:

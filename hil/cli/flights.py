@@ -67,6 +67,9 @@ def _add_plant(sub) -> None:
     pl.add_argument("--seed", type=int, help="override the scenario's seed")
     pl.add_argument("--no-noise", action="store_true", help="sensors without noise or bias")
     pl.add_argument("--gps-off-after", type=NON_NEGATIVE, help="the GPS fails at this time (s) and stays silent")
+    pl.add_argument("--gps-message", default="hil_gps", choices=("hil_gps", "gps_raw_int"),
+                    help="the board profile's GPS message (default hil_gps: north, east and down velocity; "
+                         "gps_raw_int: a flight stack's, ground speed and course, no vertical velocity)")
     pl.add_argument("--failsafe", default="land", choices=("land", "cut"), help="setpoint/heartbeat loss action")
     pl.add_argument("--rate-p", type=NON_NEGATIVE, nargs=3, default=[20.0, 20.0, 20.0], metavar=AXES,
                     help="board rate loop P, (rad/s^2)/(rad/s) (default 20 20 20)")
@@ -257,7 +260,8 @@ def _plant(args: argparse.Namespace) -> int:
     key = link_key(args, listen)
     opts = ServeOptions(listen=listen, profile=args.profile, clock="realtime" if args.realtime else "lockstep",
                         truth_hz=args.truth_hz, wait_s=args.wait, baud=args.baud, tlog=args.tlog,
-                        gps_off_after_s=args.gps_off_after, key=key, impairment=impairment(args),
+                        gps_off_after_s=args.gps_off_after, gps_message=args.gps_message, key=key,
+                        impairment=impairment(args),
                         journal=args.report, rt_priority=args.rt_priority)  # fmt: skip
     p = tuple(args.rate_p)
     board = BoardConfig(rate_gains=RateLoopGains(p=p, i=tuple(args.rate_i), d=tuple(args.rate_d)),
