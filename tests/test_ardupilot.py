@@ -124,3 +124,25 @@ def test_arducopter_sitl_takes_off_holds_and_lands_on_its_own_estimate(tmp_path)
     assert code == 0 and v["flight_ok"], (v["reasons"], rep["failsafes"], ap["statustext"][-8:])
     # disarmed by its own consent (an accepted disarm), in GUIDED_NOGPS: no LAND was needed
     assert not rep["failsafes"] and rep["disarmed_at_s"] and ap["mode_changes"][-1]["mode"] == 20
+
+
+@pytest.mark.ardupilot
+@pytest.mark.flight
+@needs_sitl
+def test_a_planted_limit_cycle_on_arducopter_fails_with_the_oscillation_named(tmp_path):
+    """ArduCopter's attitude input shaping slowed to ``ATC_INPUT_TC`` 0.5 s (stock 0.15): its attitude
+    follows the position loop's target so late that the hover swings into a limit cycle. The verdict
+    names it — the attitude error's largest component, its axis and frequency, and the tilt command
+    at its limit — and the flight exits non-zero (measured 2026-12-22: ±27° in pitch at 0.58 Hz,
+    error RMS 29°, the command at its limit in 82 % of the periods). The stock hover on this
+    machine, quiet: ±1.4° at 1.19 Hz, error RMS 1.6°, 3.4 cm, over 60 s — flight_ok."""
+    from hil.ardupilot_sitl import ArduPilotSitl
+
+    with ArduPilotSitl(SITL, tmp_path / "sitl", params={"ATC_INPUT_TC": 0.5}) as sitl:
+        code, rep, _ = _fly(tmp_path, sitl, "--state", "autopilot")
+    v = rep["verdict"]
+    assert code != 0 and not v["flight_ok"]
+    osc = [r for r in v["reasons"] if r.startswith("attitude_oscillation")]
+    assert osc and " Hz " in osc[0], v["reasons"]
+    assert v["attitude"]["oscillation_deg"] > 10.0 and 0.2 < v["attitude"]["oscillation_hz"] < 3.0
+    assert any(r.startswith("tilt_command_at_limit") for r in v["reasons"]), v["reasons"]
