@@ -322,7 +322,7 @@ class SampleFrontEnd:
         north = math.radians(sample.lat_deg - lat0) * r_m
         east = math.radians(sample.lon_deg - lon0) * r_e
         self.health.gps_fresh = True
-        axes = getattr(sample, "velocity_axes", 3)
+        axes = getattr(sample, "velocity_axes", 3)  # (samples are taken by their fields: an older one has all three)
         vel_nwu = (vel[0], -vel[1], -vel[2]) if axes >= 3 else (
             (vel[0], -vel[1], math.nan) if axes == 2 else (math.nan, math.nan, math.nan))  # not measured: NaN
         fused = self._fuse_gps(t, (north, -east, sample.alt_m - alt0), vel_nwu)

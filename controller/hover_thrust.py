@@ -13,7 +13,7 @@ Model (world z up)::
     a_z + g = w (T cos φ cos θ − k_z ż) + d,      w = κ / m
 
 ``T`` the collective the rotors give: the achieved collective the cascade commanded, through the
-rotors' first-order lag (``time_constant_s``, the file's); ``κ`` the rotors' thrust against the
+rotors' first-order lag (``rotor_time_constant_s``, the file's); ``κ`` the rotors' thrust against the
 file's; ``k_z`` the file's vertical drag; ``d`` what is left (a disturbance, the accelerometer's
 noise), taken as white with ``noise_m_s2``. The state ``w`` (1/kg) is linear in the measurement, so
 the filter is exact for this model: ``x ← x + K (y − x φ)`` with ``φ = T cos φ cos θ − k_z ż``. Its
@@ -85,7 +85,7 @@ class HoverThrustEstimator:
         self.reset()
 
     def reset(self) -> None:
-        """Back to the file's mass and the prior (the lag model keeps its state)."""
+        """Back to the file's mass, the prior, and no history (the lag model starts at the next collective)."""
         self.w = self.w0
         self.p = (self.settings.prior_fraction * self.w0) ** 2
         self._thrust_lag_n: float | None = None

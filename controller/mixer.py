@@ -53,13 +53,15 @@ class Mixer:
         self._allocation_rows = self.allocation.tolist()
         self.t_min = model.thrust_min_n
         self.t_max = model.thrust_max_n
+        # The largest rotor-thrust change per unit of each moment (the inverse's columns): a moment's
+        # limit is the rotors' room over this.
+        self._thrust_per_moment = [float(np.max(np.abs(self.inverse[:, k]))) for k in (1, 2, 3)]
 
     def moment_limits(self, collective_n: float | None = None) -> np.ndarray:
         """Largest |Γ2|, |Γ3|, |Γ4| one axis alone can get at a collective thrust (default: hover)."""
         per_rotor = (self.model.weight_n if collective_n is None else collective_n) / 4.0
         room = max(min(per_rotor - self.t_min, self.t_max - per_rotor), 0.0)
-        col = self.inverse[:, 1:]  # thrust change per unit moment
-        return np.array([room / np.max(np.abs(col[:, k])) for k in range(3)])
+        return np.array([room / c for c in self._thrust_per_moment])
 
     def mix(self, thrust_n: float, moments_nm) -> MixerOutput:
         # Plain floats: four rotors, and numpy's per-call cost would dominate.

@@ -139,16 +139,21 @@ class Codec:
         return self.mav.highres_imu_encode(_usec(s.time_s), ax, ay, az, gx, gy, gz, mx, my, mz,
                                            p_hpa, 0.0, alt, temp, fields)  # fmt: skip
 
+    @staticmethod
+    def _fix_fields(s) -> tuple[int, ...]:
+        """What HIL_GPS and GPS_RAW_INT share, in their order: time (µs), fix type, lat, lon (1e-7°),
+        alt (mm), eph, epv (cm)."""
+        return (_usec(s.time_s), int(s.fix_type), int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7)),
+                int(round(s.alt_m * 1000.0)), min(int(round(s.eph_m * 100)), 65535),
+                min(int(round(s.epv_m * 100)), 65535))  # fmt: skip
+
     def gps(self, s) -> mavlink2.MAVLink_hil_gps_message:
         vn, ve, vd = s.vel_ned_m_s
         ground = math.hypot(vn, ve)
         cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0 if ground > 0.05 else 65535
-        return self.mav.hil_gps_encode(
-            _usec(s.time_s), int(s.fix_type), int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7)),
-            int(round(s.alt_m * 1000.0)), min(int(round(s.eph_m * 100)), 65535), min(int(round(s.epv_m * 100)), 65535),
-            min(int(round(ground * 100)), 65535), int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)),
-            int(cog), int(s.satellites),
-        )  # fmt: skip
+        return self.mav.hil_gps_encode(*self._fix_fields(s), min(int(round(ground * 100)), 65535),
+                                       int(round(vn * 100)), int(round(ve * 100)), int(round(vd * 100)), int(cog),
+                                       int(s.satellites))  # fmt: skip
 
     def gps_raw_int(self, s) -> mavlink2.MAVLink_gps_raw_int_message:
         """The fix as a flight stack's GPS sends it (GPS_RAW_INT): ground speed and course, no
@@ -156,13 +161,10 @@ class Codec:
         vn, ve, _ = s.vel_ned_m_s
         ground = math.hypot(vn, ve)
         cog = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100.0 if ground > 0.0 else 0.0
-        return self.mav.gps_raw_int_encode(
-            _usec(s.time_s), int(s.fix_type), int(round(s.lat_deg * 1e7)), int(round(s.lon_deg * 1e7)),
-            int(round(s.alt_m * 1000.0)), min(int(round(s.eph_m * 100)), 65535), min(int(round(s.epv_m * 100)), 65535),
-            min(int(round(ground * 100)), 65534), int(round(cog)) % 36000, int(s.satellites),
-            alt_ellipsoid=int(round(s.alt_m * 1000.0)), h_acc=int(round(s.eph_m * 1000)),
-            v_acc=int(round(s.epv_m * 1000)), vel_acc=0, hdg_acc=0, yaw=0,
-        )  # fmt: skip
+        return self.mav.gps_raw_int_encode(*self._fix_fields(s), min(int(round(ground * 100)), 65534),
+                                           int(round(cog)) % 36000, int(s.satellites),
+                                           alt_ellipsoid=int(round(s.alt_m * 1000.0)), h_acc=int(round(s.eph_m * 1000)),
+                                           v_acc=int(round(s.epv_m * 1000)), vel_acc=0, hdg_acc=0, yaw=0)  # fmt: skip
 
     def baro(self, s) -> mavlink2.MAVLink_scaled_pressure_message:
         return self.mav.scaled_pressure_encode(int(round(s.time_s * 1000)), s.pressure_pa / 100.0, 0.0,

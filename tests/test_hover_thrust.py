@@ -127,14 +127,20 @@ def test_it_learns_only_in_free_flight_and_refuses_a_spike_counting_it():
 @pytest.mark.parametrize("kernel", ["python", "numba"])
 def test_the_cascade_computes_its_collective_for_the_estimated_mass(kernel):
     """Eq. 3 with the estimate's mass: at hover the collective is the hover thrust given, on the
-    reference and on the compiled step alike; a non-finite one is refused, nothing changed."""
+    reference and on the compiled step alike, and the moment limits the room around it; a
+    non-finite one is refused, nothing changed."""
     model = vehicle_model_from_sim(load_vehicle("paper"))
     c = CascadeController(model, "ftfosmc", 1e-3, kernel=kernel)
     state = StateEstimate((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     ref = ReferenceSample((0.0, 0.0, 1.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.0)
     assert c.step(state, ref).thrust_n == pytest.approx(model.weight_n, rel=1e-9)
+    lim_file = c.mixer.moment_limits()
     c.set_hover_thrust(1.3 * model.weight_n)
     assert c.step(state, ref).thrust_n == pytest.approx(1.3 * model.weight_n, rel=1e-6)
+    # The moment limits are the rotors' room around the new hover collective: min(T/4 − T_min, T_max − T/4).
+    t_lo, t_hi, w4 = c.mixer.t_min, c.mixer.t_max, model.weight_n / 4.0
+    room = min(1.3 * w4 - t_lo, t_hi - 1.3 * w4) / min(w4 - t_lo, t_hi - w4)
+    np.testing.assert_allclose(c._mom_hi, room * lim_file, rtol=1e-12)
     with pytest.raises(ValueError, match="hover thrust"):
         c.set_hover_thrust(math.nan)
     assert c.mass_kg == pytest.approx(1.3 * model.mass_kg)
