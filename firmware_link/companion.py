@@ -151,9 +151,10 @@ class Companion:
         self.phases.lose(reason, self._t(), detail)
 
     # -- what the board's protocol calls ----------------------------------------------------
-    def mode_taken(self, t: float, mode: int) -> None:
+    def mode_taken(self, t: float, mode: int, name: str | None = None) -> None:
         """The stack left the mode our setpoints fly in (its pilot, its failsafe): stop commanding now."""
-        self.phases.end("mode_taken", self._t(), f"the autopilot switched to custom mode {mode}")
+        said = f"{name} (custom mode {mode})" if name and name != str(mode) else f"custom mode {mode}"
+        self.phases.end("mode_taken", self._t(), f"the autopilot switched to {said}")
 
     def gps_message(self, msg, t: float, fix_3d: bool) -> None:
         """A GPS message as it came (for a ground station's streams); a 3D fix feeds the GPS timeout."""

@@ -123,7 +123,7 @@ def test_arducopter_sitl_takes_off_holds_and_lands_on_its_own_estimate(tmp_path)
     assert v["position_rmse_m"] < 0.10 and v["tilt_max_deg"] < 45, v
     assert code == 0 and v["flight_ok"], (v["reasons"], rep["failsafes"], ap["statustext"][-8:])
     # disarmed by its own consent (an accepted disarm), in GUIDED_NOGPS: no LAND was needed
-    assert not rep["failsafes"] and rep["disarmed_at_s"] and ap["mode_changes"][-1]["mode"] == 20
+    assert not rep["failsafes"] and rep["disarmed_at_s"] and ap["mode_changes"][-1]["mode"] == "GUIDED_NOGPS"
 
 
 @pytest.mark.ardupilot

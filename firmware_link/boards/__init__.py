@@ -4,15 +4,19 @@
   rotor commands or body rates + thrust; arming by COMMAND_LONG.
 * ``px4-sim`` — PX4's simulator protocol as jMAVSim speaks it (:mod:`firmware_link.boards.px4_sim`).
 * ``ardupilot`` — ArduCopter in GUIDED_NOGPS (:mod:`firmware_link.boards.ardupilot`).
+* ``px4`` — PX4 in OFFBOARD, its SIH or a real vehicle (:mod:`firmware_link.boards.px4`).
+
+The two stacks share one protocol (:mod:`firmware_link.boards.stack`).
 """
 
 from __future__ import annotations
 
 from firmware_link.boards.ardupilot import ArduPilotBoard
 from firmware_link.boards.base import Board, BoardOptions, ProfileDefaults
+from firmware_link.boards.px4 import Px4Board
 from firmware_link.boards.px4_sim import Px4SimBoard
 
-BOARDS: dict[str, type[Board]] = {"board": Board, "px4-sim": Px4SimBoard, "ardupilot": ArduPilotBoard}
+BOARDS: dict[str, type[Board]] = {"board": Board, "px4-sim": Px4SimBoard, "ardupilot": ArduPilotBoard, "px4": Px4Board}
 PROFILES = tuple(BOARDS)
 
 

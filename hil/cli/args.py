@@ -50,7 +50,8 @@ def link_args(p, profiles=("board", "px4-sim")):
                    help="the board (default board: the bundled plant's HIGHRES_IMU etc.); px4-sim: PX4's "
                         "simulator protocol as jMAVSim speaks it (HIL_SENSOR, TCP 4560; with fly it brings "
                         "jMAVSim's vehicle, sensors, timing, 250 Hz and lockstep: docs/jmavsim.md)"
-                        + ("; ardupilot: ArduCopter (docs/ardupilot.md)" if "ardupilot" in profiles else ""))
+                        + ("; ardupilot: ArduCopter (docs/ardupilot.md)" if "ardupilot" in profiles else "")
+                        + ("; px4: PX4 in OFFBOARD (docs/px4.md)" if "px4" in profiles else ""))
     p.add_argument("--baud", type=number(0, integer=True), default=921600,
                    help="serial baud rate (default 921600)")
     p.add_argument("--tlog", help="record all link traffic to this tlog")

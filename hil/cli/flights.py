@@ -81,15 +81,16 @@ def _add_plant(sub) -> None:
 
 def _add_fly(sub) -> None:
     fl = sub.add_parser("fly", help="the companion: fly a board (or a simulator) over MAVLink")
-    link_args(fl, profiles=("board", "px4-sim", "ardupilot"))
+    link_args(fl, profiles=("board", "px4-sim", "ardupilot", "px4"))
     fl.add_argument("--connect", required=True, type=connection,
                     help="pymavlink URL: udpout:/udpin:/tcp:/tcpin: or DEVICE[,BAUD]")
     fl.add_argument("--mode", choices=("rates", "motors", "attitude"),
                     help="the setpoints: motors (HIL_ACTUATOR_CONTROLS), rates (SET_ATTITUDE_TARGET body rates + "
                          "thrust) or attitude (its attitude + thrust); default: the profile's (board, px4-sim: "
-                         "motors; ardupilot: attitude, the only one it flies)")
-    fl.add_argument("--autopilot", default="board", choices=("board", "ardupilot"),
-                    help="ardupilot: the same as --profile ardupilot (ArduCopter in GUIDED_NOGPS; docs/ardupilot.md)")
+                         "motors; px4: rates; ardupilot: attitude, the only one it flies)")
+    fl.add_argument("--autopilot", default="board", choices=("board", "ardupilot", "px4"),
+                    help="ardupilot: the same as --profile ardupilot (ArduCopter in GUIDED_NOGPS; docs/ardupilot.md); "
+                         "px4: --profile px4 (PX4 in OFFBOARD; docs/px4.md)")
     fl.add_argument("--state", default="own", choices=("own", "autopilot"),
                     help="own: our estimator on the board's sensors (default); autopilot: the stack's own "
                          "estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED)")
@@ -318,7 +319,7 @@ def _fly_options(args: argparse.Namespace):
     """``fly``'s command line as a flight's options, refused before anything opens if they cannot fly."""
     from hil.session import FlightOptions, check_mode
 
-    profile = "ardupilot" if args.autopilot == "ardupilot" else args.profile
+    profile = args.autopilot if args.autopilot != "board" else args.profile
     if profile == "ardupilot" and args.state != "autopilot":
         raise ConfigError("--state own with --profile ardupilot is not built yet (ArduPilot's GPS_RAW_INT has "
                           "no vertical velocity, which the estimator fuses): fly it with --state autopilot")
