@@ -14,7 +14,7 @@ slowed. The rule, fitted on those runs with a margin::
 
     a = min(1, 1 / sqrt((τ / lag_margin_s)² + authority_ref / α)),   τ = max(lag + 2 delay, 3 T)
     attitude speed-up k_att = 3 a        (the attitude loop's time scale)
-    position scale    s     = min(a^1.5, position_scale_max)   (the loops keep a ratio k_att/s ≥ 3)
+    position scale    s     = min(max(a^1.5, k_att / 5), position_scale_max)   (3 ≤ k_att/s ≤ 5)
 
 with τ the rotor time constant plus twice the loop's transport delay (a delay costs more phase
 than a lag of the same length), or three control periods T if more (at 250 Hz the rigid body
@@ -22,7 +22,11 @@ under the paper's disturbance overshot the tilt limit with a = 1), and α the sm
 angular acceleration one axis can have at hover. The paper vehicle with an ideal or 5 ms
 rotor gets a = 1: Table 2 exactly. The position loop drops faster than the attitude loop
 because under the paper's 12 rad/s disturbance a cascade slowed as one (ratio 3) still
-resonated on ``compact`` (tilt 60°, 5 cm RMSE) where a ratio of 4 flew it (11 mm). What this
+resonated on ``compact`` (tilt 60°, 5 cm RMSE) where a ratio of 4 flew it (11 mm). **[choice]
+The ratio at most 5** (:data:`POSITION_RATIO_MAX`): a^1.5 alone keeps widening it as a falls
+(7 at a = 0.18, PX4's SIH quadrotor with its 50 ms rotors), and a position loop that slow left
+the hover 12 cm from its target there (the vehicle's own estimate wandering under a 0.9 rad/s
+loop); at ratio 5, 8 cm (docs/px4.md). It changes only a < 0.36. What this
 costs the fixed-time argument: the bound T1 of Theorem 1 grows as 1/s; it stays a fixed-time
 bound, just a longer one (figures in ``docs/robust-flight.md``).
 
@@ -275,6 +279,11 @@ def hover_thrust_on(cfg: ControllerConfig, position_scale: float) -> bool:
     return mode == "on" or (mode == "auto" and position_scale < DOB_AUTO_SCALE)
 
 
+#: The attitude loop at most this many times faster than the position loop under ``"auto"`` (module
+#: docstring): ratio 4 flew ``compact`` under the paper's disturbance; 5 keeps a margin over it.
+POSITION_RATIO_MAX = 5.0
+
+
 def cascade_scales(cfg: ControllerConfig, rotor_time_constant_s: float, authority_rad_s2: float,
                    period_s: float = 0.0) -> tuple[float, float]:  # fmt: skip
     """(position scale s, attitude speed-up k_att) for this vehicle and loop."""
@@ -282,4 +291,5 @@ def cascade_scales(cfg: ControllerConfig, rotor_time_constant_s: float, authorit
         return cfg.position_scale, cfg.attitude_speedup * cfg.position_scale
     a = actuator_scale(rotor_time_constant_s, cfg.loop_delay_s, authority_rad_s2, cfg.lag_margin_s,
                        cfg.authority_ref_rad_s2, period_s)  # fmt: skip
-    return min(a**1.5, cfg.position_scale_max), cfg.attitude_speedup * a
+    k_att = cfg.attitude_speedup * a
+    return min(max(a**1.5, k_att / POSITION_RATIO_MAX), cfg.position_scale_max), k_att
