@@ -131,13 +131,20 @@ def choices_line(core: FlightCore, estimator: str, config: ControllerConfig) -> 
             f"pre-flight check {check}{share}")
 
 
-def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel: str = "python"):
+def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel: str = "python",
+                   origin: str = "scenario"):  # fmt: skip
+    """The estimator of ``kind`` tuned for the sensor ``profile``. ``origin``: the local frame's
+    origin at the scenario's home (the bundled plant's vehicle stands there), or ``"first_fix"``:
+    at the first good GPS fix (a flight stack's vehicle stands wherever it was powered: at the
+    scenario's home altitude the ground would be metres off and the take-off short of its height)."""
     home = scenario.plant.home
+    at_home = origin != "first_fix"
     sh = max(profile.gps.horizontal_noise_m, 0.01)
     sv = max(profile.gps.vertical_noise_m, 0.01)
     cfg = EstimatorConfig(
         gravity_m_s2=scenario.plant.vehicle.gravity_m_s2,
-        home_lat_deg=home.lat_deg, home_lon_deg=home.lon_deg, home_alt_m=home.alt_m,
+        home_lat_deg=home.lat_deg if at_home else None, home_lon_deg=home.lon_deg if at_home else None,
+        home_alt_m=home.alt_m if at_home else None,
         mag_field_ned_gauss=home.mag_field_ned_gauss,
         gps_pos_sigma_m=(sh, sv), gps_vel_sigma_m_s=max(profile.gps.velocity_noise_m_s, 0.01),
         baro_sigma_m=max(profile.baro.noise_pa / 12.0, 0.05),

@@ -141,7 +141,7 @@ def build_companion(link, scenario: FlightScenario, options: FlightOptions) -> C
     loop_delay = timing_delay if o.loop_delay_s is None else o.loop_delay_s
     cfg = resolve_controller_config(scenario, o.law, o.r, None, o.gains, loop_delay_s=loop_delay, kernel=o.kernel)
     est = make_estimator(scenario, scenario.plant.sensors, "autopilot" if o.state == "autopilot" else "eskf",
-                         cfg.kernel)  # fmt: skip
+                         cfg.kernel, origin=board_cls.defaults.origin)  # fmt: skip
     fs = o.failsafes
     if board_cls.defaults.estimate_timeout_s is not None:
         fs = replace(fs, estimate_timeout_s=max(fs.estimate_timeout_s, board_cls.defaults.estimate_timeout_s))

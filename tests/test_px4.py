@@ -165,7 +165,19 @@ def test_px4_sih_flies_the_hover_on_body_rates_with_the_papers_attitude_law(tmp_
 @pytest.mark.px4
 @pytest.mark.flight
 @needs_sitl
-def test_px4_sih_flies_the_papers_square(tmp_path):
+@pytest.mark.parametrize("scenario", ["px4-hover", "px4-square"])
+def test_our_estimator_on_px4s_sensors_flies_within_10_cm_of_sihs_truth(tmp_path, scenario):
+    """``--state own``: the ESKF on PX4's HIGHRES_IMU, GPS_RAW_INT (no vertical velocity) and
+    SCALED_PRESSURE, its frame at its first fix (PX4's ground is not the scenario's home altitude)."""
+    rc, rep, text = _fly(tmp_path, "--scenario", scenario, "--state", "own")
+    assert rc == 0 and rep["flight_ok"], text[-2000:]
+    assert rep["verdict"]["position_rmse_m"] < 0.10 and rep["estimator_health"]["fused"]["gps"] > 100
+
+
+@pytest.mark.px4
+@pytest.mark.flight
+@needs_sitl
+def test_px4_sih_flies_the_papers_square_on_its_own_estimate(tmp_path):
     rc, rep, text = _fly(tmp_path, "--scenario", "px4-square", "--state", "autopilot")
     assert rc == 0 and rep["flight_ok"], text[-2000:]
     assert rep["verdict"]["position_rmse_m"] < 0.10

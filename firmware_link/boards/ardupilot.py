@@ -89,7 +89,7 @@ class ArduPilotBoard(Board):
     modes = ("attitude",)
     # ArduCopter's EKF gives LOCAL_POSITION_NED only once it uses GPS (~43 s after its start in SITL).
     defaults = ProfileDefaults(mode="attitude", vehicle="arducopter-quad", rate_hz=200.0, transport="tcp",
-                               estimate_timeout_s=180.0)  # fmt: skip
+                               estimate_timeout_s=180.0, origin="first_fix")  # fmt: skip
     # Its scheduler sends a quarter of the IMU samples two to a TCP read with this loop idle
     # (measured): a superseded sample there is no deadline miss, its rate loop holds the setpoint.
     bunches_samples = True
@@ -106,12 +106,7 @@ class ArduPilotBoard(Board):
         self.disarm_timeout_s = self.protocol.cfg.land_timeout_s
 
     def handle(self, msg, t: float, companion) -> bool:
-        if self.protocol.handle(msg, t, companion):
-            return True
-        if msg.get_type() == "GPS_RAW_INT":  # the stack's own GPS: its fixes keep the GPS timeout fed
-            companion.gps_message(msg, msg.time_usec * 1e-6, msg.fix_type >= 3)
-            return True
-        return False
+        return self.protocol.handle(msg, t, companion)  # its GPS_RAW_INT: the companion's (fused with --state own)
 
     def housekeeping(self, wall_s: float, companion) -> None:
         self.protocol.tick(wall_s, self.link, self.codec)

@@ -50,6 +50,10 @@ class ProfileDefaults:
     # What the board's truth (HIL_STATE_QUATERNION.alt) holds: "msl", mm above mean sea level (the
     # message's definition), or "local_ned", 1000 × the local NED z (jMAVSim's).
     truth_altitude: str = "msl"
+    # Where our estimator's local frame starts: "scenario", the scenario's home (the bundled plant's
+    # vehicle stands there); "first_fix", its first good GPS fix (a flight stack's vehicle stands
+    # wherever it was powered up).
+    origin: str = "scenario"
 
 
 @dataclass(frozen=True)

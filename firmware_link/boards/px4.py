@@ -109,7 +109,7 @@ class Px4Board(Board):
     # PX4's SIH quadrotor and sensors (sim/vehicles/px4-sih-quadx.toml, sim/sensor_profiles/px4-sih.toml);
     # its EKF2 gives a local position within seconds of its start in SIH; its IMU granted at 250 Hz.
     defaults = ProfileDefaults(mode="rates", vehicle="px4-sih-quadx", sensors="px4-sih", rate_hz=250.0,
-                               transport="udp", estimate_timeout_s=60.0)  # fmt: skip
+                               transport="udp", estimate_timeout_s=60.0, origin="first_fix")  # fmt: skip
 
     def __init__(self, *args, **kwargs) -> None:
         super().__init__(*args, **kwargs)

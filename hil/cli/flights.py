@@ -320,9 +320,6 @@ def _fly_options(args: argparse.Namespace):
     from hil.session import FlightOptions, check_mode
 
     profile = args.autopilot if args.autopilot != "board" else args.profile
-    if profile == "ardupilot" and args.state != "autopilot":
-        raise ConfigError("--state own with --profile ardupilot is not built yet (ArduPilot's GPS_RAW_INT has "
-                          "no vertical velocity, which the estimator fuses): fly it with --state autopilot")
     options = FlightOptions(profile=profile, mode=args.mode, state=args.state, law=args.controller, r=args.r,
                             gains=args.gains, kernel=args.kernel, board_rate_p=tuple(args.board_rate_p),
                             lockstep=args.lockstep, loop_delay_s=args.loop_delay, rt_priority=args.rt_priority,
