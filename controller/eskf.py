@@ -66,7 +66,7 @@ import numpy as np
 
 from controller.cascade import StateEstimate
 from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd, measured_velocity
-from controller.frames import quat_times_exp
+from controller.frames import euler_from_quaternion, quat_times_exp, quaternion_from_euler
 
 #: m/s²/√Hz. The velocity propagation errs by more than the accelerometer's white noise:
 #: attitude error × g, vibration, the horizontal accelerometer bias (not a state).
@@ -160,6 +160,26 @@ def warmup() -> None:
     from controller.eskf_compiled import CompiledEskfEstimator
 
     CompiledEskfEstimator()  # the IMU path's kernels, each run once on copies when it is built
+
+
+def fix_sigmas(cfg, fix) -> tuple[float, float]:
+    """A fix's position sigmas (horizontal, vertical), m: the GPS's configured ones, or a
+    motion-capture fix's own (``fix[0]`` on every axis)."""
+    return cfg.gps_pos_sigma_m if fix is None else (fix[0], fix[0])
+
+
+def fix_kind(fix) -> str:
+    """What a fix is counted as: ``"gps"``, or ``"mocap"`` for a motion-capture fix."""
+    return "gps" if fix is None else "mocap"
+
+
+def heading_as_field(q_wxyz, yaw_nwu: float) -> tuple[float, float, float]:
+    """The body-frame unit vector that a field pointing north (heading 0) would be if the vehicle
+    had the estimate's roll and pitch and the yaw ``yaw_nwu``: fused as a magnetometer reading
+    against a reference heading of 0, its innovation is the measured yaw minus the estimate's."""
+    roll, pitch, _ = euler_from_quaternion(*q_wxyz)
+    (r00, r01, r02), _, _ = EskfEstimator._rotation_of(quaternion_from_euler(roll, pitch, yaw_nwu))
+    return r00, r01, r02  # Rᵀ (1, 0, 0): the first row of R
 
 
 class EskfEstimator(SampleFrontEnd):
@@ -484,29 +504,39 @@ class EskfEstimator(SampleFrontEnd):
         self.accel_bias_z += d[13]
         self.q_filter = quat_times_exp(*self.q_filter, d[6], d[7], d[8])
 
-    def _fuse_mag(self, mag) -> None:
+    def _fuse_mag(self, mag, ref_heading: float | None = None, var: float = 0.05**2, kind: str = "mag") -> None:
         # Fused at 50 Hz (every MAG_DECIMATION-th sample) with a 0.05 rad (3 deg) heading noise:
         # the field is disturbed near motors.
         mx, my, mz = mag
+        ref = self._mag_ref_heading if ref_heading is None else ref_heading
         (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = self._rotation_of(self.q_filter)
         hx = r00 * mx + r01 * my + r02 * mz
         hy = r10 * mx + r11 * my + r12 * mz
         if hx * hx + hy * hy < 1e-8:
             return
-        innov = (self._mag_ref_heading - math.atan2(hy, hx) + math.pi) % (2 * math.pi) - math.pi
+        innov = (ref - math.atan2(hy, hx) + math.pi) % (2 * math.pi) - math.pi
         h = np.zeros((1, N_ERROR))
         h[0, 6:9] = (r20, r21, r22)
-        if self._correct(None, np.array([innov]), np.array([0.05**2]), "mag", h_rows=h):
-            self.health.fused["mag"] += 1
+        if self._correct(None, np.array([innov]), np.array([var]), kind, h_rows=h):
+            self.health.fused[kind] = self.health.fused.get(kind, 0) + 1
+
+    def _filter_quaternion(self) -> tuple[float, float, float, float]:
+        return tuple(self.q_filter)
+
+    def _fuse_heading(self, yaw_nwu: float, var: float) -> None:
+        """A measured heading (motion capture), through the magnetometer's update: the body-frame
+        unit vector whose world heading is 0 at that yaw (:func:`heading_as_field`)."""
+        self._fuse_mag(heading_as_field(self._filter_quaternion(), yaw_nwu), 0.0, var, "mocap_yaw")
 
     def position_z(self) -> float:
         return self.p_out[2]
 
-    def _fuse_gps(self, t: float, local, vel) -> bool:
+    def _fuse_gps(self, t: float, local, vel, fix=None) -> bool:
         """A fix valid at ``t``: buffered for the horizon, or fused at once if the horizon has
-        passed its time (counted), or refused if far older."""
+        passed its time (counted), or refused if far older. ``fix``: a motion-capture fix's
+        (position sigma m, yaw NWU rad or NaN, yaw sigma rad); None: a GPS fix."""
         if t >= self.t_filter - 1e-9:
-            self._gps_buf.append((t, tuple(local), tuple(vel)))
+            self._gps_buf.append((t, tuple(local), tuple(vel), fix))
             return True
         if self.t_filter - t > LATE_LIMIT_S:
             self.health.reject("gps_too_old")
@@ -515,15 +545,17 @@ class EskfEstimator(SampleFrontEnd):
         # fused now, off by the time it missed, and the horizon grows to take the next ones in order.
         self.health.fused["gps_late"] += 1
         self.horizon_s = min(max(self.horizon_s, self._t_last - t + HORIZON_MARGIN_S), LATE_LIMIT_S)
-        self._fuse_gps_now(t, tuple(local), tuple(vel))
+        self._fuse_gps_now(t, tuple(local), tuple(vel), fix)
         return True
 
-    def _fuse_gps_now(self, t: float, local, vel) -> None:
+    def _fuse_gps_now(self, t: float, local, vel, fix=None) -> None:
         pos = np.array(local)
         cfg = self.cfg
         v_meas, v_var = measured_velocity(vel, self.v, cfg.gps_vel_sigma_m_s**2)
         vel_nwu = np.array(v_meas)
-        sh, sv = cfg.gps_pos_sigma_m
+        sh, sv = fix_sigmas(cfg, fix)
+        if fix is not None and math.isfinite(fix[1]):
+            self._fuse_heading(fix[1], fix[2] ** 2)
         if not self._gps_aligned:
             # The first fix: position and velocity start there (as EKF2 aligns), not at the origin
             # metres away, where the first innovations would be gated or drag the barometer along.
@@ -534,15 +566,15 @@ class EskfEstimator(SampleFrontEnd):
             self._restart_baro_calibration()
             self._baro_buf.clear()
             self.baro_bias = 0.0
-            self.health.fused["gps"] += 1
+            self.health.fused[fix_kind(fix)] = self.health.fused.get(fix_kind(fix), 0) + 1
             return
         r_pos = np.array([sh * sh, sh * sh, sv * sv])
         r_vel = np.array(v_var)
         ok_p = self._correct(slice(0, 3), pos - np.array(self.p), r_pos, "gps_position")
         ok_v = self._correct(slice(3, 6), vel_nwu - np.array(self.v), r_vel, "gps_velocity")
-        self._after_gps(t, ok_p, ok_v, pos, vel_nwu, sh, sv)
+        self._after_gps(t, ok_p, ok_v, pos, vel_nwu, sh, sv, fix_kind(fix))
 
-    def _after_gps(self, t: float, ok_p: bool, ok_v: bool, pos, vel, sh: float, sv: float) -> None:
+    def _after_gps(self, t: float, ok_p: bool, ok_v: bool, pos, vel, sh: float, sv: float, kind: str = "gps") -> None:
         """A fix's updates made: the gate lock-out's reset, the count."""
         if ok_p:
             self._gps_rejected_since = None
@@ -553,7 +585,7 @@ class EskfEstimator(SampleFrontEnd):
                 self._reset_to_gps(pos, vel, sh, sv)
                 self._gps_rejected_since = None
         if ok_p or ok_v:
-            self.health.fused["gps"] += 1
+            self.health.fused[kind] = self.health.fused.get(kind, 0) + 1
 
     def _reset_to_gps(self, pos, vel, sh, sv, count: bool = True) -> None:
         self.p = [float(v) for v in pos]

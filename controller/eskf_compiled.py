@@ -10,7 +10,7 @@ import numpy as np
 
 from controller import eskf_layout as L
 from controller.cascade import StateEstimate
-from controller.eskf import MAG_DECIMATION, N_ERROR, EskfEstimator
+from controller.eskf import MAG_DECIMATION, N_ERROR, EskfEstimator, fix_kind, fix_sigmas
 from controller.estimator import (
     ACCEL_CLIP_M_S2,
     ACCEL_LIMIT_M_S2,
@@ -213,21 +213,28 @@ class CompiledEskfEstimator(EskfEstimator):
     def _inject(self, dx) -> None:
         self._kx.inject(self._x, dx)
 
-    def _fuse_mag(self, mag) -> None:
+    def _fuse_mag(self, mag, ref_heading: float | None = None, var: float = 0.05**2, kind: str = "mag") -> None:
         mx, my, mz = mag
-        code, self.P = self._kx.mag_update(self._x, self.P, mx, my, mz, self._mag_ref_heading, 0.05**2,
-                                           self.cfg.gate_sigma**2, self._inhibited_mask)  # fmt: skip
+        ref = self._mag_ref_heading if ref_heading is None else ref_heading
+        code, self.P = self._kx.mag_update(self._x, self.P, mx, my, mz, ref, var, self.cfg.gate_sigma**2,
+                                           self._inhibited_mask)  # fmt: skip
         if code == 1:
-            self.health.fused["mag"] += 1
+            self.health.fused[kind] = self.health.fused.get(kind, 0) + 1
         elif code == 2:
-            self.health.gated["mag"] += 1
+            self.health.gated[kind] = self.health.gated.get(kind, 0) + 1
 
-    def _fuse_gps_now(self, t: float, local, vel) -> None:
+    def _filter_quaternion(self) -> tuple[float, float, float, float]:
+        x = self._x
+        return float(x[L.X_QF]), float(x[L.X_QF + 1]), float(x[L.X_QF + 2]), float(x[L.X_QF + 3])
+
+    def _fuse_gps_now(self, t: float, local, vel, fix=None) -> None:
         if not self._gps_aligned:  # the first fix: the alignment, in Python
-            super()._fuse_gps_now(t, local, vel)
+            super()._fuse_gps_now(t, local, vel, fix)
             return
         cfg = self.cfg
-        sh, sv = cfg.gps_pos_sigma_m
+        sh, sv = fix_sigmas(cfg, fix)
+        if fix is not None and math.isfinite(fix[1]):
+            self._fuse_heading(fix[1], fix[2] ** 2)
         (px, py, pz) = local
         x = self._x
         (vx, vy, vz), (rx, ry, rz) = measured_velocity(vel, x[L.X_V : L.X_V + 3], cfg.gps_vel_sigma_m_s**2)
@@ -239,7 +246,7 @@ class CompiledEskfEstimator(EskfEstimator):
             gated["gps_position"] = gated.get("gps_position", 0) + 1
         if not ok_v:
             gated["gps_velocity"] = gated.get("gps_velocity", 0) + 1
-        self._after_gps(t, ok_p, ok_v, local, vel, sh, sv)
+        self._after_gps(t, ok_p, ok_v, local, vel, sh, sv, fix_kind(fix))
 
     def _next_measurement_t(self) -> float:
         gps, baro = self._gps_buf, self._baro_buf

@@ -99,6 +99,8 @@ class EstimatorConfig:
     mag_weight: float = 1.0
     accel_noise_psd: float = 0.25  # (m/s²)²/Hz driving the translational filter (covers tilt errors)
     gps_pos_sigma_m: tuple[float, float] = (0.02, 0.03)  # horizontal, vertical
+    mocap_sigma_m: float = 0.002  # a motion-capture fix's position, each axis
+    mocap_yaw_sigma_rad: float = 0.01  # its heading
     gps_vel_sigma_m_s: float = 0.02
     baro_sigma_m: float = 0.15
     gate_sigma: float = 5.0  # innovation gate, in standard deviations
@@ -159,7 +161,7 @@ class SampleFrontEnd:
     Validation (rejected samples are counted by reason and never fused), the one frame
     conversion (FRD → FLU, NED → NWU), the local frame of GPS fixes, the barometer's
     offset, and the dispatch of a sample by its fields. Subclasses implement
-    ``update_imu``, ``_fuse_gps(t, position_nwu, velocity_nwu)``,
+    ``update_imu``, ``_fuse_gps(t, position_nwu, velocity_nwu, fix=None)``,
     ``_fuse_baro(t, altitude_m)``, ``position_z()`` and ``state()``.
     """
 
@@ -176,7 +178,7 @@ class SampleFrontEnd:
     def __init__(self, config: EstimatorConfig | None = None) -> None:
         self.cfg = config or EstimatorConfig()
         self.health = EstimatorHealth()
-        self._last = {"imu": -math.inf, "gps": -math.inf, "baro": -math.inf}
+        self._last = {"imu": -math.inf, "gps": -math.inf, "baro": -math.inf, "mocap": -math.inf}
         self._baro_cal: list[float] = []
         self._baro_offset: float | None = None
         self._baro_first_t: float | None = None
@@ -330,6 +332,26 @@ class SampleFrontEnd:
             self.health.fused["gps"] += 1
         return fused
 
+    def update_mocap(self, sample) -> bool:
+        """A motion-capture fix: position in the local frame (no lat/lon: the lab's frame is this
+        estimator's) and the heading, fused as a GPS fix with the capture's accuracy
+        (``mocap_sigma_m``, ``mocap_yaw_sigma_rad``) and no velocity."""
+        self.finish_cycle()
+        t = sample.time_s
+        x, y, z = sample.position_ned_m
+        if not self._finite((t, x, y, z)):
+            return False
+        if not self._in_order("mocap", t):
+            return False
+        self._last["mocap"] = t
+        self.health.gps_fresh = True
+        yaw = sample.yaw_ned_rad if self._finite(sample.q_ned_frd_wxyz) else math.nan
+        fix = (self.cfg.mocap_sigma_m, -yaw, self.cfg.mocap_yaw_sigma_rad)
+        fused = self._fuse_gps(t, (x, -y, -z), (math.nan, math.nan, math.nan), fix)
+        if fused and self.COUNTS_AT_ARRIVAL:
+            self.health.fused["mocap"] = self.health.fused.get("mocap", 0) + 1
+        return fused
+
     def update_baro(self, sample) -> bool:
         self.finish_cycle()
         t, pressure = sample.time_s, sample.pressure_pa
@@ -362,10 +384,10 @@ class SampleFrontEnd:
         return ok
 
     def ready(self, max_position_sigma_m: float = 0.3) -> bool:
-        """Usable to fly on: attitude initialised, a GPS fix fused and the position settled (its
-        standard deviation under ``max_position_sigma_m`` on every axis)."""
+        """Usable to fly on: attitude initialised, position fixes fused (GPS or motion capture) and
+        the position settled (its standard deviation under ``max_position_sigma_m`` on every axis)."""
         h = self.health
-        return (h.attitude_initialised and h.fused["gps"] >= 3 and not h.diverged
+        return (h.attitude_initialised and h.fused["gps"] + h.fused.get("mocap", 0) >= 3 and not h.diverged
                 and max(self.position_sigma_m()) < max_position_sigma_m)  # fmt: skip
 
     def _restart_baro_calibration(self) -> None:
@@ -380,6 +402,8 @@ class SampleFrontEnd:
             return self.update_gps(sample)
         if hasattr(sample, "pressure_pa"):
             return self.update_baro(sample)
+        if hasattr(sample, "position_ned_m"):
+            return self.update_mocap(sample)
         self.health.reject("unknown_sample")
         return False
 
@@ -520,10 +544,12 @@ class MahonyEstimator(SampleFrontEnd):
         return True
 
     # -- GPS and barometer ------------------------------------------------------------
-    def _fuse_gps(self, t: float, local, vel_nwu) -> bool:
+    def _fuse_gps(self, t: float, local, vel_nwu, fix=None) -> bool:
+        """``fix``: (position sigma m, yaw NWU rad, its sigma) of a motion-capture fix (None: a GPS
+        fix, the configured sigmas); its heading is not fused here (the ESKF fuses it)."""
         cfg = self.cfg
         self._aid_attitude(t, vel_nwu)
-        sh, sv = cfg.gps_pos_sigma_m
+        sh, sv = cfg.gps_pos_sigma_m if fix is None else (fix[0], fix[0])
         rs = (sh * sh, sh * sh, sv * sv)
         rv = cfg.gps_vel_sigma_m_s**2
         fused = False

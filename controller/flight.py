@@ -22,7 +22,8 @@ Failsafes (each an entry of :attr:`FlightCore.events`, and a failure unless it i
 * ``estimator_diverged`` — a NaN or an exploded covariance, armed or arming: one level hold and
   the core halts (no state to land on: the board's own failsafe has the vehicle).
 * ``gps_timeout`` — armed, an estimator that needs the GPS, no 3D fix for ``gps_timeout_s`` of
-  sample time: land where the estimate is (it dead-reckons on the IMU).
+  sample time (no motion-capture fix for ``mocap_timeout_s``): land where the estimate is (it
+  dead-reckons on the IMU).
 * ``position_watchdog`` — in the mission, farther than ``watchdog_position_m`` from its reference
   for ``watchdog_hold_s``: land where it is (a gust it cannot hold, a takeover, a fly-away).
 * ``deadline_watchdog`` — fed a per-cycle late flag by a real-time runner: more than
@@ -59,7 +60,10 @@ from controller.reference import ReferenceSample
 from controller.signals import StateInterpolation
 
 #: Events recorded beside the failsafes that are not failures of the flight.
-NOTICES = ("rate_adopted", "imu_recovered", "companion_stalled", "imu_gap")
+NOTICES = ("rate_adopted", "imu_recovered", "companion_stalled", "imu_gap", "position_fix_gap")
+#: s. A silence of the position source this long (a motion-capture occlusion, a lost GPS fix) that
+#: the flight rode through on dead reckoning is noted when the fixes come back (``position_fix_gap``).
+POSITION_FIX_GAP_S = 0.25
 #: s. The longest gap between two controlled samples that the cascade steps through. Over a gap
 #: this short the board still applied the last setpoint, so stepping the laws through it describes
 #: what the vehicle got; over a longer one (a stall of the companion, a burst of loss) the board held
@@ -167,6 +171,9 @@ class FailsafeConfig:
     # loaded machine stalls both processes for tens of ms now and then); one that reaches it fails.
     imu_gap_fail_s: float = 0.25
     gps_timeout_s: float = 1.0
+    # Flying on motion capture: an occlusion of a second is dead-reckoned through (the IMU holds the
+    # position within millimetres over it), not a landing.
+    mocap_timeout_s: float = 1.5
     estimate_timeout_s: float = 60.0
     peer_lost_s: float = 2.0
     watchdog_position_m: float = 2.0  # 0: off
@@ -216,6 +223,7 @@ class FlightCore:
         self._control_t = -math.inf  # the stamp of the last sample the cascade answered
         self._control_state: StateEstimate | None = None
         self._last_gps_t: float | None = None
+        self._fix_timeout_s = self.failsafes.gps_timeout_s  # the position source's (gps_fix)
         self._gps_failed = False
         self._away_since: float | None = None
         self._mirrored: set[str] = set()  # the director's failures already among the events
@@ -228,9 +236,16 @@ class FlightCore:
         runner fuses itself before :meth:`step`)."""
         self.est.update(sample)
 
-    def gps_fix(self, t_s: float) -> None:
-        """A 3D GPS fix arrived at ``t_s`` (whether the estimator's gate takes it or not)."""
+    def gps_fix(self, t_s: float, mocap: bool = False) -> None:
+        """A position fix valid at ``t_s`` arrived (whether the estimator's gate takes it or not): a
+        3D GPS fix, or a motion-capture fix (``mocap``: the timeout is ``mocap_timeout_s``). A gap
+        of POSITION_FIX_GAP_S or more since the last one is noted."""
+        last = self._last_gps_t
+        if last is not None and self.armed_at_s is not None and t_s - last >= POSITION_FIX_GAP_S and \
+                not self._gps_failed:  # (a gap that ended in the timeout is that failure's)
+            self.note("position_fix_gap", t_s, f"{t_s - last:.2f} s without a position fix (dead-reckoned)")
         self._last_gps_t = t_s
+        self._fix_timeout_s = self.failsafes.mocap_timeout_s if mocap else self.failsafes.gps_timeout_s
 
     def observe(self, imu) -> None:
         """An IMU sample no setpoint will answer (a newer one was read with it): the estimator only."""
@@ -447,7 +462,7 @@ class FlightCore:
         last = self._last_gps_t
         if last is None or last < self.armed_at_s:
             self._last_gps_t = last = self.armed_at_s if last is None else max(last, self.armed_at_s)
-        if t - last <= self.failsafes.gps_timeout_s:
+        if t - last <= self._fix_timeout_s:
             return
         if self.director.phase not in (Phase.LANDING, Phase.LANDED, Phase.DISARMED):
             self._gps_failed = True

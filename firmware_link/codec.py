@@ -4,7 +4,9 @@ Board → companion: HIGHRES_IMU (accel m/s², gyro rad/s, mag gauss, FRD) → :
 HIL_GPS (lat/lon 1e-7 deg, alt mm, vn/ve/vd cm/s, NED) → :class:`GpsSample`; GPS_RAW_INT (a flight
 stack's GPS: ground speed cm/s and course cdeg, no vertical velocity) → :class:`GpsSample` with
 ``velocity_axes = 2``;
-SCALED_PRESSURE (hPa, cdegC) → :class:`BaroSample`; a flight stack's own estimate,
+SCALED_PRESSURE (hPa, cdegC) → :class:`BaroSample`; ATT_POS_MOCAP (a motion-capture system's
+quaternion and NED position) and VISION_POSITION_ESTIMATE (NED position, Euler angles) →
+:class:`MocapSample`; a flight stack's own estimate,
 ATTITUDE_QUATERNION (FRD → NED) → :class:`AttitudeSample` and LOCAL_POSITION_NED →
 :class:`LocalPositionSample` (``fly --state autopilot``). Companion → board:
 SET_ATTITUDE_TARGET with type_mask 0x80 (body rates FRD rad/s + thrust 0..1) and
@@ -31,7 +33,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from firmware_link.samples import AttitudeSample, BaroSample, GpsSample, ImuSample, LocalPositionSample
+from firmware_link.samples import AttitudeSample, BaroSample, GpsSample, ImuSample, LocalPositionSample, MocapSample
 
 ATTITUDE_IGNORE = 0x80  # SET_ATTITUDE_TARGET type_mask: ignore the attitude quaternion
 HIL_ACTUATOR_LOCKSTEP = 1  # HIL_ACTUATOR_CONTROLS flags bit 0
@@ -115,6 +117,14 @@ def _isa_altitude_m(pressure_pa: float) -> float:
     return 288.15 / 0.0065 * (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588))
 
 
+def _q_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """ZYX Euler angles (rad) → the unit quaternion (w, x, y, z), in the angles' own frames."""
+    cr, sr, cp, sp = math.cos(0.5 * roll), math.sin(0.5 * roll), math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)  # fmt: skip
+
+
 def q_ned_frd_from_nwu_flu(q):
     """The body→world quaternion (w, x, y, z) re-expressed NED/FRD (and back: its own inverse)."""
     return (q[0], q[1], -q[2], -q[3])
@@ -165,6 +175,13 @@ class Codec:
                                            int(round(cog)) % 36000, int(s.satellites),
                                            alt_ellipsoid=int(round(s.alt_m * 1000.0)), h_acc=int(round(s.eph_m * 1000)),
                                            v_acc=int(round(s.epv_m * 1000)), vel_acc=0, hdg_acc=0, yaw=0)  # fmt: skip
+
+    def mocap(self, s) -> mavlink2.MAVLink_att_pos_mocap_message:
+        """A motion-capture fix as ATT_POS_MOCAP (time µs, attitude quaternion, NED position m; no
+        covariance: its first element NaN, as the message defines)."""
+        x, y, z = s.position_ned_m
+        return self.mav.att_pos_mocap_encode(_usec(s.time_s), list(s.q_ned_frd_wxyz), x, y, z,
+                                             [math.nan] + [0.0] * 20)  # fmt: skip
 
     def baro(self, s) -> mavlink2.MAVLink_scaled_pressure_message:
         return self.mav.scaled_pressure_encode(int(round(s.time_s * 1000)), s.pressure_pa / 100.0, 0.0,
@@ -290,6 +307,22 @@ class Codec:
                              (speed * math.cos(course), speed * math.sin(course), 0.0), msg.fix_type,
                              msg.satellites_visible, h_acc * 1e-3 if h_acc else msg.eph * 0.01,
                              v_acc * 1e-3 if v_acc else msg.epv * 0.01, velocity_axes=2 if known else 0)  # fmt: skip
+        if kind in ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE"):
+            _check(kind, {"x": msg.x, "y": msg.y, "z": msg.z})
+            _check_time(kind, msg.time_usec if kind == "ATT_POS_MOCAP" else msg.usec)
+            if kind == "ATT_POS_MOCAP":
+                q = tuple(msg.q)
+                _check(kind, {f"q[{i}]": v for i, v in enumerate(q)})
+                norm = math.sqrt(sum(v * v for v in q))
+                if not 0.9 < norm < 1.1:
+                    raise RejectedMessage(kind, "q", q)
+                q = tuple(v / norm for v in q)
+                t = msg.time_usec * 1e-6
+            else:
+                _check(kind, {"roll": msg.roll, "pitch": msg.pitch, "yaw": msg.yaw})
+                q = _q_from_euler(msg.roll, msg.pitch, msg.yaw)
+                t = msg.usec * 1e-6
+            return MocapSample(t, (msg.x, msg.y, msg.z), q)
         if kind == "SCALED_PRESSURE":
             _check(kind, {"press_abs": msg.press_abs}, {"press_abs": (10.0, 1200.0)})
             p = msg.press_abs * 100.0

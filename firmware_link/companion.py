@@ -316,6 +316,11 @@ class Companion:
                 if kind != "SCALED_PRESSURE":
                     self.gps_message(msg, sample.time_s, sample.fix_type >= 3)
                 self.core.fuse(sample)
+        elif kind in ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE"):
+            sample = self._decode(msg)
+            if sample is not None:
+                self.core.gps_fix(sample.time_s, mocap=True)  # a position fix: the timeout's
+                self.core.fuse(sample)
         elif kind in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and self.core.est.takes_autopilot_state:
             sample = self._decode(msg)
             if sample is not None:

@@ -49,8 +49,8 @@ ABBREVIATIONS = {
     "time": "T", "constant": "C",
 }  # fmt: skip
 #: The companion's failsafe settings that are parameters.
-FAILSAFE_FIELDS = ("imu_timeout_s", "imu_gap_fail_s", "gps_timeout_s", "estimate_timeout_s", "peer_lost_s",
-                   "watchdog_position_m", "watchdog_hold_s", "deadline_watchdog_fraction")  # fmt: skip
+FAILSAFE_FIELDS = ("imu_timeout_s", "imu_gap_fail_s", "gps_timeout_s", "mocap_timeout_s", "estimate_timeout_s",
+                   "peer_lost_s", "watchdog_position_m", "watchdog_hold_s", "deadline_watchdog_fraction")  # fmt: skip
 #: The laws' gain tables: settable in flight, but for their fractional orders.
 LAW_TABLES = ("ftfosmc", "fosmc", "bsmc")
 ORDER_FIELDS = ("r", "alpha")

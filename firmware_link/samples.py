@@ -8,6 +8,7 @@ pulling in MAVLink, and the companion never imports the plant.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 
@@ -41,6 +42,21 @@ class GpsSample:
     # Which of vel_ned_m_s were measured: 3 all (HIL_GPS); 2 north and east only (GPS_RAW_INT's ground
     # speed and course: no vertical velocity, the down component 0 and not to be fused); 0 none.
     velocity_axes: int = 3
+
+
+@dataclass(frozen=True)
+class MocapSample:
+    """A motion-capture fix (ATT_POS_MOCAP, VISION_POSITION_ESTIMATE): the position in the local
+    NED frame (m) and the attitude (body FRD → world NED, w x y z), valid at ``time_s``."""
+
+    time_s: float
+    position_ned_m: tuple[float, float, float]
+    q_ned_frd_wxyz: tuple[float, float, float, float]
+
+    @property
+    def yaw_ned_rad(self) -> float:
+        w, x, y, z = self.q_ned_frd_wxyz
+        return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 @dataclass(frozen=True)

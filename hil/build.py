@@ -131,6 +131,13 @@ def choices_line(core: FlightCore, estimator: str, config: ControllerConfig) -> 
             f"pre-flight check {check}{share}")
 
 
+#: The least heading sigma a motion-capture fix is fused with, rad. Told its own 0.002 rad, the
+#: ESKF's heading updates at 120 Hz pulled roll and pitch off (attitude error RMS 0.22 → 0.93°,
+#: position 0.8 → 13 mm on scenario 2): the update's linearisation is not that good; at 0.02 rad
+#: the heading is still held to a tenth of the magnetometer's 3°.
+MOCAP_YAW_SIGMA_MIN_RAD = 0.02
+
+
 def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel: str = "python",
                    origin: str = "scenario"):  # fmt: skip
     """The estimator of ``kind`` tuned for the sensor ``profile``. ``origin``: the local frame's
@@ -139,6 +146,8 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel
     scenario's home altitude the ground would be metres off and the take-off short of its height)."""
     home = scenario.plant.home
     at_home = origin != "first_fix"
+    mocap = profile.mocap
+    delay_s = max(profile.gps.delay_s, 0.0 if mocap is None else mocap.latency_s)  # the latest fix's
     sh = max(profile.gps.horizontal_noise_m, 0.01)
     sv = max(profile.gps.vertical_noise_m, 0.01)
     cfg = EstimatorConfig(
@@ -149,12 +158,14 @@ def make_estimator(scenario: FlightScenario, profile, kind: str = "eskf", kernel
         gps_pos_sigma_m=(sh, sv), gps_vel_sigma_m_s=max(profile.gps.velocity_noise_m_s, 0.01),
         baro_sigma_m=max(profile.baro.noise_pa / 12.0, 0.05),
         gps_stamp_delay_s=profile.gps.stamp_delay_s,
-        history_s=max(0.5, profile.gps.delay_s + 0.3),
+        **({} if mocap is None else {"mocap_sigma_m": max(mocap.position_noise_m, 0.001),
+                                     "mocap_yaw_sigma_rad": max(mocap.yaw_noise_rad, MOCAP_YAW_SIGMA_MIN_RAD)}),
+        history_s=max(0.5, delay_s + 0.3),
         # The ESKF runs behind the newest IMU sample by the GPS's delay and 1.5 loop steps (a fix
         # arrives with the first step after its delay has passed). Each step more costs accuracy:
         # the output predictor dead-reckons over the horizon (hover RMSE +7 % at 63 ms against the
         # earlier present-time filter's, +20 % at 200 ms; measured on a 5 m step at 250 Hz).
-        fusion_horizon_s=profile.gps.delay_s + 1.5 / scenario.plant.rate_hz,
+        fusion_horizon_s=delay_s + 1.5 / scenario.plant.rate_hz,
     )  # fmt: skip
     if kind == "mahony":
         return MahonyEstimator(cfg)

@@ -24,7 +24,7 @@ from controller.phase_types import PHASES
 from firmware_link.codec import Codec
 from firmware_link.controller_file import config_summary
 from firmware_link.files import ConfigError
-from firmware_link.samples import GpsSample, ImuSample
+from firmware_link.samples import GpsSample, ImuSample, MocapSample
 from hil.build import (
     ESTIMATORS,
     bandwidth_report,
@@ -133,8 +133,8 @@ def run_flight(scenario: FlightScenario, law: str | None = None, r: float | None
                 if wire:
                     samples = wire_round_trip(codec, samples)
                 for sample in samples:  # (the truth is for evaluation only: the estimator never sees it)
-                    if isinstance(sample, GpsSample) and sample.fix_type >= 3:
-                        core.gps_fix(sample.time_s)
+                    if (isinstance(sample, GpsSample) and sample.fix_type >= 3) or isinstance(sample, MocapSample):
+                        core.gps_fix(sample.time_s, isinstance(sample, MocapSample))  # a position fix
                     core.fuse(sample)
             if before_step is not None:
                 before_step(t, core)
@@ -206,7 +206,8 @@ def wire_round_trip(codec: Codec, samples: list) -> list:
         if isinstance(s, ImuSample):
             imu = s
             continue
-        out.append(codec.gps(s) if isinstance(s, GpsSample) else codec.baro(s))
+        out.append(codec.gps(s) if isinstance(s, GpsSample) else codec.mocap(s) if isinstance(s, MocapSample)
+                   else codec.baro(s))  # fmt: skip
     if imu is not None:
         out.append(codec.imu(imu))
     return [Codec.decode(m) for m in codec.parse(b"".join(codec.pack(m) for m in out))]

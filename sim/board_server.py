@@ -64,7 +64,7 @@ from firmware_link.rowlog import RowLog
 from firmware_link.signing import Signer
 from sim.board import FORCE_DISARM_MAGIC, Board, BoardConfig
 from sim.scenario import PlantScenario
-from sim.sensors import BaroSample, GpsSample, ImuSample
+from sim.sensors import BaroSample, GpsSample, ImuSample, MocapSample
 
 PROFILES = ("board", "px4-sim")
 #: s. A wait for an answer that returns this much later than asked was this process's own stall.
@@ -237,7 +237,7 @@ class BoardServer:
 
     # -- messages out -------------------------------------------------------------------
     def _send_sensors(self, t: float, truth, samples, send_truth: bool) -> ImuSample | None:
-        imu = baro = gps = None
+        imu = baro = gps = mocap = None
         for s in samples:
             if isinstance(s, ImuSample):
                 imu = s
@@ -246,7 +246,11 @@ class BoardServer:
             elif isinstance(s, GpsSample):
                 off = self.opts.gps_off_after_s
                 gps = s if off is None or t < off else None
+            elif isinstance(s, MocapSample):
+                mocap = s
         c, send = self.codec, self.link.send
+        if mocap is not None:  # a motion-capture system's fix, on the same link as a lab's bridge sends it
+            send(c.mocap(mocap))
         if self.opts.profile == "board":
             if baro is not None:
                 send(c.baro(baro))

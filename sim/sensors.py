@@ -30,10 +30,10 @@ import numpy as np
 from pydantic import Field
 
 from firmware_link.files import ConfigError, bundled_path, load_toml
-from firmware_link.samples import BaroSample, GpsSample, ImuSample  # what the board reports (FRD/NED)
+from firmware_link.samples import BaroSample, GpsSample, ImuSample, MocapSample  # what the board reports (FRD/NED)
 from firmware_link.schema import Boolean, Integer, Schema, String, choice, number, validate, vector
 from sim import kernels as sim_kernels
-from sim.plant import TruthState
+from sim.plant import TruthState, quaternion_from_euler
 
 PROFILE_DIR = Path(__file__).parent / "sensor_profiles"
 
@@ -109,12 +109,30 @@ GPS_STAMPS = ("validity", "arrival")
 
 
 @dataclass(frozen=True)
+class MocapConfig:
+    """A motion-capture system (a lab's cameras): position and heading at ``rate_hz``, each fix
+    stamped with the time it was valid and delivered ``latency_s`` later; white noise."""
+
+    rate_hz: float = 120.0
+    latency_s: float = 0.01
+    position_noise_m: float = 0.001
+    yaw_noise_rad: float = 0.002
+    outages_s: tuple[tuple[float, float], ...] = ()  # (start, end) s: the vehicle out of the cameras' view
+
+    def __post_init__(self) -> None:
+        for k, (a, b) in enumerate(self.outages_s):
+            if not b > a:
+                raise ConfigError(f"mocap.outages_s[{k}]: must end after it starts, got [{a}, {b}]")
+
+
+@dataclass(frozen=True)
 class SensorProfile:
     name: str
     noise: bool
     imu: ImuConfig
     baro: BaroConfig
     gps: GpsConfig
+    mocap: MocapConfig | None = None  # a motion-capture system (ATT_POS_MOCAP on the board's link)
 
 
 @dataclass(frozen=True)
@@ -165,6 +183,16 @@ class GpsTable(Schema):
     outages_s: tuple[vector(2, ge=0.0), ...] = ()
 
 
+class MocapTable(Schema):
+    """``[mocap]`` (:class:`MocapConfig`): a motion-capture system, 1-1000 Hz."""
+
+    rate_hz: number(ge=1.0, le=1000.0) = 120.0
+    latency_s: number(ge=0.0, le=0.5) = 0.01
+    position_noise_m: number(ge=0.0) = 0.001
+    yaw_noise_rad: number(ge=0.0) = 0.002
+    outages_s: tuple[vector(2, ge=0.0), ...] = ()
+
+
 class SensorFile(Schema):
     """A sensor profile file."""
 
@@ -173,13 +201,16 @@ class SensorFile(Schema):
     imu: ImuTable
     baro: BaroTable
     gps: GpsTable
+    mocap: MocapTable | None = None
 
 
 def parse_sensor_profile(data: dict, path: str = "sensors") -> SensorProfile:
     """A :class:`SensorProfile` from a sensor file's data (at ``path``), naming the field on any error."""
     f = validate(SensorFile, data, path)
+    mocap = None if f.mocap is None else MocapConfig(**f.mocap.model_dump())
     return SensorProfile(name=f.name, noise=f.noise, imu=ImuConfig(**f.imu.model_dump()),
-                         baro=BaroConfig(**f.baro.model_dump()), gps=GpsConfig(**f.gps.model_dump()))
+                         baro=BaroConfig(**f.baro.model_dump()), gps=GpsConfig(**f.gps.model_dump()),
+                         mocap=mocap)  # fmt: skip
 
 
 def load_sensor_profile(name_or_path: str | Path, *, noise: bool | None = None) -> SensorProfile:
@@ -435,6 +466,39 @@ class Gps:
         return north, east, -(sample.alt_m - self.home.alt_m)
 
 
+class Mocap:
+    """Motion capture: the true position (NED) and heading with white noise, each fix delivered
+    ``latency_s`` after the time it was valid (and stamped with that time)."""
+
+    def __init__(self, cfg: MocapConfig, noise: bool, seed: int) -> None:
+        self.cfg = cfg
+        self.noise = noise
+        self._schedule = _Schedule(cfg.rate_hz)
+        self._normals = NormalBlocks(seed, 4, 4)
+        self._pending: list[MocapSample] = []
+
+    def measure(self, truth: TruthState) -> MocapSample:
+        north, west, up = truth.position_m
+        pos = [north, -west, -up]
+        roll, pitch, yaw = truth.euler_rad  # NWU/FLU: NED/FRD's roll, -pitch, -yaw
+        if self.noise:
+            n = self._normals.next()
+            for i in range(3):
+                pos[i] += self.cfg.position_noise_m * n[i]
+            yaw += self.cfg.yaw_noise_rad * n[3]
+        return MocapSample(truth.time_s, (pos[0], pos[1], pos[2]), quaternion_from_euler(roll, -pitch, -yaw))
+
+    def sample(self, truth: TruthState) -> MocapSample | None:
+        if self._schedule.due(truth.time_s):
+            self._pending.append(self.measure(truth))
+        if self._pending and truth.time_s + 1e-9 >= self._pending[0].time_s + self.cfg.latency_s:
+            fix = self._pending.pop(0)
+            if any(a <= fix.time_s < b for a, b in self.cfg.outages_s):
+                return None
+            return fix
+        return None
+
+
 class SensorSuite:
     """The board's sensors. ``update(truth)`` returns the samples that are ready now."""
 
@@ -445,10 +509,12 @@ class SensorSuite:
         self.imu = Imu(profile.imu, self.home, gravity_m_s2, profile.noise, seed, kernel)
         self.baro = Barometer(profile.baro, self.home, profile.noise, seed)
         self.gps = Gps(profile.gps, self.home, profile.noise, seed)
+        self.mocap = None if profile.mocap is None else Mocap(profile.mocap, profile.noise, seed)
+        self._sensors = (self.imu, self.baro, self.gps) + ((self.mocap,) if self.mocap is not None else ())
 
     def update(self, truth: TruthState) -> list:
         out = []
-        for sensor in (self.imu, self.baro, self.gps):
+        for sensor in self._sensors:
             s = sensor.sample(truth)
             if s is not None:
                 out.append(s)

@@ -209,8 +209,8 @@ def test_unknown_model_is_refused():
      "--key"),
     (["plant", "--key", "{tmp}/x.toml"], "--key"), (["sitl", "--key", "{tmp}/open.key"], "readable by others"),
     (["sitl", "--key", "{tmp}/k", "--unsigned"], "--unsigned"), (["keygen", "{tmp}/x.toml"], "exists"),
-    (["fly", "--autopilot", "ardupilot", "--connect", "tcp:127.0.0.1:1", "--no-rrd", "--json", "{tmp}/m.json"],
-     "--state own"),
+    (["fly", "--autopilot", "ardupilot", "--mode", "rates", "--connect", "tcp:127.0.0.1:1", "--no-rrd", "--json",
+      "{tmp}/m.json"], "--mode rates"),
 ])  # fmt: skip
 @pytest.mark.flight
 def test_bad_command_line_input_gets_one_line_and_exit_2(tmp_path, capsys, argv, names):
