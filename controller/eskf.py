@@ -65,8 +65,9 @@ from collections import deque
 import numpy as np
 
 from controller.cascade import StateEstimate
-from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd, measured_velocity
-from controller.frames import euler_from_quaternion, quat_times_exp, quaternion_from_euler
+from controller.estimator import ACCEL_LIMIT_M_S2, EstimatorConfig, SampleFrontEnd
+from controller.fixes import fix_kind, fix_sigmas, heading_as_field, measured_velocity
+from controller.frames import quat_times_exp, rotation_matrix
 
 #: m/s²/√Hz. The velocity propagation errs by more than the accelerometer's white noise:
 #: attitude error × g, vibration, the horizontal accelerometer bias (not a state).
@@ -160,26 +161,6 @@ def warmup() -> None:
     from controller.eskf_compiled import CompiledEskfEstimator
 
     CompiledEskfEstimator()  # the IMU path's kernels, each run once on copies when it is built
-
-
-def fix_sigmas(cfg, fix) -> tuple[float, float]:
-    """A fix's position sigmas (horizontal, vertical), m: the GPS's configured ones, or a
-    motion-capture fix's own (``fix[0]`` on every axis)."""
-    return cfg.gps_pos_sigma_m if fix is None else (fix[0], fix[0])
-
-
-def fix_kind(fix) -> str:
-    """What a fix is counted as: ``"gps"``, or ``"mocap"`` for a motion-capture fix."""
-    return "gps" if fix is None else "mocap"
-
-
-def heading_as_field(q_wxyz, yaw_nwu: float) -> tuple[float, float, float]:
-    """The body-frame unit vector that a field pointing north (heading 0) would be if the vehicle
-    had the estimate's roll and pitch and the yaw ``yaw_nwu``: fused as a magnetometer reading
-    against a reference heading of 0, its innovation is the measured yaw minus the estimate's."""
-    roll, pitch, _ = euler_from_quaternion(*q_wxyz)
-    (r00, r01, r02), _, _ = EskfEstimator._rotation_of(quaternion_from_euler(roll, pitch, yaw_nwu))
-    return r00, r01, r02  # Rᵀ (1, 0, 0): the first row of R
 
 
 class EskfEstimator(SampleFrontEnd):
@@ -279,12 +260,7 @@ class EskfEstimator(SampleFrontEnd):
 
     @staticmethod
     def _rotation_of(q):
-        w, x, y, z = q
-        return (
-            (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
-            (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
-            (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
-        )
+        return rotation_matrix(q)
 
     # -- IMU: the output at the present, the filter at the horizon ------------------------
     def finish_cycle(self) -> None:
@@ -520,21 +496,16 @@ class EskfEstimator(SampleFrontEnd):
         if self._correct(None, np.array([innov]), np.array([var]), kind, h_rows=h):
             self.health.fused[kind] = self.health.fused.get(kind, 0) + 1
 
-    def _filter_quaternion(self) -> tuple[float, float, float, float]:
-        return tuple(self.q_filter)
-
     def _fuse_heading(self, yaw_nwu: float, var: float) -> None:
-        """A measured heading (motion capture), through the magnetometer's update: the body-frame
-        unit vector whose world heading is 0 at that yaw (:func:`heading_as_field`)."""
-        self._fuse_mag(heading_as_field(self._filter_quaternion(), yaw_nwu), 0.0, var, "mocap_yaw")
+        """A measured heading (motion capture) through the magnetometer's update (:func:`heading_as_field`)."""
+        self._fuse_mag(heading_as_field(self.q_filter, yaw_nwu), 0.0, var, "mocap_yaw")
 
     def position_z(self) -> float:
         return self.p_out[2]
 
     def _fuse_gps(self, t: float, local, vel, fix=None) -> bool:
-        """A fix valid at ``t``: buffered for the horizon, or fused at once if the horizon has
-        passed its time (counted), or refused if far older. ``fix``: a motion-capture fix's
-        (position sigma m, yaw NWU rad or NaN, yaw sigma rad); None: a GPS fix."""
+        """A fix valid at ``t`` (``fix``: :mod:`controller.fixes`): buffered for the horizon, or
+        fused at once if the horizon has passed its time (counted), or refused if far older."""
         if t >= self.t_filter - 1e-9:
             self._gps_buf.append((t, tuple(local), tuple(vel), fix))
             return True

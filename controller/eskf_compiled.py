@@ -10,15 +10,15 @@ import numpy as np
 
 from controller import eskf_layout as L
 from controller.cascade import StateEstimate
-from controller.eskf import MAG_DECIMATION, N_ERROR, EskfEstimator, fix_kind, fix_sigmas
+from controller.eskf import MAG_DECIMATION, N_ERROR, EskfEstimator
 from controller.estimator import (
     ACCEL_CLIP_M_S2,
     ACCEL_LIMIT_M_S2,
     ACCEL_REJECT_M_S2,
     GYRO_LIMIT_RAD_S,
     EstimatorConfig,
-    measured_velocity,
 )
+from controller.fixes import fix_kind, fix_sigmas, heading_as_field, measured_velocity
 
 
 def _slots(name: str, start: int, n: int, doc: str):
@@ -223,9 +223,9 @@ class CompiledEskfEstimator(EskfEstimator):
         elif code == 2:
             self.health.gated[kind] = self.health.gated.get(kind, 0) + 1
 
-    def _filter_quaternion(self) -> tuple[float, float, float, float]:
-        x = self._x
-        return float(x[L.X_QF]), float(x[L.X_QF + 1]), float(x[L.X_QF + 2]), float(x[L.X_QF + 3])
+    def _fuse_heading(self, yaw_nwu: float, var: float) -> None:
+        q = tuple(float(v) for v in self._x[L.X_QF : L.X_QF + 4])
+        self._fuse_mag(heading_as_field(q, yaw_nwu), 0.0, var, "mocap_yaw")
 
     def _fuse_gps_now(self, t: float, local, vel, fix=None) -> None:
         if not self._gps_aligned:  # the first fix: the alignment, in Python

@@ -541,7 +541,7 @@ def inject(x, dx):
 @_jit
 def gps_update(x, P, px, py, pz, vx, vy, vz, var_h, var_v, var_vx, var_vy, var_vz, gate2, inhibited):
     """``EskfEstimator._fuse_gps_now`` after the alignment: the position update, then the velocity
-    update (a variance per axis: :data:`controller.estimator.UNMEASURED_VARIANCE` on one not measured)
+    update (a variance per axis: :data:`controller.fixes.UNMEASURED_VARIANCE` on one not measured)
     on the state the first left, each gated and injected. Returns ``(position accepted, velocity
     accepted, P)``."""
     h = np.zeros((3, N_ERROR))

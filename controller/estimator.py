@@ -74,16 +74,6 @@ def _isa_altitude_m(pressure_pa: float) -> float:
     return 288.15 / 0.0065 * (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588))
 
 
-#: m²/s². The variance given a GPS velocity axis the receiver did not measure (GPS_RAW_INT has no
-#: vertical velocity): its innovation is zero, so the update learns nothing from it.
-UNMEASURED_VARIANCE = 1e12
-
-
-def measured_velocity(vel_nwu, current, var: float) -> tuple[list[float], list[float]]:
-    """A fix's velocity (NWU, NaN on an axis not measured) as the update takes it: each axis not
-    measured at the current estimate with :data:`UNMEASURED_VARIANCE`. Returns (velocity, variances)."""
-    v = [float(c) if math.isnan(m) else float(m) for m, c in zip(vel_nwu, current)]
-    return v, [UNMEASURED_VARIANCE if math.isnan(m) else var for m in vel_nwu]
 
 @dataclass
 class EstimatorConfig:
@@ -333,15 +323,11 @@ class SampleFrontEnd:
         return fused
 
     def update_mocap(self, sample) -> bool:
-        """A motion-capture fix: position in the local frame (no lat/lon: the lab's frame is this
-        estimator's) and the heading, fused as a GPS fix with the capture's accuracy
-        (``mocap_sigma_m``, ``mocap_yaw_sigma_rad``) and no velocity."""
+        """A motion-capture fix (the lab's frame is this estimator's): a GPS fix with its own accuracy
+        (``mocap_sigma_m``, ``mocap_yaw_sigma_rad``), a heading and no velocity."""
         self.finish_cycle()
-        t = sample.time_s
-        x, y, z = sample.position_ned_m
-        if not self._finite((t, x, y, z)):
-            return False
-        if not self._in_order("mocap", t):
+        t, (x, y, z) = sample.time_s, sample.position_ned_m
+        if not (self._finite((t, x, y, z)) and self._in_order("mocap", t)):
             return False
         self._last["mocap"] = t
         self.health.gps_fresh = True
@@ -545,8 +531,7 @@ class MahonyEstimator(SampleFrontEnd):
 
     # -- GPS and barometer ------------------------------------------------------------
     def _fuse_gps(self, t: float, local, vel_nwu, fix=None) -> bool:
-        """``fix``: (position sigma m, yaw NWU rad, its sigma) of a motion-capture fix (None: a GPS
-        fix, the configured sigmas); its heading is not fused here (the ESKF fuses it)."""
+        """``fix``: :mod:`controller.fixes` (a motion-capture fix's heading is the ESKF's, not fused here)."""
         cfg = self.cfg
         self._aid_attitude(t, vel_nwu)
         sh, sv = cfg.gps_pos_sigma_m if fix is None else (fix[0], fix[0])

@@ -47,3 +47,13 @@ def quat_times_exp(w, x, y, z, rx, ry, rz) -> tuple[float, float, float, float]:
                   w * dy - x * dz + y * dw + z * dx, w * dz + x * dy - y * dx + z * dw)  # fmt: skip
     n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
     return (w * n, x * n, y * n, z * n)
+
+
+def rotation_matrix(q) -> tuple[tuple[float, float, float], ...]:
+    """The rotation matrix (rows) of the unit quaternion (w, x, y, z): body → world."""
+    w, x, y, z = q
+    return (
+        (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
+        (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
+        (2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)),
+    )

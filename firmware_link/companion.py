@@ -310,16 +310,13 @@ class Companion:
                 self.phases.ack(msg.result == mavlink2.MAV_RESULT_ACCEPTED, self.imu.last_t)
             else:
                 self.command_acks.append((self.imu.last_t, int(msg.command), int(msg.result)))
-        elif kind in ("HIL_GPS", "GPS_RAW_INT", "SCALED_PRESSURE"):
+        elif kind in ("HIL_GPS", "GPS_RAW_INT", "SCALED_PRESSURE", "ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE"):
             sample = self._decode(msg)
             if sample is not None:
-                if kind != "SCALED_PRESSURE":
+                if kind in ("HIL_GPS", "GPS_RAW_INT"):
                     self.gps_message(msg, sample.time_s, sample.fix_type >= 3)
-                self.core.fuse(sample)
-        elif kind in ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE"):
-            sample = self._decode(msg)
-            if sample is not None:
-                self.core.gps_fix(sample.time_s, mocap=True)  # a position fix: the timeout's
+                elif kind != "SCALED_PRESSURE":  # motion capture: a position fix (the timeout's)
+                    self.core.gps_fix(sample.time_s, mocap=True)
                 self.core.fuse(sample)
         elif kind in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and self.core.est.takes_autopilot_state:
             sample = self._decode(msg)

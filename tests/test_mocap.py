@@ -16,7 +16,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 import sim
-from controller.eskf import EskfEstimator, heading_as_field
+from controller.eskf import EskfEstimator
+from controller.fixes import heading_as_field
 from controller.frames import quaternion_from_euler
 from firmware_link.codec import Codec, RejectedMessage
 from firmware_link.samples import MocapSample
