@@ -44,7 +44,7 @@ from hil.build import (
 from hil.results import FlightRecord, FlightResult, mission_window
 from hil.scenario_file import FlightScenario
 from hil.telemetry import Telemetry, TelemetryConfig, attach
-from sim.sensors import load_sensor_profile
+from sim.sensors import Home, load_sensor_profile
 from sim.vehicle import load_vehicle
 
 #: A vehicle this far from the one a simulator flies (mass, thrust, inertia: the larger ratio)
@@ -115,6 +115,9 @@ def apply_profile(scenario: FlightScenario, profile: str, *, vehicle: str | None
         plant.sensors = load_sensor_profile(d.sensors)
     if d.timing and scenario.bundled:
         plant.timing = d.timing
+    if d.home and scenario.bundled:
+        lat, lon, alt, field = d.home
+        plant.home = Home(lat_deg=lat, lon_deg=lon, alt_m=alt, mag_field_ned_gauss=tuple(field))
     if rate_hz is not None:
         plant.rate_hz = rate_hz
     elif d.rate_hz and scenario.bundled:

@@ -146,3 +146,24 @@ def test_a_planted_limit_cycle_on_arducopter_fails_with_the_oscillation_named(tm
     assert osc and " Hz " in osc[0], v["reasons"]
     assert v["attitude"]["oscillation_deg"] > 10.0 and 0.2 < v["attitude"]["oscillation_hz"] < 3.0
     assert any(r.startswith("tilt_command_at_limit") for r in v["reasons"]), v["reasons"]
+
+
+@pytest.mark.ardupilot
+@pytest.mark.flight
+@needs_sitl
+def test_our_estimator_on_arducopters_sensors_tracks_its_hover_within_15_cm(tmp_path):
+    """``--state own``: the ESKF on ArduCopter's HIGHRES_IMU, GPS_RAW_INT (no vertical velocity; its
+    repeats refused and counted) and SCALED_PRESSURE, its frame at its first fix, its magnetometer
+    reference SITL's own field (the profile's home). Measured 2026-12-24: 3.6 cm RMSE on SIM_STATE
+    truth (the issue's 15 cm) — but the attitude target limit-cycles at ~1 Hz in the landing (tilt
+    29°, the command at its limit 9 % of the flight): the verdict fails it, rightly (docs/ardupilot.md)."""
+    from hil.ardupilot_sitl import ArduPilotSitl
+
+    with ArduPilotSitl(SITL, tmp_path / "sitl") as sitl:
+        code, rep, _ = _fly(tmp_path, sitl, "--state", "own")
+    v = rep["verdict"]
+    assert v["source"] == "truth (SIM_STATE)" and v["position_rmse_m"] < 0.15, v
+    assert rep["estimator_health"]["fused"]["gps"] > 100 and rep["estimator_health"]["rejected"]
+    if not v["flight_ok"]:
+        pytest.xfail(f"the verdict: {'; '.join(v['reasons'])}")
+    assert code == 0

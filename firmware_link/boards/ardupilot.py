@@ -60,6 +60,12 @@ MODE_NAMES = {0: "STABILIZE", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER"
 ArduPilotConfig = StackConfig
 
 
+#: ArduPilot SITL's home (CMAC, Canberra, as hil.ardupilot_sitl starts it) and the field there (WMM,
+#: about 11.7° east of north, 66° up): our estimator's magnetometer reference (its heading) when it
+#: flies SITL. With the scenario's default (Zurich's, 4° east) `--state own` headed 8° off: the
+#: magnetometer gated half the time and the hover limit-cycled (±22°, measured). A real vehicle
+#: elsewhere: set the scenario's [home] mag_field_ned_gauss.
+SITL_HOME = (-35.363261, 149.165230, 584.0, (0.230, 0.0477, -0.519))
 class ArduPilotProtocol(StackProtocol):
     """ArduCopter's side of a flight (module docstring): GUIDED_NOGPS, GUID_OPTIONS, SIM_STATE."""
 
@@ -89,7 +95,7 @@ class ArduPilotBoard(Board):
     modes = ("attitude",)
     # ArduCopter's EKF gives LOCAL_POSITION_NED only once it uses GPS (~43 s after its start in SITL).
     defaults = ProfileDefaults(mode="attitude", vehicle="arducopter-quad", rate_hz=200.0, transport="tcp",
-                               estimate_timeout_s=180.0, origin="first_fix")  # fmt: skip
+                               estimate_timeout_s=180.0, origin="first_fix", home=SITL_HOME)  # fmt: skip
     # Its scheduler sends a quarter of the IMU samples two to a TCP read with this loop idle
     # (measured): a superseded sample there is no deadline miss, its rate loop holds the setpoint.
     bunches_samples = True

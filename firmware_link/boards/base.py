@@ -54,6 +54,9 @@ class ProfileDefaults:
     # vehicle stands there); "first_fix", its first good GPS fix (a flight stack's vehicle stands
     # wherever it was powered up).
     origin: str = "scenario"
+    # (lat deg, lon deg, alt m, magnetic field NED gauss) where the simulator puts its vehicle: the
+    # magnetometer's reference (its declination is the estimator's heading), None: the scenario's.
+    home: tuple | None = None
 
 
 @dataclass(frozen=True)
