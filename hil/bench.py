@@ -140,7 +140,7 @@ class FanSchedule:
             self.operator.prompt(f"run {k + 1}/{len(self.windows)} '{run}': {what}")
             self.commands.append((t, 0, 0, speed_m_s, k))
 
-    def _shift(self, k: int, delta_s: float, comp, on: bool) -> None:
+    def _shift(self, k: int, delta_s: float, on: bool) -> None:
         """The operator confirmed ``delta_s`` after the planned time: the rest of the plan later by
         that much (the window's on-time too when it was the switch-on)."""
         w = self.windows[k]
@@ -152,7 +152,6 @@ class FanSchedule:
             later.on_s += delta_s
             later.off_s += delta_s
             later.end_s += delta_s
-        comp.core.director.duration += delta_s
 
     def profile(self, k: int) -> AirProfile:
         r = self.plan.runs[self.windows[k].run]
@@ -172,13 +171,18 @@ class FanSchedule:
     def _operator(self, comp, state, t: float, tm: float) -> bool:
         """An operator's switch outstanding: confirmed now (True: the schedule goes on), or still
         waiting (False), or timed out (the bench lands the vehicle)."""
-        prompted, planned, value = self._pending
+        prompted, planned, value, duration = self._pending
+        d = comp.core.director
         if self.operator.confirmed():
             self.confirmations.append((t, self._k, value))
-            self._shift(self._k, tm - planned, comp, on=value > 0.0)
+            self._shift(self._k, tm - planned, on=value > 0.0)
+            d.duration = duration + (tm - planned)  # the mission later by as much (held so while waiting)
             self._on = value > 0.0
             self._pending = None
             return True
+        # Waiting: the mission does not end under it (a lockstep flight runs its remaining seconds
+        # in less wall time than an operator takes to press Enter: measured, the flight landed first).
+        d.duration = max(d.duration, duration + (tm - planned))
         if tm - prompted > self.plan.fan.confirm_timeout_s:
             self._abort(comp, state, t, tm, "bench_operator_timeout", 0.0,
                         f"no confirmation of the fan's switch in run {self._k} within "
@@ -202,14 +206,14 @@ class FanSchedule:
             self._next_servo = -math.inf
             if self.switch == "operator":
                 self._switch(comp, t, self._k, self.profile(self._k).speed(0.0))
-                self._pending = (tm, w.on_s, self.profile(self._k).speed(0.0))
+                self._pending = (tm, w.on_s, self.profile(self._k).speed(0.0), d.duration)
                 return
             self._on = True
         if self._on:
             if tm >= w.off_s:
                 self._switch(comp, t, self._k, 0.0)
                 if self.switch == "operator":
-                    self._pending = (tm, w.off_s, 0.0)
+                    self._pending = (tm, w.off_s, 0.0, d.duration)
                     return
                 self._on = False
             elif self.switch == "operator":

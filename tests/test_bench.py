@@ -214,8 +214,9 @@ def test_a_vehicle_bench_waits_for_the_operator_and_flies_its_twin_at_the_confir
         bench = subprocess.Popen([sys.executable, "-m", "hil.cli", "bench", str(b.path), "--connect", connect,
                                   "--lockstep", "--out", str(out), "--no-rrd"], stdin=subprocess.PIPE,
                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
-        prompts = []
+        prompts, said = [], []
         for line in bench.stderr:
+            said.append(line.rstrip())
             if "press Enter" in line:
                 prompts.append(line.strip())
                 time.sleep(0.2)  # the operator takes a moment
@@ -227,7 +228,7 @@ def test_a_vehicle_bench_waits_for_the_operator_and_flies_its_twin_at_the_confir
         for p in (board, *([bench] if "bench" in locals() else [])):
             if p.poll() is None:
                 p.kill()
-    assert len(prompts) == 2 and "ON at 7 m/s" in prompts[0] and "OFF" in prompts[1], prompts
+    assert len(prompts) == 2 and "ON at 7 m/s" in prompts[0] and "OFF" in prompts[1], said[-30:]
     report = json.loads((out / "bench.json").read_text())
     assert code == 0 and report["passed"] and report["flight_ok"], report
     assert report["judged_on"] == "estimate" and report["clock"] == "lockstep"

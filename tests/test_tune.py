@@ -100,8 +100,8 @@ def test_a_study_whose_best_trial_did_not_fly_exits_non_zero_and_writes_no_contr
 def test_tune_for_a_generated_airframe_improves_its_held_out_square_in_seconds(tmp_path, capsys):
     """``tune airframe --vehicle FILE`` on a 0.41 kg airframe with 38 ms rotors (gen-3-0, drawn
     from the class): six trials around its derived gains, the paper's square at the share of the
-    disturbance the check accepts (0.41), ESKF-fed; held out on two other seeds at 250 Hz and
-    1 kHz. Measured: 54.7 → 29.5 mm held out, 22 s on two cores; the gains file flies."""
+    disturbance the check accepts (0.61 since the position loop is kept within 5x of the attitude
+    loop's time scale; 0.41 before), ESKF-fed; held out on two other seeds at 250 Hz and 1 kHz."""
     from firmware_link.files import dump_toml
     from hil.cli import main
     from sim.airframes import airframe_tables
@@ -116,7 +116,7 @@ def test_tune_for_a_generated_airframe_improves_its_held_out_square_in_seconds(t
     assert r["best"]["test"] < 0.8 * r["start"]["test"], (r["best"], r["start"])
     assert r["vehicle"] == str(vehicle.resolve()) and not r["held_out_lost"]
     spec = tomllib.loads((out / "tune.toml").read_text())
-    assert spec["train"]["disturbance_scale"] == [0.41] and spec["test"]["rate_hz"] == [250.0, 1000.0]
+    assert spec["train"]["disturbance_scale"] == [0.61] and spec["test"]["rate_hz"] == [250.0, 1000.0]
     assert f"--vehicle {vehicle.resolve()}" in capsys.readouterr().out
     # The gains file flies its conditions on a seed neither set used.
     from hil.airframe_trials import scale_paper_disturbance, scenario_for
@@ -124,7 +124,7 @@ def test_tune_for_a_generated_airframe_improves_its_held_out_square_in_seconds(t
 
     sc = scenario_for(table, "paper-2", 250.0, duration_s=30.0, folder=tmp_path)
     sc.plant.seed = 21
-    scale_paper_disturbance(sc, 0.41)
+    scale_paper_disturbance(sc, 0.61)
     m = run_flight(sc, estimator="eskf", gains=str(out / "gains.toml")).metrics()
     assert m["flight_ok"], m["verdict"]["reasons"]
     assert m["verdict"]["position_rmse_m"] < r["start"]["test"]
