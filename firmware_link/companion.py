@@ -310,17 +310,14 @@ class Companion:
                 self.phases.ack(msg.result == mavlink2.MAV_RESULT_ACCEPTED, self.imu.last_t)
             else:
                 self.command_acks.append((self.imu.last_t, int(msg.command), int(msg.result)))
-        elif kind in ("HIL_GPS", "GPS_RAW_INT", "SCALED_PRESSURE", "ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE"):
+        elif kind in ("HIL_GPS", "GPS_RAW_INT", "SCALED_PRESSURE", "ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE") or (
+                kind in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and self.core.est.takes_autopilot_state):
             sample = self._decode(msg)
             if sample is not None:
                 if kind in ("HIL_GPS", "GPS_RAW_INT"):
                     self.gps_message(msg, sample.time_s, sample.fix_type >= 3)
-                elif kind != "SCALED_PRESSURE":  # motion capture: a position fix (the timeout's)
+                elif kind in ("ATT_POS_MOCAP", "VISION_POSITION_ESTIMATE"):  # a position fix (the timeout's)
                     self.core.gps_fix(sample.time_s, mocap=True)
-                self.core.fuse(sample)
-        elif kind in ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED") and self.core.est.takes_autopilot_state:
-            sample = self._decode(msg)
-            if sample is not None:
                 self.core.fuse(sample)
         elif kind == "HIL_STATE_QUATERNION":
             self.truth.hil_state(msg)  # evaluation only: never reaches the estimator
@@ -397,7 +394,9 @@ class Companion:
             tlog.clock = lambda: origin + self.imu.last_t
 
     def _rate_differs(self, t: float, measured: float) -> None:
-        """The board streams at ``measured`` Hz: adopted on the ground (with a ``rebuild``), else a failure."""
+        """The board streams at ``measured`` Hz: adopted on the ground, else a failure (again once it settles)."""
+        if not self.board.streams_settled():
+            return self.imu.remeasure()
         if self.phase in (LinkPhase.CONNECTING, LinkPhase.READY) and self.rebuild is not None:
             rate = round(measured)
             self.core.reconfigure(*self.rebuild(rate), rate_hz=rate)

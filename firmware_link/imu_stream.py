@@ -69,6 +69,10 @@ class ImuStream:
         self.ended = self._end_of_silence(wall) if self._timed_out else None
         return "ok"
 
+    def remeasure(self) -> None:
+        """Measure the rate again from the next samples (the board was still settling its streams)."""
+        self._periods, self._measured = [], False
+
     def _measure(self, t: float, rate_hz: float) -> float | None:
         self._periods.append(t - self.last_t)
         if len(self._periods) < RATE_SAMPLES:

@@ -13,9 +13,9 @@ Nothing of ArduPilot is in this repository: the binary is the caller's."""
 from __future__ import annotations
 
 import os
-import subprocess
-import time
 from pathlib import Path
+
+from hil.stack_process import StackProcess
 
 #: ArduPilot's SITL home (CMAC, Canberra): lat, lon, alt AMSL m, heading deg.
 HOME = (-35.363261, 149.165230, 584.0, 0.0)
@@ -28,8 +28,10 @@ def defaults_for(binary: str | Path) -> Path | None:
     return parm if parm.is_file() else None
 
 
-class ArduPilotSitl:
+class ArduPilotSitl(StackProcess):
     """One ArduCopter SITL process (module docstring). ``url`` is the companion's connection."""
+
+    name = "arducopter"
 
     def __init__(self, binary: str | Path, workdir: str | Path, *, instance: int = 0, speedup: float = 1.0,
                  home=HOME, defaults: str | Path | None = None, params: dict | None = None,
@@ -50,35 +52,6 @@ class ArduPilotSitl:
                     "--home", ",".join(str(v) for v in home), "--wipe"]  # fmt: skip
         if files:
             self.cmd += ["--defaults", ",".join(files)]
-        self.log = open(self.workdir / "arducopter.log", "w")  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(self.cmd, cwd=self.workdir, stdout=self.log, stderr=subprocess.STDOUT)
-        self._wait_listening(ready_timeout_s)
-
-    def _wait_listening(self, timeout_s: float) -> None:
-        """Until SITL says it waits for SERIAL0's client (a probe connection would be taken as it)."""
-        deadline = time.monotonic() + timeout_s
-        log = self.workdir / "arducopter.log"
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"arducopter exited ({self.proc.returncode}): see {log}")
-            self.log.flush()
-            if "Waiting for connection" in log.read_text(errors="replace"):
-                return
-            time.sleep(0.1)
-        raise RuntimeError(f"arducopter did not listen on {self.port} within {timeout_s:.0f} s (see {log})")
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.log.close()
-
-    def __enter__(self) -> ArduPilotSitl:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+        self.start(self.cmd, self.workdir, "arducopter.log")
+        # until SITL says it waits for SERIAL0's client (a probe connection would be taken as it)
+        self.wait_for("Waiting for connection", ready_timeout_s, f"listen on {self.port}")

@@ -16,13 +16,15 @@ repository: the binary is the caller's."""
 from __future__ import annotations
 
 import os
-import subprocess
-import time
 from pathlib import Path
 
+from hil.stack_process import StackProcess
 
-class Px4Sitl:
+
+class Px4Sitl(StackProcess):
     """One PX4 SITL process (module docstring)."""
+
+    name = "px4"
 
     def __init__(self, binary: str | Path, workdir: str | Path, *, instance: int = 0, speedup: float = 1.0,
                  model: str = "sihsim_quadx", ready_timeout_s: float = 60.0) -> None:
@@ -39,36 +41,5 @@ class Px4Sitl:
         self.gcs_url = f"udpout:127.0.0.1:{18570 + instance}"
         env = dict(os.environ, PX4_SIM_MODEL=model, PX4_SIMULATOR="sihsim", PX4_SIM_SPEED_FACTOR=f"{speedup:g}")
         self.cmd = [str(self.binary), "-d", "-i", str(instance), "-w", str(self.workdir), str(etc)]
-        self.log = open(self.workdir / "px4.log", "w")  # noqa: SIM115 - closed in close()
-        self.proc = subprocess.Popen(self.cmd, cwd=self.workdir, env=env, stdout=self.log, stderr=subprocess.STDOUT,
-                                     stdin=subprocess.DEVNULL)  # fmt: skip
-        self._wait_ready(ready_timeout_s)
-
-    def _wait_ready(self, timeout_s: float) -> None:
-        """Until PX4 says its startup script is done (``Startup script returned successfully``)."""
-        deadline = time.monotonic() + timeout_s
-        log = self.workdir / "px4.log"
-        while time.monotonic() < deadline:
-            if self.proc.poll() is not None:
-                raise RuntimeError(f"px4 exited ({self.proc.returncode}): see {log}")
-            self.log.flush()
-            if "Startup script returned successfully" in log.read_text(errors="replace"):
-                return
-            time.sleep(0.1)
-        raise RuntimeError(f"px4 did not finish its startup within {timeout_s:.0f} s (see {log})")
-
-    def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.log.close()
-
-    def __enter__(self) -> Px4Sitl:
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
+        self.start(self.cmd, self.workdir, "px4.log", env)
+        self.wait_for("Startup script returned successfully", ready_timeout_s, "finish its startup")

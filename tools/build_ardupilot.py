@@ -16,14 +16,12 @@ dronecan``. Nothing of ArduPilot enters this repository."""
 
 from __future__ import annotations
 
-import argparse
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from snapshot_tree import commit_tree, place_tree  # noqa: E402
+from snapshot_tree import commit_tree, parse_build_args, place_tree  # noqa: E402
 
 SUBMODULES = ("modules/waf", "modules/mavlink", "modules/mavlink/pymavlink", "modules/littlefs", "modules/lwip",
               "modules/DroneCAN/DSDL", "modules/DroneCAN/dronecan_dsdlc", "modules/DroneCAN/libcanard",
@@ -31,19 +29,7 @@ SUBMODULES = ("modules/waf", "modules/mavlink", "modules/mavlink/pymavlink", "mo
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("source", type=Path, help="ArduPilot's git directory")
-    ap.add_argument("out", type=Path, help="where the tree is written and built")
-    ap.add_argument("--module", action="append", default=[], metavar="PATH=GIT",
-                    help="a submodule's git directory (repeat: " + ", ".join(SUBMODULES) + ")")
-    ap.add_argument("--commit", default="HEAD")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 2)
-    ap.add_argument("--no-build", action="store_true", help="only write the tree")
-    args = ap.parse_args(argv)
-    modules = dict(m.split("=", 1) for m in args.module)
-    unknown = set(modules) - set(SUBMODULES)
-    if unknown:
-        ap.error(f"--module: unknown submodule path(s) {sorted(unknown)}; expected some of {SUBMODULES}")
+    args, modules = parse_build_args(__doc__, "ArduPilot", SUBMODULES, argv)
     commit = place_tree(args.source, args.commit, args.out, modules, SUBMODULES, "ardupilot")
     if args.no_build:
         return 0

@@ -21,7 +21,6 @@ numpy toml`` (run this script with that Python). Nothing of PX4 enters this repo
 
 from __future__ import annotations
 
-import argparse
 import os
 import shutil
 import subprocess
@@ -30,7 +29,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from snapshot_tree import commit_tree, place_tree  # noqa: E402
+from snapshot_tree import commit_tree, parse_build_args, place_tree  # noqa: E402
 
 SUBMODULES = ("src/modules/mavlink/mavlink", "src/modules/mavlink/mavlink/pymavlink", "src/lib/events/libevents",
               "src/lib/heatshrink/heatshrink")  # fmt: skip
@@ -70,22 +69,10 @@ CONFIG_EXAMPLES_WORK_ITEM=n
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("source", type=Path, help="PX4-Autopilot's git directory")
-    ap.add_argument("out", type=Path, help="where the tree is written and built")
-    ap.add_argument("--module", action="append", default=[], metavar="PATH=GIT",
-                    help="a submodule's git directory (repeat: " + ", ".join(SUBMODULES) + ")")
-    ap.add_argument("--commit", default="HEAD")
-    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 2)
-    ap.add_argument("--no-build", action="store_true", help="only write the tree")
-    args = ap.parse_args(argv)
-    modules = dict(m.split("=", 1) for m in args.module)
-    unknown = set(modules) - set(SUBMODULES)
-    if unknown:
-        ap.error(f"--module: unknown submodule path(s) {sorted(unknown)}; expected some of {SUBMODULES}")
+    args, modules = parse_build_args(__doc__, "PX4-Autopilot", SUBMODULES, argv)
     for tool in ("cmake", "ninja", "g++"):
         if shutil.which(tool) is None:
-            ap.error(f"{tool} not found on PATH (PX4's build needs cmake, ninja and g++)")
+            args.error(f"{tool} not found on PATH (PX4's build needs cmake, ninja and g++)")
     started = time.monotonic()
     commit = place_tree(args.source, args.commit, args.out, modules, SUBMODULES, "px4")
     (args.out / "boards" / "px4" / "sitl" / f"{LABEL}.px4board").write_text(BOARD_OVERRIDES)

@@ -7,6 +7,7 @@ refuse. Nothing of the other stack enters this repository."""
 
 from __future__ import annotations
 
+import argparse
 import os
 import subprocess
 from pathlib import Path
@@ -97,3 +98,24 @@ def commit_tree(out: Path, message: str) -> None:
     subprocess.run(["git", "add", "-A"], **run)
     subprocess.run(["git", "-c", "user.name=build", "-c", "user.email=build@localhost", "commit", "-qm", message],
                    **run)  # fmt: skip
+
+
+def parse_build_args(doc: str, stack: str, submodules: tuple[str, ...], argv: list[str] | None = None):
+    """A build script's command line: the source's git directory, where to build, one ``--module
+    PATH=GIT`` per submodule (checked against ``submodules``), the commit, the jobs. Returns (the
+    arguments, path → git directory)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("source", type=Path, help=f"{stack}'s git directory")
+    ap.add_argument("out", type=Path, help="where the tree is written and built")
+    ap.add_argument("--module", action="append", default=[], metavar="PATH=GIT",
+                    help="a submodule's git directory (repeat: " + ", ".join(submodules) + ")")
+    ap.add_argument("--commit", default="HEAD")
+    ap.add_argument("--jobs", type=int, default=os.cpu_count() or 2)
+    ap.add_argument("--no-build", action="store_true", help="only write the tree")
+    args = ap.parse_args(argv)
+    modules = dict(m.split("=", 1) for m in args.module)
+    unknown = set(modules) - set(submodules)
+    if unknown:
+        ap.error(f"--module: unknown submodule path(s) {sorted(unknown)}; expected some of {submodules}")
+    args.error = ap.error
+    return args, modules

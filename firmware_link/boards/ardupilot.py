@@ -42,8 +42,8 @@ from __future__ import annotations
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from controller.frames import quaternion_from_euler
-from firmware_link.boards.base import RATES_IGNORE, Board, ProfileDefaults
-from firmware_link.boards.stack import StackConfig, StackProtocol
+from firmware_link.boards.base import RATES_IGNORE, ProfileDefaults
+from firmware_link.boards.stack import StackBoard, StackConfig, StackProtocol
 from firmware_link.codec import q_ned_frd_from_nwu_flu
 
 M = apm
@@ -88,7 +88,7 @@ class ArduPilotProtocol(StackProtocol):
         companion.truth.sim_state(msg, t)
 
 
-class ArduPilotBoard(Board):
+class ArduPilotBoard(StackBoard):
     """ArduCopter through :class:`ArduPilotProtocol` (module docstring)."""
 
     name = "ardupilot"
@@ -111,34 +111,6 @@ class ArduPilotBoard(Board):
         self.protocol = ArduPilotProtocol(ArduPilotConfig(rate_hz=o.rate_hz), o.target_system, o.target_component)
         self.disarm_timeout_s = self.protocol.cfg.land_timeout_s
 
-    def handle(self, msg, t: float, companion) -> bool:
-        return self.protocol.handle(msg, t, companion)  # its GPS_RAW_INT: the companion's (fused with --state own)
-
-    def housekeeping(self, wall_s: float, companion) -> None:
-        self.protocol.tick(wall_s, self.link, self.codec)
-
-    def arm(self, t: float) -> str | None:
-        """The parameters and the mode first, then the arm (None while the stack is configured)."""
-        if self.protocol.arm(self.link, self.codec, t) != "arm":
-            return None
-        self.link.send(self.codec.arm(True, self.opts.target_system, self.opts.target_component, False))
-        return "sent"
-
-    def arm_again(self, t: float) -> str | None:
-        ap = self.protocol
-        if ap.arm_requested_at is not None and t - ap.arm_requested_at > ap.cfg.arm_retry_s:
-            return ap.not_ready_to_arm() or "no answer"
-        self.arm(t)
-        return None
-
-    def arm_refused(self) -> bool:
-        return False  # its pre-arm checks (said in STATUSTEXT): asked again each second up to arm_retry_s
-
-    def disarm(self, force: bool) -> None:
-        """On the ground: a disarm it takes once its land detector agrees (LAND after a while)."""
-        self.protocol.land()
-        self.link.send(self.codec.arm(False, self.opts.target_system, self.opts.target_component, False))
-
     def setpoint(self, t: float, out, rates_flu, armed: bool, grounded: bool) -> None:
         """The position loop's attitude target and thrust (quaternion, rates ignored): the stack's
         own attitude loop flies it. On the ground, disarming: zero thrust and level, nothing its land
@@ -152,12 +124,3 @@ class ArduPilotBoard(Board):
         self.link.send(self.codec.mav.set_attitude_target_encode(
             int(round(t * 1e3)) & 0xFFFFFFFF, self.opts.target_system, self.opts.target_component, RATES_IGNORE, q,
             0.0, 0.0, 0.0, thrust))  # fmt: skip
-
-    def restore(self) -> None:
-        try:
-            self.protocol.restore(self.link, self.codec)  # the stack's parameters as they were
-        except OSError:
-            pass  # the link is gone: the report says how
-
-    def report(self) -> dict:
-        return self.protocol.report()

@@ -116,6 +116,10 @@ class Board:
     def housekeeping(self, wall_s: float, companion) -> None:
         """Each pass of the loop (requests not yet answered)."""
 
+    def streams_settled(self) -> bool:
+        """Its IMU stream at the rate it will keep (False: still asked for; its rate not yet judged)."""
+        return True
+
     # -- arming --------------------------------------------------------------------------
     def arm(self, t: float) -> str | None:
         self.link.send(self.codec.arm(True, self.opts.target_system, self.opts.target_component))

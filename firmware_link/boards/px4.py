@@ -36,8 +36,8 @@ import math
 from pymavlink.dialects.v20 import common as mavlink2
 
 from controller.frames import quaternion_from_euler
-from firmware_link.boards.base import RATES_IGNORE, Board, ProfileDefaults
-from firmware_link.boards.stack import StackConfig, StackProtocol
+from firmware_link.boards.base import RATES_IGNORE, ProfileDefaults
+from firmware_link.boards.stack import StackBoard, StackConfig, StackProtocol
 from firmware_link.codec import q_ned_frd_from_nwu_flu
 
 M = mavlink2
@@ -101,11 +101,12 @@ def unit_torque_nm(model) -> tuple[float, float, float]:
     return 2.0 * arm * t_max, 2.0 * arm * t_max, 4.0 * model.yaw_moment_per_thrust_m * t_max
 
 
-class Px4Board(Board):
+class Px4Board(StackBoard):
     """PX4 through :class:`Px4Protocol` (module docstring)."""
 
     name = "px4"
     modes = ("rates", "attitude")
+    forces_disarm = True
     # PX4's SIH quadrotor and sensors (sim/vehicles/px4-sih-quadx.toml, sim/sensor_profiles/px4-sih.toml);
     # its EKF2 gives a local position within seconds of its start in SIH; its IMU granted at 250 Hz.
     defaults = ProfileDefaults(mode="rates", vehicle="px4-sih-quadx", sensors="px4-sih", rate_hz=250.0,
@@ -123,11 +124,8 @@ class Px4Board(Board):
         self._unit = unit_torque_nm(self.model)
         self._ip_read = False
 
-    def handle(self, msg, t: float, companion) -> bool:
-        return self.protocol.handle(msg, t, companion)
-
     def housekeeping(self, wall_s: float, companion) -> None:
-        self.protocol.tick(wall_s, self.link, self.codec)
+        super().housekeeping(wall_s, companion)
         if not self._ip_read and self.protocol.configured:
             self._take_rate_gains()
 
@@ -140,26 +138,9 @@ class Px4Board(Board):
         self._ip = [g * u for g, u in zip(kp, self._unit)]
         self._ip_read = True
 
-    def arm(self, t: float) -> str | None:
-        """OFFBOARD first (setpoints already streaming), the rate gains read, then the arm."""
-        if self.protocol.arm(self.link, self.codec, t) != "arm" or not self._ip_read:
-            return None
-        self.link.send(self.codec.arm(True, self.opts.target_system, self.opts.target_component, False))
-        return "sent"
-
-    def arm_again(self, t: float) -> str | None:
-        ap = self.protocol
-        if ap.arm_requested_at is not None and t - ap.arm_requested_at > ap.cfg.arm_retry_s:
-            return ap.not_ready_to_arm() or "no answer"
-        self.arm(t)
-        return None
-
-    def arm_refused(self) -> bool:
-        return False  # its preflight checks (said in STATUSTEXT): asked again each second up to arm_retry_s
-
-    def disarm(self, force: bool) -> None:
-        self.protocol.land()
-        self.link.send(self.codec.arm(False, self.opts.target_system, self.opts.target_component, force))
+    def ready_to_arm(self) -> bool:
+        """The rate gains read (the rates interface's scale), OFFBOARD confirmed by the protocol."""
+        return self._ip_read
 
     def setpoint(self, t: float, out, rates_flu, armed: bool, grounded: bool) -> None:
         """Body rates + thrust (``rates``) or the attitude target + thrust (``attitude``); before
@@ -188,13 +169,7 @@ class Px4Board(Board):
             int(round(t * 1e3)) & 0xFFFFFFFF, self.opts.target_system, self.opts.target_component, ATTITUDE_IGNORE,
             (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, thrust))  # fmt: skip
 
-    def restore(self) -> None:
-        try:
-            self.protocol.restore(self.link, self.codec)
-        except OSError:
-            pass  # the link is gone: the report says how
-
     def report(self) -> dict:
-        rep = self.protocol.report()
+        rep = super().report()
         rep["rate_loop_moment_per_rad_s"] = list(self._ip) if self._ip_read else None
         return rep

@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from firmware_link.boards.base import Board
+
 M = apm
 #: s on the ground asking for a disarm before the stack's own land mode is asked for as well.
 LAND_FALLBACK_S = 5.0
@@ -79,6 +81,7 @@ class StackProtocol:
         self._next_tick_wall = -math.inf
         self._asked_wall: dict[str, float] = {}
         self._asked_count: dict[str, int] = {}  # each stream's arrivals when it was last asked for
+        self._wall = -math.inf  # the loop's wall clock at the last tick
         self.params: dict[str, float] = {}  # the stack's values as read (PARAM_VALUE)
         self.original: dict[str, float] = {}  # what was there before we set it: restored at the end
         self._want: dict[str, float | None] = {**self.flight_parameters, **self.cfg.parameters}
@@ -160,6 +163,7 @@ class StackProtocol:
     def tick(self, wall: float, link, codec) -> None:
         """Each pass of the loop, at most every TICK_S of wall time: ask (again) for what is not
         yet answered (each ask repeats every RESEND_S)."""
+        self._wall = wall
         if wall < self._next_tick_wall:
             return
         self._next_tick_wall = wall + TICK_S
@@ -203,6 +207,15 @@ class StackProtocol:
             return True
         got_hz = (s["received"] - self._asked_count.get(name, 0)) / since
         return asks < STREAM_ASKS and got_hz < STREAM_SHORT * s["requested_hz"]
+
+    def stream_settled(self, name: str) -> bool:
+        """``name`` asked for and, a RESEND_S after the last ask, arriving at the rate asked (or asked
+        STREAM_ASKS times: what comes then is what the stack gives)."""
+        s = self.streams[name]
+        asks = s.get("asks", 0)
+        if asks == 0 or self._wall - self._asked_wall.get(name, -math.inf) < RESEND_S:
+            return False
+        return asks >= STREAM_ASKS or not self._stream_short(name, s, self._wall)
 
     @property
     def configured(self) -> bool:
@@ -291,3 +304,58 @@ class StackProtocol:
         self.mode = mode
         if companion.flying and was == self.flight_mode and mode != self.flight_mode and not self.land_requested:
             companion.mode_taken(t, mode, self.mode_name(mode))
+
+
+class StackBoard(Board):
+    """A flight stack as the board: the companion's :class:`Board` calls through its
+    :class:`StackProtocol` (``protocol``, the subclass's); the subclass sends the setpoints."""
+
+    protocol: StackProtocol
+    #: A disarm in the air may be forced (PX4 takes MAV_CMD_COMPONENT_ARM_DISARM's force); False:
+    #: asked as a plain disarm, which the stack takes once its land detector agrees.
+    forces_disarm = False
+
+    def handle(self, msg, t: float, companion) -> bool:
+        return self.protocol.handle(msg, t, companion)
+
+    def housekeeping(self, wall_s: float, companion) -> None:
+        self.protocol.tick(wall_s, self.link, self.codec)
+
+    def streams_settled(self) -> bool:
+        return self.protocol.stream_settled("HIGHRES_IMU")
+
+    def ready_to_arm(self) -> bool:
+        """What the board itself waits for before the arm, beyond the protocol's (True: nothing)."""
+        return True
+
+    def arm(self, t: float) -> str | None:
+        """The parameters and the mode first, then the arm (None while the stack is configured)."""
+        if self.protocol.arm(self.link, self.codec, t) != "arm" or not self.ready_to_arm():
+            return None
+        self.link.send(self.codec.arm(True, self.opts.target_system, self.opts.target_component, False))
+        return "sent"
+
+    def arm_again(self, t: float) -> str | None:
+        ap = self.protocol
+        if ap.arm_requested_at is not None and t - ap.arm_requested_at > ap.cfg.arm_retry_s:
+            return ap.not_ready_to_arm() or "no answer"
+        self.arm(t)
+        return None
+
+    def arm_refused(self) -> bool:
+        return False  # its pre-arm checks (said in STATUSTEXT): asked again each second up to arm_retry_s
+
+    def disarm(self, force: bool) -> None:
+        """A disarm (its own land mode after a while, :meth:`StackProtocol.land`)."""
+        self.protocol.land()
+        self.link.send(self.codec.arm(False, self.opts.target_system, self.opts.target_component,
+                                      force and self.forces_disarm))  # fmt: skip
+
+    def restore(self) -> None:
+        try:
+            self.protocol.restore(self.link, self.codec)  # the stack's parameters as they were
+        except OSError:
+            pass  # the link is gone: the report says how
+
+    def report(self) -> dict:
+        return self.protocol.report()
