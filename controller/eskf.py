@@ -258,9 +258,7 @@ class EskfEstimator(SampleFrontEnd):
             self._correct = self._correct_kernel
             warmup()
 
-    @staticmethod
-    def _rotation_of(q):
-        return rotation_matrix(q)
+    _rotation_of = staticmethod(rotation_matrix)
 
     # -- IMU: the output at the present, the filter at the horizon ------------------------
     def finish_cycle(self) -> None:

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from controller.frames import quaternion_from_euler
 from firmware_link.samples import AttitudeSample, BaroSample, GpsSample, ImuSample, LocalPositionSample, MocapSample
 
 ATTITUDE_IGNORE = 0x80  # SET_ATTITUDE_TARGET type_mask: ignore the attitude quaternion
@@ -115,14 +116,6 @@ def _check(name: str, fields: dict, limits: dict | None = None) -> None:
 
 def _isa_altitude_m(pressure_pa: float) -> float:
     return 288.15 / 0.0065 * (1.0 - (pressure_pa / 101325.0) ** (1.0 / 5.25588))
-
-
-def _q_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """ZYX Euler angles (rad) → the unit quaternion (w, x, y, z), in the angles' own frames."""
-    cr, sr, cp, sp = math.cos(0.5 * roll), math.sin(0.5 * roll), math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy)  # fmt: skip
 
 
 def q_ned_frd_from_nwu_flu(q):
@@ -320,7 +313,7 @@ class Codec:
                 t = msg.time_usec * 1e-6
             else:
                 _check(kind, {"roll": msg.roll, "pitch": msg.pitch, "yaw": msg.yaw})
-                q = _q_from_euler(msg.roll, msg.pitch, msg.yaw)
+                q = quaternion_from_euler(msg.roll, msg.pitch, msg.yaw)  # (the angles' own frames: NED/FRD)
                 t = msg.usec * 1e-6
             return MocapSample(t, (msg.x, msg.y, msg.z), q)
         if kind == "SCALED_PRESSURE":

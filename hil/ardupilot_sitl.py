@@ -15,10 +15,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from firmware_link.boards.ardupilot import SITL_HOME
 from hil.stack_process import StackProcess
 
 #: ArduPilot's SITL home (CMAC, Canberra): lat, lon, alt AMSL m, heading deg.
-HOME = (-35.363261, 149.165230, 584.0, 0.0)
+HOME = (*SITL_HOME[:3], 0.0)  # the profile's (firmware_link.boards.ardupilot.SITL_HOME), heading 0
 
 
 def defaults_for(binary: str | Path) -> Path | None:

@@ -273,7 +273,8 @@ def companion_result(companion: Companion, report: dict, scenario: FlightScenari
         k = np.clip(np.searchsorted(tr[:, 0], comp["t"] - 1e-9), 0, len(tr) - 1)
         position = np.column_stack([north, west, up])[k]
         euler = np.column_stack([roll, -pitch, -yaw])[k]
-        source = "truth (SIM_STATE)" if companion.board.name == "ardupilot" else "truth (HIL_STATE_QUATERNION)"
+        protocol = getattr(companion.board, "protocol", None)  # a stack names its truth message
+        source = f"truth ({getattr(protocol, 'truth_message', '') or 'HIL_STATE_QUATERNION'})"
     cfg = companion.controller_config
     full = FlightRecord(t=comp["t"], position=position, position_ref=comp["position_ref"], euler=euler,
                         attitude_ref=comp["attitude_ref"], inputs=comp["inputs"], levels=comp["levels"],

@@ -109,7 +109,6 @@ class ArduPilotBoard(StackBoard):
         super().__init__(*args, **kwargs)
         o = self.opts
         self.protocol = ArduPilotProtocol(ArduPilotConfig(rate_hz=o.rate_hz), o.target_system, o.target_component)
-        self.disarm_timeout_s = self.protocol.cfg.land_timeout_s
 
     def setpoint(self, t: float, out, rates_flu, armed: bool, grounded: bool) -> None:
         """The position loop's attitude target and thrust (quaternion, rates ignored): the stack's

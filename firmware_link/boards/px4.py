@@ -120,7 +120,6 @@ class Px4Board(StackBoard):
         flight = dict.fromkeys(RATE_INTEGRATORS, 0.0) if o.mode == "rates" else {}
         self.protocol = Px4Protocol(StackConfig(rate_hz=o.rate_hz, parameters=flight), o.target_system,
                                     o.target_component)  # fmt: skip
-        self.disarm_timeout_s = self.protocol.cfg.land_timeout_s
         self._unit = unit_torque_nm(self.model)
         self._ip_read = False
 

@@ -315,6 +315,10 @@ class StackBoard(Board):
     #: asked as a plain disarm, which the stack takes once its land detector agrees.
     forces_disarm = False
 
+    @property
+    def disarm_timeout_s(self) -> float:
+        return self.protocol.cfg.land_timeout_s  # landed, no disarm taken within this: the flight fails
+
     def handle(self, msg, t: float, companion) -> bool:
         return self.protocol.handle(msg, t, companion)
 
